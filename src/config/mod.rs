@@ -1,0 +1,434 @@
+//! The configuration file: one TOML document, every key documented in the
+//! embedded default (`config.toml` at the repository root).
+//!
+//! Loading is strict: unknown keys are rejected, every value is range-checked
+//! and an error names the file, the key and its line:column, so a typo in a
+//! safety threshold can never be silently ignored.
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+use crate::domain::{ActionClass, JOINTS};
+
+/// The embedded default configuration (the repository's `config.toml`).
+pub const DEFAULT_CONFIG_TOML: &str = include_str!("../../config.toml");
+/// How the embedded default is named in messages.
+pub const DEFAULT_CONFIG_NAME: &str = "<embedded config.toml>";
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub runtime: RuntimeConfig,
+    pub sources: SourcesConfig,
+    pub torque: TorqueConfig,
+    pub vision: VisionConfig,
+    pub fusion: FusionConfig,
+    pub hand: HandConfig,
+    pub object: ObjectConfig,
+}
+
+/// Which evidence may release the object (the paper's three columns).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FusionMode {
+    Fusion,
+    TorqueOnly,
+    VisionOnly,
+}
+
+impl FusionMode {
+    pub fn uses_torque(self) -> bool {
+        self != FusionMode::VisionOnly
+    }
+    pub fn uses_vision(self) -> bool {
+        self != FusionMode::TorqueOnly
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RuntimeConfig {
+    pub mode: FusionMode,
+    pub tick_ms: u64,
+    pub heartbeat_timeout_ms: u64,
+    pub print_verdicts: bool,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SourceKind {
+    Scripted,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SourcesConfig {
+    pub kind: SourceKind,
+    pub scripted: ScriptedConfig,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScriptedConfig {
+    pub seed: u64,
+    pub actions: Vec<ActionClass>,
+    pub approach_s: f64,
+    pub action_s: f64,
+    pub rest_s: f64,
+    pub noise_nm: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TorqueConfig {
+    pub rate_hz: f64,
+    pub window_s: f64,
+    pub stride: u32,
+    pub max_gap_periods: f64,
+    pub range_nm: [f64; JOINTS],
+    pub model: PathBuf,
+}
+
+impl TorqueConfig {
+    /// Samples in one classifier window (window_s x rate_hz, rounded).
+    pub fn window_len(&self) -> usize {
+        (self.window_s * self.rate_hz).round() as usize
+    }
+
+    pub fn period_ns(&self) -> u64 {
+        (1e9 / self.rate_hz).round() as u64
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VisionConfig {
+    pub rate_hz: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FusionConfig {
+    pub release_threshold: f32,
+    pub confirm_windows: u32,
+    pub confirm_frames: u32,
+    pub sync_tolerance_ms: u64,
+    pub torque_stale_ms: u64,
+    pub vision_stale_ms: u64,
+    pub fault_recovery_ms: u64,
+    pub release_ack_timeout_ms: u64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum HandTransport {
+    Log,
+    Serial,
+    Can,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HandConfig {
+    pub transport: HandTransport,
+    pub open_angles_deg: [f64; JOINTS],
+    pub velocity_deg_s: f64,
+    pub reply_timeout_ms: u64,
+    pub move_timeout_ms: u64,
+    pub serial: SerialConfig,
+    pub can: CanConfig,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SerialConfig {
+    pub device: PathBuf,
+    pub baud: u32,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CanConfig {
+    pub interface: String,
+    pub tx_id: u16,
+    pub rx_id: u16,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObjectConfig {
+    pub depth_extent_m: f64,
+    pub plane_tolerance_m: f64,
+    pub mass_kg: f64,
+}
+
+/// A configuration file that cannot be used. Its `Display` is the one line
+/// an operator needs: `file:line:column: key: what is wrong`.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{file}: cannot read: {source}")]
+    Read {
+        file: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{file}:{line}:{column}: {key}: {message}")]
+    Invalid {
+        file: String,
+        key: String,
+        line: usize,
+        column: usize,
+        message: String,
+    },
+}
+
+impl ConfigError {
+    /// The dotted key the error is about (empty for a read error).
+    pub fn key(&self) -> &str {
+        match self {
+            ConfigError::Read { .. } => "",
+            ConfigError::Invalid { key, .. } => key,
+        }
+    }
+}
+
+/// A loaded, validated configuration and where it came from. Relative paths
+/// in it are resolved against `base_dir`.
+#[derive(Clone, Debug)]
+pub struct LoadedConfig {
+    pub config: Config,
+    pub source_name: String,
+    pub base_dir: PathBuf,
+}
+
+impl LoadedConfig {
+    /// A path from the file, resolved against the file's folder.
+    pub fn resolve(&self, p: &Path) -> PathBuf {
+        if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            self.base_dir.join(p)
+        }
+    }
+}
+
+/// Loads `path`, or the embedded default when `None` (its relative paths
+/// then resolve against the current directory).
+pub fn load(path: Option<&Path>) -> Result<LoadedConfig, ConfigError> {
+    match path {
+        None => {
+            let config = parse(DEFAULT_CONFIG_TOML, DEFAULT_CONFIG_NAME)?;
+            Ok(LoadedConfig {
+                config,
+                source_name: DEFAULT_CONFIG_NAME.to_string(),
+                base_dir: PathBuf::from("."),
+            })
+        }
+        Some(p) => {
+            let name = p.display().to_string();
+            let text = std::fs::read_to_string(p).map_err(|source| ConfigError::Read {
+                file: name.clone(),
+                source,
+            })?;
+            let config = parse(&text, &name)?;
+            let base_dir = match p.parent() {
+                Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+                _ => PathBuf::from("."),
+            };
+            Ok(LoadedConfig {
+                config,
+                source_name: name,
+                base_dir,
+            })
+        }
+    }
+}
+
+/// Parses and validates one TOML document; `file` names it in errors.
+pub fn parse(text: &str, file: &str) -> Result<Config, ConfigError> {
+    let de = toml::Deserializer::new(text);
+    let config: Config = serde_path_to_error::deserialize(de).map_err(|e| {
+        let key = e.path().to_string();
+        let inner = e.into_inner();
+        let (line, column) = inner
+            .span()
+            .map(|s| line_column(text, s.start))
+            .unwrap_or_else(|| locate(text, &key));
+        ConfigError::Invalid {
+            file: file.to_string(),
+            key: if key == "." { String::new() } else { key },
+            line,
+            column,
+            message: inner.message().to_string(),
+        }
+    })?;
+    if let Some((key, message)) = validate(&config).into_iter().next() {
+        let (line, column) = locate(text, &key);
+        return Err(ConfigError::Invalid {
+            file: file.to_string(),
+            key,
+            line,
+            column,
+            message,
+        });
+    }
+    Ok(config)
+}
+
+/// The effective configuration as TOML (for `check-config`).
+pub fn to_toml(config: &Config) -> String {
+    toml::to_string_pretty(config).unwrap_or_else(|e| format!("# cannot render: {e}\n"))
+}
+
+/// Every range violation as (dotted key, message), in file order.
+pub fn validate(c: &Config) -> Vec<(String, String)> {
+    let mut v = Checks::default();
+    v.range_u64("runtime.tick_ms", c.runtime.tick_ms, 1, 100);
+    v.range_u64("runtime.heartbeat_timeout_ms", c.runtime.heartbeat_timeout_ms, 50, 10_000);
+
+    let s = &c.sources.scripted;
+    v.check(
+        "sources.scripted.actions",
+        !s.actions.is_empty(),
+        "must name at least one action",
+    );
+    v.range_f64("sources.scripted.approach_s", s.approach_s, 0.0, 60.0);
+    v.range_f64("sources.scripted.action_s", s.action_s, 0.1, 60.0);
+    v.range_f64("sources.scripted.rest_s", s.rest_s, 0.0, 60.0);
+    v.range_f64("sources.scripted.noise_nm", s.noise_nm, 0.0, 5.0);
+
+    let t = &c.torque;
+    v.range_f64("torque.rate_hz", t.rate_hz, 1.0, 1000.0);
+    v.range_f64("torque.window_s", t.window_s, 0.05, 10.0);
+    if t.rate_hz.is_finite() && t.window_s.is_finite() {
+        let n = t.window_len();
+        v.check(
+            "torque.window_s",
+            (3..=10_000).contains(&n),
+            &format!("window_s x rate_hz = {n} samples; needs 3..=10000"),
+        );
+    }
+    v.range_u64("torque.stride", u64::from(t.stride), 1, 1000);
+    v.range_f64("torque.max_gap_periods", t.max_gap_periods, 1.0, 10.0);
+    for (j, &r) in t.range_nm.iter().enumerate() {
+        v.range_f64(&format!("torque.range_nm[{j}]"), r, 0.1, 500.0);
+    }
+    v.check("torque.model", !t.model.as_os_str().is_empty(), "must name an .onnx file");
+
+    v.range_f64("vision.rate_hz", c.vision.rate_hz, 1.0, 240.0);
+
+    let f = &c.fusion;
+    v.range_f64("fusion.release_threshold", f64::from(f.release_threshold), 0.5, 1.0);
+    v.range_u64("fusion.confirm_windows", u64::from(f.confirm_windows), 1, 40);
+    v.range_u64("fusion.confirm_frames", u64::from(f.confirm_frames), 1, 60);
+    v.range_u64("fusion.sync_tolerance_ms", f.sync_tolerance_ms, 1, 1000);
+    v.range_u64("fusion.torque_stale_ms", f.torque_stale_ms, 10, 2000);
+    v.range_u64("fusion.vision_stale_ms", f.vision_stale_ms, 10, 2000);
+    v.range_u64("fusion.fault_recovery_ms", f.fault_recovery_ms, 0, 60_000);
+    v.range_u64("fusion.release_ack_timeout_ms", f.release_ack_timeout_ms, 10, 30_000);
+    if t.rate_hz.is_finite() && t.rate_hz > 0.0 {
+        // A verdict must be able to stay fresh between two classifier runs.
+        let hop_ms = 1000.0 * f64::from(t.stride) / t.rate_hz;
+        v.check(
+            "fusion.torque_stale_ms",
+            f.torque_stale_ms as f64 > hop_ms,
+            &format!("must exceed the classifier's hop of {hop_ms:.1} ms (stride / rate_hz)"),
+        );
+    }
+
+    let h = &c.hand;
+    // SDH axis ranges: 0 knuckle rotation 0..90, the finger joints -90..90.
+    for (axis, &a) in h.open_angles_deg.iter().enumerate() {
+        let (lo, hi) = if axis == 0 { (0.0, 90.0) } else { (-90.0, 90.0) };
+        v.range_f64(&format!("hand.open_angles_deg[{axis}]"), a, lo, hi);
+    }
+    v.range_f64("hand.velocity_deg_s", h.velocity_deg_s, 1.0, 100.0);
+    v.range_u64("hand.reply_timeout_ms", h.reply_timeout_ms, 10, 10_000);
+    v.range_u64("hand.move_timeout_ms", h.move_timeout_ms, 10, 30_000);
+    v.check(
+        "hand.serial.baud",
+        [9600, 19200, 38400, 57600, 115200].contains(&h.serial.baud),
+        "must be one of 9600, 19200, 38400, 57600, 115200 (the SDH default is 115200)",
+    );
+    v.range_u64("hand.can.tx_id", u64::from(h.can.tx_id), 0, 0x7FF);
+    v.range_u64("hand.can.rx_id", u64::from(h.can.rx_id), 0, 0x7FF);
+    v.check("hand.can.rx_id", h.can.rx_id != h.can.tx_id, "must differ from hand.can.tx_id");
+
+    let o = &c.object;
+    v.range_f64("object.depth_extent_m", o.depth_extent_m, 0.005, 1.0);
+    v.range_f64("object.plane_tolerance_m", o.plane_tolerance_m, 0.0, 0.1);
+    v.range_f64("object.mass_kg", o.mass_kg, 0.0, 3.0);
+    v.0
+}
+
+#[derive(Default)]
+struct Checks(Vec<(String, String)>);
+
+impl Checks {
+    fn check(&mut self, key: &str, ok: bool, message: &str) {
+        if !ok {
+            self.0.push((key.to_string(), message.to_string()));
+        }
+    }
+    fn range_f64(&mut self, key: &str, x: f64, lo: f64, hi: f64) {
+        // Written so that NaN fails the check.
+        let ok = x >= lo && x <= hi;
+        self.check(key, ok, &format!("{x} is out of range {lo}..={hi}"));
+    }
+    fn range_u64(&mut self, key: &str, x: u64, lo: u64, hi: u64) {
+        self.check(key, (lo..=hi).contains(&x), &format!("{x} is out of range {lo}..={hi}"));
+    }
+}
+
+/// 1-based line and column (in characters) of a byte offset.
+fn line_column(text: &str, offset: usize) -> (usize, usize) {
+    let offset = offset.min(text.len());
+    let before = &text[..text.floor_char_boundary_compat(offset)];
+    let line = before.matches('\n').count() + 1;
+    let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+    (line, before[line_start..].chars().count() + 1)
+}
+
+trait FloorCharBoundary {
+    fn floor_char_boundary_compat(&self, i: usize) -> usize;
+}
+
+impl FloorCharBoundary for str {
+    fn floor_char_boundary_compat(&self, mut i: usize) -> usize {
+        while i > 0 && !self.is_char_boundary(i) {
+            i -= 1;
+        }
+        i
+    }
+}
+
+/// Line and column of the value at a dotted key such as `hand.open_angles_deg[3]`:
+/// the deepest part of the path that exists in the document (1:1 if none).
+fn locate(text: &str, key: &str) -> (usize, usize) {
+    let Ok(doc) = toml_edit::ImDocument::parse(text) else {
+        return (1, 1);
+    };
+    let mut best: Option<usize> = None;
+    let mut item: &toml_edit::Item = doc.as_item();
+    for part in key.split('.').filter(|p| !p.is_empty()) {
+        let (name, index) = match part.split_once('[') {
+            Some((n, rest)) => (n, rest.trim_end_matches(']').parse::<usize>().ok()),
+            None => (part, None),
+        };
+        let Some((k, next)) = item.as_table_like().and_then(|t| t.get_key_value(name)) else {
+            break;
+        };
+        best = next.span().or_else(|| k.span()).map(|s| s.start).or(best);
+        item = next;
+        if let Some(i) = index {
+            if let Some(elem) = item.as_array().and_then(|a| a.get(i)) {
+                best = elem.span().map(|s| s.start).or(best);
+            }
+            break;
+        }
+    }
+    best.map_or((1, 1), |o| line_column(text, o))
+}
+
+#[cfg(test)]
+mod tests;

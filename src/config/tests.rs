@@ -1,0 +1,127 @@
+use super::*;
+
+fn invalid(text: &str) -> ConfigError {
+    parse(text, "test.toml").expect_err("config should be rejected")
+}
+
+fn replace_once(text: &str, from: &str, to: &str) -> String {
+    assert_eq!(text.matches(from).count(), 1, "fixture text `{from}` must occur once");
+    text.replacen(from, to, 1)
+}
+
+fn line_of(text: &str, needle: &str) -> usize {
+    text.lines().position(|l| l.contains(needle)).expect("needle present") + 1
+}
+
+#[test]
+fn embedded_default_is_valid() {
+    let c = parse(DEFAULT_CONFIG_TOML, DEFAULT_CONFIG_NAME).expect("default parses");
+    assert_eq!(c.torque.window_len(), 40);
+    assert_eq!(c.runtime.mode, FusionMode::Fusion);
+    assert_eq!(c.hand.transport, HandTransport::Log);
+    assert_eq!(c.hand.can.tx_id, 0x02A);
+}
+
+#[test]
+fn misspelt_key_names_file_key_and_line() {
+    let text = replace_once(DEFAULT_CONFIG_TOML, "confirm_windows = 3", "confirm_window = 3");
+    let err = invalid(&text);
+    let ConfigError::Invalid { file, key, line, message, .. } = &err else {
+        panic!("unexpected {err:?}");
+    };
+    assert_eq!(file, "test.toml");
+    assert_eq!(key, "fusion.confirm_window");
+    assert!(message.contains("confirm_window"), "{message}");
+    assert_eq!(*line, line_of(&text, "confirm_window = 3"));
+    let shown = err.to_string();
+    assert!(shown.starts_with(&format!("test.toml:{line}:")), "{shown}");
+}
+
+#[test]
+fn out_of_range_value_names_key_and_line_column() {
+    let text = replace_once(DEFAULT_CONFIG_TOML, "release_threshold = 0.8", "release_threshold = 1.7");
+    let err = invalid(&text);
+    let ConfigError::Invalid { key, line, column, message, .. } = &err else {
+        panic!("unexpected {err:?}");
+    };
+    assert_eq!(key, "fusion.release_threshold");
+    assert_eq!(*line, line_of(&text, "release_threshold = 1.7"));
+    assert_eq!(*column, "release_threshold = ".len() + 1);
+    assert!(message.contains("1.7") && message.contains("0.5..=1"), "{message}");
+}
+
+#[test]
+fn array_element_out_of_range_points_at_the_element() {
+    let text = replace_once(
+        DEFAULT_CONFIG_TOML,
+        "open_angles_deg = [0.0, -20.0, 0.0, -20.0, 0.0, -20.0, 0.0]",
+        "open_angles_deg = [0.0, -20.0, 0.0, -120.0, 0.0, -20.0, 0.0]",
+    );
+    let err = invalid(&text);
+    let ConfigError::Invalid { key, line, column, .. } = &err else {
+        panic!("unexpected {err:?}");
+    };
+    assert_eq!(key, "hand.open_angles_deg[3]");
+    assert_eq!(*line, line_of(&text, "-120.0"));
+    let l = text.lines().nth(line - 1).unwrap();
+    assert_eq!(*column, l.find("-120.0").unwrap() + 1);
+}
+
+#[test]
+fn wrong_type_and_unknown_enum_are_located() {
+    let text = replace_once(DEFAULT_CONFIG_TOML, "tick_ms = 10", "tick_ms = \"ten\"");
+    let err = invalid(&text);
+    assert_eq!(err.key(), "runtime.tick_ms");
+    assert!(err.to_string().contains(&format!(":{}:", line_of(&text, "tick_ms = \"ten\""))));
+
+    let text = replace_once(DEFAULT_CONFIG_TOML, "transport = \"log\"", "transport = \"usb\"");
+    let err = invalid(&text);
+    assert_eq!(err.key(), "hand.transport");
+    assert!(err.to_string().contains("usb"), "{err}");
+
+    let text = replace_once(DEFAULT_CONFIG_TOML, "\"bump\", ", "\"bumpp\", ");
+    let err = invalid(&text);
+    assert!(err.key().starts_with("sources.scripted.actions"), "{}", err.key());
+}
+
+#[test]
+fn missing_key_is_reported() {
+    let text = replace_once(DEFAULT_CONFIG_TOML, "vision_stale_ms = 200\n", "");
+    let err = invalid(&text);
+    assert!(err.key().starts_with("fusion"), "{}", err.key());
+    assert!(err.to_string().contains("vision_stale_ms"), "{err}");
+}
+
+#[test]
+fn nan_is_out_of_range() {
+    let text = replace_once(DEFAULT_CONFIG_TOML, "mass_kg = 0.35", "mass_kg = nan");
+    assert_eq!(invalid(&text).key(), "object.mass_kg");
+}
+
+#[test]
+fn cross_field_checks() {
+    let text = replace_once(DEFAULT_CONFIG_TOML, "rx_id = 0x02B", "rx_id = 0x02A");
+    assert_eq!(invalid(&text).key(), "hand.can.rx_id");
+    let text = replace_once(DEFAULT_CONFIG_TOML, "stride = 1", "stride = 8");
+    assert_eq!(invalid(&text).key(), "fusion.torque_stale_ms");
+}
+
+#[test]
+fn effective_config_round_trips() {
+    let c = parse(DEFAULT_CONFIG_TOML, DEFAULT_CONFIG_NAME).unwrap();
+    let again = parse(&to_toml(&c), "rendered").expect("rendered config parses");
+    assert_eq!(c, again);
+}
+
+#[test]
+fn load_reads_files_and_names_missing_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("c.toml");
+    std::fs::write(&p, DEFAULT_CONFIG_TOML).unwrap();
+    let loaded = load(Some(&p)).unwrap();
+    assert_eq!(loaded.base_dir, dir.path());
+    assert_eq!(loaded.resolve(Path::new("m.onnx")), dir.path().join("m.onnx"));
+    let err = load(Some(&dir.path().join("nope.toml"))).unwrap_err();
+    assert!(matches!(err, ConfigError::Read { .. }));
+    assert!(err.to_string().contains("nope.toml"));
+}

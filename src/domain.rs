@@ -1,0 +1,290 @@
+//! Types shared by all stages: what the sensors give, what the classifiers
+//! conclude and what the hand is told.
+
+use crate::time::Timestamp;
+use serde::{Deserialize, Serialize};
+
+/// Joints of the Kinova Gen3 7-DOF arm.
+pub const JOINTS: usize = 7;
+
+/// One sample of the 7 joint torques (N·m, as the actuators report them)
+/// and the time it was measured.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TorqueSample {
+    pub time: Timestamp,
+    pub torques_nm: [f64; JOINTS],
+}
+
+/// Why a torque sample cannot be used.
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+pub enum SampleError {
+    #[error("joint {joint} torque is not a number ({value})")]
+    NotFinite { joint: usize, value: f64 },
+    #[error("joint {joint} torque {value:.3} N·m is beyond the sensor range ±{limit:.1} N·m")]
+    OutOfRange { joint: usize, value: f64, limit: f64 },
+}
+
+impl TorqueSample {
+    /// Checks every joint against the sensor range. NaN and infinities are
+    /// rejected first: they compare false against any limit.
+    pub fn validate(&self, range_nm: &[f64; JOINTS]) -> Result<(), SampleError> {
+        for (joint, (&value, &limit)) in self.torques_nm.iter().zip(range_nm).enumerate() {
+            if !value.is_finite() {
+                return Err(SampleError::NotFinite { joint, value });
+            }
+            if value.abs() > limit {
+                return Err(SampleError::OutOfRange { joint, value, limit });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The receiver's action, as the paper names them. The order is the torque
+/// classifier's output order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActionClass {
+    Pull,
+    PullUp,
+    Push,
+    Bump,
+    Hold,
+    NoAction,
+}
+
+impl ActionClass {
+    pub const COUNT: usize = 6;
+    pub const ALL: [ActionClass; ActionClass::COUNT] = [
+        ActionClass::Pull,
+        ActionClass::PullUp,
+        ActionClass::Push,
+        ActionClass::Bump,
+        ActionClass::Hold,
+        ActionClass::NoAction,
+    ];
+
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
+    pub fn from_index(i: usize) -> Option<Self> {
+        Self::ALL.get(i).copied()
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ActionClass::Pull => "pull",
+            ActionClass::PullUp => "pull-up",
+            ActionClass::Push => "push",
+            ActionClass::Bump => "bump",
+            ActionClass::Hold => "hold",
+            ActionClass::NoAction => "no-action",
+        }
+    }
+
+    pub fn from_name(s: &str) -> Option<Self> {
+        Self::ALL.iter().copied().find(|c| c.name() == s)
+    }
+
+    /// Table I of the paper: the receiver is taking the object (hold, pull,
+    /// pull-up), so releasing is the right outcome.
+    pub fn is_receiving(self) -> bool {
+        matches!(self, ActionClass::Pull | ActionClass::PullUp | ActionClass::Hold)
+    }
+}
+
+impl std::fmt::Display for ActionClass {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// The torque classifier's conclusion about one window.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TorqueVerdict {
+    /// The most probable class.
+    pub class: ActionClass,
+    /// Softmax probabilities in [`ActionClass::ALL`] order.
+    pub probabilities: [f32; ActionClass::COUNT],
+    /// Time of the newest sample in the window.
+    pub window_end: Timestamp,
+}
+
+impl TorqueVerdict {
+    /// Builds a verdict from probabilities, picking the arg-max class.
+    pub fn from_probabilities(probabilities: [f32; ActionClass::COUNT], window_end: Timestamp) -> Self {
+        let mut best = 0;
+        for i in 1..ActionClass::COUNT {
+            // `>` keeps the first of equal maxima; NaN never wins.
+            if probabilities[i] > probabilities[best] {
+                best = i;
+            }
+        }
+        TorqueVerdict {
+            class: ActionClass::ALL[best],
+            probabilities,
+            window_end,
+        }
+    }
+
+    pub fn probability(&self, class: ActionClass) -> f32 {
+        self.probabilities[class.index()]
+    }
+
+    /// Probabilities are finite, within [0, 1] and sum to 1 (within 1e-3).
+    pub fn is_well_formed(&self) -> bool {
+        let mut sum = 0.0f32;
+        for &p in &self.probabilities {
+            if !(0.0..=1.0).contains(&p) {
+                return false; // also catches NaN
+            }
+            sum += p;
+        }
+        (sum - 1.0).abs() <= 1e-3
+    }
+}
+
+/// What the detector found at a fingertip.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FingertipClass {
+    Thumb,
+    Finger,
+}
+
+/// An axis-aligned box in image pixels.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PixelBox {
+    pub x_min: f32,
+    pub y_min: f32,
+    pub x_max: f32,
+    pub y_max: f32,
+}
+
+/// One detected fingertip.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Fingertip {
+    pub class: FingertipClass,
+    pub score: f32,
+    pub bbox: PixelBox,
+    /// Position in the camera frame (m); `None` when depth had no reading.
+    pub position_m: Option<[f64; 3]>,
+}
+
+/// Most fingertips a verdict carries: two hands' worth. Fixed so verdicts
+/// are `Copy` and travel between threads without heap.
+pub const MAX_FINGERTIPS: usize = 10;
+
+/// The vision stage's conclusion about one camera frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VisionVerdict {
+    /// Capture time of the frame (not the time processing finished).
+    pub frame_time: Timestamp,
+    /// At least 3 fingertips, the thumb included, between the object's planes.
+    pub grasped: bool,
+    /// Whether the held object itself was detected.
+    pub object_seen: bool,
+    fingertips: [Option<Fingertip>; MAX_FINGERTIPS],
+}
+
+impl VisionVerdict {
+    pub fn new(frame_time: Timestamp, grasped: bool, object_seen: bool) -> Self {
+        VisionVerdict {
+            frame_time,
+            grasped,
+            object_seen,
+            fingertips: [None; MAX_FINGERTIPS],
+        }
+    }
+
+    /// Adds a fingertip; returns false (and drops it) when full.
+    pub fn push_fingertip(&mut self, tip: Fingertip) -> bool {
+        match self.fingertips.iter_mut().find(|slot| slot.is_none()) {
+            Some(slot) => {
+                *slot = Some(tip);
+                true
+            }
+            None => false,
+        }
+    }
+
+    pub fn fingertips(&self) -> impl Iterator<Item = &Fingertip> {
+        self.fingertips.iter().flatten()
+    }
+}
+
+/// What the fusion FSM tells the hand to do.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HandCommand {
+    /// Open the fingers to the configured open angles.
+    Release,
+    /// Stop any finger motion and keep the grip (entered on a fault).
+    Hold,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn class_names_round_trip_in_model_order() {
+        for (i, c) in ActionClass::ALL.iter().enumerate() {
+            assert_eq!(c.index(), i);
+            assert_eq!(ActionClass::from_name(c.name()), Some(*c));
+        }
+        assert_eq!(ActionClass::from_name("pull_up"), None);
+    }
+
+    #[test]
+    fn receiving_classes_follow_table_one() {
+        let receiving: Vec<_> = ActionClass::ALL.iter().filter(|c| c.is_receiving()).collect();
+        assert_eq!(receiving, [&ActionClass::Pull, &ActionClass::PullUp, &ActionClass::Hold]);
+    }
+
+    #[test]
+    fn sample_validation_rejects_nan_inf_and_range() {
+        let range = [39.0, 39.0, 39.0, 39.0, 9.0, 9.0, 9.0];
+        let mut s = TorqueSample { time: Timestamp::ZERO, torques_nm: [0.0; JOINTS] };
+        assert!(s.validate(&range).is_ok());
+        s.torques_nm[2] = f64::NAN;
+        assert!(matches!(s.validate(&range), Err(SampleError::NotFinite { joint: 2, .. })));
+        s.torques_nm[2] = f64::NEG_INFINITY;
+        assert!(matches!(s.validate(&range), Err(SampleError::NotFinite { joint: 2, .. })));
+        s.torques_nm[2] = 0.0;
+        s.torques_nm[5] = -9.5;
+        assert!(matches!(s.validate(&range), Err(SampleError::OutOfRange { joint: 5, .. })));
+    }
+
+    #[test]
+    fn verdict_well_formedness() {
+        let mut p = [0.0f32; 6];
+        p[0] = 0.7;
+        p[4] = 0.3;
+        let v = TorqueVerdict::from_probabilities(p, Timestamp::ZERO);
+        assert_eq!(v.class, ActionClass::Pull);
+        assert!(v.is_well_formed());
+        p[1] = f32::NAN;
+        let v = TorqueVerdict::from_probabilities(p, Timestamp::ZERO);
+        assert_eq!(v.class, ActionClass::Pull);
+        assert!(!v.is_well_formed());
+        let v = TorqueVerdict::from_probabilities([0.5; 6], Timestamp::ZERO);
+        assert!(!v.is_well_formed());
+    }
+
+    #[test]
+    fn vision_verdict_caps_fingertips() {
+        let mut v = VisionVerdict::new(Timestamp::ZERO, false, true);
+        let tip = Fingertip {
+            class: FingertipClass::Finger,
+            score: 0.9,
+            bbox: PixelBox { x_min: 0.0, y_min: 0.0, x_max: 1.0, y_max: 1.0 },
+            position_m: None,
+        };
+        for _ in 0..MAX_FINGERTIPS {
+            assert!(v.push_fingertip(tip));
+        }
+        assert!(!v.push_fingertip(tip));
+        assert_eq!(v.fingertips().count(), MAX_FINGERTIPS);
+    }
+}

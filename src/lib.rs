@@ -1,0 +1,11 @@
+//! `handover`: a real-time controller that lets a robot arm hand an object
+//! to a person. See ARCHITECTURE.md for the bird's-eye view.
+
+pub mod config;
+pub mod domain;
+pub mod fusion;
+pub mod hand;
+pub mod runtime;
+pub mod sources;
+pub mod time;
+pub mod torque;
