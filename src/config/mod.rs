@@ -115,6 +115,7 @@ pub struct FusionConfig {
     pub sync_tolerance_ms: u64,
     pub torque_stale_ms: u64,
     pub vision_stale_ms: u64,
+    pub startup_timeout_ms: u64,
     pub fault_recovery_ms: u64,
     pub release_ack_timeout_ms: u64,
 }
@@ -324,6 +325,7 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     v.range_u64("fusion.sync_tolerance_ms", f.sync_tolerance_ms, 1, 1000);
     v.range_u64("fusion.torque_stale_ms", f.torque_stale_ms, 10, 2000);
     v.range_u64("fusion.vision_stale_ms", f.vision_stale_ms, 10, 2000);
+    v.range_u64("fusion.startup_timeout_ms", f.startup_timeout_ms, 100, 120_000);
     v.range_u64("fusion.fault_recovery_ms", f.fault_recovery_ms, 0, 60_000);
     v.range_u64("fusion.release_ack_timeout_ms", f.release_ack_timeout_ms, 10, 30_000);
     if t.rate_hz.is_finite() && t.rate_hz > 0.0 {

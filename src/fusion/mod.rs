@@ -1,1 +1,504 @@
-//! placeholder
+//! The fusion state machine: the only place that decides to let go.
+//!
+//! [`Fsm::step`] takes one event and the current time and may return a
+//! command for the hand. It never reads a clock, does no I/O and does not
+//! allocate, so the same events at the same times always give the same
+//! decisions (replay and tests rely on it).
+//!
+//! The rule (fusion mode, the paper's method): release only when a fresh
+//! torque verdict says pull, pull-up or hold with probability at least
+//! `release_threshold`, a fresh vision verdict says grasped, the two were
+//! taken within `sync_tolerance` of each other, and that held for
+//! `confirm_windows` consecutive torque verdicts. Any doubt -- stale,
+//! missing or malformed input, a model or bus error -- is a fault, and a
+//! fault holds.
+
+use crate::config::{FusionConfig, FusionMode};
+use crate::domain::{HandCommand, TorqueVerdict, VisionVerdict};
+use crate::time::{duration_nanos, Timestamp};
+use std::time::Duration;
+
+/// The FSM's settings, in nanoseconds.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FsmConfig {
+    pub mode: FusionMode,
+    pub release_threshold: f32,
+    pub confirm_windows: u32,
+    pub confirm_frames: u32,
+    pub sync_tolerance_ns: u64,
+    pub torque_stale_ns: u64,
+    pub vision_stale_ns: u64,
+    pub startup_timeout_ns: u64,
+    pub fault_recovery_ns: u64,
+    pub release_ack_timeout_ns: u64,
+}
+
+impl FsmConfig {
+    pub fn new(mode: FusionMode, f: &FusionConfig) -> Self {
+        let ms = |v: u64| duration_nanos(Duration::from_millis(v));
+        FsmConfig {
+            mode,
+            release_threshold: f.release_threshold,
+            confirm_windows: f.confirm_windows.max(1),
+            confirm_frames: f.confirm_frames.max(1),
+            sync_tolerance_ns: ms(f.sync_tolerance_ms),
+            torque_stale_ns: ms(f.torque_stale_ms),
+            vision_stale_ns: ms(f.vision_stale_ms),
+            startup_timeout_ns: ms(f.startup_timeout_ms),
+            fault_recovery_ns: ms(f.fault_recovery_ms),
+            release_ack_timeout_ns: ms(f.release_ack_timeout_ms),
+        }
+    }
+}
+
+/// Why the FSM is in fault.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum FaultReason {
+    /// No input delivered fresh data within the start-up timeout.
+    NoData,
+    /// The newest torque verdict is older than `torque_stale`.
+    TorqueStale,
+    /// The newest vision verdict is older than `vision_stale`.
+    VisionStale,
+    /// A torque sample was NaN, infinite or beyond the sensor's range.
+    TorqueInvalid,
+    /// Torque samples arrived with a gap or with time going backwards.
+    TorqueTimeline,
+    /// The torque model failed or returned malformed probabilities.
+    ModelError,
+    /// A verdict's time was in the future or went backwards.
+    VerdictTimeline,
+    /// The camera or vision stage reported an error.
+    VisionError,
+    /// The hand answered a command with an error.
+    HandError,
+    /// The hand did not confirm a release in time.
+    HandTimeout,
+    /// A runtime thread stopped sending heartbeats.
+    ThreadStalled,
+}
+
+impl FaultReason {
+    pub fn name(self) -> &'static str {
+        match self {
+            FaultReason::NoData => "no-data",
+            FaultReason::TorqueStale => "torque-stale",
+            FaultReason::VisionStale => "vision-stale",
+            FaultReason::TorqueInvalid => "torque-invalid",
+            FaultReason::TorqueTimeline => "torque-timeline",
+            FaultReason::ModelError => "model-error",
+            FaultReason::VerdictTimeline => "verdict-timeline",
+            FaultReason::VisionError => "vision-error",
+            FaultReason::HandError => "hand-error",
+            FaultReason::HandTimeout => "hand-timeout",
+            FaultReason::ThreadStalled => "thread-stalled",
+        }
+    }
+
+    /// Hand faults latch: the object's state is unknown until the next
+    /// trial is set up, so fresh sensor data alone does not clear them.
+    pub fn latches(self) -> bool {
+        matches!(self, FaultReason::HandError | FaultReason::HandTimeout)
+    }
+}
+
+impl std::fmt::Display for FaultReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// What the FSM is told.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Event {
+    Torque(TorqueVerdict),
+    Vision(VisionVerdict),
+    /// Nothing arrived; time passed (checks staleness and timeouts).
+    Tick,
+    /// An upstream stage found bad input or failed.
+    Fault(FaultReason),
+    /// The hand finished the release (`true`) or failed it (`false`).
+    ReleaseDone { ok: bool },
+    /// A hold command failed at the hand.
+    HoldFailed,
+    /// A new object is presented for a new trial.
+    Rearm,
+}
+
+/// The FSM's states.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum State {
+    /// Holding; not every input has delivered fresh data yet.
+    Waiting,
+    /// Holding the object out, no contact seen.
+    Presenting,
+    /// Holding; the receiver touches the object (confirmations may run).
+    Contact,
+    /// The release command is out; waiting for the hand.
+    Releasing,
+    /// The hand has opened. Stays until the next trial.
+    Released,
+    /// Holding because of a fault.
+    Fault,
+}
+
+impl State {
+    pub fn name(self) -> &'static str {
+        match self {
+            State::Waiting => "waiting",
+            State::Presenting => "presenting",
+            State::Contact => "contact",
+            State::Releasing => "releasing",
+            State::Released => "released",
+            State::Fault => "fault",
+        }
+    }
+}
+
+impl std::fmt::Display for State {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Why a transition happened.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Cause {
+    InputsFresh,
+    ContactSeen,
+    ContactLost,
+    ReleaseConfirmed,
+    HandOpened,
+    Fault(FaultReason),
+    Recovered,
+    Rearmed,
+}
+
+impl std::fmt::Display for Cause {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Cause::InputsFresh => f.write_str("inputs-fresh"),
+            Cause::ContactSeen => f.write_str("contact-seen"),
+            Cause::ContactLost => f.write_str("contact-lost"),
+            Cause::ReleaseConfirmed => f.write_str("release-confirmed"),
+            Cause::HandOpened => f.write_str("hand-opened"),
+            Cause::Fault(r) => write!(f, "fault:{r}"),
+            Cause::Recovered => f.write_str("recovered"),
+            Cause::Rearmed => f.write_str("rearmed"),
+        }
+    }
+}
+
+/// One state change, for the decision log.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Transition {
+    pub at: Timestamp,
+    pub from: State,
+    pub to: State,
+    pub cause: Cause,
+}
+
+/// The fusion FSM. See the module docs for the rule.
+#[derive(Clone, Debug)]
+pub struct Fsm {
+    cfg: FsmConfig,
+    state: State,
+    entered: Timestamp,
+    last_now: Timestamp,
+    torque: Option<TorqueVerdict>,
+    vision: Option<VisionVerdict>,
+    confirmations: u32,
+    fault: Option<FaultReason>,
+    latched: bool,
+    healthy_since: Option<Timestamp>,
+    transition: Option<Transition>,
+}
+
+impl Fsm {
+    /// A new FSM holding the object, waiting for data, at time `now`.
+    pub fn new(cfg: FsmConfig, now: Timestamp) -> Self {
+        Fsm {
+            cfg,
+            state: State::Waiting,
+            entered: now,
+            last_now: now,
+            torque: None,
+            vision: None,
+            confirmations: 0,
+            fault: None,
+            latched: false,
+            healthy_since: None,
+            transition: None,
+        }
+    }
+
+    pub fn state(&self) -> State {
+        self.state
+    }
+
+    pub fn config(&self) -> &FsmConfig {
+        &self.cfg
+    }
+
+    /// The active fault, if in [`State::Fault`].
+    pub fn fault(&self) -> Option<FaultReason> {
+        self.fault
+    }
+
+    /// Consecutive confirming verdicts so far.
+    pub fn confirmations(&self) -> u32 {
+        self.confirmations
+    }
+
+    /// The state change made by the last `step`, if any.
+    pub fn transition(&self) -> Option<Transition> {
+        self.transition
+    }
+
+    pub fn last_torque(&self) -> Option<&TorqueVerdict> {
+        self.torque.as_ref()
+    }
+
+    pub fn last_vision(&self) -> Option<&VisionVerdict> {
+        self.vision.as_ref()
+    }
+
+    /// Feeds one event at time `now` (which must not go backwards; an
+    /// earlier `now` is treated as equal to the last one seen).
+    pub fn step(&mut self, event: Event, now: Timestamp) -> Option<HandCommand> {
+        self.transition = None;
+        let now = now.max(self.last_now);
+        self.last_now = now;
+        match event {
+            Event::Torque(v) => self.on_torque(v, now),
+            Event::Vision(v) => self.on_vision(v, now),
+            Event::Tick => self.on_tick(now),
+            Event::Fault(reason) => self.on_fault(reason, now),
+            Event::ReleaseDone { ok } => self.on_release_done(ok, now),
+            Event::HoldFailed => self.on_fault(FaultReason::HandError, now),
+            Event::Rearm => self.on_rearm(now),
+        }
+    }
+
+    fn on_torque(&mut self, v: TorqueVerdict, now: Timestamp) -> Option<HandCommand> {
+        let goes_back = self.torque.is_some_and(|p| v.window_end <= p.window_end);
+        if v.window_end > now || goes_back {
+            return self.on_fault(FaultReason::VerdictTimeline, now);
+        }
+        if !v.is_well_formed() {
+            return self.on_fault(FaultReason::ModelError, now);
+        }
+        self.torque = Some(v);
+        if self.cfg.mode.uses_torque() && self.holds_for_release() {
+            if self.torque_confirms(&v, now) {
+                self.confirmations += 1;
+            } else {
+                self.confirmations = 0;
+            }
+            if self.confirmations >= self.cfg.confirm_windows {
+                return self.release(now);
+            }
+        }
+        self.on_tick(now)
+    }
+
+    fn on_vision(&mut self, v: VisionVerdict, now: Timestamp) -> Option<HandCommand> {
+        let goes_back = self.vision.is_some_and(|p| v.frame_time <= p.frame_time);
+        if v.frame_time > now || goes_back {
+            return self.on_fault(FaultReason::VerdictTimeline, now);
+        }
+        self.vision = Some(v);
+        if self.cfg.mode == FusionMode::VisionOnly && self.holds_for_release() {
+            if v.grasped && self.fresh_vision(now).is_some() {
+                self.confirmations += 1;
+            } else {
+                self.confirmations = 0;
+            }
+            if self.confirmations >= self.cfg.confirm_frames {
+                return self.release(now);
+            }
+        }
+        self.on_tick(now)
+    }
+
+    /// States in which release evidence accumulates.
+    fn holds_for_release(&self) -> bool {
+        matches!(self.state, State::Presenting | State::Contact)
+    }
+
+    /// Whether a (fresh, well-formed) torque verdict counts toward release.
+    fn torque_confirms(&self, v: &TorqueVerdict, now: Timestamp) -> bool {
+        let receiving = v.class.is_receiving() && v.probability(v.class) >= self.cfg.release_threshold;
+        let fresh = now.saturating_since(v.window_end) <= ns(self.cfg.torque_stale_ns);
+        if !receiving || !fresh {
+            return false;
+        }
+        match self.cfg.mode {
+            FusionMode::TorqueOnly => true,
+            FusionMode::Fusion => match self.fresh_vision(now) {
+                Some(vis) => vis.grasped && v.window_end.abs_diff(vis.frame_time) <= ns(self.cfg.sync_tolerance_ns),
+                None => false,
+            },
+            FusionMode::VisionOnly => false,
+        }
+    }
+
+    fn fresh_torque(&self, now: Timestamp) -> Option<&TorqueVerdict> {
+        self.torque
+            .as_ref()
+            .filter(|v| now.saturating_since(v.window_end) <= ns(self.cfg.torque_stale_ns))
+    }
+
+    fn fresh_vision(&self, now: Timestamp) -> Option<&VisionVerdict> {
+        self.vision
+            .as_ref()
+            .filter(|v| now.saturating_since(v.frame_time) <= ns(self.cfg.vision_stale_ns))
+    }
+
+    /// The first required input that is not fresh, as a fault reason.
+    fn staleness(&self, now: Timestamp) -> Option<FaultReason> {
+        if self.cfg.mode.uses_torque() && self.fresh_torque(now).is_none() {
+            return Some(FaultReason::TorqueStale);
+        }
+        if self.cfg.mode.uses_vision() && self.fresh_vision(now).is_none() {
+            return Some(FaultReason::VisionStale);
+        }
+        None
+    }
+
+    /// Whether the receiver touches the object, by the inputs in use.
+    fn contact(&self, now: Timestamp) -> bool {
+        let torque = self.cfg.mode.uses_torque()
+            && self.fresh_torque(now).is_some_and(|v| v.class != crate::domain::ActionClass::NoAction);
+        let vision = self.cfg.mode.uses_vision() && self.fresh_vision(now).is_some_and(|v| v.grasped);
+        torque || vision
+    }
+
+    fn on_tick(&mut self, now: Timestamp) -> Option<HandCommand> {
+        match self.state {
+            State::Waiting => {
+                if self.staleness(now).is_none() {
+                    self.go(State::Presenting, Cause::InputsFresh, now);
+                } else if now.saturating_since(self.entered) > ns(self.cfg.startup_timeout_ns) {
+                    return self.on_fault(FaultReason::NoData, now);
+                }
+                None
+            }
+            State::Presenting | State::Contact => {
+                if let Some(reason) = self.staleness(now) {
+                    return self.on_fault(reason, now);
+                }
+                let contact = self.contact(now);
+                if self.state == State::Presenting && contact {
+                    self.go(State::Contact, Cause::ContactSeen, now);
+                } else if self.state == State::Contact && !contact && self.confirmations == 0 {
+                    self.go(State::Presenting, Cause::ContactLost, now);
+                }
+                None
+            }
+            State::Releasing => {
+                if now.saturating_since(self.entered) > ns(self.cfg.release_ack_timeout_ns) {
+                    return self.on_fault(FaultReason::HandTimeout, now);
+                }
+                None
+            }
+            State::Released => None,
+            State::Fault => {
+                if self.latched || self.staleness(now).is_some() {
+                    self.healthy_since = None;
+                    return None;
+                }
+                let since = *self.healthy_since.get_or_insert(now);
+                if now.saturating_since(since) >= ns(self.cfg.fault_recovery_ns) {
+                    self.fault = None;
+                    self.healthy_since = None;
+                    self.confirmations = 0;
+                    self.go(State::Presenting, Cause::Recovered, now);
+                }
+                None
+            }
+        }
+    }
+
+    fn on_fault(&mut self, reason: FaultReason, now: Timestamp) -> Option<HandCommand> {
+        match self.state {
+            // The hand is open: there is nothing left to protect.
+            State::Released => None,
+            // A release in progress is completed; only the hand can fail it.
+            State::Releasing if !reason.latches() => None,
+            State::Releasing => {
+                self.enter_fault(reason, now);
+                Some(HandCommand::Hold)
+            }
+            _ => {
+                self.enter_fault(reason, now);
+                None
+            }
+        }
+    }
+
+    fn enter_fault(&mut self, reason: FaultReason, now: Timestamp) {
+        self.confirmations = 0;
+        self.healthy_since = None;
+        self.latched |= reason.latches();
+        self.fault = Some(reason);
+        if self.state != State::Fault {
+            self.go(State::Fault, Cause::Fault(reason), now);
+        } else {
+            // Already in fault: a new reason restarts recovery but is not a
+            // state change; the runtime logs it from `fault()`.
+            self.transition = Some(Transition { at: now, from: State::Fault, to: State::Fault, cause: Cause::Fault(reason) });
+        }
+    }
+
+    fn on_release_done(&mut self, ok: bool, now: Timestamp) -> Option<HandCommand> {
+        if self.state != State::Releasing {
+            // A late or spurious acknowledgement changes nothing; a failure
+            // report is still a hand fault.
+            return if ok { None } else { self.on_fault(FaultReason::HandError, now) };
+        }
+        if ok {
+            self.go(State::Released, Cause::HandOpened, now);
+            None
+        } else {
+            self.on_fault(FaultReason::HandError, now)
+        }
+    }
+
+    fn on_rearm(&mut self, now: Timestamp) -> Option<HandCommand> {
+        match self.state {
+            State::Releasing => None,
+            State::Fault => {
+                // Unlatch; recovery still needs fresh data for the full time.
+                self.latched = false;
+                self.healthy_since = None;
+                None
+            }
+            _ => {
+                self.confirmations = 0;
+                let to = if self.staleness(now).is_none() { State::Presenting } else { State::Waiting };
+                self.go(to, Cause::Rearmed, now);
+                None
+            }
+        }
+    }
+
+    fn release(&mut self, now: Timestamp) -> Option<HandCommand> {
+        self.confirmations = 0;
+        self.go(State::Releasing, Cause::ReleaseConfirmed, now);
+        Some(HandCommand::Release)
+    }
+
+    fn go(&mut self, to: State, cause: Cause, now: Timestamp) {
+        self.transition = Some(Transition { at: now, from: self.state, to, cause });
+        self.state = to;
+        self.entered = now;
+    }
+}
+
+fn ns(v: u64) -> Duration {
+    Duration::from_nanos(v)
+}
+
+#[cfg(test)]
+mod tests;
