@@ -121,11 +121,7 @@ impl TorqueVerdict {
                 best = i;
             }
         }
-        TorqueVerdict {
-            class: ActionClass::ALL[best],
-            probabilities,
-            window_end,
-        }
+        TorqueVerdict { class: ActionClass::ALL[best], probabilities, window_end }
     }
 
     pub fn probability(&self, class: ActionClass) -> f32 {
@@ -190,12 +186,7 @@ pub struct VisionVerdict {
 
 impl VisionVerdict {
     pub fn new(frame_time: Timestamp, grasped: bool, object_seen: bool) -> Self {
-        VisionVerdict {
-            frame_time,
-            grasped,
-            object_seen,
-            fingertips: [None; MAX_FINGERTIPS],
-        }
+        VisionVerdict { frame_time, grasped, object_seen, fingertips: [None; MAX_FINGERTIPS] }
     }
 
     /// Adds a fingertip; returns false (and drops it) when full.

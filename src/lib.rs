@@ -1,6 +1,7 @@
 //! `handover`: a real-time controller that lets a robot arm hand an object
 //! to a person. See ARCHITECTURE.md for the bird's-eye view.
 
+pub mod app;
 pub mod config;
 pub mod domain;
 pub mod fusion;

@@ -77,9 +77,7 @@ pub struct SystemClock {
 
 impl SystemClock {
     pub fn new() -> Self {
-        SystemClock {
-            epoch: Instant::now(),
-        }
+        SystemClock { epoch: Instant::now() }
     }
 
     /// The `Instant` a timestamp of this clock corresponds to (for sleeping
@@ -110,9 +108,7 @@ pub struct VirtualClock {
 
 impl VirtualClock {
     pub fn new(start: Timestamp) -> Self {
-        VirtualClock {
-            now_ns: Arc::new(AtomicU64::new(start.as_nanos())),
-        }
+        VirtualClock { now_ns: Arc::new(AtomicU64::new(start.as_nanos())) }
     }
 
     /// Moves the clock forward to `t`; an earlier `t` is ignored so that the

@@ -174,13 +174,7 @@ pub enum ConfigError {
         source: std::io::Error,
     },
     #[error("{file}:{line}:{column}: {key}: {message}")]
-    Invalid {
-        file: String,
-        key: String,
-        line: usize,
-        column: usize,
-        message: String,
-    },
+    Invalid { file: String, key: String, line: usize, column: usize, message: String },
 }
 
 impl ConfigError {
@@ -227,20 +221,14 @@ pub fn load(path: Option<&Path>) -> Result<LoadedConfig, ConfigError> {
         }
         Some(p) => {
             let name = p.display().to_string();
-            let text = std::fs::read_to_string(p).map_err(|source| ConfigError::Read {
-                file: name.clone(),
-                source,
-            })?;
+            let text = std::fs::read_to_string(p)
+                .map_err(|source| ConfigError::Read { file: name.clone(), source })?;
             let config = parse(&text, &name)?;
             let base_dir = match p.parent() {
                 Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
                 _ => PathBuf::from("."),
             };
-            Ok(LoadedConfig {
-                config,
-                source_name: name,
-                base_dir,
-            })
+            Ok(LoadedConfig { config, source_name: name, base_dir })
         }
     }
 }
@@ -251,10 +239,8 @@ pub fn parse(text: &str, file: &str) -> Result<Config, ConfigError> {
     let config: Config = serde_path_to_error::deserialize(de).map_err(|e| {
         let key = e.path().to_string();
         let inner = e.into_inner();
-        let (line, column) = inner
-            .span()
-            .map(|s| line_column(text, s.start))
-            .unwrap_or_else(|| locate(text, &key));
+        let (line, column) =
+            inner.span().map(|s| line_column(text, s.start)).unwrap_or_else(|| locate(text, &key));
         ConfigError::Invalid {
             file: file.to_string(),
             key: if key == "." { String::new() } else { key },
@@ -265,13 +251,7 @@ pub fn parse(text: &str, file: &str) -> Result<Config, ConfigError> {
     })?;
     if let Some((key, message)) = validate(&config).into_iter().next() {
         let (line, column) = locate(text, &key);
-        return Err(ConfigError::Invalid {
-            file: file.to_string(),
-            key,
-            line,
-            column,
-            message,
-        });
+        return Err(ConfigError::Invalid { file: file.to_string(), key, line, column, message });
     }
     Ok(config)
 }
@@ -288,11 +268,7 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     v.range_u64("runtime.heartbeat_timeout_ms", c.runtime.heartbeat_timeout_ms, 50, 10_000);
 
     let s = &c.sources.scripted;
-    v.check(
-        "sources.scripted.actions",
-        !s.actions.is_empty(),
-        "must name at least one action",
-    );
+    v.check("sources.scripted.actions", !s.actions.is_empty(), "must name at least one action");
     v.range_f64("sources.scripted.approach_s", s.approach_s, 0.0, 60.0);
     v.range_f64("sources.scripted.action_s", s.action_s, 0.1, 60.0);
     v.range_f64("sources.scripted.rest_s", s.rest_s, 0.0, 60.0);
@@ -355,6 +331,16 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     v.range_u64("hand.can.tx_id", u64::from(h.can.tx_id), 0, 0x7FF);
     v.range_u64("hand.can.rx_id", u64::from(h.can.rx_id), 0, 0x7FF);
     v.check("hand.can.rx_id", h.can.rx_id != h.can.tx_id, "must differ from hand.can.tx_id");
+
+    let release_budget = h.move_timeout_ms.saturating_add(h.reply_timeout_ms.saturating_mul(3));
+    v.check(
+        "fusion.release_ack_timeout_ms",
+        f.release_ack_timeout_ms > release_budget,
+        &format!(
+            "must exceed hand.move_timeout_ms + 3 x hand.reply_timeout_ms = {release_budget} ms, \
+             or a slow but working release is declared failed"
+        ),
+    );
 
     let o = &c.object;
     v.range_f64("object.depth_extent_m", o.depth_extent_m, 0.005, 1.0);

@@ -104,6 +104,10 @@ fn cross_field_checks() {
     assert_eq!(invalid(&text).key(), "hand.can.rx_id");
     let text = replace_once(DEFAULT_CONFIG_TOML, "stride = 1", "stride = 8");
     assert_eq!(invalid(&text).key(), "fusion.torque_stale_ms");
+    let text = replace_once(DEFAULT_CONFIG_TOML, "move_timeout_ms = 2000", "move_timeout_ms = 3000");
+    let err = invalid(&text);
+    assert_eq!(err.key(), "fusion.release_ack_timeout_ms");
+    assert!(err.to_string().contains("4500 ms"), "{err}");
 }
 
 #[test]

@@ -109,6 +109,9 @@ impl std::fmt::Display for FaultReason {
 }
 
 /// What the FSM is told.
+// Events are copied through channels at 40 Hz; boxing the large vision
+// verdict would allocate on every frame.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Event {
     Torque(TorqueVerdict),
@@ -118,7 +121,9 @@ pub enum Event {
     /// An upstream stage found bad input or failed.
     Fault(FaultReason),
     /// The hand finished the release (`true`) or failed it (`false`).
-    ReleaseDone { ok: bool },
+    ReleaseDone {
+        ok: bool,
+    },
     /// A hold command failed at the hand.
     HoldFailed,
     /// A new object is presented for a new trial.
@@ -336,7 +341,9 @@ impl Fsm {
         match self.cfg.mode {
             FusionMode::TorqueOnly => true,
             FusionMode::Fusion => match self.fresh_vision(now) {
-                Some(vis) => vis.grasped && v.window_end.abs_diff(vis.frame_time) <= ns(self.cfg.sync_tolerance_ns),
+                Some(vis) => {
+                    vis.grasped && v.window_end.abs_diff(vis.frame_time) <= ns(self.cfg.sync_tolerance_ns)
+                }
                 None => false,
             },
             FusionMode::VisionOnly => false,
@@ -344,15 +351,11 @@ impl Fsm {
     }
 
     fn fresh_torque(&self, now: Timestamp) -> Option<&TorqueVerdict> {
-        self.torque
-            .as_ref()
-            .filter(|v| now.saturating_since(v.window_end) <= ns(self.cfg.torque_stale_ns))
+        self.torque.as_ref().filter(|v| now.saturating_since(v.window_end) <= ns(self.cfg.torque_stale_ns))
     }
 
     fn fresh_vision(&self, now: Timestamp) -> Option<&VisionVerdict> {
-        self.vision
-            .as_ref()
-            .filter(|v| now.saturating_since(v.frame_time) <= ns(self.cfg.vision_stale_ns))
+        self.vision.as_ref().filter(|v| now.saturating_since(v.frame_time) <= ns(self.cfg.vision_stale_ns))
     }
 
     /// The first required input that is not fresh, as a fault reason.
@@ -447,7 +450,12 @@ impl Fsm {
         } else {
             // Already in fault: a new reason restarts recovery but is not a
             // state change; the runtime logs it from `fault()`.
-            self.transition = Some(Transition { at: now, from: State::Fault, to: State::Fault, cause: Cause::Fault(reason) });
+            self.transition = Some(Transition {
+                at: now,
+                from: State::Fault,
+                to: State::Fault,
+                cause: Cause::Fault(reason),
+            });
         }
     }
 
@@ -467,7 +475,8 @@ impl Fsm {
 
     fn on_rearm(&mut self, now: Timestamp) -> Option<HandCommand> {
         match self.state {
-            State::Releasing => None,
+            // Still waiting for data: a new trial changes nothing.
+            State::Waiting | State::Releasing => None,
             State::Fault => {
                 // Unlatch; recovery still needs fresh data for the full time.
                 self.latched = false;

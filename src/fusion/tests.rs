@@ -297,7 +297,7 @@ fn hand_silence_past_the_ack_timeout_is_a_fault() {
     r.at(3000, Event::Tick);
     assert_eq!(r.state(), State::Releasing);
     // ...but the hand not answering is.
-    assert_eq!(r.at(3300, Event::Tick), Some(HandCommand::Hold));
+    assert_eq!(r.at(3400, Event::Tick), Some(HandCommand::Hold));
     assert_eq!(r.fsm.fault(), Some(FaultReason::HandTimeout));
 }
 
@@ -305,8 +305,9 @@ fn hand_silence_past_the_ack_timeout_is_a_fault() {
 fn late_ack_after_timeout_does_not_release() {
     let mut r = presenting(FusionMode::Fusion);
     r.stream(200, 350, ActionClass::Pull, 0.9, true);
-    r.at(3300, Event::Tick);
-    assert_eq!(r.at(3400, Event::ReleaseDone { ok: true }), None);
+    r.at(3400, Event::Tick);
+    assert_eq!(r.state(), State::Fault);
+    assert_eq!(r.at(3500, Event::ReleaseDone { ok: true }), None);
     assert_eq!(r.state(), State::Fault);
 }
 

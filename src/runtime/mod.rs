@@ -1,1 +1,480 @@
-//! placeholder
+//! The threads of one controller process and how they are joined.
+//!
+//! ```text
+//!  torque source ──► torque-intake ──ring──► classifier ──┐
+//!                        │ (faults, trial markers)        │ verdicts
+//!  camera source ──► camera ──────────────────────────────┤
+//!                                                         ▼
+//!                        supervisor ──(stalls)──────────► fsm ──► hand-writer ──► hand
+//!                                                         │  ◄──(acks)──┘
+//!                                                         ▼
+//!                                                     decisions (printing)
+//! ```
+//!
+//! Channels are bounded and producers use `try_send`: a slow consumer never
+//! blocks a producer (a dropped verdict turns into staleness, which the FSM
+//! treats as a fault). The torque window is a lock-free ring, and the
+//! classifier is woken by a one-slot "newest wins" channel. Logging goes
+//! through a non-blocking writer set up at the edge; printing decisions
+//! happens on its own thread. Shutdown (stop flag, e.g. from SIGINT or
+//! SIGTERM, or the run's duration) joins every thread and never commands the
+//! hand: it is left holding.
+
+pub mod decisions;
+pub mod heartbeat;
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender, TrySendError};
+
+use crate::config::Config;
+use crate::domain::{HandCommand, JOINTS};
+use crate::fusion::{Event, FaultReason, Fsm, FsmConfig};
+use crate::hand::Hand;
+use crate::sources::{TorqueItem, TorqueSource, VisionSource};
+use crate::time::{duration_nanos, Clock};
+use crate::torque::{PushOutcome, RingReader, RingWriter, TorqueClassifier, TorqueRing, TorqueWindow};
+use decisions::Decision;
+use heartbeat::{Heartbeats, Worker};
+
+/// Everything a run needs, built by the caller (main.rs, tests, benches).
+pub struct Parts {
+    pub clock: Arc<dyn Clock>,
+    pub torque: Box<dyn TorqueSource>,
+    pub vision: Box<dyn VisionSource>,
+    pub classifier: TorqueClassifier,
+    pub hand: Box<dyn Hand>,
+    /// Called on the decisions thread for every record, in order.
+    pub on_decision: Box<dyn FnMut(&Decision) + Send>,
+}
+
+/// Counters of one run.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct RunReport {
+    pub torque_samples: u64,
+    pub torque_rejected: u64,
+    pub torque_verdicts: u64,
+    pub vision_verdicts: u64,
+    pub releases: u64,
+    pub faults: u64,
+    pub dropped_events: u64,
+    pub dropped_decisions: u64,
+    pub stalls: u64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RuntimeError {
+    #[error("hand: {0}")]
+    Hand(#[from] crate::hand::HandError),
+    #[error("cannot start thread {name}: {source}")]
+    Spawn {
+        name: &'static str,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("thread {0} panicked")]
+    Panicked(&'static str),
+}
+
+#[derive(Default)]
+struct Counters {
+    torque_samples: AtomicU64,
+    torque_rejected: AtomicU64,
+    torque_verdicts: AtomicU64,
+    vision_verdicts: AtomicU64,
+    releases: AtomicU64,
+    faults: AtomicU64,
+    dropped_events: AtomicU64,
+    dropped_decisions: AtomicU64,
+    stalls: AtomicU64,
+}
+
+impl Counters {
+    fn report(&self) -> RunReport {
+        let g = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        RunReport {
+            torque_samples: g(&self.torque_samples),
+            torque_rejected: g(&self.torque_rejected),
+            torque_verdicts: g(&self.torque_verdicts),
+            vision_verdicts: g(&self.vision_verdicts),
+            releases: g(&self.releases),
+            faults: g(&self.faults),
+            dropped_events: g(&self.dropped_events),
+            dropped_decisions: g(&self.dropped_decisions),
+            stalls: g(&self.stalls),
+        }
+    }
+}
+
+/// What a stage sends the FSM thread.
+#[allow(clippy::large_enum_variant)] // see `Event`: no boxing in the hot path
+#[derive(Clone, Copy, Debug)]
+enum Input {
+    Event(Event),
+    Trial(crate::sources::TrialMarker),
+}
+
+/// A sender to the FSM that never blocks for data and waits briefly for the
+/// events that must not be lost (faults, hand acknowledgements).
+#[derive(Clone)]
+struct ToFsm {
+    tx: Sender<Input>,
+    counters: Arc<Counters>,
+}
+
+impl ToFsm {
+    fn data(&self, input: Input) {
+        if let Err(TrySendError::Full(_)) = self.tx.try_send(input) {
+            self.counters.dropped_events.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    fn critical(&self, input: Input) {
+        if self.tx.send_timeout(input, Duration::from_millis(50)).is_err() {
+            self.counters.dropped_events.fetch_add(1, Ordering::Relaxed);
+            tracing::error!("FSM input queue full: a critical event was dropped ({input:?})");
+        }
+    }
+}
+
+/// How long blocking waits last, so that loops beat and see the stop flag.
+const POLL: Duration = Duration::from_millis(20);
+
+/// Shared by every worker thread.
+#[derive(Clone)]
+struct Ctx {
+    clock: Arc<dyn Clock>,
+    beats: Heartbeats,
+    stop: Arc<AtomicBool>,
+    to_fsm: ToFsm,
+    counters: Arc<Counters>,
+}
+
+impl Ctx {
+    fn stopping(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+    }
+    fn beat(&self, w: Worker) {
+        self.beats.beat(w, self.clock.now());
+    }
+}
+
+/// Runs the controller until `stop` is set or the torque source ends. The
+/// hand must already be connected; it is left holding when the run ends.
+pub fn run(config: &Config, parts: Parts, stop: Arc<AtomicBool>) -> Result<RunReport, RuntimeError> {
+    let Parts { clock, torque, vision, classifier, hand, on_decision } = parts;
+    let counters = Arc::new(Counters::default());
+    let (fsm_tx, fsm_rx) = bounded::<Input>(256);
+    let (wake_tx, wake_rx) = bounded::<()>(1);
+    let (hand_tx, hand_rx) = bounded::<HandCommand>(4);
+    let (dec_tx, dec_rx) = bounded::<Decision>(4096);
+    let ctx = Ctx {
+        clock: clock.clone(),
+        beats: Heartbeats::new(clock.now()),
+        stop: stop.clone(),
+        to_fsm: ToFsm { tx: fsm_tx, counters: counters.clone() },
+        counters: counters.clone(),
+    };
+    let t = &config.torque;
+    let max_gap_ns = (t.max_gap_periods * t.period_ns() as f64) as u64;
+    let (writer, reader) = TorqueRing::pair(t.window_len(), max_gap_ns);
+    let fsm = Fsm::new(FsmConfig::new(config.runtime.mode, &config.fusion), clock.now());
+    let tick = Duration::from_millis(config.runtime.tick_ms);
+    let print_verdicts = config.runtime.print_verdicts;
+    let range = t.range_nm;
+    let stride = u64::from(t.stride);
+
+    let mut threads: Vec<(&'static str, JoinHandle<()>)> = Vec::new();
+    let mut spawn = |w: Worker, f: Box<dyn FnOnce() + Send>| -> Result<(), RuntimeError> {
+        let h = std::thread::Builder::new()
+            .name(w.name().to_string())
+            .spawn(f)
+            .map_err(|source| RuntimeError::Spawn { name: w.name(), source })?;
+        threads.push((w.name(), h));
+        Ok(())
+    };
+    let started: Result<(), RuntimeError> = (|| {
+        let c = ctx.clone();
+        spawn(Worker::Decisions, Box::new(move || decisions_loop(c, dec_rx, on_decision)))?;
+        let c = ctx.clone();
+        let d = dec_tx.clone();
+        spawn(Worker::HandWriter, Box::new(move || hand_loop(c, hand, hand_rx, d)))?;
+        let c = ctx.clone();
+        let d = dec_tx.clone();
+        spawn(Worker::Fsm, Box::new(move || fsm_loop(c, fsm, fsm_rx, hand_tx, d, tick, print_verdicts)))?;
+        let c = ctx.clone();
+        spawn(Worker::Camera, Box::new(move || camera_loop(c, vision)))?;
+        let c = ctx.clone();
+        spawn(Worker::Classifier, Box::new(move || classifier_loop(c, classifier, reader, wake_rx, stride)))?;
+        let c = ctx.clone();
+        spawn(Worker::TorqueIntake, Box::new(move || intake_loop(c, torque, writer, wake_tx, range)))?;
+        Ok(())
+    })();
+    if started.is_err() {
+        stop.store(true, Ordering::Relaxed);
+    }
+
+    supervise(&ctx, &dec_tx, Duration::from_millis(config.runtime.heartbeat_timeout_ms), &threads);
+    drop(dec_tx);
+    let mut panicked = None;
+    for (name, h) in threads {
+        if h.join().is_err() {
+            panicked.get_or_insert(name);
+        }
+    }
+    started?;
+    if let Some(name) = panicked {
+        return Err(RuntimeError::Panicked(name));
+    }
+    Ok(counters.report())
+}
+
+/// Watches heartbeats until the stop flag is set or the intake ends.
+fn supervise(
+    ctx: &Ctx,
+    dec: &Sender<Decision>,
+    timeout: Duration,
+    threads: &[(&'static str, JoinHandle<()>)],
+) {
+    let timeout_ns = duration_nanos(timeout);
+    let mut reported = [false; Worker::ALL.len()];
+    while !ctx.stopping() {
+        std::thread::sleep(POLL);
+        // A finished intake means the torque stream ended: stop the run.
+        if threads.iter().any(|(n, h)| *n == Worker::TorqueIntake.name() && h.is_finished()) {
+            ctx.stop.store(true, Ordering::Relaxed);
+            break;
+        }
+        let now = ctx.clock.now();
+        for w in Worker::ALL {
+            let late = ctx.beats.is_late(w, now, timeout_ns);
+            if late && !reported[w as usize] {
+                reported[w as usize] = true;
+                ctx.counters.stalls.fetch_add(1, Ordering::Relaxed);
+                tracing::error!(thread = w.name(), "thread stalled: no heartbeat for {timeout:?}; holding");
+                ctx.to_fsm.critical(Input::Event(Event::Fault(FaultReason::ThreadStalled)));
+                let _ = dec.try_send(Decision::Stalled { at: now, worker: w.name() });
+            } else if !late {
+                reported[w as usize] = false;
+            }
+        }
+    }
+}
+
+/// Torque intake: validates each sample, pushes it into the ring, wakes the
+/// classifier and reports bad data to the FSM.
+fn intake_loop(
+    ctx: Ctx,
+    mut source: Box<dyn TorqueSource>,
+    mut ring: RingWriter,
+    wake: Sender<()>,
+    range: [f64; JOINTS],
+) {
+    let mut healthy = true;
+    while !ctx.stopping() {
+        ctx.beat(Worker::TorqueIntake);
+        let Some(item) = source.next(&ctx.stop) else { break };
+        let sample = match item {
+            TorqueItem::Trial(m) => {
+                ctx.to_fsm.critical(Input::Trial(m));
+                continue;
+            }
+            TorqueItem::Sample(s) => s,
+        };
+        ctx.counters.torque_samples.fetch_add(1, Ordering::Relaxed);
+        if let Err(e) = sample.validate(&range) {
+            ctx.counters.torque_rejected.fetch_add(1, Ordering::Relaxed);
+            ring.break_run();
+            if healthy {
+                tracing::error!("torque sample at {} rejected: {e}; holding", sample.time);
+            }
+            healthy = false;
+            ctx.to_fsm.critical(Input::Event(Event::Fault(FaultReason::TorqueInvalid)));
+            continue;
+        }
+        match ring.push(&sample) {
+            PushOutcome::Stored => {}
+            PushOutcome::StoredAfterGap { gap_ns } => {
+                tracing::warn!(
+                    "torque gap of {:.1} ms before {}; window refills",
+                    gap_ns as f64 / 1e6,
+                    sample.time
+                );
+                ctx.to_fsm.critical(Input::Event(Event::Fault(FaultReason::TorqueTimeline)));
+            }
+            PushOutcome::RejectedNotMonotonic { previous } => {
+                ctx.counters.torque_rejected.fetch_add(1, Ordering::Relaxed);
+                tracing::error!(
+                    "torque time went from {previous} to {}; sample dropped, holding",
+                    sample.time
+                );
+                ctx.to_fsm.critical(Input::Event(Event::Fault(FaultReason::TorqueTimeline)));
+                continue;
+            }
+        }
+        if !healthy {
+            tracing::info!("torque samples valid again from {}", sample.time);
+            healthy = true;
+        }
+        // Newest wins: if a wake-up is already pending, the classifier will
+        // read this sample's window anyway.
+        let _ = wake.try_send(());
+    }
+    tracing::debug!("torque intake ends");
+}
+
+/// Classifier: on each wake-up, classifies the newest window (every
+/// `stride`-th sample) and sends the verdict to the FSM.
+fn classifier_loop(
+    ctx: Ctx,
+    mut classifier: TorqueClassifier,
+    ring: RingReader,
+    wake: Receiver<()>,
+    stride: u64,
+) {
+    let mut window = TorqueWindow::new(ring.window_len());
+    let mut last_classified = 0u64;
+    let mut model_ok = true;
+    while !ctx.stopping() {
+        ctx.beat(Worker::Classifier);
+        match wake.recv_timeout(POLL) {
+            Ok(()) => {}
+            Err(RecvTimeoutError::Timeout) => continue,
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+        let pushed = ring.pushed();
+        if pushed < last_classified + stride {
+            continue;
+        }
+        if ring.read_into(&mut window).is_err() {
+            continue; // filling after a gap: no verdict, the FSM sees staleness
+        }
+        last_classified = pushed;
+        match classifier.classify(&window) {
+            Ok(v) => {
+                if !model_ok {
+                    tracing::info!("torque model answers again");
+                    model_ok = true;
+                }
+                ctx.counters.torque_verdicts.fetch_add(1, Ordering::Relaxed);
+                ctx.to_fsm.data(Input::Event(Event::Torque(v)));
+            }
+            Err(e) => {
+                if model_ok {
+                    tracing::error!("{e}; holding");
+                    model_ok = false;
+                }
+                ctx.to_fsm.critical(Input::Event(Event::Fault(FaultReason::ModelError)));
+            }
+        }
+    }
+}
+
+/// Camera: forwards each vision verdict (the vision stage comes later).
+fn camera_loop(ctx: Ctx, mut source: Box<dyn VisionSource>) {
+    while !ctx.stopping() {
+        ctx.beat(Worker::Camera);
+        let Some(v) = source.next(&ctx.stop) else { break };
+        ctx.counters.vision_verdicts.fetch_add(1, Ordering::Relaxed);
+        ctx.to_fsm.data(Input::Event(Event::Vision(v)));
+    }
+    // A camera that ends leaves the FSM without vision: it goes stale.
+    tracing::debug!("camera ends");
+}
+
+/// FSM: the only thread that decides. Steps on every input and on ticks.
+fn fsm_loop(
+    ctx: Ctx,
+    mut fsm: Fsm,
+    rx: Receiver<Input>,
+    hand: Sender<HandCommand>,
+    dec: Sender<Decision>,
+    tick: Duration,
+    print_verdicts: bool,
+) {
+    let record = |d: Decision| {
+        if dec.try_send(d).is_err() {
+            ctx.counters.dropped_decisions.fetch_add(1, Ordering::Relaxed);
+        }
+    };
+    while !ctx.stopping() {
+        ctx.beat(Worker::Fsm);
+        let input = match rx.recv_timeout(tick) {
+            Ok(i) => i,
+            Err(RecvTimeoutError::Timeout) => Input::Event(Event::Tick),
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
+        let event = match input {
+            Input::Event(e) => e,
+            Input::Trial(m) => {
+                record(Decision::Trial(m));
+                Event::Rearm
+            }
+        };
+        if let (true, Event::Torque(v)) = (print_verdicts, event) {
+            record(Decision::Verdict(v));
+        }
+        let now = ctx.clock.now();
+        let command = fsm.step(event, now);
+        if let Some(tr) = fsm.transition() {
+            if let crate::fusion::Cause::Fault(reason) = tr.cause {
+                ctx.counters.faults.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!("{}", decisions::fault_line(now, reason, "holding the object"));
+            }
+            record(Decision::Transition(tr));
+        }
+        if let Some(c) = command {
+            if c == HandCommand::Release {
+                ctx.counters.releases.fetch_add(1, Ordering::Relaxed);
+            }
+            record(Decision::Command { at: now, command: c });
+            if hand.try_send(c).is_err() {
+                // The hand writer is stuck: the FSM's ack timeout faults.
+                tracing::error!("hand command queue full; {c:?} not sent");
+            }
+        }
+    }
+}
+
+/// Hand writer: the only thread that talks to the hand.
+fn hand_loop(ctx: Ctx, mut hand: Box<dyn Hand>, rx: Receiver<HandCommand>, dec: Sender<Decision>) {
+    while !ctx.stopping() {
+        ctx.beat(Worker::HandWriter);
+        let command = match rx.recv_timeout(POLL) {
+            Ok(c) => c,
+            Err(RecvTimeoutError::Timeout) => continue,
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
+        let result = match command {
+            HandCommand::Release => hand.release().map(|_| ()),
+            HandCommand::Hold => hand.hold(),
+        };
+        let ok = result.is_ok();
+        if let Err(e) = &result {
+            tracing::error!("hand {}: {e}", decisions::command_name(command));
+        }
+        let _ = dec.try_send(Decision::HandResult { at: ctx.clock.now(), command, ok });
+        let event = match command {
+            HandCommand::Release => Event::ReleaseDone { ok },
+            HandCommand::Hold if ok => continue,
+            HandCommand::Hold => Event::HoldFailed,
+        };
+        ctx.to_fsm.critical(Input::Event(event));
+    }
+}
+
+/// Decisions: hands each record to the caller's sink, off the RT threads.
+fn decisions_loop(ctx: Ctx, rx: Receiver<Decision>, mut sink: Box<dyn FnMut(&Decision) + Send>) {
+    loop {
+        ctx.beat(Worker::Decisions);
+        match rx.recv_timeout(POLL) {
+            Ok(d) => sink(&d),
+            Err(RecvTimeoutError::Timeout) => {}
+            // Every sender is gone: the run is over and the queue drained.
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+    }
+}

@@ -18,7 +18,10 @@ use crate::time::Timestamp;
 pub struct TrialMarker {
     pub trial: u32,
     pub action: ActionClass,
+    /// When the object is presented.
     pub start: Timestamp,
+    /// When the receiver's action begins (for release latency).
+    pub action_start: Timestamp,
 }
 
 /// One item of a torque stream.

@@ -218,8 +218,13 @@ impl TorqueSource for ScriptedTorque {
         if self.last_trial != Some(phase.trial) {
             self.last_trial = Some(phase.trial);
             self.pending = Some(sample);
-            let start = self.origin.saturating_add(std::time::Duration::from_secs_f64(phase.trial_start_s));
-            return Some(TorqueItem::Trial(TrialMarker { trial: phase.trial, action: phase.action, start }));
+            let at = |s: f64| self.origin.saturating_add(std::time::Duration::from_secs_f64(s));
+            return Some(TorqueItem::Trial(TrialMarker {
+                trial: phase.trial,
+                action: phase.action,
+                start: at(phase.trial_start_s),
+                action_start: at(phase.trial_start_s + self.script.cfg.approach_s),
+            }));
         }
         Some(TorqueItem::Sample(sample))
     }
@@ -283,7 +288,8 @@ mod tests {
         let len = c.approach_s + c.action_s + c.rest_s;
         for (k, &a) in c.actions.iter().enumerate() {
             let mid = k as f64 * len + c.approach_s + 1.0;
-            let expect = matches!(a, ActionClass::Pull | ActionClass::PullUp | ActionClass::Hold | ActionClass::Push);
+            let expect =
+                matches!(a, ActionClass::Pull | ActionClass::PullUp | ActionClass::Hold | ActionClass::Push);
             assert_eq!(s.grasped(mid), expect, "{a}");
             assert!(!s.grasped(k as f64 * len + 0.1), "not grasped while approaching");
         }
@@ -333,7 +339,10 @@ mod tests {
                 }
             }
         }
-        assert_eq!(markers, vec![(0, c.actions[0], 0), (1, c.actions[1], len_samples), (2, c.actions[2], 2 * len_samples)]);
+        assert_eq!(
+            markers,
+            vec![(0, c.actions[0], 0), (1, c.actions[1], len_samples), (2, c.actions[2], 2 * len_samples)]
+        );
         stop.store(true, Ordering::Relaxed);
         assert!(src.next(&stop).is_none());
     }

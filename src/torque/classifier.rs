@@ -57,12 +57,7 @@ pub enum ModelError {
         source: std::io::Error,
     },
     #[error("{file}:{line}:{column}: invalid model card: {message}")]
-    CardInvalid {
-        file: PathBuf,
-        line: usize,
-        column: usize,
-        message: String,
-    },
+    CardInvalid { file: PathBuf, line: usize, column: usize, message: String },
     #[error("{file}: model refused: {message}")]
     Refused { file: PathBuf, message: String },
     #[error("{file}: cannot load ONNX model: {message}")]
@@ -80,20 +75,15 @@ pub fn card_path(model: &Path) -> PathBuf {
 
 /// Reads and checks a model card against the expected window length.
 pub fn load_card(path: &Path, window: usize, rate_hz: f64) -> Result<ModelCard, ModelError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ModelError::CardRead {
-        file: path.to_path_buf(),
-        source,
-    })?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|source| ModelError::CardRead { file: path.to_path_buf(), source })?;
     let card: ModelCard = serde_json::from_str(&text).map_err(|e| ModelError::CardInvalid {
         file: path.to_path_buf(),
         line: e.line(),
         column: e.column(),
         message: e.to_string(),
     })?;
-    let refuse = |message: String| ModelError::Refused {
-        file: path.to_path_buf(),
-        message,
-    };
+    let refuse = |message: String| ModelError::Refused { file: path.to_path_buf(), message };
     if card.input.shape != [1, JOINTS, window] {
         return Err(refuse(format!(
             "card input shape {:?} does not match the configured window [1, {JOINTS}, {window}] \
@@ -158,10 +148,8 @@ impl TorqueClassifier {
     pub fn load(model: &Path, window: usize, rate_hz: f64) -> Result<Self, ModelError> {
         let card = load_card(&card_path(model), window, rate_hz)?;
         let plan = load_plan(model, window)?;
-        let state = TypedSimpleState::new(&plan).map_err(|e| ModelError::Load {
-            file: model.to_path_buf(),
-            message: format!("{e:#}"),
-        })?;
+        let state = TypedSimpleState::new(&plan)
+            .map_err(|e| ModelError::Load { file: model.to_path_buf(), message: format!("{e:#}") })?;
         let mut scale = [0.0; JOINTS];
         let mut offset = [0.0; JOINTS];
         for j in 0..JOINTS {
@@ -208,10 +196,8 @@ impl TorqueClassifier {
         }
         let tensor = Tensor::from_shape(&[1, JOINTS, n], &self.input)
             .map_err(|e| ModelError::Inference(format!("{e:#}")))?;
-        let outputs = self
-            .state
-            .run(tvec!(tensor.into()))
-            .map_err(|e| ModelError::Inference(format!("{e:#}")))?;
+        let outputs =
+            self.state.run(tvec!(tensor.into())).map_err(|e| ModelError::Inference(format!("{e:#}")))?;
         let view = outputs
             .first()
             .ok_or_else(|| ModelError::Inference("model produced no output".to_string()))?
@@ -249,14 +235,8 @@ fn softmax(v: &mut [f32; ActionClass::COUNT]) {
 
 /// Loads the ONNX file and checks its declared and optimised shapes.
 fn load_plan(model: &Path, window: usize) -> Result<std::sync::Arc<Plan>, ModelError> {
-    let load_err = |e: TractError| ModelError::Load {
-        file: model.to_path_buf(),
-        message: format!("{e:#}"),
-    };
-    let refuse = |message: String| ModelError::Refused {
-        file: model.to_path_buf(),
-        message,
-    };
+    let load_err = |e: TractError| ModelError::Load { file: model.to_path_buf(), message: format!("{e:#}") };
+    let refuse = |message: String| ModelError::Refused { file: model.to_path_buf(), message };
     if !model.is_file() {
         return Err(ModelError::Load {
             file: model.to_path_buf(),
@@ -275,13 +255,10 @@ fn load_plan(model: &Path, window: usize) -> Result<std::sync::Arc<Plan>, ModelE
     // dimension by dimension; symbolic dimensions (a batch "N") are fine.
     let expected = [1usize, JOINTS, window];
     let declared = inference.input_fact(0).map_err(load_err)?.clone();
-    let dims: Vec<Option<usize>> = declared
-        .shape
-        .dims()
-        .map(|d| d.concretize().and_then(|d| d.to_usize().ok()))
-        .collect();
-    let matches = dims.len() == expected.len()
-        && dims.iter().zip(expected).all(|(d, e)| d.is_none_or(|d| d == e));
+    let dims: Vec<Option<usize>> =
+        declared.shape.dims().map(|d| d.concretize().and_then(|d| d.to_usize().ok())).collect();
+    let matches =
+        dims.len() == expected.len() && dims.iter().zip(expected).all(|(d, e)| d.is_none_or(|d| d == e));
     if !matches || declared.shape.is_open() {
         return Err(refuse(format!(
             "input shape {} does not match the configured [1, {JOINTS}, {window}] \
@@ -307,10 +284,7 @@ fn load_plan(model: &Path, window: usize) -> Result<std::sync::Arc<Plan>, ModelE
 }
 
 fn shape_text(dims: &[Option<usize>]) -> String {
-    let parts: Vec<String> = dims
-        .iter()
-        .map(|d| d.map_or("?".to_string(), |d| d.to_string()))
-        .collect();
+    let parts: Vec<String> = dims.iter().map(|d| d.map_or("?".to_string(), |d| d.to_string())).collect();
     format!("[{}]", parts.join(", "))
 }
 

@@ -48,25 +48,14 @@ pub struct TorqueRing;
 impl TorqueRing {
     /// A ring for windows of `window` samples. `max_gap_ns` is the longest
     /// spacing between two samples that still counts as one run.
-    pub fn new(window: usize, max_gap_ns: u64) -> (RingWriter, RingReader) {
+    pub fn pair(window: usize, max_gap_ns: u64) -> (RingWriter, RingReader) {
         let window = window.max(1);
         // Twice the window: a reader copying the newest N has a full window
         // of slack before the writer can lap it.
         let slots = (0..2 * window).map(|_| Slot::new()).collect();
-        let shared = Arc::new(Shared {
-            slots,
-            window,
-            head: AtomicU64::new(0),
-            run_start: AtomicU64::new(0),
-        });
-        (
-            RingWriter {
-                shared: shared.clone(),
-                last_time: None,
-                max_gap_ns,
-            },
-            RingReader { shared },
-        )
+        let shared =
+            Arc::new(Shared { slots, window, head: AtomicU64::new(0), run_start: AtomicU64::new(0) });
+        (RingWriter { shared: shared.clone(), last_time: None, max_gap_ns }, RingReader { shared })
     }
 }
 
@@ -150,12 +139,7 @@ pub struct TorqueWindow {
 impl TorqueWindow {
     /// Allocates the buffer once; [`RingReader::read_into`] reuses it.
     pub fn new(len: usize) -> Self {
-        TorqueWindow {
-            data: vec![0.0; JOINTS * len],
-            len,
-            start: Timestamp::ZERO,
-            end: Timestamp::ZERO,
-        }
+        TorqueWindow { data: vec![0.0; JOINTS * len], len, start: Timestamp::ZERO, end: Timestamp::ZERO }
     }
 
     /// Samples per joint.
@@ -262,14 +246,11 @@ mod tests {
     const PERIOD: u64 = 25_000_000; // 40 Hz
 
     fn sample(i: u64, value: f64) -> TorqueSample {
-        TorqueSample {
-            time: Timestamp::from_nanos(i * PERIOD),
-            torques_nm: [value; JOINTS],
-        }
+        TorqueSample { time: Timestamp::from_nanos(i * PERIOD), torques_nm: [value; JOINTS] }
     }
 
     fn ring(n: usize) -> (RingWriter, RingReader, TorqueWindow) {
-        let (w, r) = TorqueRing::new(n, PERIOD * 3 / 2);
+        let (w, r) = TorqueRing::pair(n, PERIOD * 3 / 2);
         (w, r, TorqueWindow::new(n))
     }
 
@@ -343,9 +324,10 @@ mod tests {
             w.push(&sample(4, 9.0)),
             PushOutcome::RejectedNotMonotonic { previous: Timestamp::from_nanos(6 * PERIOD) }
         );
-        assert_eq!(w.push(&sample(6, 9.0)), PushOutcome::RejectedNotMonotonic {
-            previous: Timestamp::from_nanos(6 * PERIOD)
-        });
+        assert_eq!(
+            w.push(&sample(6, 9.0)),
+            PushOutcome::RejectedNotMonotonic { previous: Timestamp::from_nanos(6 * PERIOD) }
+        );
         assert!(matches!(r.read_into(&mut win), Err(WindowError::Filling { have: 0, .. })));
         w.push(&sample(7, 3.0));
         w.push(&sample(8, 3.0));
@@ -370,7 +352,7 @@ mod tests {
         // Every sample carries its own index in all joints; a consistent
         // window is N consecutive indices with matching times.
         let n = 8;
-        let (mut w, r) = TorqueRing::new(n, PERIOD * 3 / 2);
+        let (mut w, r) = TorqueRing::pair(n, PERIOD * 3 / 2);
         let writer = std::thread::spawn(move || {
             for i in 0..200_000u64 {
                 w.push(&sample(i, i as f64));

@@ -14,7 +14,7 @@ fn fixture() -> TorqueClassifier {
 
 /// A full window of constant torques.
 fn window_of(torques: [f64; JOINTS]) -> TorqueWindow {
-    let (mut w, r) = TorqueRing::new(40, 37_500_000);
+    let (mut w, r) = TorqueRing::pair(40, 37_500_000);
     for i in 0..40u64 {
         w.push(&TorqueSample { time: Timestamp::from_nanos(i * 25_000_000), torques_nm: torques });
     }
@@ -68,9 +68,8 @@ fn onnx_input_shape_is_checked_even_when_the_card_agrees() {
 
 #[test]
 fn model_with_other_output_is_refused() {
-    let err = TorqueClassifier::load(&repo("tests/fixtures/torque_5class.onnx"), 40, 40.0)
-        .err()
-        .expect("refused");
+    let err =
+        TorqueClassifier::load(&repo("tests/fixtures/torque_5class.onnx"), 40, 40.0).err().expect("refused");
     assert!(err.to_string().contains("classes"), "{err}");
 
     let dir = tempfile::tempdir().unwrap();

@@ -1,0 +1,66 @@
+//! Criterion benchmarks of the hot-path stages. Run: `cargo bench --bench core`.
+//! (The latency harness and the CI budgets come with issue 8.)
+
+use criterion::{black_box, criterion_group, criterion_main, Criterion};
+
+use handover::config::{parse, FusionMode, DEFAULT_CONFIG_TOML};
+use handover::domain::{ActionClass, TorqueSample, TorqueVerdict, VisionVerdict, JOINTS};
+use handover::fusion::{Event, Fsm, FsmConfig};
+use handover::hand::protocol::{Command, COMMAND_BUF};
+use handover::time::Timestamp;
+use handover::torque::{TorqueClassifier, TorqueRing, TorqueWindow};
+
+const PERIOD_NS: u64 = 25_000_000;
+
+fn ring(c: &mut Criterion) {
+    let (mut w, r) = TorqueRing::pair(40, PERIOD_NS * 3 / 2);
+    let mut i = 0u64;
+    c.bench_function("ring_push", |b| {
+        b.iter(|| {
+            i += 1;
+            w.push(black_box(&TorqueSample {
+                time: Timestamp::from_nanos(i * PERIOD_NS),
+                torques_nm: [1.0; JOINTS],
+            }))
+        })
+    });
+    let mut win = TorqueWindow::new(40);
+    c.bench_function("window_read_7x40", |b| b.iter(|| r.read_into(black_box(&mut win))));
+}
+
+fn classifier(c: &mut Criterion) {
+    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/torque_fixture.onnx");
+    let mut clf = TorqueClassifier::load(&model, 40, 40.0).expect("fixture model");
+    let (mut w, r) = TorqueRing::pair(40, PERIOD_NS * 3 / 2);
+    for i in 0..40 {
+        w.push(&TorqueSample { time: Timestamp::from_nanos(i * PERIOD_NS), torques_nm: [0.5; JOINTS] });
+    }
+    let mut win = TorqueWindow::new(40);
+    r.read_into(&mut win).unwrap();
+    c.bench_function("torque_cnn_fixture_7x40", |b| b.iter(|| clf.classify(black_box(&win)).unwrap()));
+}
+
+fn fsm(c: &mut Criterion) {
+    let config = parse(DEFAULT_CONFIG_TOML, "default").unwrap();
+    let mut fsm = Fsm::new(FsmConfig::new(FusionMode::Fusion, &config.fusion), Timestamp::ZERO);
+    let mut ms = 0u64;
+    let mut probs = [0.02f32; ActionClass::COUNT];
+    probs[ActionClass::NoAction.index()] = 0.9;
+    c.bench_function("fsm_step_torque_and_vision", |b| {
+        b.iter(|| {
+            ms += 25;
+            let now = Timestamp::from_millis(ms);
+            fsm.step(Event::Vision(VisionVerdict::new(now, false, true)), now);
+            fsm.step(black_box(Event::Torque(TorqueVerdict::from_probabilities(probs, now))), now)
+        })
+    });
+}
+
+fn sdh(c: &mut Criterion) {
+    let mut buf = [0u8; COMMAND_BUF];
+    let open = Command::SetTargets([0.0, -20.0, 0.0, -20.0, 0.0, -20.0, 0.0]);
+    c.bench_function("sdh_encode_open_targets", |b| b.iter(|| black_box(&open).encode(&mut buf).unwrap()));
+}
+
+criterion_group!(benches, ring, classifier, fsm, sdh);
+criterion_main!(benches);

@@ -1,0 +1,132 @@
+//! Assembles a runtime from a configuration: the glue between config and
+//! the stages, kept out of main.rs so tests and benches build the same thing.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use crate::config::{HandTransport, LoadedConfig, SourceKind};
+use crate::hand::{
+    self, CanIds, CanTransport, Hand, HandError, HandOptions, LogHand, SdhHand, SerialTransport, SocketCanBus,
+};
+use crate::runtime::decisions::Decision;
+use crate::runtime::Parts;
+use crate::sources::scripted::{Pacer, ScriptedTorque, ScriptedVision};
+use crate::time::{Clock, SystemClock};
+use crate::torque::{ModelError, TorqueClassifier};
+
+/// Why a run could not start or finish; each maps to an exit code.
+#[derive(Debug, thiserror::Error)]
+pub enum AppError {
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error("hand ({transport}): {source}")]
+    Hand {
+        transport: &'static str,
+        #[source]
+        source: HandError,
+    },
+    #[error(transparent)]
+    Runtime(#[from] crate::runtime::RuntimeError),
+}
+
+/// Documented exit codes of the `handover` binary.
+pub mod exit {
+    /// The run or check finished.
+    pub const OK: i32 = 0;
+    /// A runtime failure (a thread panicked or could not start).
+    pub const RUNTIME: i32 = 1;
+    /// Bad command line (clap's own code).
+    pub const USAGE: i32 = 2;
+    /// The configuration file is missing or invalid.
+    pub const CONFIG: i32 = 3;
+    /// The model or its card is missing, malformed or does not match.
+    pub const MODEL: i32 = 4;
+    /// The hand could not be opened or did not answer.
+    pub const HAND: i32 = 5;
+}
+
+impl AppError {
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            AppError::Config(_) => exit::CONFIG,
+            AppError::Model(_) => exit::MODEL,
+            AppError::Hand { .. } => exit::HAND,
+            AppError::Runtime(_) => exit::RUNTIME,
+        }
+    }
+}
+
+/// The hand options a configuration asks for.
+pub fn hand_options(cfg: &crate::config::HandConfig) -> HandOptions {
+    let mut o = HandOptions::new(cfg.open_angles_deg);
+    o.velocity_deg_s = Some([cfg.velocity_deg_s; hand::AXES]);
+    o.reply_timeout = Duration::from_millis(cfg.reply_timeout_ms);
+    o.move_timeout = Duration::from_millis(cfg.move_timeout_ms);
+    o
+}
+
+/// Opens and connects the configured hand.
+pub fn connect_hand(loaded: &LoadedConfig) -> Result<Box<dyn Hand>, AppError> {
+    let cfg = &loaded.config.hand;
+    let options = hand_options(cfg);
+    let (name, result): (&'static str, Result<Box<dyn Hand>, HandError>) = match cfg.transport {
+        HandTransport::Log => ("log", LogHand::new(options).map(|h| Box::new(h) as Box<dyn Hand>)),
+        HandTransport::Serial => {
+            let device = loaded.resolve(&cfg.serial.device);
+            let r = SerialTransport::open(&device.to_string_lossy(), cfg.serial.baud)
+                .map_err(|e| HandError::from_transport(e, "open serial", Duration::ZERO))
+                .and_then(|t| SdhHand::new(t, options))
+                .map(|h| Box::new(h) as Box<dyn Hand>);
+            ("serial", r)
+        }
+        HandTransport::Can => {
+            let ids = CanIds { tx: cfg.can.tx_id, rx: cfg.can.rx_id };
+            let r = SocketCanBus::open(&cfg.can.interface)
+                .map_err(HandError::from)
+                .and_then(|bus| {
+                    CanTransport::new(bus, ids)
+                        .map_err(|e| HandError::from_transport(e, "open CAN", Duration::ZERO))
+                })
+                .and_then(|t| SdhHand::new(t, options))
+                .map(|h| Box::new(h) as Box<dyn Hand>);
+            ("can", r)
+        }
+    };
+    let mut hand = result.map_err(|source| AppError::Hand { transport: name, source })?;
+    hand.connect().map_err(|source| AppError::Hand { transport: name, source })?;
+    Ok(hand)
+}
+
+/// Loads the configured torque model.
+pub fn load_classifier(loaded: &LoadedConfig) -> Result<TorqueClassifier, ModelError> {
+    let t = &loaded.config.torque;
+    TorqueClassifier::load(&loaded.resolve(&t.model), t.window_len(), t.rate_hz)
+}
+
+/// Builds the runtime's parts for a live (system clock) run.
+pub fn live_parts(
+    loaded: &LoadedConfig,
+    hand: Box<dyn Hand>,
+    on_decision: Box<dyn FnMut(&Decision) + Send>,
+) -> Result<Parts, AppError> {
+    let config = &loaded.config;
+    let classifier = load_classifier(loaded)?;
+    let clock = Arc::new(SystemClock::new());
+    // Stream time zero a little after start-up, so the first sample is not late.
+    let origin = clock.now().saturating_add(Duration::from_millis(50));
+    let (torque, vision) = match config.sources.kind {
+        SourceKind::Scripted => {
+            let s = &config.sources.scripted;
+            let tp = Pacer::realtime(clock.clone(), origin, config.torque.period_ns());
+            let vp_ns = (1e9 / config.vision.rate_hz).round() as u64;
+            let vp = Pacer::realtime(clock.clone(), origin, vp_ns);
+            (
+                Box::new(ScriptedTorque::new(s, tp, origin)) as Box<dyn crate::sources::TorqueSource>,
+                Box::new(ScriptedVision::new(s, vp, origin)) as Box<dyn crate::sources::VisionSource>,
+            )
+        }
+    };
+    Ok(Parts { clock: clock as Arc<dyn Clock>, torque, vision, classifier, hand, on_decision })
+}

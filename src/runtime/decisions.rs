@@ -1,0 +1,164 @@
+//! What the controller decided, as records for people and for later
+//! analysis. Records are produced on the FSM thread and formatted on the
+//! decisions thread, so printing never delays a decision.
+
+use crate::domain::{ActionClass, HandCommand, TorqueVerdict};
+use crate::fusion::{FaultReason, Transition};
+use crate::sources::TrialMarker;
+use crate::time::Timestamp;
+
+/// One entry of the decision stream.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Decision {
+    Trial(TrialMarker),
+    Transition(Transition),
+    Command { at: Timestamp, command: HandCommand },
+    HandResult { at: Timestamp, command: HandCommand, ok: bool },
+    Verdict(TorqueVerdict),
+    Stalled { at: Timestamp, worker: &'static str },
+}
+
+impl Decision {
+    /// One line, time first (seconds on the runtime clock).
+    pub fn line(&self) -> String {
+        match self {
+            Decision::Trial(m) => format!("{} trial {} begins: receiver will {}", m.start, m.trial, m.action),
+            Decision::Transition(t) if t.from == t.to => format!("{} {} ({})", t.at, t.to, t.cause),
+            Decision::Transition(t) => format!("{} {} -> {} ({})", t.at, t.from, t.to, t.cause),
+            Decision::Command { at, command } => format!("{at} command {}", command_name(*command)),
+            Decision::HandResult { at, command, ok } => {
+                format!("{at} hand {} {}", command_name(*command), if *ok { "done" } else { "FAILED" })
+            }
+            Decision::Verdict(v) => {
+                format!("{} torque {} p={:.3}", v.window_end, v.class, v.probability(v.class))
+            }
+            Decision::Stalled { at, worker } => format!("{at} thread {worker} stalled"),
+        }
+    }
+}
+
+pub fn command_name(c: HandCommand) -> &'static str {
+    match c {
+        HandCommand::Release => "RELEASE",
+        HandCommand::Hold => "HOLD",
+    }
+}
+
+/// How one trial ended, judged by the paper's Table I.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrialOutcome {
+    pub trial: u32,
+    pub action: ActionClass,
+    pub released: bool,
+    /// From the start of the receiver's action to the release command.
+    pub latency_s: Option<f64>,
+    pub faults: u32,
+}
+
+impl TrialOutcome {
+    /// Success: released for hold, pull and pull-up; held otherwise.
+    pub fn success(&self) -> bool {
+        self.released == self.action.is_receiving()
+    }
+
+    pub fn line(&self) -> String {
+        let what = if self.released {
+            match self.latency_s {
+                Some(l) => format!("released {:.0} ms after the action began", l * 1000.0),
+                None => "released".to_string(),
+            }
+        } else {
+            "held".to_string()
+        };
+        let expected = if self.action.is_receiving() { "release" } else { "hold" };
+        format!(
+            "trial {} {}: {what}; expected {expected}: {}",
+            self.trial,
+            self.action,
+            if self.success() { "ok" } else { "FAILURE" }
+        )
+    }
+}
+
+/// Follows the decision stream and closes each trial when the next begins.
+#[derive(Default)]
+pub struct TrialTracker {
+    current: Option<(TrialMarker, Option<Timestamp>, u32)>,
+    pub outcomes: Vec<TrialOutcome>,
+}
+
+impl TrialTracker {
+    /// Feeds one decision; returns the outcome of a trial it closed.
+    pub fn observe(&mut self, d: &Decision) -> Option<TrialOutcome> {
+        match d {
+            Decision::Trial(m) => {
+                let closed = self.finish();
+                self.current = Some((*m, None, 0));
+                closed
+            }
+            Decision::Command { at, command: HandCommand::Release } => {
+                if let Some((_, released, _)) = &mut self.current {
+                    released.get_or_insert(*at);
+                }
+                None
+            }
+            Decision::Transition(t) if matches!(t.cause, crate::fusion::Cause::Fault(_)) => {
+                if let Some((_, _, faults)) = &mut self.current {
+                    *faults += 1;
+                }
+                None
+            }
+            _ => None,
+        }
+    }
+
+    /// Closes the open trial (at the end of a run).
+    pub fn finish(&mut self) -> Option<TrialOutcome> {
+        let (m, released, faults) = self.current.take()?;
+        let outcome = TrialOutcome {
+            trial: m.trial,
+            action: m.action,
+            released: released.is_some(),
+            latency_s: released.map(|r| r.saturating_since(m.action_start).as_secs_f64()),
+            faults,
+        };
+        self.outcomes.push(outcome);
+        Some(outcome)
+    }
+}
+
+/// Names a fault for log lines.
+pub fn fault_line(at: Timestamp, reason: FaultReason, detail: &str) -> String {
+    format!("{at} fault {reason}: {detail}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn marker(trial: u32, action: ActionClass, start_ms: u64) -> TrialMarker {
+        TrialMarker {
+            trial,
+            action,
+            start: Timestamp::from_millis(start_ms),
+            action_start: Timestamp::from_millis(start_ms + 500),
+        }
+    }
+
+    #[test]
+    fn trials_are_scored_by_table_one() {
+        let mut t = TrialTracker::default();
+        assert_eq!(t.observe(&Decision::Trial(marker(0, ActionClass::Pull, 0))), None);
+        t.observe(&Decision::Command { at: Timestamp::from_millis(800), command: HandCommand::Release });
+        let o = t.observe(&Decision::Trial(marker(1, ActionClass::Push, 2500))).unwrap();
+        assert!(o.released && o.success());
+        assert!((o.latency_s.unwrap() - 0.3).abs() < 1e-9);
+        assert!(o.line().contains("released 300 ms"), "{}", o.line());
+        t.observe(&Decision::Command { at: Timestamp::from_millis(3200), command: HandCommand::Release });
+        let o = t.finish().unwrap();
+        assert!(o.released && !o.success(), "a release during a push is a failure");
+        assert!(o.line().ends_with("FAILURE"));
+        assert_eq!(t.outcomes.len(), 2);
+        assert_eq!(t.finish(), None);
+    }
+}

@@ -1,0 +1,96 @@
+//! The hot path allocates nothing: pushing torque samples, reading the
+//! window and stepping the FSM, over thousands of cycles, counted by a
+//! global allocator that tallies this thread's allocations.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use handover::config::{parse, FusionMode, DEFAULT_CONFIG_TOML};
+use handover::domain::{ActionClass, TorqueSample, TorqueVerdict, VisionVerdict, JOINTS};
+use handover::fusion::{Event, Fsm, FsmConfig};
+use handover::time::Timestamp;
+use handover::torque::{TorqueRing, TorqueWindow};
+
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.with(|a| a.set(a.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.with(|a| a.set(a.get() + 1));
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations() -> u64 {
+    ALLOCATIONS.with(|a| a.get())
+}
+
+const PERIOD_NS: u64 = 25_000_000;
+
+#[test]
+fn allocator_counts_allocations() {
+    // The counter itself must work, or the tests below prove nothing.
+    let before = allocations();
+    let v = std::hint::black_box(vec![1u8; 64]);
+    assert!(allocations() > before);
+    drop(v);
+}
+
+#[test]
+fn ring_push_and_window_read_do_not_allocate() {
+    let (mut writer, reader) = TorqueRing::pair(40, PERIOD_NS * 3 / 2);
+    let mut window = TorqueWindow::new(40);
+    let before = allocations();
+    let mut read = 0;
+    for i in 0..10_000u64 {
+        let mut torques = [0.0; JOINTS];
+        torques[i as usize % JOINTS] = i as f64 * 1e-3;
+        // Every 1000th sample comes late, exercising the gap path too.
+        let late = if i % 1000 == 999 { PERIOD_NS } else { 0 };
+        writer.push(&TorqueSample { time: Timestamp::from_nanos(i * PERIOD_NS + late), torques_nm: torques });
+        if reader.read_into(&mut window).is_ok() {
+            read += 1;
+        }
+    }
+    assert_eq!(allocations() - before, 0, "allocations in 10 000 push/read cycles");
+    assert!(read > 9000, "windows read: {read}");
+}
+
+#[test]
+fn fsm_step_does_not_allocate() {
+    let config = parse(DEFAULT_CONFIG_TOML, "default").unwrap();
+    let mut fsm = Fsm::new(FsmConfig::new(FusionMode::Fusion, &config.fusion), Timestamp::ZERO);
+    let mut releases = 0;
+    let before = allocations();
+    for i in 1..20_000u64 {
+        let now = Timestamp::from_millis(i * 5);
+        let class = ActionClass::ALL[(i / 400) as usize % ActionClass::COUNT];
+        let mut probs = [0.02f32; ActionClass::COUNT];
+        probs[class.index()] = 0.9;
+        let event = match i % 7 {
+            0 | 2 | 4 => Event::Torque(TorqueVerdict::from_probabilities(probs, now)),
+            1 | 5 => Event::Vision(VisionVerdict::new(now, i % 800 > 200, true)),
+            3 => Event::Tick,
+            _ if i % 400 == 6 => Event::Rearm,
+            _ => Event::ReleaseDone { ok: true },
+        };
+        if fsm.step(event, now).is_some() {
+            releases += 1;
+        }
+    }
+    assert_eq!(allocations() - before, 0, "allocations in 20 000 FSM steps");
+    assert!(releases > 0, "the sequence must exercise the release path");
+}

@@ -1,0 +1,148 @@
+//! The binary as an operator uses it: exit codes, messages, a short run.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn handover(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_handover"))
+        .args(args)
+        .current_dir(root())
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("binary runs")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// The default config with one line replaced, written to a temp file.
+fn variant(dir: &tempfile::TempDir, from: &str, to: &str) -> PathBuf {
+    let default = std::fs::read_to_string(root().join("config.toml")).unwrap();
+    assert_eq!(default.matches(from).count(), 1, "{from}");
+    let path = dir.path().join("handover.toml");
+    std::fs::write(&path, default.replacen(from, to, 1)).unwrap();
+    path
+}
+
+fn line_of(path: &Path, needle: &str) -> usize {
+    let t = std::fs::read_to_string(path).unwrap();
+    t.lines().position(|l| l.contains(needle)).unwrap() + 1
+}
+
+#[test]
+fn check_config_accepts_the_default_and_prints_it() {
+    let out = handover(&["check-config", "config.toml"]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let stdout = text(&out.stdout);
+    assert!(stdout.contains("config.toml: valid"), "{stdout}");
+    assert!(stdout.contains("release_threshold = 0.8"), "{stdout}");
+    let out = handover(&["check-config"]);
+    assert_eq!(out.status.code(), Some(0));
+}
+
+#[test]
+fn check_config_names_file_key_and_line_of_a_misspelt_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = variant(&dir, "sync_tolerance_ms = 100", "sync_tolerence_ms = 100");
+    let out = handover(&["check-config", path.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(3));
+    let err = text(&out.stderr);
+    let line = line_of(&path, "sync_tolerence_ms");
+    assert!(err.contains(&format!("{}:{line}:1: fusion.sync_tolerence_ms", path.display())), "{err}");
+    assert!(err.contains("unknown field"), "{err}");
+}
+
+#[test]
+fn check_config_names_file_key_and_line_of_an_out_of_range_value() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = variant(&dir, "torque_stale_ms = 100", "torque_stale_ms = 5");
+    let out = handover(&["check-config", path.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(3));
+    let err = text(&out.stderr);
+    let line = line_of(&path, "torque_stale_ms = 5");
+    assert!(
+        err.contains(&format!(
+            "{}:{line}:19: fusion.torque_stale_ms: 5 is out of range 10..=2000",
+            path.display()
+        )),
+        "{err}"
+    );
+}
+
+#[test]
+fn missing_config_file_is_a_config_error() {
+    let out = handover(&["run", "--config", "/nonexistent/handover.toml", "--duration", "1"]);
+    assert_eq!(out.status.code(), Some(3));
+    assert!(text(&out.stderr).contains("/nonexistent/handover.toml: cannot read"));
+}
+
+#[test]
+fn mismatched_model_is_refused_at_start_up() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = root().join("tests/fixtures/torque_window20.onnx");
+    let path =
+        variant(&dir, "model = \"models/torque_fixture.onnx\"", &format!("model = \"{}\"", model.display()));
+    let out = handover(&["run", "--config", path.to_str().unwrap(), "--duration", "1"]);
+    assert_eq!(out.status.code(), Some(4), "{}", text(&out.stderr));
+    let err = text(&out.stderr);
+    assert!(err.contains("torque_window20") && err.contains("model refused"), "{err}");
+    assert!(err.contains("[1, 7, 20]") && err.contains("[1, 7, 40]"), "{err}");
+    assert!(!text(&out.stdout).contains("command"), "no decision may be made");
+}
+
+#[test]
+fn bad_duration_is_a_usage_error() {
+    let out = handover(&["run", "--duration", "-3"]);
+    assert_eq!(out.status.code(), Some(2));
+}
+
+#[test]
+fn every_subcommand_has_help() {
+    for args in [vec!["--help"], vec!["run", "--help"], vec!["check-config", "--help"]] {
+        let out = handover(&args);
+        assert_eq!(out.status.code(), Some(0), "{args:?}");
+        assert!(text(&out.stdout).contains("Usage"), "{args:?}");
+    }
+    assert!(text(&handover(&["--help"]).stdout).contains("Exit codes"));
+}
+
+#[test]
+fn run_on_the_embedded_default_prints_decisions_and_exits_zero() {
+    let out = handover(&["run", "--duration", "5"]);
+    let stdout = text(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "{stdout}\n{}", text(&out.stderr));
+    // The script starts with pull, then push: the first is released, the second held.
+    assert!(stdout.contains("trial 0 begins: receiver will pull"), "{stdout}");
+    assert!(stdout.contains("contact -> releasing (release-confirmed)"), "{stdout}");
+    assert!(stdout.contains("command RELEASE"), "{stdout}");
+    assert!(stdout.contains("hand RELEASE done"), "{stdout}");
+    assert!(stdout.contains("trial 0 pull: released"), "{stdout}");
+    assert!(stdout.contains("trial 1 push: held; expected hold: ok"), "{stdout}");
+    assert_eq!(stdout.matches("command RELEASE").count(), 1, "{stdout}");
+}
+
+#[test]
+fn sigterm_stops_the_run_cleanly_with_the_hand_holding() {
+    let child = Command::new(env!("CARGO_BIN_EXE_handover"))
+        .args(["run"])
+        .current_dir(root())
+        .env("RUST_LOG", "warn")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Stop during the first trial's approach, before any release.
+    std::thread::sleep(std::time::Duration::from_millis(700));
+    let killed = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
+    assert!(killed.success());
+    let out = child.wait_with_output().unwrap();
+    let stdout = text(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "{stdout}");
+    assert!(stdout.contains("handover: 1 trials"), "summary printed: {stdout}");
+    assert!(!stdout.contains("command"), "no command on shutdown: {stdout}");
+}
