@@ -1,13 +1,18 @@
 //! The hot path allocates nothing: pushing torque samples, reading the
-//! window and stepping the FSM, over thousands of cycles, counted by a
-//! global allocator that tallies this thread's allocations.
+//! window, stepping the FSM and a confirmed SDH release, over thousands of
+//! cycles, counted by a global allocator that tallies this thread's
+//! allocations.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
+use std::time::Duration;
 
 use handover::config::{parse, FusionMode, DEFAULT_CONFIG_TOML};
 use handover::domain::{ActionClass, TorqueSample, TorqueVerdict, VisionVerdict, JOINTS};
 use handover::fusion::{Event, Fsm, FsmConfig};
+use handover::hand::firmware;
+use handover::hand::transport::TransportStream;
+use handover::hand::{CanIds, CanTransport, Hand, HandOptions, InMemoryCanBus, SdhHand, SimulatedSdh};
 use handover::time::Timestamp;
 use handover::torque::{TorqueRing, TorqueWindow};
 
@@ -93,4 +98,33 @@ fn fsm_step_does_not_allocate() {
     }
     assert_eq!(allocations() - before, 0, "allocations in 20 000 FSM steps");
     assert!(releases > 0, "the sequence must exercise the release path");
+}
+
+/// A confirmed release and a hold allocate nothing on the calling thread
+/// (the simulated firmware on its own thread may).
+#[test]
+fn release_and_hold_do_not_allocate() {
+    let open = [30.0, -20.0, 5.0, -20.0, 5.0, -20.0, 5.0];
+    let (pc, hand_side) = InMemoryCanBus::pair();
+    let mut sim = SimulatedSdh::new();
+    sim.set_open_reference(open);
+    let t = CanTransport::new(hand_side, CanIds::SDH.swapped()).unwrap();
+    let sim = firmware::spawn(sim, TransportStream::new(t, Duration::from_millis(10)));
+
+    let mut o = HandOptions::new(open);
+    o.reply_timeout = Duration::from_millis(200);
+    o.connect_quiet = Duration::from_millis(10);
+    let mut hand = SdhHand::new(CanTransport::new(pc, CanIds::SDH).unwrap(), o).unwrap();
+    hand.connect().unwrap();
+    // Warm-up: channel wait contexts are set up on first use.
+    hand.release().unwrap();
+    hand.hold().unwrap();
+
+    let before = allocations();
+    for _ in 0..20 {
+        hand.release().unwrap();
+        hand.hold().unwrap();
+    }
+    assert_eq!(allocations() - before, 0);
+    assert!(sim.lock().released());
 }

@@ -131,6 +131,20 @@ fn run_for(
         origin,
         until_s: camera_until_s,
     };
+    run_parts(config, seconds, clock, origin, Box::new(torque), Box::new(camera), fail_release)
+}
+
+/// Runs the real runtime on the given sources for `seconds`, with a
+/// recording hand; times in the outcome are seconds since `origin`.
+fn run_parts(
+    config: &Config,
+    seconds: f64,
+    clock: Arc<SystemClock>,
+    origin: Timestamp,
+    torque: Box<dyn TorqueSource>,
+    vision: Box<dyn VisionSource>,
+    fail_release: bool,
+) -> Outcome {
     let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(&config.torque.model);
     let classifier =
         TorqueClassifier::load(&model, config.torque.window_len(), config.torque.rate_hz).unwrap();
@@ -139,8 +153,8 @@ fn run_for(
     let sink = decisions.clone();
     let parts = Parts {
         clock: clock.clone() as Arc<dyn Clock>,
-        torque: Box::new(torque),
-        vision: Box::new(camera),
+        torque,
+        vision,
         classifier,
         hand: Box::new(RecordingHand { log: hand_log.clone(), clock: clock.clone(), fail_release }),
         on_decision: Box::new(move |d: &Decision| sink.lock().unwrap().push(*d)),
@@ -280,37 +294,14 @@ fn a_hung_torque_driver_is_reported_stalled_and_holds() {
         until_s: 1.1,
     };
     let vision = ScriptedVision::new(s, Pacer::realtime(clock.clone(), origin, 33_333_333), origin);
-    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(&cfg.torque.model);
-    let hand_log = Arc::new(Mutex::new(vec![]));
-    let decisions = Arc::new(Mutex::new(vec![]));
-    let sink = decisions.clone();
-    let parts = Parts {
-        clock: clock.clone() as Arc<dyn Clock>,
-        torque: Box::new(torque),
-        vision: Box::new(vision),
-        classifier: TorqueClassifier::load(&model, 40, 40.0).unwrap(),
-        hand: Box::new(RecordingHand { log: hand_log.clone(), clock: clock.clone(), fail_release: false }),
-        on_decision: Box::new(move |d: &Decision| sink.lock().unwrap().push(*d)),
-    };
-    let stop = Arc::new(AtomicBool::new(false));
-    let timer = {
-        let stop = stop.clone();
-        std::thread::spawn(move || {
-            std::thread::sleep(Duration::from_millis(2200));
-            stop.store(true, Ordering::Relaxed);
-        })
-    };
-    let report = run(&cfg, parts, stop).unwrap();
-    timer.join().unwrap();
-    let decisions = decisions.lock().unwrap();
+    let o = run_parts(&cfg, 2.2, clock, origin, Box::new(torque), Box::new(vision), false);
     assert!(
-        decisions.iter().any(|d| matches!(d, Decision::Stalled { worker: "torque-intake", .. })),
-        "{decisions:?}"
+        o.decisions.iter().any(|d| matches!(d, Decision::Stalled { worker: "torque-intake", .. })),
+        "{:?}",
+        o.decisions
     );
-    assert!(report.stalls >= 1);
-    let faulted = decisions.iter().any(|d| {
-        matches!(d, Decision::Transition(t) if t.cause == Cause::Fault(FaultReason::ThreadStalled) || t.cause == Cause::Fault(FaultReason::TorqueStale))
-    });
-    assert!(faulted, "{decisions:?}");
-    assert!(hand_log.lock().unwrap().is_empty(), "pull never confirmed before the hang");
+    assert!(o.report.stalls >= 1);
+    let f = faults(&o);
+    assert!(f.contains(&FaultReason::ThreadStalled) || f.contains(&FaultReason::TorqueStale), "{f:?}");
+    assert!(o.hand.is_empty(), "pull never confirmed before the hang: {:?}", o.hand);
 }
