@@ -13,8 +13,9 @@
 //!
 //! Channels are bounded and producers use `try_send`: a slow consumer never
 //! blocks a producer (a dropped verdict turns into staleness, which the FSM
-//! treats as a fault). The torque window is a lock-free ring, and the
-//! classifier is woken by a one-slot "newest wins" channel. Logging goes
+//! treats as a fault). The torque window is a lock-free ring, the
+//! classifier is woken by a one-slot channel, and camera verdicts reach the
+//! FSM through a newest-wins slot ([`latest`]). Logging goes
 //! through a non-blocking writer set up at the edge; printing decisions
 //! happens on its own thread. Shutdown (stop flag, e.g. from SIGINT or
 //! SIGTERM, or the run's duration) joins every thread and never commands the
@@ -22,6 +23,7 @@
 
 pub mod decisions;
 pub mod heartbeat;
+pub mod latest;
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -31,7 +33,7 @@ use std::time::Duration;
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender, TrySendError};
 
 use crate::config::Config;
-use crate::domain::{HandCommand, JOINTS};
+use crate::domain::{HandCommand, VisionVerdict, JOINTS};
 use crate::fusion::{Event, FaultReason, Fsm, FsmConfig};
 use crate::hand::Hand;
 use crate::sources::{TorqueItem, TorqueSource, VisionSource};
@@ -39,6 +41,7 @@ use crate::time::{duration_nanos, Clock};
 use crate::torque::{PushOutcome, RingReader, RingWriter, TorqueClassifier, TorqueRing, TorqueWindow};
 use decisions::Decision;
 use heartbeat::{Heartbeats, Worker};
+use latest::{latest, LatestSender};
 
 /// Everything a run needs, built by the caller (main.rs, tests, benches).
 pub struct Parts {
@@ -58,6 +61,8 @@ pub struct RunReport {
     pub torque_rejected: u64,
     pub torque_verdicts: u64,
     pub vision_verdicts: u64,
+    /// Vision verdicts replaced by a newer one before the FSM read them.
+    pub vision_replaced: u64,
     pub releases: u64,
     pub faults: u64,
     pub dropped_events: u64,
@@ -85,6 +90,7 @@ struct Counters {
     torque_rejected: AtomicU64,
     torque_verdicts: AtomicU64,
     vision_verdicts: AtomicU64,
+    vision_replaced: Arc<AtomicU64>,
     releases: AtomicU64,
     faults: AtomicU64,
     dropped_events: AtomicU64,
@@ -100,6 +106,7 @@ impl Counters {
             torque_rejected: g(&self.torque_rejected),
             torque_verdicts: g(&self.torque_verdicts),
             vision_verdicts: g(&self.vision_verdicts),
+            vision_replaced: g(&self.vision_replaced),
             releases: g(&self.releases),
             faults: g(&self.faults),
             dropped_events: g(&self.dropped_events),
@@ -166,7 +173,8 @@ impl Ctx {
 /// hand must already be connected; it is left holding when the run ends.
 pub fn run(config: &Config, parts: Parts, stop: Arc<AtomicBool>) -> Result<RunReport, RuntimeError> {
     let Parts { clock, torque, vision, classifier, hand, on_decision } = parts;
-    let counters = Arc::new(Counters::default());
+    let (vision_tx, vision_rx, vision_replaced) = latest::<VisionVerdict>();
+    let counters = Arc::new(Counters { vision_replaced, ..Counters::default() });
     let (fsm_tx, fsm_rx) = bounded::<Input>(256);
     let (wake_tx, wake_rx) = bounded::<()>(1);
     let (hand_tx, hand_rx) = bounded::<HandCommand>(4);
@@ -204,9 +212,10 @@ pub fn run(config: &Config, parts: Parts, stop: Arc<AtomicBool>) -> Result<RunRe
         spawn(Worker::HandWriter, Box::new(move || hand_loop(c, hand, hand_rx, d)))?;
         let c = ctx.clone();
         let d = dec_tx.clone();
-        spawn(Worker::Fsm, Box::new(move || fsm_loop(c, fsm, fsm_rx, hand_tx, d, tick, print_verdicts)))?;
+        let inputs = FsmInputs { events: fsm_rx, vision: vision_rx };
+        spawn(Worker::Fsm, Box::new(move || fsm_loop(c, fsm, inputs, hand_tx, d, tick, print_verdicts)))?;
         let c = ctx.clone();
-        spawn(Worker::Camera, Box::new(move || camera_loop(c, vision)))?;
+        spawn(Worker::Camera, Box::new(move || camera_loop(c, vision, vision_tx)))?;
         let c = ctx.clone();
         spawn(Worker::Classifier, Box::new(move || classifier_loop(c, classifier, reader, wake_rx, stride)))?;
         let c = ctx.clone();
@@ -373,23 +382,31 @@ fn classifier_loop(
     }
 }
 
-/// Camera: forwards each vision verdict (the vision stage comes later).
-fn camera_loop(ctx: Ctx, mut source: Box<dyn VisionSource>) {
+/// Camera: forwards each vision verdict, newest wins (the vision stage
+/// that turns frames into verdicts comes later).
+fn camera_loop(ctx: Ctx, mut source: Box<dyn VisionSource>, out: LatestSender<VisionVerdict>) {
     while !ctx.stopping() {
         ctx.beat(Worker::Camera);
         let Some(v) = source.next(&ctx.stop) else { break };
         ctx.counters.vision_verdicts.fetch_add(1, Ordering::Relaxed);
-        ctx.to_fsm.data(Input::Event(Event::Vision(v)));
+        out.send(v);
     }
     // A camera that ends leaves the FSM without vision: it goes stale.
     tracing::debug!("camera ends");
+}
+
+/// What the FSM thread listens to.
+struct FsmInputs {
+    events: Receiver<Input>,
+    /// Newest-wins vision verdicts.
+    vision: Receiver<VisionVerdict>,
 }
 
 /// FSM: the only thread that decides. Steps on every input and on ticks.
 fn fsm_loop(
     ctx: Ctx,
     mut fsm: Fsm,
-    rx: Receiver<Input>,
+    inputs: FsmInputs,
     hand: Sender<HandCommand>,
     dec: Sender<Decision>,
     tick: Duration,
@@ -400,12 +417,26 @@ fn fsm_loop(
             ctx.counters.dropped_decisions.fetch_add(1, Ordering::Relaxed);
         }
     };
+    // A camera that ended leaves its channel disconnected; listen to
+    // nothing in its place rather than spin on the error.
+    let no_vision = crossbeam_channel::never();
+    let mut vision_open = true;
     while !ctx.stopping() {
         ctx.beat(Worker::Fsm);
-        let input = match rx.recv_timeout(tick) {
-            Ok(i) => i,
-            Err(RecvTimeoutError::Timeout) => Input::Event(Event::Tick),
-            Err(RecvTimeoutError::Disconnected) => break,
+        let vision = if vision_open { &inputs.vision } else { &no_vision };
+        let input = crossbeam_channel::select! {
+            recv(inputs.events) -> m => match m {
+                Ok(i) => i,
+                Err(_) => break,
+            },
+            recv(vision) -> m => match m {
+                Ok(v) => Input::Event(Event::Vision(v)),
+                Err(_) => {
+                    vision_open = false;
+                    continue;
+                }
+            },
+            default(tick) => Input::Event(Event::Tick),
         };
         let event = match input {
             Input::Event(e) => e,
