@@ -42,7 +42,7 @@ fn classifier(c: &mut Criterion) {
 
 fn fsm(c: &mut Criterion) {
     let config = parse(DEFAULT_CONFIG_TOML, "default").unwrap();
-    let mut fsm = Fsm::new(FsmConfig::new(FusionMode::Fusion, &config.fusion), Timestamp::ZERO);
+    let mut fsm = Fsm::new(FsmConfig::new(FusionMode::Fusion, &config), Timestamp::ZERO);
     let mut ms = 0u64;
     let mut probs = [0.02f32; ActionClass::COUNT];
     probs[ActionClass::NoAction.index()] = 0.9;

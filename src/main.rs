@@ -1,5 +1,6 @@
 //! `handover`: command line and glue. Everything else lives in the library.
 
+use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -129,10 +130,13 @@ fn run(path: Option<PathBuf>, duration: Option<Duration>) -> Result<(), AppError
     let tracker = Arc::new(Mutex::new(TrialTracker::default()));
     let sink_tracker = tracker.clone();
     let sink = Box::new(move |d: &Decision| {
-        println!("{}", d.line());
+        // A closed or failing stdout must not take the controller down:
+        // write errors are ignored (println! would panic on a broken pipe).
+        let mut out = std::io::stdout().lock();
+        let _ = writeln!(out, "{}", d.line());
         if let Ok(mut t) = sink_tracker.lock() {
             if let Some(outcome) = t.observe(d) {
-                println!("  => {}", outcome.line());
+                let _ = writeln!(out, "  => {}", outcome.line());
             }
         }
     });

@@ -77,7 +77,7 @@ fn ring_push_and_window_read_do_not_allocate() {
 #[test]
 fn fsm_step_does_not_allocate() {
     let config = parse(DEFAULT_CONFIG_TOML, "default").unwrap();
-    let mut fsm = Fsm::new(FsmConfig::new(FusionMode::Fusion, &config.fusion), Timestamp::ZERO);
+    let mut fsm = Fsm::new(FsmConfig::new(FusionMode::Fusion, &config), Timestamp::ZERO);
     let mut releases = 0;
     let before = allocations();
     for i in 1..20_000u64 {

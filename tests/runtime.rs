@@ -254,7 +254,8 @@ fn scripted_trials_release_for_receiving_actions_only() {
     let o = run_for(&cfg, 11.0, untouched, f64::INFINITY, false);
     let releases: Vec<f64> =
         o.hand.iter().filter(|(_, c)| *c == HandCommand::Release).map(|(t, _)| *t).collect();
-    assert_eq!(releases.len(), 2, "{:?}", o.hand);
+    let lines: Vec<String> = o.decisions.iter().map(|d| d.line()).collect();
+    assert_eq!(releases.len(), 2, "{:?}\n{}", o.hand, lines.join("\n"));
     assert!((4.0..5.6).contains(&releases[0]), "pull released at {}", releases[0]);
     assert!((9.6..11.0).contains(&releases[1]), "hold released at {}", releases[1]);
     assert!(faults(&o).is_empty(), "{:?}", faults(&o));

@@ -295,7 +295,9 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     v.range_f64("vision.rate_hz", c.vision.rate_hz, 1.0, 240.0);
 
     let f = &c.fusion;
-    v.range_f64("fusion.release_threshold", f64::from(f.release_threshold), 0.5, 1.0);
+    // Above 0.5 strictly: at 0.5 a tie between pull and push could pass.
+    let thr = f64::from(f.release_threshold);
+    v.check("fusion.release_threshold", thr > 0.5 && thr <= 1.0, &format!("{thr} must be in (0.5, 1]"));
     v.range_u64("fusion.confirm_windows", u64::from(f.confirm_windows), 1, 40);
     v.range_u64("fusion.confirm_frames", u64::from(f.confirm_frames), 1, 60);
     v.range_u64("fusion.sync_tolerance_ms", f.sync_tolerance_ms, 1, 1000);
@@ -303,6 +305,14 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     v.range_u64("fusion.vision_stale_ms", f.vision_stale_ms, 10, 2000);
     v.range_u64("fusion.startup_timeout_ms", f.startup_timeout_ms, 100, 120_000);
     v.range_u64("fusion.fault_recovery_ms", f.fault_recovery_ms, 0, 60_000);
+    // Shorter than the stale limits, inputs from before a fault could still
+    // count as fresh when it clears.
+    let stale = f.torque_stale_ms.max(f.vision_stale_ms);
+    v.check(
+        "fusion.fault_recovery_ms",
+        f.fault_recovery_ms >= stale,
+        &format!("must be at least torque_stale_ms and vision_stale_ms ({stale} ms)"),
+    );
     v.range_u64("fusion.release_ack_timeout_ms", f.release_ack_timeout_ms, 10, 30_000);
     if t.rate_hz.is_finite() && t.rate_hz > 0.0 {
         // A verdict must be able to stay fresh between two classifier runs.

@@ -47,7 +47,9 @@ fn out_of_range_value_names_key_and_line_column() {
     assert_eq!(key, "fusion.release_threshold");
     assert_eq!(*line, line_of(&text, "release_threshold = 1.7"));
     assert_eq!(*column, "release_threshold = ".len() + 1);
-    assert!(message.contains("1.7") && message.contains("0.5..=1"), "{message}");
+    assert!(message.contains("1.7") && message.contains("(0.5, 1]"), "{message}");
+    let text = replace_once(DEFAULT_CONFIG_TOML, "release_threshold = 0.8", "release_threshold = 0.5");
+    assert_eq!(invalid(&text).key(), "fusion.release_threshold", "a tie must not pass");
 }
 
 #[test]
@@ -100,6 +102,8 @@ fn nan_is_out_of_range() {
 
 #[test]
 fn cross_field_checks() {
+    let text = replace_once(DEFAULT_CONFIG_TOML, "fault_recovery_ms = 1000", "fault_recovery_ms = 150");
+    assert_eq!(invalid(&text).key(), "fusion.fault_recovery_ms");
     let text = replace_once(DEFAULT_CONFIG_TOML, "rx_id = 0x02B", "rx_id = 0x02A");
     assert_eq!(invalid(&text).key(), "hand.can.rx_id");
     let text = replace_once(DEFAULT_CONFIG_TOML, "stride = 1", "stride = 8");

@@ -13,7 +13,7 @@
 //! missing or malformed input, a model or bus error -- is a fault, and a
 //! fault holds.
 
-use crate::config::{FusionConfig, FusionMode};
+use crate::config::{Config, FusionMode};
 use crate::domain::{HandCommand, TorqueVerdict, VisionVerdict};
 use crate::time::{duration_nanos, Timestamp};
 use std::time::Duration;
@@ -31,13 +31,23 @@ pub struct FsmConfig {
     pub startup_timeout_ns: u64,
     pub fault_recovery_ns: u64,
     pub release_ack_timeout_ns: u64,
+    /// Time one torque window spans (its start is `window_end` minus this).
+    pub torque_window_ns: u64,
+    /// Expected spacing of torque verdicts (stride x sample period); a
+    /// larger gap between two verdicts breaks a run of confirmations.
+    pub torque_hop_ns: u64,
 }
 
 impl FsmConfig {
-    pub fn new(mode: FusionMode, f: &FusionConfig) -> Self {
+    /// The FSM settings of a configuration, in the given mode.
+    pub fn new(mode: FusionMode, config: &Config) -> Self {
         let ms = |v: u64| duration_nanos(Duration::from_millis(v));
+        let f = &config.fusion;
+        let t = &config.torque;
         FsmConfig {
             mode,
+            torque_window_ns: t.period_ns() * t.window_len().saturating_sub(1) as u64,
+            torque_hop_ns: t.period_ns() * u64::from(t.stride),
             release_threshold: f.release_threshold,
             confirm_windows: f.confirm_windows.max(1),
             confirm_frames: f.confirm_frames.max(1),
@@ -214,8 +224,12 @@ pub struct Fsm {
     vision: Option<VisionVerdict>,
     confirmations: u32,
     fault: Option<FaultReason>,
+    fault_at: Timestamp,
     latched: bool,
     healthy_since: Option<Timestamp>,
+    /// Evidence older than this (the last rearm) never counts toward a
+    /// release: it shows the previous trial, or the object being placed.
+    armed_at: Timestamp,
     transition: Option<Transition>,
 }
 
@@ -231,8 +245,10 @@ impl Fsm {
             vision: None,
             confirmations: 0,
             fault: None,
+            fault_at: now,
             latched: false,
             healthy_since: None,
+            armed_at: now,
             transition: None,
         }
     }
@@ -293,7 +309,15 @@ impl Fsm {
         if !v.is_well_formed() {
             return self.on_fault(FaultReason::ModelError, now);
         }
+        // A verdict missing in between (dropped, or a skipped window) means
+        // the run of confirmations is no longer consecutive.
+        let contiguous = self.torque.is_some_and(|p| {
+            v.window_end.saturating_since(p.window_end) <= ns(self.cfg.torque_hop_ns * 3 / 2)
+        });
         self.torque = Some(v);
+        if !contiguous {
+            self.confirmations = 0;
+        }
         if self.cfg.mode.uses_torque() && self.holds_for_release() {
             if self.torque_confirms(&v, now) {
                 self.confirmations += 1;
@@ -314,7 +338,7 @@ impl Fsm {
         }
         self.vision = Some(v);
         if self.cfg.mode == FusionMode::VisionOnly && self.holds_for_release() {
-            if v.grasped && self.fresh_vision(now).is_some() {
+            if v.grasped && v.frame_time > self.armed_at && self.fresh_vision(now).is_some() {
                 self.confirmations += 1;
             } else {
                 self.confirmations = 0;
@@ -335,14 +359,18 @@ impl Fsm {
     fn torque_confirms(&self, v: &TorqueVerdict, now: Timestamp) -> bool {
         let receiving = v.class.is_receiving() && v.probability(v.class) >= self.cfg.release_threshold;
         let fresh = now.saturating_since(v.window_end) <= ns(self.cfg.torque_stale_ns);
-        if !receiving || !fresh {
+        // The whole window must come after the last rearm (or the FSM's start).
+        let after_rearm = v.window_end >= self.armed_at.saturating_add(ns(self.cfg.torque_window_ns));
+        if !receiving || !fresh || !after_rearm {
             return false;
         }
         match self.cfg.mode {
             FusionMode::TorqueOnly => true,
             FusionMode::Fusion => match self.fresh_vision(now) {
                 Some(vis) => {
-                    vis.grasped && v.window_end.abs_diff(vis.frame_time) <= ns(self.cfg.sync_tolerance_ns)
+                    vis.grasped
+                        && vis.frame_time > self.armed_at
+                        && v.window_end.abs_diff(vis.frame_time) <= ns(self.cfg.sync_tolerance_ns)
                 }
                 None => false,
             },
@@ -367,6 +395,15 @@ impl Fsm {
             return Some(FaultReason::VisionStale);
         }
         None
+    }
+
+    /// Every input in use has delivered data taken after the fault began.
+    fn inputs_newer_than_fault(&self) -> bool {
+        let torque =
+            !self.cfg.mode.uses_torque() || self.torque.is_some_and(|v| v.window_end > self.fault_at);
+        let vision =
+            !self.cfg.mode.uses_vision() || self.vision.is_some_and(|v| v.frame_time > self.fault_at);
+        torque && vision
     }
 
     /// Whether the receiver touches the object, by the inputs in use.
@@ -407,7 +444,7 @@ impl Fsm {
             }
             State::Released => None,
             State::Fault => {
-                if self.latched || self.staleness(now).is_some() {
+                if self.latched || self.staleness(now).is_some() || !self.inputs_newer_than_fault() {
                     self.healthy_since = None;
                     return None;
                 }
@@ -445,6 +482,7 @@ impl Fsm {
         self.healthy_since = None;
         self.latched |= reason.latches();
         self.fault = Some(reason);
+        self.fault_at = now;
         if self.state != State::Fault {
             self.go(State::Fault, Cause::Fault(reason), now);
         } else {
@@ -475,16 +513,24 @@ impl Fsm {
 
     fn on_rearm(&mut self, now: Timestamp) -> Option<HandCommand> {
         match self.state {
-            // Still waiting for data: a new trial changes nothing.
-            State::Waiting | State::Releasing => None,
+            // A committed release is completed first.
+            State::Releasing => None,
+            // Still waiting for data: only the evidence boundary moves.
+            State::Waiting => {
+                self.armed_at = now;
+                self.confirmations = 0;
+                None
+            }
             State::Fault => {
                 // Unlatch; recovery still needs fresh data for the full time.
                 self.latched = false;
                 self.healthy_since = None;
+                self.armed_at = now;
                 None
             }
             _ => {
                 self.confirmations = 0;
+                self.armed_at = now;
                 let to = if self.staleness(now).is_none() { State::Presenting } else { State::Waiting };
                 self.go(to, Cause::Rearmed, now);
                 None

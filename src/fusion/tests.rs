@@ -16,7 +16,16 @@ fn cfg(mode: FusionMode) -> FsmConfig {
         startup_timeout_ns: 5000 * MS,
         fault_recovery_ns: 1000 * MS,
         release_ack_timeout_ns: 3000 * MS,
+        // Most tests start at 0 ms and release within 300 ms: no window
+        // length to wait for. The rearm and property tests use 975 ms.
+        torque_window_ns: 0,
+        torque_hop_ns: 25 * MS,
     }
+}
+
+/// The default configuration's 40-sample window: 975 ms from first to last.
+fn cfg_with_window(mode: FusionMode) -> FsmConfig {
+    FsmConfig { torque_window_ns: 975 * MS, ..cfg(mode) }
 }
 
 fn t(ms: u64) -> Timestamp {
@@ -313,16 +322,56 @@ fn late_ack_after_timeout_does_not_release() {
 
 #[test]
 fn rearm_after_release_presents_again() {
-    let mut r = presenting(FusionMode::Fusion);
-    r.stream(200, 350, ActionClass::Pull, 0.9, true);
-    r.at(350, Event::ReleaseDone { ok: true });
-    r.stream(350, 1000, ActionClass::NoAction, 0.9, false);
-    assert_eq!(r.state(), State::Released, "faults and data do not matter once released");
-    r.at(1000, Event::Rearm);
+    let mut r = Run { fsm: Fsm::new(cfg_with_window(FusionMode::Fusion), t(0)), commands: vec![] };
+    // A fresh FSM, like a rearm, counts only windows wholly after it: the
+    // first 975 ms cannot release.
+    r.stream(0, 1200, ActionClass::Pull, 0.95, true);
+    assert_eq!(r.commands, vec![(1025, HandCommand::Release)]);
+    r.at(1200, Event::ReleaseDone { ok: true });
+    r.stream(1200, 2000, ActionClass::Pull, 0.9, true);
+    assert_eq!(r.state(), State::Released, "evidence does not matter once released");
+    r.at(2000, Event::Rearm);
     assert_eq!(r.state(), State::Presenting);
     assert_eq!(r.fsm.transition().unwrap().cause, Cause::Rearmed);
-    r.stream(1000, 1150, ActionClass::Pull, 0.9, true);
-    assert_eq!(r.commands.len(), 2);
+    // Torque windows reaching back before the rearm, and frames taken
+    // before it (the last at 1980 ms), show the previous trial: they never count.
+    r.stream(2001, 2975, ActionClass::Pull, 0.9, true);
+    assert_eq!(r.commands.len(), 1, "no release on windows that start before the rearm");
+    // From 2975 ms the windows lie wholly after it: three of them release.
+    r.stream(2975, 3100, ActionClass::Pull, 0.9, true);
+    assert_eq!(r.commands, vec![(1025, HandCommand::Release), (3025, HandCommand::Release)]);
+}
+
+#[test]
+fn a_missing_verdict_breaks_the_run_of_confirmations() {
+    let mut r = presenting(FusionMode::Fusion);
+    r.at(200, vision(true, 200));
+    r.at(200, torque(ActionClass::Pull, 0.9, 200));
+    r.at(225, torque(ActionClass::Pull, 0.9, 225));
+    // The 250 ms verdict was dropped: 275 does not continue the run.
+    r.at(260, vision(true, 260));
+    assert_eq!(r.at(275, torque(ActionClass::Pull, 0.9, 275)), None);
+    assert_eq!(r.fsm.confirmations(), 1);
+    r.at(300, torque(ActionClass::Pull, 0.9, 300));
+    assert_eq!(r.at(325, torque(ActionClass::Pull, 0.9, 325)), Some(HandCommand::Release));
+}
+
+#[test]
+fn recovery_needs_data_taken_after_the_fault() {
+    let mut c = cfg(FusionMode::Fusion);
+    c.fault_recovery_ns = 0;
+    let mut fsm = Fsm::new(c, t(0));
+    fsm.step(torque(ActionClass::NoAction, 0.9, 10), t(10));
+    fsm.step(vision(false, 10), t(10));
+    assert_eq!(fsm.state(), State::Presenting);
+    fsm.step(Event::Fault(FaultReason::ThreadStalled), t(20));
+    // Inputs from before the fault are still fresh, yet prove nothing.
+    fsm.step(Event::Tick, t(30));
+    assert_eq!(fsm.state(), State::Fault);
+    fsm.step(torque(ActionClass::NoAction, 0.9, 35), t(35));
+    assert_eq!(fsm.state(), State::Fault, "vision not yet renewed");
+    fsm.step(vision(false, 40), t(40));
+    assert_eq!(fsm.state(), State::Presenting);
 }
 
 #[test]
@@ -349,28 +398,79 @@ fn hold_failure_is_a_latched_hand_fault() {
     assert_eq!(r.fsm.fault(), Some(FaultReason::HandError));
 }
 
-// ---- property test -----------------------------------------------------
+// ---- property tests ----------------------------------------------------
 
+/// One generated step: time advances by `dt_ms`, then something happens.
 #[derive(Clone, Debug)]
 enum Gen {
-    Torque { dt_ms: u64, class: usize, p: f32, age_ms: u64, nan: bool },
-    Vision { dt_ms: u64, grasped: bool, age_ms: u64 },
-    Tick { dt_ms: u64 },
-    Fault { dt_ms: u64, reason: usize },
-    Done { dt_ms: u64, ok: bool },
-    Rearm { dt_ms: u64 },
+    /// A torque verdict; `age_ms` is how old its window is on arrival.
+    Torque {
+        dt_ms: u64,
+        receiving: bool,
+        class: usize,
+        p: f32,
+        age_ms: u64,
+        nan: bool,
+    },
+    Vision {
+        dt_ms: u64,
+        grasped: bool,
+        age_ms: u64,
+    },
+    Tick {
+        dt_ms: u64,
+    },
+    Fault {
+        dt_ms: u64,
+        reason: usize,
+    },
+    Done {
+        dt_ms: u64,
+        ok: bool,
+    },
+    Rearm {
+        dt_ms: u64,
+    },
 }
 
-fn gen_event() -> impl Strategy<Value = Gen> {
+/// Mostly well-behaved streams (ordered times, small ages) biased toward
+/// grasp + pull, so that releases happen and the rule is exercised; with
+/// the odd stale, NaN, out-of-order or faulty input mixed in.
+fn gen_event(bias: f64) -> impl Strategy<Value = Gen> {
+    // Ages below the smallest step keep times in order, mostly.
+    let age = prop_oneof![2000 => 0u64..3, 1 => 0u64..300];
+    // Torque verdicts come about every 25 ms (the hop) and everything else
+    // in between, so runs of consecutive verdicts are common.
+    let torque = (
+        5u64..22,
+        proptest::bool::weighted(bias),
+        0usize..6,
+        0.5f32..1.0,
+        age.clone(),
+        proptest::bool::weighted(0.001),
+    )
+        .prop_map(|(dt_ms, receiving, class, p, age_ms, nan)| Gen::Torque {
+            dt_ms,
+            receiving,
+            class,
+            p,
+            age_ms,
+            nan,
+        });
+    let vision = (3u64..9, proptest::bool::weighted(bias), age)
+        .prop_map(|(dt_ms, grasped, age_ms)| Gen::Vision { dt_ms, grasped, age_ms });
     prop_oneof![
-        6 => (0u64..40, 0usize..6, 0.0f32..1.0, 0u64..250, proptest::bool::weighted(0.02))
-            .prop_map(|(dt_ms, class, p, age_ms, nan)| Gen::Torque { dt_ms, class, p, age_ms, nan }),
-        4 => (0u64..50, any::<bool>(), 0u64..300).prop_map(|(dt_ms, grasped, age_ms)| Gen::Vision { dt_ms, grasped, age_ms }),
-        2 => (0u64..200).prop_map(|dt_ms| Gen::Tick { dt_ms }),
-        1 => (0u64..50, 0usize..11).prop_map(|(dt_ms, reason)| Gen::Fault { dt_ms, reason }),
-        1 => (0u64..50, any::<bool>()).prop_map(|(dt_ms, ok)| Gen::Done { dt_ms, ok }),
-        1 => (0u64..50).prop_map(|dt_ms| Gen::Rearm { dt_ms }),
+        160 => torque,
+        120 => vision,
+        20 => (0u64..40).prop_map(|dt_ms| Gen::Tick { dt_ms }),
+        1 => (0u64..6, 0usize..11).prop_map(|(dt_ms, reason)| Gen::Fault { dt_ms, reason }),
+        8 => (0u64..6, proptest::bool::weighted(0.98)).prop_map(|(dt_ms, ok)| Gen::Done { dt_ms, ok }),
+        4 => (0u64..6).prop_map(|dt_ms| Gen::Rearm { dt_ms }),
     ]
+}
+
+fn gen_case() -> impl Strategy<Value = Vec<Gen>> {
+    (0.5f64..1.0).prop_flat_map(|bias| proptest::collection::vec(gen_event(bias), 100..800))
 }
 
 const REASONS: [FaultReason; 11] = [
@@ -387,104 +487,159 @@ const REASONS: [FaultReason; 11] = [
     FaultReason::ThreadStalled,
 ];
 
-proptest! {
-    #![proptest_config(ProptestConfig { cases: 2000, ..ProptestConfig::default() })]
+fn to_event(g: &Gen, now_ms: u64) -> (u64, Event) {
+    match *g {
+        Gen::Torque { dt_ms, receiving, class, p, age_ms, nan } => {
+            let at = (now_ms + dt_ms).saturating_sub(age_ms);
+            let class = if receiving { [0, 1, 4][class % 3] } else { [2, 3, 5][class % 3] };
+            let mut probs = [(1.0 - p) / 5.0; ActionClass::COUNT];
+            probs[class] = if nan { f32::NAN } else { p };
+            (dt_ms, Event::Torque(TorqueVerdict::from_probabilities(probs, t(at))))
+        }
+        Gen::Vision { dt_ms, grasped, age_ms } => {
+            let at = (now_ms + dt_ms).saturating_sub(age_ms);
+            (dt_ms, Event::Vision(VisionVerdict::new(t(at), grasped, true)))
+        }
+        Gen::Tick { dt_ms } => (dt_ms, Event::Tick),
+        Gen::Fault { dt_ms, reason } => (dt_ms, Event::Fault(REASONS[reason])),
+        Gen::Done { dt_ms, ok } => (dt_ms, Event::ReleaseDone { ok }),
+        Gen::Rearm { dt_ms } => (dt_ms, Event::Rearm),
+    }
+}
 
-    /// Fusion mode: no input sequence releases without a fresh grasped vision
-    /// verdict AND `confirm_windows` fresh receiving torque verdicts in a row,
-    /// each within the sync tolerance of that vision verdict; never twice
-    /// without a rearm; never sooner than the recovery time after a fault.
-    #[test]
-    fn fusion_never_releases_without_both_fresh_verdicts(events in proptest::collection::vec(gen_event(), 1..400)) {
-        let c = cfg(FusionMode::Fusion);
-        let mut fsm = Fsm::new(c, t(0));
-        let mut now = 0u64;
-        let mut last_vision: Option<VisionVerdict> = None;
-        let mut recent_torque: Vec<TorqueVerdict> = vec![];
-        let mut released_since_rearm = false;
-        let mut last_fault_ms: Option<u64> = None;
-        for g in events {
-            let (dt, event) = match g {
-                Gen::Torque { dt_ms, class, p, age_ms, nan } => {
-                    let mut probs = [(1.0 - p) / 5.0; ActionClass::COUNT];
-                    probs[class] = if nan { f32::NAN } else { p };
-                    let end = t((now + dt_ms).saturating_sub(age_ms));
-                    (dt_ms, Event::Torque(TorqueVerdict::from_probabilities(probs, end)))
-                }
-                Gen::Vision { dt_ms, grasped, age_ms } => {
-                    let at = t((now + dt_ms).saturating_sub(age_ms));
-                    (dt_ms, Event::Vision(VisionVerdict::new(at, grasped, true)))
-                }
-                Gen::Tick { dt_ms } => (dt_ms, Event::Tick),
-                Gen::Fault { dt_ms, reason } => (dt_ms, Event::Fault(REASONS[reason])),
-                Gen::Done { dt_ms, ok } => (dt_ms, Event::ReleaseDone { ok }),
-                Gen::Rearm { dt_ms } => (dt_ms, Event::Rearm),
-            };
-            now += dt;
-            match event {
-                Event::Vision(v) => last_vision = Some(v),
-                Event::Torque(v) => recent_torque.push(v),
-                Event::Fault(_) => last_fault_ms = Some(now),
-                Event::Rearm => released_since_rearm = false,
-                _ => {}
+/// What the checker saw of one torque verdict, judged when it arrived.
+struct Seen {
+    end_ms: u64,
+    /// Receiving with p >= threshold, fresh, its window after the last
+    /// rearm, and paired with the newest vision event: fresh, grasped, taken
+    /// after the last rearm, within the sync tolerance.
+    confirms: bool,
+}
+
+/// Runs one case in fusion mode, checking the release rule from the outside.
+/// Returns whether the case released at least once.
+fn check_fusion_case(events: &[Gen]) -> Result<bool, TestCaseError> {
+    let c = cfg_with_window(FusionMode::Fusion);
+    let ms = |ns: u64| ns / MS;
+    let mut fsm = Fsm::new(c, t(0));
+    let mut now = 0u64;
+    let mut last_vision: Option<VisionVerdict> = None;
+    let mut torque: Vec<Seen> = vec![];
+    let mut rearmed_at = 0u64;
+    let mut released_since_rearm = false;
+    let mut last_fault_ms: Option<u64> = None;
+    let mut released_any = false;
+    for g in events {
+        let (dt, event) = to_event(g, now);
+        now += dt;
+        match event {
+            Event::Vision(v) => last_vision = Some(v),
+            Event::Torque(v) => {
+                let end = v.window_end.as_nanos() / MS;
+                let receiving = v.is_well_formed()
+                    && v.class.is_receiving()
+                    && v.probability(v.class) >= c.release_threshold;
+                let fresh = now - end <= ms(c.torque_stale_ns);
+                let after_rearm = end >= rearmed_at + ms(c.torque_window_ns);
+                let paired = last_vision.is_some_and(|vis| {
+                    let f = vis.frame_time.as_nanos() / MS;
+                    vis.grasped
+                        && now - f <= ms(c.vision_stale_ns)
+                        && f > rearmed_at
+                        && end.abs_diff(f) <= ms(c.sync_tolerance_ns)
+                });
+                torque.push(Seen { end_ms: end, confirms: receiving && fresh && after_rearm && paired });
             }
-            let cmd = fsm.step(event, t(now));
-            if cmd == Some(HandCommand::Release) {
-                prop_assert!(matches!(event, Event::Torque(_)), "release on {event:?}");
-                prop_assert!(!released_since_rearm, "second release without rearm");
-                released_since_rearm = true;
-                let vis = last_vision.expect("a vision verdict");
-                prop_assert!(vis.grasped);
-                prop_assert!(vis.frame_time <= t(now));
-                prop_assert!(t(now).saturating_since(vis.frame_time) <= ns(c.vision_stale_ns));
-                let n = c.confirm_windows as usize;
-                prop_assert!(recent_torque.len() >= n);
-                for v in &recent_torque[recent_torque.len() - n..] {
-                    prop_assert!(v.is_well_formed());
-                    prop_assert!(v.class.is_receiving());
-                    prop_assert!(v.probability(v.class) >= c.release_threshold);
-                    prop_assert!(v.window_end <= t(now));
-                }
-                let newest = recent_torque.last().unwrap();
-                prop_assert!(t(now).saturating_since(newest.window_end) <= ns(c.torque_stale_ns));
-                prop_assert!(newest.window_end.abs_diff(vis.frame_time) <= ns(c.sync_tolerance_ns));
-                if let Some(f) = last_fault_ms {
-                    prop_assert!(now - f >= c.fault_recovery_ns / MS, "released {} ms after a fault", now - f);
-                }
+            // A rearm during a committed release is deferred by the FSM.
+            Event::Rearm if fsm.state() != State::Releasing => {
+                rearmed_at = now;
+                released_since_rearm = false;
+            }
+            _ => {}
+        }
+        let cmd = fsm.step(event, t(now));
+        if let Some(tr) = fsm.transition() {
+            if matches!(tr.cause, Cause::Fault(_)) {
+                last_fault_ms = Some(now);
             }
         }
+        if cmd != Some(HandCommand::Release) {
+            continue;
+        }
+        released_any = true;
+        prop_assert!(matches!(event, Event::Torque(_)), "release on {:?}", event);
+        prop_assert!(!released_since_rearm, "second release without a rearm at {} ms", now);
+        released_since_rearm = true;
+        let n = c.confirm_windows as usize;
+        prop_assert!(torque.len() >= n);
+        let run = &torque[torque.len() - n..];
+        for (k, seen) in run.iter().enumerate() {
+            prop_assert!(seen.confirms, "verdict {k} of the run ending at {} ms does not confirm", now);
+            if k > 0 {
+                prop_assert!(
+                    seen.end_ms - run[k - 1].end_ms <= ms(c.torque_hop_ns * 3 / 2),
+                    "run not consecutive"
+                );
+            }
+        }
+        if let Some(f) = last_fault_ms {
+            prop_assert!(now - f >= ms(c.fault_recovery_ns), "released {} ms after a fault", now - f);
+        }
     }
+    Ok(released_any)
+}
 
-    /// Whatever happens, the FSM never panics and a fault state is never
-    /// left by anything but recovery or rearm paths.
+/// Fusion mode: no input sequence releases without `confirm_windows`
+/// consecutive fresh receiving torque verdicts, each paired with a fresh
+/// grasped vision verdict within the sync tolerance, all after the last
+/// rearm; never twice without a rearm; never sooner than the recovery time
+/// after a fault. Checked over 1500 generated cases, of which a good share
+/// must actually release (or the test would prove nothing).
+#[test]
+fn fusion_never_releases_without_both_fresh_verdicts() {
+    use proptest::test_runner::{Config as RunnerConfig, TestRunner};
+    use std::sync::atomic::{AtomicU32, Ordering};
+    let cases = 1500;
+    let released = AtomicU32::new(0);
+    let mut runner = TestRunner::new(RunnerConfig { cases, ..RunnerConfig::default() });
+    let result = runner.run(&gen_case(), |events| {
+        if check_fusion_case(&events)? {
+            released.fetch_add(1, Ordering::Relaxed);
+        }
+        Ok(())
+    });
+    if let Err(e) = result {
+        panic!("{e}");
+    }
+    let share = f64::from(released.load(Ordering::Relaxed)) / f64::from(cases);
+    eprintln!("{:.0}% of {cases} cases released", share * 100.0);
+    // About 22% release; 10% leaves room for the random seed.
+    assert!(
+        share >= 0.1,
+        "only {:.0}% of cases released: the generator no longer exercises the rule",
+        share * 100.0
+    );
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 500, ..ProptestConfig::default() })]
+
+    /// Whatever happens, in any mode, the FSM never panics, leaves fault
+    /// only by recovery, and is in fault exactly when it names a reason.
     #[test]
-    fn every_mode_survives_any_sequence(mode in 0usize..3, events in proptest::collection::vec(gen_event(), 1..200)) {
+    fn every_mode_survives_any_sequence(mode in 0usize..3, events in gen_case()) {
         let mode = [FusionMode::Fusion, FusionMode::TorqueOnly, FusionMode::VisionOnly][mode];
-        let mut fsm = Fsm::new(cfg(mode), t(0));
+        let mut fsm = Fsm::new(cfg_with_window(mode), t(0));
         let mut now = 0;
-        for g in events {
-            let (dt, e) = match g {
-                Gen::Torque { dt_ms, class, p, .. } => {
-                    let mut probs = [(1.0 - p) / 5.0; ActionClass::COUNT];
-                    probs[class] = p;
-                    (dt_ms, Event::Torque(TorqueVerdict::from_probabilities(probs, t(now + dt_ms))))
-                }
-                Gen::Vision { dt_ms, grasped, .. } => (dt_ms, Event::Vision(VisionVerdict::new(t(now + dt_ms), grasped, true))),
-                Gen::Tick { dt_ms } => (dt_ms, Event::Tick),
-                Gen::Fault { dt_ms, reason } => (dt_ms, Event::Fault(REASONS[reason])),
-                Gen::Done { dt_ms, ok } => (dt_ms, Event::ReleaseDone { ok }),
-                Gen::Rearm { dt_ms } => (dt_ms, Event::Rearm),
-            };
+        for g in &events {
+            let (dt, e) = to_event(g, now);
             now += dt;
             let before = fsm.state();
             fsm.step(e, t(now));
             if before == State::Fault && fsm.state() != State::Fault {
-                let cause = fsm.transition().map(|t| t.cause);
-                prop_assert_eq!(cause, Some(Cause::Recovered));
+                prop_assert_eq!(fsm.transition().map(|t| t.cause), Some(Cause::Recovered));
             }
-            if fsm.state() == State::Fault {
-                prop_assert!(fsm.fault().is_some());
-            }
+            prop_assert_eq!(fsm.state() == State::Fault, fsm.fault().is_some());
         }
     }
 }

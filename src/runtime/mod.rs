@@ -177,7 +177,7 @@ pub fn run(config: &Config, parts: Parts, stop: Arc<AtomicBool>) -> Result<RunRe
     let counters = Arc::new(Counters { vision_replaced, ..Counters::default() });
     let (fsm_tx, fsm_rx) = bounded::<Input>(256);
     let (wake_tx, wake_rx) = bounded::<()>(1);
-    let (hand_tx, hand_rx) = bounded::<HandCommand>(4);
+    let (hand_tx, hand_rx) = bounded::<Order>(4);
     let (dec_tx, dec_rx) = bounded::<Decision>(4096);
     let ctx = Ctx {
         clock: clock.clone(),
@@ -189,11 +189,14 @@ pub fn run(config: &Config, parts: Parts, stop: Arc<AtomicBool>) -> Result<RunRe
     let t = &config.torque;
     let max_gap_ns = (t.max_gap_periods * t.period_ns() as f64) as u64;
     let (writer, reader) = TorqueRing::pair(t.window_len(), max_gap_ns);
-    let fsm = Fsm::new(FsmConfig::new(config.runtime.mode, &config.fusion), clock.now());
+    let fsm = Fsm::new(FsmConfig::new(config.runtime.mode, config), clock.now());
     let tick = Duration::from_millis(config.runtime.tick_ms);
     let print_verdicts = config.runtime.print_verdicts;
     let range = t.range_nm;
     let stride = u64::from(t.stride);
+    // A release decided on evidence that has since gone stale is refused.
+    let max_order_age = Duration::from_millis(config.fusion.torque_stale_ms);
+    let timeouts = StallTimeouts::new(config);
 
     let mut threads: Vec<(&'static str, JoinHandle<()>)> = Vec::new();
     let mut spawn = |w: Worker, f: Box<dyn FnOnce() + Send>| -> Result<(), RuntimeError> {
@@ -209,7 +212,7 @@ pub fn run(config: &Config, parts: Parts, stop: Arc<AtomicBool>) -> Result<RunRe
         spawn(Worker::Decisions, Box::new(move || decisions_loop(c, dec_rx, on_decision)))?;
         let c = ctx.clone();
         let d = dec_tx.clone();
-        spawn(Worker::HandWriter, Box::new(move || hand_loop(c, hand, hand_rx, d)))?;
+        spawn(Worker::HandWriter, Box::new(move || hand_loop(c, hand, hand_rx, d, max_order_age)))?;
         let c = ctx.clone();
         let d = dec_tx.clone();
         let inputs = FsmInputs { events: fsm_rx, vision: vision_rx };
@@ -226,10 +229,23 @@ pub fn run(config: &Config, parts: Parts, stop: Arc<AtomicBool>) -> Result<RunRe
         stop.store(true, Ordering::Relaxed);
     }
 
-    supervise(&ctx, &dec_tx, Duration::from_millis(config.runtime.heartbeat_timeout_ms), &threads);
+    supervise(&ctx, &dec_tx, &timeouts, &threads);
     drop(dec_tx);
+    // Producers first, the decisions printer last; a printer stuck on a
+    // blocked stdout is left behind after a grace period rather than
+    // hanging shutdown.
     let mut panicked = None;
-    for (name, h) in threads {
+    for (name, h) in threads.into_iter().rev() {
+        if name == Worker::Decisions.name() {
+            let deadline = std::time::Instant::now() + Duration::from_secs(2);
+            while !h.is_finished() && std::time::Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            if !h.is_finished() {
+                tracing::warn!("decisions output blocked at shutdown; records still queued are lost");
+                continue;
+            }
+        }
         if h.join().is_err() {
             panicked.get_or_insert(name);
         }
@@ -241,33 +257,88 @@ pub fn run(config: &Config, parts: Parts, stop: Arc<AtomicBool>) -> Result<RunRe
     Ok(counters.report())
 }
 
-/// Watches heartbeats until the stop flag is set or the intake ends.
+/// How late each worker may beat before it counts as stalled.
+struct StallTimeouts {
+    default_ns: u64,
+    /// The hand writer blocks inside a release for up to the FSM's ack
+    /// timeout; the FSM itself faults if the hand does not answer by then.
+    hand_writer_ns: u64,
+}
+
+impl StallTimeouts {
+    fn new(config: &Config) -> Self {
+        let ms = |v: u64| duration_nanos(Duration::from_millis(v));
+        let default_ns = ms(config.runtime.heartbeat_timeout_ms);
+        StallTimeouts { default_ns, hand_writer_ns: default_ns.max(ms(config.fusion.release_ack_timeout_ms)) }
+    }
+
+    fn for_worker(&self, w: Worker) -> u64 {
+        if w == Worker::HandWriter {
+            self.hand_writer_ns
+        } else {
+            self.default_ns
+        }
+    }
+}
+
+/// Watches heartbeats until the stop flag is set, the torque stream ends or
+/// a worker dies.
 fn supervise(
     ctx: &Ctx,
     dec: &Sender<Decision>,
-    timeout: Duration,
+    timeouts: &StallTimeouts,
     threads: &[(&'static str, JoinHandle<()>)],
 ) {
-    let timeout_ns = duration_nanos(timeout);
     let mut reported = [false; Worker::ALL.len()];
     while !ctx.stopping() {
         std::thread::sleep(POLL);
-        // A finished intake means the torque stream ended: stop the run.
-        if threads.iter().any(|(n, h)| *n == Worker::TorqueIntake.name() && h.is_finished()) {
-            ctx.stop.store(true, Ordering::Relaxed);
-            break;
+        // The intake ends with its stream: the run is over. Any other worker
+        // only ends on stop, so its end means it panicked: stop holding.
+        if let Some((name, _)) = threads.iter().find(|(_, h)| h.is_finished()) {
+            if *name != Worker::Camera.name() {
+                if *name != Worker::TorqueIntake.name() {
+                    tracing::error!(
+                        thread = name,
+                        "thread ended unexpectedly; stopping with the hand holding"
+                    );
+                }
+                ctx.stop.store(true, Ordering::Relaxed);
+                break;
+            }
         }
         let now = ctx.clock.now();
         for w in Worker::ALL {
+            let timeout_ns = timeouts.for_worker(w);
             let late = ctx.beats.is_late(w, now, timeout_ns);
-            if late && !reported[w as usize] {
-                reported[w as usize] = true;
+            let was = std::mem::replace(&mut reported[w as usize], late);
+            if !late {
+                if was {
+                    tracing::info!(thread = w.name(), "thread beats again");
+                }
+                continue;
+            }
+            if !was {
                 ctx.counters.stalls.fetch_add(1, Ordering::Relaxed);
-                tracing::error!(thread = w.name(), "thread stalled: no heartbeat for {timeout:?}; holding");
-                ctx.to_fsm.critical(Input::Event(Event::Fault(FaultReason::ThreadStalled)));
+                let waited = Duration::from_nanos(timeout_ns);
                 let _ = dec.try_send(Decision::Stalled { at: now, worker: w.name() });
-            } else if !late {
-                reported[w as usize] = false;
+                if w == Worker::Decisions {
+                    // Output is not on the decision path (e.g. a slow journal):
+                    // records are dropped and counted, the controller goes on.
+                    tracing::warn!(
+                        thread = w.name(),
+                        "decision output stalled for {waited:?}; records are dropped"
+                    );
+                } else {
+                    tracing::error!(
+                        thread = w.name(),
+                        "thread stalled: no heartbeat for {waited:?}; holding"
+                    );
+                }
+            }
+            // Repeated every poll while the stall lasts, so the FSM cannot
+            // recover on fresh sensor data while a stage is dead.
+            if w != Worker::Decisions {
+                ctx.to_fsm.critical(Input::Event(Event::Fault(FaultReason::ThreadStalled)));
             }
         }
     }
@@ -346,6 +417,7 @@ fn classifier_loop(
 ) {
     let mut window = TorqueWindow::new(ring.window_len());
     let mut last_classified = 0u64;
+    let mut last_end = None;
     let mut model_ok = true;
     while !ctx.stopping() {
         ctx.beat(Worker::Classifier);
@@ -362,6 +434,12 @@ fn classifier_loop(
             continue; // filling after a gap: no verdict, the FSM sees staleness
         }
         last_classified = pushed;
+        // The writer may have pushed between `pushed()` and the read: never
+        // classify the same window twice.
+        if last_end.is_some_and(|e| window.end() <= e) {
+            continue;
+        }
+        last_end = Some(window.end());
         match classifier.classify(&window) {
             Ok(v) => {
                 if !model_ok {
@@ -407,7 +485,7 @@ fn fsm_loop(
     ctx: Ctx,
     mut fsm: Fsm,
     inputs: FsmInputs,
-    hand: Sender<HandCommand>,
+    hand: Sender<Order>,
     dec: Sender<Decision>,
     tick: Duration,
     print_verdicts: bool,
@@ -462,7 +540,7 @@ fn fsm_loop(
                 ctx.counters.releases.fetch_add(1, Ordering::Relaxed);
             }
             record(Decision::Command { at: now, command: c });
-            if hand.try_send(c).is_err() {
+            if hand.try_send(Order { command: c, decided_at: now }).is_err() {
                 // The hand writer is stuck: the FSM's ack timeout faults.
                 tracing::error!("hand command queue full; {c:?} not sent");
             }
@@ -470,15 +548,52 @@ fn fsm_loop(
     }
 }
 
-/// Hand writer: the only thread that talks to the hand.
-fn hand_loop(ctx: Ctx, mut hand: Box<dyn Hand>, rx: Receiver<HandCommand>, dec: Sender<Decision>) {
+/// A hand command and when the FSM decided it.
+#[derive(Clone, Copy, Debug)]
+struct Order {
+    command: HandCommand,
+    decided_at: crate::time::Timestamp,
+}
+
+/// Hand writer: the only thread that talks to the hand. A hold queued
+/// behind a release pre-empts it; a release is refused when the run is
+/// stopping or when it waited longer than `max_age` (its evidence is stale).
+fn hand_loop(
+    ctx: Ctx,
+    mut hand: Box<dyn Hand>,
+    rx: Receiver<Order>,
+    dec: Sender<Decision>,
+    max_age: Duration,
+) {
     while !ctx.stopping() {
         ctx.beat(Worker::HandWriter);
-        let command = match rx.recv_timeout(POLL) {
-            Ok(c) => c,
+        let mut order = match rx.recv_timeout(POLL) {
+            Ok(o) => o,
             Err(RecvTimeoutError::Timeout) => continue,
             Err(RecvTimeoutError::Disconnected) => break,
         };
+        while let Ok(next) = rx.try_recv() {
+            if order.command == HandCommand::Release && next.command == HandCommand::Hold {
+                tracing::warn!("release superseded by a hold before it reached the hand");
+            }
+            if next.command == HandCommand::Hold || order.command != HandCommand::Hold {
+                order = next;
+            }
+        }
+        let command = order.command;
+        if command == HandCommand::Release {
+            if ctx.stopping() {
+                tracing::info!("release not sent: shutting down, the hand keeps holding");
+                break;
+            }
+            let age = ctx.clock.now().saturating_since(order.decided_at);
+            if age > max_age {
+                tracing::error!("release refused: decided {age:?} ago, its evidence is stale; holding");
+                let _ = dec.try_send(Decision::HandResult { at: ctx.clock.now(), command, ok: false });
+                ctx.to_fsm.critical(Input::Event(Event::ReleaseDone { ok: false }));
+                continue;
+            }
+        }
         let result = match command {
             HandCommand::Release => hand.release().map(|_| ()),
             HandCommand::Hold => hand.hold(),
