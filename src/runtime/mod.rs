@@ -24,6 +24,7 @@
 pub mod decisions;
 pub mod heartbeat;
 pub mod latest;
+pub mod stages;
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -33,15 +34,16 @@ use std::time::Duration;
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender, TrySendError};
 
 use crate::config::Config;
-use crate::domain::{HandCommand, VisionVerdict, JOINTS};
+use crate::domain::{HandCommand, VisionVerdict};
 use crate::fusion::{Event, FaultReason, Fsm, FsmConfig};
 use crate::hand::Hand;
 use crate::sources::{TorqueItem, TorqueSource, VisionSource};
 use crate::time::{duration_nanos, Clock};
-use crate::torque::{PushOutcome, RingReader, RingWriter, TorqueClassifier, TorqueRing, TorqueWindow};
+use crate::torque::{TorqueClassifier, TorqueRing};
 use decisions::Decision;
 use heartbeat::{Heartbeats, Worker};
 use latest::{latest, LatestSender};
+use stages::{step_fsm, Classify, Intake};
 
 /// Everything a run needs, built by the caller (main.rs, tests, benches).
 pub struct Parts {
@@ -84,22 +86,23 @@ pub enum RuntimeError {
     Panicked(&'static str),
 }
 
+/// Live counters, shared by the stages (atomics: any thread may count).
 #[derive(Default)]
-struct Counters {
-    torque_samples: AtomicU64,
-    torque_rejected: AtomicU64,
-    torque_verdicts: AtomicU64,
-    vision_verdicts: AtomicU64,
-    vision_replaced: Arc<AtomicU64>,
-    releases: AtomicU64,
-    faults: AtomicU64,
-    dropped_events: AtomicU64,
-    dropped_decisions: AtomicU64,
-    stalls: AtomicU64,
+pub struct Counters {
+    pub torque_samples: AtomicU64,
+    pub torque_rejected: AtomicU64,
+    pub torque_verdicts: AtomicU64,
+    pub vision_verdicts: AtomicU64,
+    pub vision_replaced: Arc<AtomicU64>,
+    pub releases: AtomicU64,
+    pub faults: AtomicU64,
+    pub dropped_events: AtomicU64,
+    pub dropped_decisions: AtomicU64,
+    pub stalls: AtomicU64,
 }
 
 impl Counters {
-    fn report(&self) -> RunReport {
+    pub fn report(&self) -> RunReport {
         let g = |a: &AtomicU64| a.load(Ordering::Relaxed);
         RunReport {
             torque_samples: g(&self.torque_samples),
@@ -220,9 +223,11 @@ pub fn run(config: &Config, parts: Parts, stop: Arc<AtomicBool>) -> Result<RunRe
         let c = ctx.clone();
         spawn(Worker::Camera, Box::new(move || camera_loop(c, vision, vision_tx)))?;
         let c = ctx.clone();
-        spawn(Worker::Classifier, Box::new(move || classifier_loop(c, classifier, reader, wake_rx, stride)))?;
+        let stage = Classify::new(classifier, reader, stride);
+        spawn(Worker::Classifier, Box::new(move || classifier_loop(c, stage, wake_rx)))?;
         let c = ctx.clone();
-        spawn(Worker::TorqueIntake, Box::new(move || intake_loop(c, torque, writer, wake_tx, range)))?;
+        let intake = Intake::new(writer, range);
+        spawn(Worker::TorqueIntake, Box::new(move || intake_loop(c, torque, intake, wake_tx)))?;
         Ok(())
     })();
     if started.is_err() {
@@ -346,14 +351,7 @@ fn supervise(
 
 /// Torque intake: validates each sample, pushes it into the ring, wakes the
 /// classifier and reports bad data to the FSM.
-fn intake_loop(
-    ctx: Ctx,
-    mut source: Box<dyn TorqueSource>,
-    mut ring: RingWriter,
-    wake: Sender<()>,
-    range: [f64; JOINTS],
-) {
-    let mut healthy = true;
+fn intake_loop(ctx: Ctx, mut source: Box<dyn TorqueSource>, mut intake: Intake, wake: Sender<()>) {
     while !ctx.stopping() {
         ctx.beat(Worker::TorqueIntake);
         let Some(item) = source.next(&ctx.stop) else { break };
@@ -364,61 +362,22 @@ fn intake_loop(
             }
             TorqueItem::Sample(s) => s,
         };
-        ctx.counters.torque_samples.fetch_add(1, Ordering::Relaxed);
-        if let Err(e) = sample.validate(&range) {
-            ctx.counters.torque_rejected.fetch_add(1, Ordering::Relaxed);
-            ring.break_run();
-            if healthy {
-                tracing::error!("torque sample at {} rejected: {e}; holding", sample.time);
-            }
-            healthy = false;
-            ctx.to_fsm.critical(Input::Event(Event::Fault(FaultReason::TorqueInvalid)));
-            continue;
+        let accepted = intake.accept(&sample, &ctx.counters);
+        if let Some(reason) = accepted.fault {
+            ctx.to_fsm.critical(Input::Event(Event::Fault(reason)));
         }
-        match ring.push(&sample) {
-            PushOutcome::Stored => {}
-            PushOutcome::StoredAfterGap { gap_ns } => {
-                tracing::warn!(
-                    "torque gap of {:.1} ms before {}; window refills",
-                    gap_ns as f64 / 1e6,
-                    sample.time
-                );
-                ctx.to_fsm.critical(Input::Event(Event::Fault(FaultReason::TorqueTimeline)));
-            }
-            PushOutcome::RejectedNotMonotonic { previous } => {
-                ctx.counters.torque_rejected.fetch_add(1, Ordering::Relaxed);
-                tracing::error!(
-                    "torque time went from {previous} to {}; sample dropped, holding",
-                    sample.time
-                );
-                ctx.to_fsm.critical(Input::Event(Event::Fault(FaultReason::TorqueTimeline)));
-                continue;
-            }
+        if accepted.stored {
+            // Newest wins: if a wake-up is already pending, the classifier
+            // will read this sample's window anyway.
+            let _ = wake.try_send(());
         }
-        if !healthy {
-            tracing::info!("torque samples valid again from {}", sample.time);
-            healthy = true;
-        }
-        // Newest wins: if a wake-up is already pending, the classifier will
-        // read this sample's window anyway.
-        let _ = wake.try_send(());
     }
     tracing::debug!("torque intake ends");
 }
 
 /// Classifier: on each wake-up, classifies the newest window (every
 /// `stride`-th sample) and sends the verdict to the FSM.
-fn classifier_loop(
-    ctx: Ctx,
-    mut classifier: TorqueClassifier,
-    ring: RingReader,
-    wake: Receiver<()>,
-    stride: u64,
-) {
-    let mut window = TorqueWindow::new(ring.window_len());
-    let mut last_classified = 0u64;
-    let mut last_end = None;
-    let mut model_ok = true;
+fn classifier_loop(ctx: Ctx, mut stage: Classify, wake: Receiver<()>) {
     while !ctx.stopping() {
         ctx.beat(Worker::Classifier);
         match wake.recv_timeout(POLL) {
@@ -426,36 +385,10 @@ fn classifier_loop(
             Err(RecvTimeoutError::Timeout) => continue,
             Err(RecvTimeoutError::Disconnected) => break,
         }
-        let pushed = ring.pushed();
-        if pushed < last_classified + stride {
-            continue;
-        }
-        if ring.read_into(&mut window).is_err() {
-            continue; // filling after a gap: no verdict, the FSM sees staleness
-        }
-        last_classified = pushed;
-        // The writer may have pushed between `pushed()` and the read: never
-        // classify the same window twice.
-        if last_end.is_some_and(|e| window.end() <= e) {
-            continue;
-        }
-        last_end = Some(window.end());
-        match classifier.classify(&window) {
-            Ok(v) => {
-                if !model_ok {
-                    tracing::info!("torque model answers again");
-                    model_ok = true;
-                }
-                ctx.counters.torque_verdicts.fetch_add(1, Ordering::Relaxed);
-                ctx.to_fsm.data(Input::Event(Event::Torque(v)));
-            }
-            Err(e) => {
-                if model_ok {
-                    tracing::error!("{e}; holding");
-                    model_ok = false;
-                }
-                ctx.to_fsm.critical(Input::Event(Event::Fault(FaultReason::ModelError)));
-            }
+        match stage.poll(&ctx.counters) {
+            Some(e @ Event::Torque(_)) => ctx.to_fsm.data(Input::Event(e)),
+            Some(e) => ctx.to_fsm.critical(Input::Event(e)),
+            None => {}
         }
     }
 }
@@ -490,7 +423,7 @@ fn fsm_loop(
     tick: Duration,
     print_verdicts: bool,
 ) {
-    let record = |d: Decision| {
+    let mut record = |d: Decision| {
         if dec.try_send(d).is_err() {
             ctx.counters.dropped_decisions.fetch_add(1, Ordering::Relaxed);
         }
@@ -523,23 +456,9 @@ fn fsm_loop(
                 Event::Rearm
             }
         };
-        if let (true, Event::Torque(v)) = (print_verdicts, event) {
-            record(Decision::Verdict(v));
-        }
         let now = ctx.clock.now();
-        let command = fsm.step(event, now);
-        if let Some(tr) = fsm.transition() {
-            if let crate::fusion::Cause::Fault(reason) = tr.cause {
-                ctx.counters.faults.fetch_add(1, Ordering::Relaxed);
-                tracing::warn!("{}", decisions::fault_line(now, reason, "holding the object"));
-            }
-            record(Decision::Transition(tr));
-        }
+        let command = step_fsm(&mut fsm, event, now, print_verdicts, &ctx.counters, &mut record);
         if let Some(c) = command {
-            if c == HandCommand::Release {
-                ctx.counters.releases.fetch_add(1, Ordering::Relaxed);
-            }
-            record(Decision::Command { at: now, command: c });
             if hand.try_send(Order { command: c, decided_at: now }).is_err() {
                 // The hand writer is stuck: the FSM's ack timeout faults.
                 tracing::error!("hand command queue full; {c:?} not sent");

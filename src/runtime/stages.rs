@@ -1,0 +1,156 @@
+//! The per-sample work of the torque branch and of the FSM, shared by the
+//! threaded runtime and the lock-step replay, so both decide with the same
+//! code.
+
+use std::sync::atomic::Ordering;
+
+use crate::domain::{HandCommand, TorqueSample, JOINTS};
+use crate::fusion::{Cause, Event, FaultReason, Fsm};
+use crate::runtime::decisions::{self, Decision};
+use crate::runtime::Counters;
+use crate::time::Timestamp;
+use crate::torque::{PushOutcome, RingReader, RingWriter, TorqueClassifier, TorqueWindow};
+
+/// Torque intake: range checks, then the ring. Logs a line when the stream
+/// turns bad and when it turns good again (not for every bad sample).
+pub struct Intake {
+    ring: RingWriter,
+    range: [f64; JOINTS],
+    healthy: bool,
+}
+
+/// What became of one sample.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Accepted {
+    /// In the ring: the classifier may have a new window.
+    pub stored: bool,
+    /// A fault the FSM must hear about.
+    pub fault: Option<FaultReason>,
+}
+
+impl Intake {
+    pub fn new(ring: RingWriter, range: [f64; JOINTS]) -> Self {
+        Intake { ring, range, healthy: true }
+    }
+
+    pub fn accept(&mut self, sample: &TorqueSample, counters: &Counters) -> Accepted {
+        counters.torque_samples.fetch_add(1, Ordering::Relaxed);
+        if let Err(e) = sample.validate(&self.range) {
+            counters.torque_rejected.fetch_add(1, Ordering::Relaxed);
+            self.ring.break_run();
+            if self.healthy {
+                tracing::error!("torque sample at {} rejected: {e}; holding", sample.time);
+            }
+            self.healthy = false;
+            return Accepted { stored: false, fault: Some(FaultReason::TorqueInvalid) };
+        }
+        let fault = match self.ring.push(sample) {
+            PushOutcome::Stored => None,
+            PushOutcome::StoredAfterGap { gap_ns } => {
+                tracing::warn!(
+                    "torque gap of {:.1} ms before {}; window refills",
+                    gap_ns as f64 / 1e6,
+                    sample.time
+                );
+                Some(FaultReason::TorqueTimeline)
+            }
+            PushOutcome::RejectedNotMonotonic { previous } => {
+                counters.torque_rejected.fetch_add(1, Ordering::Relaxed);
+                tracing::error!(
+                    "torque time went from {previous} to {}; sample dropped, holding",
+                    sample.time
+                );
+                return Accepted { stored: false, fault: Some(FaultReason::TorqueTimeline) };
+            }
+        };
+        if !self.healthy {
+            tracing::info!("torque samples valid again from {}", sample.time);
+            self.healthy = true;
+        }
+        Accepted { stored: true, fault }
+    }
+}
+
+/// The classifier stage: the newest window into a verdict, every
+/// `stride`-th sample, never the same window twice.
+pub struct Classify {
+    classifier: TorqueClassifier,
+    ring: RingReader,
+    window: TorqueWindow,
+    stride: u64,
+    last_classified: u64,
+    last_end: Option<Timestamp>,
+    model_ok: bool,
+}
+
+impl Classify {
+    pub fn new(classifier: TorqueClassifier, ring: RingReader, stride: u64) -> Self {
+        let window = TorqueWindow::new(ring.window_len());
+        Classify { classifier, ring, window, stride, last_classified: 0, last_end: None, model_ok: true }
+    }
+
+    /// A verdict (or a model fault) if a new window is due; `None` while the
+    /// window fills or when this window was already classified.
+    pub fn poll(&mut self, counters: &Counters) -> Option<Event> {
+        let pushed = self.ring.pushed();
+        if pushed < self.last_classified + self.stride {
+            return None;
+        }
+        // Filling after a gap: no verdict; the FSM sees staleness.
+        self.ring.read_into(&mut self.window).ok()?;
+        self.last_classified = pushed;
+        // The writer may push between `pushed()` and the read.
+        if self.last_end.is_some_and(|e| self.window.end() <= e) {
+            return None;
+        }
+        self.last_end = Some(self.window.end());
+        match self.classifier.classify(&self.window) {
+            Ok(v) => {
+                if !self.model_ok {
+                    tracing::info!("torque model answers again");
+                    self.model_ok = true;
+                }
+                counters.torque_verdicts.fetch_add(1, Ordering::Relaxed);
+                Some(Event::Torque(v))
+            }
+            Err(e) => {
+                if self.model_ok {
+                    tracing::error!("{e}; holding");
+                    self.model_ok = false;
+                }
+                Some(Event::Fault(FaultReason::ModelError))
+            }
+        }
+    }
+}
+
+/// Steps the FSM and records what happened: the verdict (if asked), the
+/// transition and the command. The only caller-visible effect besides the
+/// records is the returned command.
+pub fn step_fsm(
+    fsm: &mut Fsm,
+    event: Event,
+    now: Timestamp,
+    print_verdicts: bool,
+    counters: &Counters,
+    record: &mut dyn FnMut(Decision),
+) -> Option<HandCommand> {
+    if let (true, Event::Torque(v)) = (print_verdicts, event) {
+        record(Decision::Verdict(v));
+    }
+    let command = fsm.step(event, now);
+    if let Some(tr) = fsm.transition() {
+        if let Cause::Fault(reason) = tr.cause {
+            counters.faults.fetch_add(1, Ordering::Relaxed);
+            tracing::warn!("{}", decisions::fault_line(now, reason, "holding the object"));
+        }
+        record(Decision::Transition(tr));
+    }
+    if let Some(c) = command {
+        if c == HandCommand::Release {
+            counters.releases.fetch_add(1, Ordering::Relaxed);
+        }
+        record(Decision::Command { at: now, command: c });
+    }
+    command
+}
