@@ -29,6 +29,8 @@ pub enum AppError {
     },
     #[error(transparent)]
     Runtime(#[from] crate::runtime::RuntimeError),
+    #[error(transparent)]
+    Dump(#[from] crate::dump::file::DumpError),
 }
 
 /// Documented exit codes of the `handover` binary.
@@ -45,6 +47,8 @@ pub mod exit {
     pub const MODEL: i32 = 4;
     /// The hand could not be opened or did not answer.
     pub const HAND: i32 = 5;
+    /// A dump or decision log could not be read or written.
+    pub const DUMP: i32 = 6;
 }
 
 impl AppError {
@@ -54,6 +58,7 @@ impl AppError {
             AppError::Model(_) => exit::MODEL,
             AppError::Hand { .. } => exit::HAND,
             AppError::Runtime(_) => exit::RUNTIME,
+            AppError::Dump(_) => exit::DUMP,
         }
     }
 }
@@ -105,28 +110,45 @@ pub fn load_classifier(loaded: &LoadedConfig) -> Result<TorqueClassifier, ModelE
     TorqueClassifier::load(&loaded.resolve(&t.model), t.window_len(), t.rate_hz)
 }
 
-/// Builds the runtime's parts for a live (system clock) run.
-pub fn live_parts(
+/// The hand of a replay: always the dry-run `log` hand. A recorded
+/// session must never move a real hand.
+pub fn replay_hand(loaded: &LoadedConfig) -> Result<Box<dyn Hand>, AppError> {
+    let mut hand = LogHand::new(hand_options(&loaded.config.hand))
+        .map_err(|source| AppError::Hand { transport: "log", source })?;
+    hand.connect().map_err(|source| AppError::Hand { transport: "log", source })?;
+    Ok(Box::new(hand))
+}
+
+/// The configured sources on the system clock, starting shortly from now.
+pub fn live_sources(
     loaded: &LoadedConfig,
-    hand: Box<dyn Hand>,
-    on_decision: Box<dyn FnMut(&Decision) + Send>,
-) -> Result<Parts, AppError> {
+) -> (Arc<SystemClock>, Box<dyn crate::sources::TorqueSource>, Box<dyn crate::sources::VisionSource>) {
     let config = &loaded.config;
-    let classifier = load_classifier(loaded)?;
     let clock = Arc::new(SystemClock::new());
     // Stream time zero a little after start-up, so the first sample is not late.
     let origin = clock.now().saturating_add(Duration::from_millis(50));
-    let (torque, vision) = match config.sources.kind {
+    match config.sources.kind {
         SourceKind::Scripted => {
             let s = &config.sources.scripted;
             let tp = Pacer::realtime(clock.clone(), origin, config.torque.period_ns());
             let vp_ns = (1e9 / config.vision.rate_hz).round() as u64;
             let vp = Pacer::realtime(clock.clone(), origin, vp_ns);
             (
-                Box::new(ScriptedTorque::new(s, tp, origin)) as Box<dyn crate::sources::TorqueSource>,
-                Box::new(ScriptedVision::new(s, vp, origin)) as Box<dyn crate::sources::VisionSource>,
+                clock,
+                Box::new(ScriptedTorque::new(s, tp, origin)),
+                Box::new(ScriptedVision::new(s, vp, origin)),
             )
         }
-    };
+    }
+}
+
+/// Builds the runtime's parts for a live (system clock) run.
+pub fn live_parts(
+    loaded: &LoadedConfig,
+    hand: Box<dyn Hand>,
+    on_decision: Box<dyn FnMut(&Decision) + Send>,
+) -> Result<Parts, AppError> {
+    let classifier = load_classifier(loaded)?;
+    let (clock, torque, vision) = live_sources(loaded);
     Ok(Parts { clock: clock as Arc<dyn Clock>, torque, vision, classifier, hand, on_decision })
 }

@@ -4,6 +4,7 @@
 pub mod app;
 pub mod config;
 pub mod domain;
+pub mod dump;
 pub mod fusion;
 pub mod hand;
 pub mod runtime;

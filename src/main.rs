@@ -11,12 +11,15 @@ use clap::{Parser, Subcommand};
 
 use handover::app::{self, exit, AppError};
 use handover::config;
+use handover::dump::log::DecisionLog;
 use handover::runtime::decisions::{Decision, TrialTracker};
+use handover::runtime::lockstep::Lockstep;
 
 /// Real-time robot-to-human object handover controller (Kinova Gen3 + Schunk SDH).
 ///
 /// Exit codes: 0 ok; 1 runtime failure; 2 bad command line; 3 invalid
-/// configuration; 4 model missing, malformed or mismatched; 5 hand error.
+/// configuration; 4 model missing, malformed or mismatched; 5 hand error;
+/// 6 dump or log unreadable, malformed or unwritable.
 #[derive(Parser)]
 #[command(name = "handover", version, about, long_about)]
 struct Cli {
@@ -37,6 +40,43 @@ enum Command {
         #[arg(long, short)]
         config: Option<PathBuf>,
         /// Stop after this many seconds.
+        #[arg(long, short, value_parser = parse_seconds)]
+        duration: Option<Duration>,
+        /// Decision log (MCAP) to write (default: runtime.decision_log).
+        #[arg(long)]
+        log: Option<PathBuf>,
+    },
+    /// Replay a dump (MCAP, ROS 2 messages) through the controller.
+    ///
+    /// Time comes from the dump's log time; as fast as it goes unless
+    /// --realtime. The same dump replayed twice gives byte-identical decision
+    /// logs. Torques are read from the configured topics.joint_states, trials
+    /// from topics.trial. Exit 6 when the dump is unreadable or malformed.
+    Replay {
+        /// The dump to replay.
+        dump: PathBuf,
+        /// Configuration file (default: the embedded config.toml).
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+        /// Pace the replay at the recorded rate.
+        #[arg(long)]
+        realtime: bool,
+        /// Decision log to write (default: DUMP with .decisions.mcap).
+        #[arg(long)]
+        log: Option<PathBuf>,
+    },
+    /// Record the configured sources into a dump (MCAP, ROS 2 messages).
+    ///
+    /// lz4 chunks, flushed at least once a second: a recorder that is killed
+    /// leaves a file readable up to its last flush.
+    Record {
+        /// The dump to write.
+        #[arg(long, short)]
+        out: PathBuf,
+        /// Configuration file (default: the embedded config.toml).
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+        /// Stop after this many seconds (default: until Ctrl-C / SIGTERM).
         #[arg(long, short, value_parser = parse_seconds)]
         duration: Option<Duration>,
     },
@@ -74,7 +114,9 @@ fn main() -> ExitCode {
 
     let result = match cli.command {
         Command::CheckConfig { path } => check_config(path),
-        Command::Run { config, duration } => run(config, duration),
+        Command::Run { config, duration, log } => run(config, duration, log),
+        Command::Replay { dump, config, realtime, log } => replay(config, dump, realtime, log),
+        Command::Record { out, config, duration } => record(config, out, duration),
     };
     match result {
         Ok(()) => ExitCode::from(exit::OK as u8),
@@ -97,21 +139,11 @@ fn check_config(path: Option<PathBuf>) -> Result<(), AppError> {
     Ok(())
 }
 
-fn run(path: Option<PathBuf>, duration: Option<Duration>) -> Result<(), AppError> {
-    let loaded = config::load(path.as_deref())?;
-    let c = &loaded.config;
-    println!(
-        "handover: config {}, mode {:?}, source {:?}, hand {:?}, model {}",
-        loaded.source_name,
-        c.runtime.mode,
-        c.sources.kind,
-        c.hand.transport,
-        loaded.resolve(&c.torque.model).display()
-    );
-
+/// SIGINT/SIGTERM set the returned flag; a second signal ends the process.
+/// With a duration, the flag is also set when it has passed.
+fn stop_flag(duration: Option<Duration>) -> Arc<AtomicBool> {
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        // A second signal while stopping ends the process at once.
         let _ = signal_hook::flag::register_conditional_shutdown(signal, 130, stop.clone());
         let _ = signal_hook::flag::register(signal, stop.clone());
     }
@@ -125,40 +157,163 @@ fn run(path: Option<PathBuf>, duration: Option<Duration>) -> Result<(), AppError
             stop.store(true, Ordering::Relaxed);
         });
     }
+    stop
+}
 
-    let hand = app::connect_hand(&loaded)?;
-    let tracker = Arc::new(Mutex::new(TrialTracker::default()));
-    let sink_tracker = tracker.clone();
-    let sink = Box::new(move |d: &Decision| {
+/// Prints decisions and trial outcomes, and writes the decision log.
+struct Printer {
+    print_verdicts: bool,
+    tracker: TrialTracker,
+    log: Option<DecisionLog>,
+    log_error: Option<String>,
+}
+
+impl Printer {
+    fn new(print_verdicts: bool, log: DecisionLog) -> Self {
+        Printer { print_verdicts, tracker: TrialTracker::default(), log: Some(log), log_error: None }
+    }
+
+    fn decision(&mut self, d: &Decision) {
+        if let Some(log) = &mut self.log {
+            if let Err(e) = log.record(d) {
+                // Keep deciding; the log is lost from here on, and says so.
+                tracing::error!("decision log: {e}; no further records are written");
+                self.log_error = Some(e.to_string());
+                self.log = None;
+            }
+        }
+        if d.is_verdict() && !self.print_verdicts {
+            return;
+        }
         // A closed or failing stdout must not take the controller down:
         // write errors are ignored (println! would panic on a broken pipe).
         let mut out = std::io::stdout().lock();
         let _ = writeln!(out, "{}", d.line());
-        if let Ok(mut t) = sink_tracker.lock() {
-            if let Some(outcome) = t.observe(d) {
-                let _ = writeln!(out, "  => {}", outcome.line());
+        if let Some(outcome) = self.tracker.observe(d) {
+            let _ = writeln!(out, "  => {}", outcome.line());
+        }
+    }
+
+    /// Closes the last trial and the log; prints the summary line.
+    fn finish(&mut self, counts: &str) -> Result<(), AppError> {
+        if let Some(outcome) = self.tracker.finish() {
+            println!("  => {} (trial cut short by the end of the run)", outcome.line());
+        }
+        let ok = self.tracker.outcomes.iter().filter(|o| o.success()).count();
+        println!("handover: {} trials, {ok} as expected; {counts}", self.tracker.outcomes.len());
+        if let Some(log) = self.log.take() {
+            log.finish()?;
+        }
+        Ok(())
+    }
+}
+
+fn counts(r: &handover::runtime::RunReport) -> String {
+    format!(
+        "{} releases, {} faults; {} torque samples ({} rejected), {} torque verdicts, {} vision verdicts, \
+         {} events dropped",
+        r.releases,
+        r.faults,
+        r.torque_samples,
+        r.torque_rejected,
+        r.torque_verdicts,
+        r.vision_verdicts,
+        r.dropped_events
+    )
+}
+
+fn replay(
+    path: Option<PathBuf>,
+    dump: PathBuf,
+    realtime: bool,
+    log: Option<PathBuf>,
+) -> Result<(), AppError> {
+    let loaded = config::load(path.as_deref())?;
+    let c = &loaded.config;
+    let log_path = log.unwrap_or_else(|| dump.with_extension("decisions.mcap"));
+    println!(
+        "handover: replay {} ({}), mode {:?}, decision log {}",
+        dump.display(),
+        if realtime { "real time" } else { "as fast as possible" },
+        c.runtime.mode,
+        log_path.display()
+    );
+    let classifier = app::load_classifier(&loaded)?;
+    let hand = app::replay_hand(&loaded)?;
+    let printer =
+        Arc::new(Mutex::new(Printer::new(c.runtime.print_verdicts, DecisionLog::create(&log_path)?)));
+    let sink_printer = printer.clone();
+    let make = |start| {
+        let sink = Box::new(move |d: &Decision| {
+            if let Ok(mut p) = sink_printer.lock() {
+                p.decision(d);
             }
+        });
+        Lockstep::new(c, classifier, hand, start, sink)
+    };
+    let result = handover::dump::replay::replay(c, &dump, realtime, make);
+    let mut p = printer.lock().unwrap_or_else(|e| e.into_inner());
+    match result {
+        Ok(summary) => {
+            let span = (summary.last_ns.saturating_sub(summary.first_ns)) as f64 * 1e-9;
+            println!(
+                "handover: replayed {} messages ({} joint states, {} images, {} ignored) spanning {span:.1} s{}",
+                summary.messages,
+                summary.torque_messages,
+                summary.images,
+                summary.ignored,
+                if summary.truncated.is_some() { "; the dump was truncated" } else { "" }
+            );
+            p.finish(&counts(&summary.report))
+        }
+        Err(e) => {
+            // Keep what was decided so far: the log is closed properly.
+            let _ = p.finish("replay stopped by the error below");
+            Err(e.into())
+        }
+    }
+}
+
+fn record(path: Option<PathBuf>, out: PathBuf, duration: Option<Duration>) -> Result<(), AppError> {
+    let loaded = config::load(path.as_deref())?;
+    println!("handover: recording {:?} sources into {}", loaded.config.sources.kind, out.display());
+    let stop = stop_flag(duration);
+    let (clock, torque, vision) = app::live_sources(&loaded);
+    let to_log = handover::dump::record::unix_log_time(clock.as_ref());
+    let s = handover::dump::record::record(&loaded.config, &out, torque, vision, to_log, stop)?;
+    println!(
+        "handover: recorded {} joint states, {} trial annotations, {} vision verdicts",
+        s.joint_states, s.trials, s.vision
+    );
+    Ok(())
+}
+
+fn run(path: Option<PathBuf>, duration: Option<Duration>, log: Option<PathBuf>) -> Result<(), AppError> {
+    let loaded = config::load(path.as_deref())?;
+    let c = &loaded.config;
+    println!(
+        "handover: config {}, mode {:?}, source {:?}, hand {:?}, model {}",
+        loaded.source_name,
+        c.runtime.mode,
+        c.sources.kind,
+        c.hand.transport,
+        loaded.resolve(&c.torque.model).display()
+    );
+
+    let stop = stop_flag(duration);
+    let log_path = log.unwrap_or_else(|| loaded.resolve(&c.runtime.decision_log));
+    let hand = app::connect_hand(&loaded)?;
+    let printer =
+        Arc::new(Mutex::new(Printer::new(c.runtime.print_verdicts, DecisionLog::create(&log_path)?)));
+    let sink_printer = printer.clone();
+    let sink = Box::new(move |d: &Decision| {
+        if let Ok(mut p) = sink_printer.lock() {
+            p.decision(d);
         }
     });
     let parts = app::live_parts(&loaded, hand, sink)?;
     let report = handover::runtime::run(c, parts, stop)?;
-
-    let mut t = tracker.lock().unwrap_or_else(|e| e.into_inner());
-    if let Some(outcome) = t.finish() {
-        println!("  => {} (trial cut short by the end of the run)", outcome.line());
-    }
-    let ok = t.outcomes.iter().filter(|o| o.success()).count();
-    println!(
-        "handover: {} trials, {ok} as expected; {} releases, {} faults; {} torque samples ({} rejected), \
-         {} torque verdicts, {} vision verdicts, {} events dropped",
-        t.outcomes.len(),
-        report.releases,
-        report.faults,
-        report.torque_samples,
-        report.torque_rejected,
-        report.torque_verdicts,
-        report.vision_verdicts,
-        report.dropped_events
-    );
+    let mut p = printer.lock().unwrap_or_else(|e| e.into_inner());
+    p.finish(&counts(&report))?;
     Ok(())
 }

@@ -87,7 +87,16 @@ fn mismatched_model_is_refused_at_start_up() {
     let model = root().join("tests/fixtures/torque_window20.onnx");
     let path =
         variant(&dir, "model = \"models/torque_fixture.onnx\"", &format!("model = \"{}\"", model.display()));
-    let out = handover(&["run", "--config", path.to_str().unwrap(), "--duration", "1"]);
+    let log = dir.path().join("log.mcap");
+    let out = handover(&[
+        "run",
+        "--config",
+        path.to_str().unwrap(),
+        "--duration",
+        "1",
+        "--log",
+        log.to_str().unwrap(),
+    ]);
     assert_eq!(out.status.code(), Some(4), "{}", text(&out.stderr));
     let err = text(&out.stderr);
     assert!(err.contains("torque_window20") && err.contains("model refused"), "{err}");
@@ -103,7 +112,13 @@ fn bad_duration_is_a_usage_error() {
 
 #[test]
 fn every_subcommand_has_help() {
-    for args in [vec!["--help"], vec!["run", "--help"], vec!["check-config", "--help"]] {
+    for args in [
+        vec!["--help"],
+        vec!["run", "--help"],
+        vec!["replay", "--help"],
+        vec!["record", "--help"],
+        vec!["check-config", "--help"],
+    ] {
         let out = handover(&args);
         assert_eq!(out.status.code(), Some(0), "{args:?}");
         assert!(text(&out.stdout).contains("Usage"), "{args:?}");
@@ -113,7 +128,9 @@ fn every_subcommand_has_help() {
 
 #[test]
 fn run_on_the_embedded_default_prints_decisions_and_exits_zero() {
-    let out = handover(&["run", "--duration", "5"]);
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("decisions.mcap");
+    let out = handover(&["run", "--duration", "5", "--log", log.to_str().unwrap()]);
     let stdout = text(&out.stdout);
     assert_eq!(out.status.code(), Some(0), "{stdout}\n{}", text(&out.stderr));
     // The script starts with pull, then push: the first is released, the second held.
@@ -124,12 +141,22 @@ fn run_on_the_embedded_default_prints_decisions_and_exits_zero() {
     assert!(stdout.contains("trial 0 pull: released"), "{stdout}");
     assert!(stdout.contains("trial 1 push: held; expected hold: ok"), "{stdout}");
     assert_eq!(stdout.matches("command RELEASE").count(), 1, "{stdout}");
+    // The decision log was written and closed.
+    let reader = handover::dump::file::DumpReader::open(&log).unwrap();
+    let n = reader
+        .messages()
+        .unwrap()
+        .filter(|m| m.as_ref().is_ok_and(|m| m.topic() == "/handover/decision"))
+        .count();
+    assert!(n >= 5, "{n} decision records");
 }
 
 #[test]
 fn sigterm_stops_the_run_cleanly_with_the_hand_holding() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("decisions.mcap");
     let child = Command::new(env!("CARGO_BIN_EXE_handover"))
-        .args(["run"])
+        .args(["run", "--log", log.to_str().unwrap()])
         .current_dir(root())
         .env("RUST_LOG", "warn")
         .stdout(std::process::Stdio::piped())

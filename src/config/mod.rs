@@ -20,6 +20,7 @@ pub const DEFAULT_CONFIG_NAME: &str = "<embedded config.toml>";
 pub struct Config {
     pub runtime: RuntimeConfig,
     pub sources: SourcesConfig,
+    pub topics: TopicsConfig,
     pub torque: TorqueConfig,
     pub vision: VisionConfig,
     pub fusion: FusionConfig,
@@ -52,6 +53,7 @@ pub struct RuntimeConfig {
     pub tick_ms: u64,
     pub heartbeat_timeout_ms: u64,
     pub print_verdicts: bool,
+    pub decision_log: PathBuf,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -78,9 +80,36 @@ pub struct ScriptedConfig {
     pub noise_nm: f64,
 }
 
+/// ROS 2 topic names of the sensor streams.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TopicsConfig {
+    pub joint_states: String,
+    pub color: String,
+    pub depth: String,
+    pub camera_info: String,
+    pub trial: String,
+    pub vision_verdicts: String,
+}
+
+impl TopicsConfig {
+    /// (key, topic) pairs, for checks and listings.
+    pub fn all(&self) -> [(&'static str, &str); 6] {
+        [
+            ("joint_states", &self.joint_states),
+            ("color", &self.color),
+            ("depth", &self.depth),
+            ("camera_info", &self.camera_info),
+            ("trial", &self.trial),
+            ("vision_verdicts", &self.vision_verdicts),
+        ]
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TorqueConfig {
+    pub joint_names: [String; JOINTS],
     pub rate_hz: f64,
     pub window_s: f64,
     pub stride: u32,
@@ -266,6 +295,7 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     let mut v = Checks::default();
     v.range_u64("runtime.tick_ms", c.runtime.tick_ms, 1, 100);
     v.range_u64("runtime.heartbeat_timeout_ms", c.runtime.heartbeat_timeout_ms, 50, 10_000);
+    v.check("runtime.decision_log", !c.runtime.decision_log.as_os_str().is_empty(), "must name a file");
 
     let s = &c.sources.scripted;
     v.check("sources.scripted.actions", !s.actions.is_empty(), "must name at least one action");
@@ -274,7 +304,27 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     v.range_f64("sources.scripted.rest_s", s.rest_s, 0.0, 60.0);
     v.range_f64("sources.scripted.noise_nm", s.noise_nm, 0.0, 5.0);
 
+    let topics = c.topics.all();
+    for (i, (key, topic)) in topics.iter().enumerate() {
+        let well_formed = topic.starts_with('/') && topic.len() > 1 && !topic.contains(char::is_whitespace);
+        v.check(
+            &format!("topics.{key}"),
+            well_formed,
+            &format!("{topic:?} must be an absolute ROS topic name"),
+        );
+        let dup = topics[..i].iter().find(|(_, other)| other == topic);
+        if let Some((other, _)) = dup {
+            v.check(&format!("topics.{key}"), false, &format!("{topic:?} is already used by topics.{other}"));
+        }
+    }
+
     let t = &c.torque;
+    for (j, name) in t.joint_names.iter().enumerate() {
+        v.check(&format!("torque.joint_names[{j}]"), !name.trim().is_empty(), "must not be empty");
+        if t.joint_names[..j].contains(name) {
+            v.check(&format!("torque.joint_names[{j}]"), false, &format!("{name:?} appears twice"));
+        }
+    }
     v.range_f64("torque.rate_hz", t.rate_hz, 1.0, 1000.0);
     v.range_f64("torque.window_s", t.window_s, 0.05, 10.0);
     if t.rate_hz.is_finite() && t.window_s.is_finite() {

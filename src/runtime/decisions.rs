@@ -2,12 +2,14 @@
 //! analysis. Records are produced on the FSM thread and formatted on the
 //! decisions thread, so printing never delays a decision.
 
-use crate::domain::{ActionClass, HandCommand, TorqueVerdict};
+use crate::domain::{ActionClass, HandCommand, TorqueVerdict, VisionVerdict};
 use crate::fusion::{FaultReason, Transition};
 use crate::sources::TrialMarker;
 use crate::time::Timestamp;
 
-/// One entry of the decision stream.
+/// One entry of the decision stream. Verdicts are in it so that a log can
+/// show what each decision was based on; printers may skip them.
+#[allow(clippy::large_enum_variant)] // copied through a channel; boxing would allocate per frame
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Decision {
     Trial(TrialMarker),
@@ -15,10 +17,16 @@ pub enum Decision {
     Command { at: Timestamp, command: HandCommand },
     HandResult { at: Timestamp, command: HandCommand, ok: bool },
     Verdict(TorqueVerdict),
+    Vision(VisionVerdict),
     Stalled { at: Timestamp, worker: &'static str },
 }
 
 impl Decision {
+    /// Whether this is an input (a verdict) rather than a decision.
+    pub fn is_verdict(&self) -> bool {
+        matches!(self, Decision::Verdict(_) | Decision::Vision(_))
+    }
+
     /// One line, time first (seconds on the runtime clock).
     pub fn line(&self) -> String {
         match self {
@@ -32,6 +40,7 @@ impl Decision {
             Decision::Verdict(v) => {
                 format!("{} torque {} p={:.3}", v.window_end, v.class, v.probability(v.class))
             }
+            Decision::Vision(v) => format!("{} vision grasped={}", v.frame_time, v.grasped),
             Decision::Stalled { at, worker } => format!("{at} thread {worker} stalled"),
         }
     }
@@ -142,6 +151,7 @@ mod tests {
             action,
             start: Timestamp::from_millis(start_ms),
             action_start: Timestamp::from_millis(start_ms + 500),
+            end: Timestamp::from_millis(start_ms + 2500),
         }
     }
 

@@ -24,6 +24,7 @@
 pub mod decisions;
 pub mod heartbeat;
 pub mod latest;
+pub mod lockstep;
 pub mod stages;
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -194,7 +195,6 @@ pub fn run(config: &Config, parts: Parts, stop: Arc<AtomicBool>) -> Result<RunRe
     let (writer, reader) = TorqueRing::pair(t.window_len(), max_gap_ns);
     let fsm = Fsm::new(FsmConfig::new(config.runtime.mode, config), clock.now());
     let tick = Duration::from_millis(config.runtime.tick_ms);
-    let print_verdicts = config.runtime.print_verdicts;
     let range = t.range_nm;
     let stride = u64::from(t.stride);
     // A release decided on evidence that has since gone stale is refused.
@@ -219,7 +219,7 @@ pub fn run(config: &Config, parts: Parts, stop: Arc<AtomicBool>) -> Result<RunRe
         let c = ctx.clone();
         let d = dec_tx.clone();
         let inputs = FsmInputs { events: fsm_rx, vision: vision_rx };
-        spawn(Worker::Fsm, Box::new(move || fsm_loop(c, fsm, inputs, hand_tx, d, tick, print_verdicts)))?;
+        spawn(Worker::Fsm, Box::new(move || fsm_loop(c, fsm, inputs, hand_tx, d, tick)))?;
         let c = ctx.clone();
         spawn(Worker::Camera, Box::new(move || camera_loop(c, vision, vision_tx)))?;
         let c = ctx.clone();
@@ -421,7 +421,6 @@ fn fsm_loop(
     hand: Sender<Order>,
     dec: Sender<Decision>,
     tick: Duration,
-    print_verdicts: bool,
 ) {
     let mut record = |d: Decision| {
         if dec.try_send(d).is_err() {
@@ -457,7 +456,7 @@ fn fsm_loop(
             }
         };
         let now = ctx.clock.now();
-        let command = step_fsm(&mut fsm, event, now, print_verdicts, &ctx.counters, &mut record);
+        let command = step_fsm(&mut fsm, event, now, &ctx.counters, &mut record);
         if let Some(c) = command {
             if hand.try_send(Order { command: c, decided_at: now }).is_err() {
                 // The hand writer is stuck: the FSM's ack timeout faults.

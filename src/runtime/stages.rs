@@ -124,19 +124,20 @@ impl Classify {
     }
 }
 
-/// Steps the FSM and records what happened: the verdict (if asked), the
+/// Steps the FSM and records what happened: the verdict it was given, the
 /// transition and the command. The only caller-visible effect besides the
 /// records is the returned command.
 pub fn step_fsm(
     fsm: &mut Fsm,
     event: Event,
     now: Timestamp,
-    print_verdicts: bool,
     counters: &Counters,
     record: &mut dyn FnMut(Decision),
 ) -> Option<HandCommand> {
-    if let (true, Event::Torque(v)) = (print_verdicts, event) {
-        record(Decision::Verdict(v));
+    match event {
+        Event::Torque(v) => record(Decision::Verdict(v)),
+        Event::Vision(v) => record(Decision::Vision(v)),
+        _ => {}
     }
     let command = fsm.step(event, now);
     if let Some(tr) = fsm.transition() {

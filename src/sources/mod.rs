@@ -22,6 +22,8 @@ pub struct TrialMarker {
     pub start: Timestamp,
     /// When the receiver's action begins (for release latency).
     pub action_start: Timestamp,
+    /// When the trial ends (the next may begin).
+    pub end: Timestamp,
 }
 
 /// One item of a torque stream.

@@ -224,6 +224,7 @@ impl TorqueSource for ScriptedTorque {
                 action: phase.action,
                 start: at(phase.trial_start_s),
                 action_start: at(phase.trial_start_s + self.script.cfg.approach_s),
+                end: at(phase.trial_start_s + self.script.trial_len()),
             }));
         }
         Some(TorqueItem::Sample(sample))

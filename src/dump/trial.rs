@@ -1,0 +1,114 @@
+//! Trial annotations (`/handover/trial`, std_msgs/msg/String holding JSON)
+//! and the scripted camera's verdicts (`/handover/vision`, the same way).
+
+use serde::{Deserialize, Serialize};
+
+use crate::domain::{ActionClass, VisionVerdict};
+use crate::sources::TrialMarker;
+use crate::time::Timestamp;
+
+/// One trial, as annotated in a dump. Times are log-time nanoseconds.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrialAnnotation {
+    pub trial: u32,
+    pub subject: String,
+    pub action: ActionClass,
+    pub start_ns: u64,
+    pub action_start_ns: u64,
+    pub end_ns: u64,
+    /// Table I of the paper: `release` for hold, pull, pull-up; `hold` otherwise.
+    pub expected: Expected,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Expected {
+    Release,
+    Hold,
+}
+
+impl TrialAnnotation {
+    pub fn from_marker(m: &TrialMarker, subject: &str, to_log_ns: impl Fn(Timestamp) -> u64) -> Self {
+        TrialAnnotation {
+            trial: m.trial,
+            subject: subject.to_string(),
+            action: m.action,
+            start_ns: to_log_ns(m.start),
+            action_start_ns: to_log_ns(m.action_start),
+            end_ns: to_log_ns(m.end),
+            expected: if m.action.is_receiving() { Expected::Release } else { Expected::Hold },
+        }
+    }
+
+    /// Checks the annotation is coherent (ordered times, expectation matching
+    /// the action) and turns it into a marker on the log-time line.
+    pub fn to_marker(&self) -> Result<TrialMarker, String> {
+        if !(self.start_ns <= self.action_start_ns && self.action_start_ns <= self.end_ns) {
+            return Err(format!(
+                "trial {}: times must satisfy start_ns <= action_start_ns <= end_ns ({} {} {})",
+                self.trial, self.start_ns, self.action_start_ns, self.end_ns
+            ));
+        }
+        let expected = if self.action.is_receiving() { Expected::Release } else { Expected::Hold };
+        if self.expected != expected {
+            return Err(format!(
+                "trial {}: expected {:?} contradicts Table I for {}",
+                self.trial, self.expected, self.action
+            ));
+        }
+        Ok(TrialMarker {
+            trial: self.trial,
+            action: self.action,
+            start: Timestamp::from_nanos(self.start_ns),
+            action_start: Timestamp::from_nanos(self.action_start_ns),
+            end: Timestamp::from_nanos(self.end_ns),
+        })
+    }
+}
+
+/// A recorded grasp verdict of a camera without pixels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VisionRecord {
+    pub frame_ns: u64,
+    pub grasped: bool,
+    pub object_seen: bool,
+}
+
+impl VisionRecord {
+    pub fn from_verdict(v: &VisionVerdict, to_log_ns: impl Fn(Timestamp) -> u64) -> Self {
+        VisionRecord { frame_ns: to_log_ns(v.frame_time), grasped: v.grasped, object_seen: v.object_seen }
+    }
+
+    pub fn to_verdict(&self) -> VisionVerdict {
+        VisionVerdict::new(Timestamp::from_nanos(self.frame_ns), self.grasped, self.object_seen)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn annotations_round_trip_and_are_checked() {
+        let m = TrialMarker {
+            trial: 3,
+            action: ActionClass::Push,
+            start: Timestamp::from_millis(10),
+            action_start: Timestamp::from_millis(20),
+            end: Timestamp::from_millis(30),
+        };
+        let a = TrialAnnotation::from_marker(&m, "s01", |t| t.as_nanos() + 5);
+        let text = serde_json::to_string(&a).unwrap();
+        assert!(text.contains(r#""action":"push""#) && text.contains(r#""expected":"hold""#), "{text}");
+        let back: TrialAnnotation = serde_json::from_str(&text).unwrap();
+        assert_eq!(back.to_marker().unwrap().action_start, Timestamp::from_nanos(20_000_005));
+        let mut bad = back.clone();
+        bad.expected = Expected::Release;
+        assert!(bad.to_marker().unwrap_err().contains("Table I"));
+        let mut bad = back;
+        bad.end_ns = 0;
+        assert!(bad.to_marker().is_err());
+    }
+}
