@@ -6,6 +6,7 @@ use std::time::Duration;
 
 use handover::config::{parse, Config, DEFAULT_CONFIG_TOML};
 use handover::dump::file::{DumpError, DumpReader, DumpWriter, Encoding};
+use handover::dump::log_msgs::DecisionMsg;
 use handover::dump::record::write_scripted_dump;
 use handover::dump::ros2::{Header, Image, JointState, RosMessage, StringMsg};
 
@@ -63,17 +64,17 @@ fn replaying_a_dump_twice_gives_byte_identical_decision_logs() {
     let mut states = 0;
     for m in log.messages().unwrap() {
         let m = m.unwrap();
-        let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
         match m.topic() {
-            "/handover/decision" if v["kind"] == "command" && v["command"] == "RELEASE" => {
-                releases += 1;
-                assert_eq!(v["state"], "releasing");
-                assert_eq!(v["grasped"], true);
-                assert!(
-                    v["probabilities"]["pull"].as_f64().is_some()
-                        || v["probabilities"]["hold"].as_f64().is_some()
-                );
-                assert!(v["latency_ms"].as_f64().unwrap() >= 0.0);
+            "/handover/decision" => {
+                let d = DecisionMsg::decode(&m.data).unwrap();
+                if d.kind == "command" && d.command == "RELEASE" {
+                    releases += 1;
+                    assert_eq!(d.state, "releasing");
+                    assert!(d.grasped && d.has_vision);
+                    assert!(["pull", "hold"].contains(&d.torque_class.as_str()), "{}", d.torque_class);
+                    assert!(d.probabilities.iter().any(|&p| p >= 0.8), "{:?}", d.probabilities);
+                    assert!(d.latency_ms >= 0.0 && d.latency_ms < 100.0, "{}", d.latency_ms);
+                }
             }
             "/handover/state" => states += 1,
             _ => {}

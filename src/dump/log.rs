@@ -1,65 +1,41 @@
-//! The decision log: an MCAP file written by every `run` and `replay`, for
-//! Foxglove and for scripts. JSON channels with JSON schemas:
+//! The decision log: an MCAP file (ROS 2 profile) written by every `run`
+//! and `replay`, for Foxglove, rosbags and scripts:
 //!
-//! * `/handover/decision`: one record per FSM step that changed something or
-//!   carried a verdict: state, event, torque class probabilities, grasped,
-//!   fingertips (box, 3D point), command, and the latency from the newest
-//!   input to the decision.
-//! * `/handover/state`: the FSM state (and fault) at every change, for a
-//!   state timeline plot.
-//! * `/handover/annotations`: `foxglove.ImageAnnotations` boxes around the
-//!   detected fingertips, drawn over the colour image topic.
-//! * `/handover/torque`: every torque verdict's class probabilities, for a
-//!   plot beside the joint torques.
+//! * `/handover/decision` (`handover_msgs/msg/Decision`): one record per
+//!   trial start, state change, hand command and hand result, with what the
+//!   FSM knew: state, torque class probabilities, grasped, fingertips (box,
+//!   3D point), and the latency from the newest input to the decision.
+//! * `/handover/state` (`handover_msgs/msg/State`): the FSM state (code
+//!   0..5) and fault at each change, for a state plot.
+//! * `/handover/torque` (`handover_msgs/msg/TorqueVerdict`): every torque
+//!   verdict's probabilities, to plot beside the joint torques.
+//! * `/handover/annotations` (`foxglove_msgs/msg/ImageAnnotations`): boxes
+//!   around detected fingertips, drawn over the colour image.
 //!
-//! The records are built from the decision stream alone (no wall clock), so
-//! a replay writes the same bytes every time.
+//! Records are built from the decision stream alone (no wall clock), so a
+//! replay writes the same bytes every time.
 
 use std::path::Path;
 use std::time::Duration;
 
-use serde_json::json;
-
 use crate::domain::{ActionClass, FingertipClass, TorqueVerdict, VisionVerdict};
 use crate::dump::file::{DumpError, DumpWriter, Encoding};
-use crate::fusion::State;
+use crate::dump::log_msgs::{
+    Color, DecisionMsg, FingertipMsg, ImageAnnotationsMsg, PolygonMsg, StateMsg, TorqueVerdictMsg,
+};
+use crate::dump::ros2::{RosMessage, Time};
+use crate::fusion::{Cause, State};
 use crate::runtime::decisions::{command_name, Decision};
 use crate::time::Timestamp;
 
 pub const DECISION_TOPIC: &str = "/handover/decision";
 pub const STATE_TOPIC: &str = "/handover/state";
-pub const ANNOTATIONS_TOPIC: &str = "/handover/annotations";
 pub const TORQUE_TOPIC: &str = "/handover/torque";
+pub const ANNOTATIONS_TOPIC: &str = "/handover/annotations";
 
-const TORQUE_SCHEMA: &str = r#"{"type":"object","title":"handover.TorqueVerdict","properties":{
-"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
-"class":{"type":"string"},"probabilities":{"type":"object","description":"softmax per action class"}}}"#;
-
-const DECISION_SCHEMA: &str = r#"{"type":"object","title":"handover.Decision","properties":{
-"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
-"kind":{"type":"string","description":"trial | transition | command | hand | verdict | vision | stall"},
-"state":{"type":"string"},"from":{"type":"string"},"cause":{"type":"string"},
-"command":{"type":"string"},"ok":{"type":"boolean"},
-"class":{"type":"string"},"probabilities":{"type":"object"},
-"grasped":{"type":"boolean"},"fingertips":{"type":"array"},
-"latency_ms":{"type":"number","description":"from the newest input's time to the decision"},
-"trial":{"type":"integer"},"action":{"type":"string"}}}"#;
-
-const STATE_SCHEMA: &str = r#"{"type":"object","title":"handover.State","properties":{
-"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
-"state":{"type":"string"},"code":{"type":"integer","description":"0 waiting, 1 presenting, 2 contact, 3 releasing, 4 released, 5 fault"},
-"fault":{"type":"string"}}}"#;
-
-const ANNOTATIONS_SCHEMA: &str = r#"{"title":"foxglove.ImageAnnotations","type":"object","properties":{
-"circles":{"type":"array"},"points":{"type":"array","items":{"type":"object","properties":{
-"timestamp":{"type":"object","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0}}},
-"type":{"type":"integer"},"points":{"type":"array","items":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"}}}},
-"outline_color":{"type":"object","properties":{"r":{"type":"number"},"g":{"type":"number"},"b":{"type":"number"},"a":{"type":"number"}}},
-"outline_colors":{"type":"array"},"fill_color":{"type":"object"},"thickness":{"type":"number"}}}},
-"texts":{"type":"array"}}}"#;
-
-fn stamp(t: Timestamp) -> serde_json::Value {
-    json!({ "sec": t.as_nanos() / 1_000_000_000, "nsec": t.as_nanos() % 1_000_000_000 })
+fn stamp(t: Timestamp) -> Time {
+    let ns = t.as_nanos();
+    Time { sec: i32::try_from(ns / 1_000_000_000).unwrap_or(i32::MAX), nanosec: (ns % 1_000_000_000) as u32 }
 }
 
 fn state_code(s: State) -> u8 {
@@ -73,12 +49,15 @@ fn state_code(s: State) -> u8 {
     }
 }
 
-fn probabilities(v: &TorqueVerdict) -> serde_json::Value {
-    let mut m = serde_json::Map::new();
-    for c in ActionClass::ALL {
-        m.insert(c.name().to_string(), json!(f64::from(v.probability(c))));
+fn probabilities(v: &TorqueVerdict) -> [f32; 6] {
+    std::array::from_fn(|i| v.probability(ActionClass::ALL[i]))
+}
+
+fn tip_kind(c: FingertipClass) -> &'static str {
+    match c {
+        FingertipClass::Thumb => "thumb",
+        FingertipClass::Finger => "finger",
     }
-    serde_json::Value::Object(m)
 }
 
 /// Writes decision records to an MCAP log.
@@ -86,150 +65,171 @@ pub struct DecisionLog {
     writer: DumpWriter,
     decision: u16,
     state: u16,
-    annotations: u16,
     torque_channel: u16,
-    /// The newest torque and vision verdicts, for context and latency.
+    annotations: u16,
+    buf: Vec<u8>,
+    /// What the FSM knew: the newest verdicts, its state, the trial.
     torque: Option<TorqueVerdict>,
     vision: Option<VisionVerdict>,
     fsm_state: State,
+    trial: Option<(u32, ActionClass)>,
 }
 
 impl DecisionLog {
     pub fn create(path: &Path) -> Result<Self, DumpError> {
         let mut writer = DumpWriter::create(path, Duration::from_secs(1))?;
         let decision =
-            writer.channel(DECISION_TOPIC, "handover.Decision", DECISION_SCHEMA, Encoding::Json)?;
-        let state = writer.channel(STATE_TOPIC, "handover.State", STATE_SCHEMA, Encoding::Json)?;
+            writer.channel(DECISION_TOPIC, DecisionMsg::NAME, DecisionMsg::SCHEMA, Encoding::Ros2)?;
+        let state = writer.channel(STATE_TOPIC, StateMsg::NAME, StateMsg::SCHEMA, Encoding::Ros2)?;
+        let torque_channel =
+            writer.channel(TORQUE_TOPIC, TorqueVerdictMsg::NAME, TorqueVerdictMsg::SCHEMA, Encoding::Ros2)?;
         let annotations = writer.channel(
             ANNOTATIONS_TOPIC,
-            "foxglove.ImageAnnotations",
-            ANNOTATIONS_SCHEMA,
-            Encoding::Json,
+            ImageAnnotationsMsg::NAME,
+            ImageAnnotationsMsg::SCHEMA,
+            Encoding::Ros2,
         )?;
-        let torque_channel =
-            writer.channel(TORQUE_TOPIC, "handover.TorqueVerdict", TORQUE_SCHEMA, Encoding::Json)?;
         Ok(DecisionLog {
             writer,
             decision,
             state,
-            annotations,
             torque_channel,
+            annotations,
+            buf: Vec::with_capacity(512),
             torque: None,
             vision: None,
             fsm_state: State::Waiting,
+            trial: None,
         })
     }
 
-    /// Latency from the newest input the FSM had to `at`.
-    fn latency_ms(&self, at: Timestamp) -> Option<f64> {
+    fn put<M: RosMessage>(&mut self, channel: u16, at: Timestamp, msg: &M) -> Result<(), DumpError> {
+        self.buf.clear();
+        msg.encode_into(&mut self.buf).map_err(|e| DumpError::Format {
+            file: self.writer.path().to_path_buf(),
+            message: format!("cannot encode a decision record: {e}"),
+        })?;
+        let buf = std::mem::take(&mut self.buf);
+        let r = self.writer.write(channel, at.as_nanos(), &buf);
+        self.buf = buf;
+        r
+    }
+
+    /// A decision record with the FSM's context filled in.
+    fn base(&self, at: Timestamp, kind: &str) -> DecisionMsg {
         let newest = match (self.torque.map(|v| v.window_end), self.vision.map(|v| v.frame_time)) {
             (Some(a), Some(b)) => Some(a.max(b)),
             (a, b) => a.or(b),
-        }?;
-        Some(at.saturating_since(newest).as_secs_f64() * 1e3)
-    }
-
-    fn context(&self, at: Timestamp) -> serde_json::Value {
-        let mut o = json!({ "timestamp": stamp(at), "state": self.fsm_state.name() });
+        };
+        let mut m = DecisionMsg {
+            stamp: stamp(at),
+            kind: kind.to_string(),
+            state: self.fsm_state.name().to_string(),
+            trial: self.trial.map_or(-1, |(t, _)| i32::try_from(t).unwrap_or(i32::MAX)),
+            action: self.trial.map_or(String::new(), |(_, a)| a.name().to_string()),
+            latency_ms: newest.map_or(f64::NAN, |n| at.saturating_since(n).as_secs_f64() * 1e3),
+            ..DecisionMsg::default()
+        };
         if let Some(v) = &self.torque {
-            o["class"] = json!(v.class.name());
-            o["probabilities"] = probabilities(v);
+            m.torque_class = v.class.name().to_string();
+            m.probabilities = probabilities(v);
         }
         if let Some(v) = &self.vision {
-            o["grasped"] = json!(v.grasped);
-            let tips: Vec<_> = v
+            m.has_vision = true;
+            m.grasped = v.grasped;
+            m.fingertips = v
                 .fingertips()
-                .map(|f| {
-                    json!({
-                        "class": match f.class { FingertipClass::Thumb => "thumb", FingertipClass::Finger => "finger" },
-                        "score": f.score,
-                        "box": [f.bbox.x_min, f.bbox.y_min, f.bbox.x_max, f.bbox.y_max],
-                        "position_m": f.position_m,
-                    })
+                .map(|f| FingertipMsg {
+                    kind: tip_kind(f.class).to_string(),
+                    score: f.score,
+                    bbox: [f.bbox.x_min, f.bbox.y_min, f.bbox.x_max, f.bbox.y_max],
+                    has_position: f.position_m.is_some(),
+                    position_m: f.position_m.unwrap_or_default(),
                 })
                 .collect();
-            o["fingertips"] = json!(tips);
         }
-        if let Some(l) = self.latency_ms(at) {
-            o["latency_ms"] = json!(l);
-        }
-        o
+        m
     }
 
-    fn put(&mut self, channel: u16, at: Timestamp, value: &serde_json::Value) -> Result<(), DumpError> {
-        let bytes = serde_json::to_vec(value).unwrap_or_default();
-        self.writer.write(channel, at.as_nanos(), &bytes)
-    }
-
-    /// Records the newest vision verdict (and its boxes) as context.
     fn vision(&mut self, v: &VisionVerdict) -> Result<(), DumpError> {
         self.vision = Some(*v);
         if v.fingertips().next().is_none() {
             return Ok(());
         }
-        let points: Vec<_> = v
+        let polygons = v
             .fingertips()
             .map(|f| {
                 let b = f.bbox;
-                let color = match f.class {
-                    FingertipClass::Thumb => json!({"r": 1.0, "g": 0.6, "b": 0.0, "a": 1.0}),
-                    FingertipClass::Finger => json!({"r": 0.0, "g": 0.8, "b": 1.0, "a": 1.0}),
+                let (x0, y0, x1, y1) =
+                    (f64::from(b.x_min), f64::from(b.y_min), f64::from(b.x_max), f64::from(b.y_max));
+                let outline = match f.class {
+                    FingertipClass::Thumb => Color { r: 1.0, g: 0.6, b: 0.0, a: 1.0 },
+                    FingertipClass::Finger => Color { r: 0.0, g: 0.8, b: 1.0, a: 1.0 },
                 };
-                json!({
-                    "timestamp": stamp(v.frame_time),
-                    "type": 2, // LINE_LOOP
-                    "points": [{"x": b.x_min, "y": b.y_min}, {"x": b.x_max, "y": b.y_min},
-                               {"x": b.x_max, "y": b.y_max}, {"x": b.x_min, "y": b.y_max}],
-                    "outline_color": color, "outline_colors": [], "fill_color": {"r": 0, "g": 0, "b": 0, "a": 0},
-                    "thickness": 2.0,
-                })
+                PolygonMsg {
+                    stamp: stamp(v.frame_time),
+                    points: vec![(x0, y0), (x1, y0), (x1, y1), (x0, y1)],
+                    outline,
+                    thickness: 2.0,
+                }
             })
             .collect();
-        let msg = json!({ "circles": [], "points": points, "texts": [] });
-        self.put(self.annotations, v.frame_time, &msg)
+        self.put(self.annotations, v.frame_time, &ImageAnnotationsMsg { polygons })
     }
 
-    /// Records one decision.
+    /// Records one entry of the decision stream.
     pub fn record(&mut self, d: &Decision) -> Result<(), DumpError> {
-        let (at, extra) = match d {
+        let (at, msg) = match d {
+            Decision::Verdict(v) => {
+                self.torque = Some(*v);
+                let msg = TorqueVerdictMsg {
+                    stamp: stamp(v.window_end),
+                    torque_class: v.class.name().to_string(),
+                    probabilities: probabilities(v),
+                };
+                return self.put(self.torque_channel, v.window_end, &msg);
+            }
+            Decision::Vision(v) => return self.vision(v),
             Decision::Trial(m) => {
-                (m.start, json!({ "kind": "trial", "trial": m.trial, "action": m.action.name() }))
+                self.trial = Some((m.trial, m.action));
+                (m.start, self.base(m.start, "trial"))
             }
             Decision::Transition(t) => {
                 self.fsm_state = t.to;
                 let fault = match t.cause {
-                    crate::fusion::Cause::Fault(r) => Some(r.name()),
-                    _ => None,
+                    Cause::Fault(r) => r.name().to_string(),
+                    _ => String::new(),
                 };
-                let mut s =
-                    json!({ "timestamp": stamp(t.at), "state": t.to.name(), "code": state_code(t.to) });
-                if let Some(f) = fault {
-                    s["fault"] = json!(f);
-                }
+                let s = StateMsg {
+                    stamp: stamp(t.at),
+                    state: t.to.name().to_string(),
+                    code: state_code(t.to),
+                    fault,
+                };
                 self.put(self.state, t.at, &s)?;
-                (t.at, json!({ "kind": "transition", "from": t.from.name(), "cause": t.cause.to_string() }))
+                let mut m = self.base(t.at, "transition");
+                m.from_state = t.from.name().to_string();
+                m.cause = t.cause.to_string();
+                (t.at, m)
             }
             Decision::Command { at, command } => {
-                (*at, json!({ "kind": "command", "command": command_name(*command) }))
+                let mut m = self.base(*at, "command");
+                m.command = command_name(*command).to_string();
+                (*at, m)
             }
             Decision::HandResult { at, command, ok } => {
-                (*at, json!({ "kind": "hand", "command": command_name(*command), "ok": ok }))
+                let mut m = self.base(*at, "hand");
+                m.command = command_name(*command).to_string();
+                m.ok = *ok;
+                (*at, m)
             }
-            Decision::Verdict(v) => {
-                self.torque = Some(*v);
-                let msg = json!({ "timestamp": stamp(v.window_end), "class": v.class.name(), "probabilities": probabilities(v) });
-                return self.put(self.torque_channel, v.window_end, &msg);
+            Decision::Stalled { at, worker } => {
+                let mut m = self.base(*at, "stall");
+                m.cause = (*worker).to_string();
+                (*at, m)
             }
-            Decision::Vision(v) => return self.vision(v),
-            Decision::Stalled { at, worker } => (*at, json!({ "kind": "stall", "cause": worker })),
         };
-        let mut o = self.context(at);
-        if let (Some(obj), Some(extra)) = (o.as_object_mut(), extra.as_object()) {
-            for (k, v) in extra {
-                obj.insert(k.clone(), v.clone());
-            }
-        }
-        self.put(self.decision, at, &o)
+        self.put(self.decision, at, &msg)
     }
 
     pub fn finish(self) -> Result<(), DumpError> {

@@ -10,6 +10,7 @@
 pub mod cdr;
 pub mod file;
 pub mod log;
+pub mod log_msgs;
 pub mod record;
 pub mod replay;
 pub mod ros2;
