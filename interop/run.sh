@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# Interop with tools no one here wrote, run by .ci/run:
+#   1. Python mcap + mcap-ros2-support write a dump; `handover replay` reads it
+#      and must release in its pull trial and hold in its push trial.
+#   2. `handover record` writes a dump, `handover replay` a decision log;
+#      rosbags and mcap read both back and check the values.
+# Needs: python3 (with venv) and the handover binary ($HANDOVER or target/debug).
+set -euo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+root="$(dirname "$here")"
+bin="${HANDOVER:-$root/target/debug/handover}"
+venv="${INTEROP_VENV:-$root/target/interop-venv}"
+work="$(mktemp -d)"
+trap 'rm -rf "$work"' EXIT
+
+if [ ! -x "$venv/bin/python" ] || ! cmp -s "$here/requirements.txt" "$venv/requirements.txt"; then
+  rm -rf "$venv"
+  python3 -m venv "$venv"
+  "$venv/bin/pip" install --quiet --disable-pip-version-check -r "$here/requirements.txt"
+  cp "$here/requirements.txt" "$venv/requirements.txt"
+fi
+py="$venv/bin/python"
+export RUST_LOG=warn
+
+echo "-- a dump written by Python's mcap-ros2-support replays"
+"$py" "$here/write_dump.py" "$work/python.mcap"
+"$bin" replay "$work/python.mcap" --config "$root/config.toml" --log "$work/python.log.mcap" > "$work/python.out"
+grep -q "trial 0 pull: released" "$work/python.out" || { cat "$work/python.out"; echo "pull trial not released"; exit 1; }
+grep -q "trial 1 push: held" "$work/python.out" || { cat "$work/python.out"; echo "push trial not held"; exit 1; }
+grep -q "60 images" "$work/python.out" || { cat "$work/python.out"; echo "images not read"; exit 1; }
+"$py" "$here/check.py" --foreign-dump "$work/python.mcap" "$work/python.log.mcap"
+
+echo "-- our dump and decision log read back with rosbags and mcap"
+"$bin" record --config "$root/config.toml" --out "$work/ours.mcap" --duration 4 > /dev/null
+"$bin" replay "$work/ours.mcap" --config "$root/config.toml" --log "$work/ours.log.mcap" > "$work/ours.out"
+"$py" "$here/check.py" "$work/ours.mcap" "$work/ours.log.mcap"
+echo "interop: both scenarios ok"
