@@ -7,7 +7,7 @@ use std::time::Duration;
 use handover::config::{parse, Config, DEFAULT_CONFIG_TOML};
 use handover::dump::file::{DumpError, DumpReader, DumpWriter, Encoding};
 use handover::dump::log_msgs::DecisionMsg;
-use handover::dump::record::write_scripted_dump;
+use handover::dump::record::{write_scripted_dump, Frames};
 use handover::dump::ros2::{Header, Image, JointState, RosMessage, StringMsg};
 
 const START_NS: u64 = 1_700_000_000_000_000_000;
@@ -42,7 +42,7 @@ fn replaying_a_dump_twice_gives_byte_identical_decision_logs() {
     let dir = tempfile::tempdir().unwrap();
     let dump = dir.path().join("session.mcap");
     // Three trials: pull, push, hold.
-    let s = write_scripted_dump(&config(), &dump, 7.5, START_NS, false).unwrap();
+    let s = write_scripted_dump(&config(), &dump, 7.5, START_NS, Frames::None).unwrap();
     assert_eq!((s.joint_states, s.trials), (300, 3));
     let (a, b) = (dir.path().join("a.mcap"), dir.path().join("b.mcap"));
     let first = replay(&dump, &a);
@@ -217,7 +217,7 @@ fn a_truncated_file_replays_up_to_the_cut() {
     let dir = tempfile::tempdir().unwrap();
     let dump = dir.path().join("cut.mcap");
     // With camera frames the dump spans many 1 MiB chunks.
-    write_scripted_dump(&config(), &dump, 4.0, START_NS, true).unwrap();
+    write_scripted_dump(&config(), &dump, 4.0, START_NS, Frames::Gradient).unwrap();
     let bytes = std::fs::read(&dump).unwrap();
     std::fs::write(&dump, &bytes[..bytes.len() * 2 / 3]).unwrap();
     let out = replay(&dump, &dir.path().join("log.mcap"));

@@ -115,6 +115,25 @@ fn cross_field_checks() {
 }
 
 #[test]
+fn topics_and_joint_names_are_checked() {
+    let text = replace_once(
+        DEFAULT_CONFIG_TOML,
+        "depth = \"/camera/depth/image_raw\"",
+        "depth = \"/camera/color/image_raw\"",
+    );
+    let err = invalid(&text);
+    assert_eq!(err.key(), "topics.depth");
+    assert!(err.to_string().contains("already used by topics.color"), "{err}");
+    let text = replace_once(DEFAULT_CONFIG_TOML, "trial = \"/handover/trial\"", "trial = \"handover trial\"");
+    assert_eq!(invalid(&text).key(), "topics.trial");
+    let text = replace_once(DEFAULT_CONFIG_TOML, "\"joint_6\", \"joint_7\"", "\"joint_6\", \"joint_6\"");
+    let err = invalid(&text);
+    assert_eq!(err.key(), "torque.joint_names[6]");
+    let text = replace_once(DEFAULT_CONFIG_TOML, "\"joint_6\", \"joint_7\"]", "\"joint_6\"]");
+    assert!(invalid(&text).key().starts_with("torque.joint_names"));
+}
+
+#[test]
 fn effective_config_round_trips() {
     let c = parse(DEFAULT_CONFIG_TOML, DEFAULT_CONFIG_NAME).unwrap();
     let again = parse(&to_toml(&c), "rendered").expect("rendered config parses");

@@ -140,17 +140,30 @@ pub fn unix_log_time(clock: &dyn Clock) -> Arc<dyn Fn(Timestamp) -> u64 + Send +
     Arc::new(move |t: Timestamp| offset.saturating_add(t.as_nanos()))
 }
 
+/// Synthetic camera frames for [`write_scripted_dump`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Frames {
+    /// No images: torques, trials and grasp verdicts only.
+    None,
+    /// A gradient scene (compresses well, small files).
+    Gradient,
+    /// Seeded noise, as incompressible as real camera data gets: the worst
+    /// case for a decoding benchmark.
+    Noise,
+}
+
 /// Writes the scripted sources' first `seconds` straight into a dump, in
 /// log-time order, without pacing: the same bytes for the same config and
-/// `start_ns`. For tests, benchmarks and examples; `images` adds synthetic
-/// 300x300 rgb8 colour and 16UC1 depth frames with every vision verdict.
+/// `start_ns`. For tests, benchmarks and examples; `frames` adds 300x300
+/// rgb8 colour and 16UC1 depth frames with every vision verdict.
 pub fn write_scripted_dump(
     config: &Config,
     out: &Path,
     seconds: f64,
     start_ns: u64,
-    images: bool,
+    frames: Frames,
 ) -> Result<RecordSummary, DumpError> {
+    let images = frames != Frames::None;
     use crate::dump::ros2::Image;
     use crate::sources::scripted::{Pacer, ScriptedTorque, ScriptedVision};
     let origin = Timestamp::from_nanos(start_ns);
@@ -174,7 +187,8 @@ pub fn write_scripted_dump(
     } else {
         (None, None)
     };
-    let (side, rgb, depth) = synthetic_frames();
+    let scenes = [synthetic_frames(frames, 1), synthetic_frames(frames, 2)];
+    let mut frame_index = 0usize;
     let mut summary = RecordSummary::default();
     let mut buf = Vec::with_capacity(300 * 300 * 3 + 256);
     let mut next_torque = torque.next(&never);
@@ -225,7 +239,10 @@ pub fn write_scripted_dump(
             w.write(vision_ch, t_vision, &buf)?;
             summary.vision += 1;
             if let (Some(c), Some(d)) = (color_ch, depth_ch) {
-                for (ch, encoding, data, bpp) in [(c, "rgb8", &rgb, 3u32), (d, "16UC1", &depth, 2u32)] {
+                let (side, rgb, depth) = &scenes[frame_index % 2];
+                let side = *side;
+                frame_index += 1;
+                for (ch, encoding, data, bpp) in [(c, "rgb8", rgb, 3u32), (d, "16UC1", depth, 2u32)] {
                     buf.clear();
                     let img = Image {
                         header: Header { stamp: ros_time(t_vision), frame_id: "camera_color_frame".into() },
@@ -247,18 +264,33 @@ pub fn write_scripted_dump(
     Ok(summary)
 }
 
-/// A 300x300 test scene: a grey gradient in colour, a 0.4 m plane with a
-/// closer square in depth.
-fn synthetic_frames() -> (u32, Vec<u8>, Vec<u8>) {
+/// A 300x300 test scene: a colour gradient (or noise) and a 0.4 m plane
+/// with a closer square in depth (plus noise).
+fn synthetic_frames(frames: Frames, seed: u64) -> (u32, Vec<u8>, Vec<u8>) {
     let side = 300u32;
     let n = (side * side) as usize;
     let mut rgb = Vec::with_capacity(n * 3);
     let mut depth = Vec::with_capacity(n * 2);
+    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let mut noise = move || {
+        // xorshift64: cheap, seeded, incompressible enough for lz4.
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    };
     for y in 0..side {
         for x in 0..side {
-            let g = ((x + y) % 256) as u8;
-            rgb.extend_from_slice(&[g, g / 2, 255 - g]);
-            let mm: u16 = if (100..200).contains(&x) && (100..200).contains(&y) { 300 } else { 400 };
+            let near = (100..200).contains(&x) && (100..200).contains(&y);
+            let mut mm: u16 = if near { 300 } else { 400 };
+            if frames == Frames::Noise {
+                let r = noise();
+                rgb.extend_from_slice(&[r as u8, (r >> 8) as u8, (r >> 16) as u8]);
+                mm += (r >> 24) as u16 % 16;
+            } else {
+                let g = ((x + y) % 256) as u8;
+                rgb.extend_from_slice(&[g, g / 2, 255 - g]);
+            }
             depth.extend_from_slice(&mm.to_le_bytes());
         }
     }
