@@ -195,12 +195,21 @@ impl Printer {
     }
 
     /// Closes the last trial and the log; prints the summary line.
-    fn finish(&mut self, counts: &str) -> Result<(), AppError> {
-        if let Some(outcome) = self.tracker.finish() {
-            println!("  => {} (trial cut short by the end of the run)", outcome.line());
+    fn finish(
+        &mut self,
+        counts: &str,
+        end_of_data: Option<handover::time::Timestamp>,
+    ) -> Result<(), AppError> {
+        let last = match end_of_data {
+            Some(t) => self.tracker.finish_at(t),
+            None => self.tracker.finish(),
+        };
+        if let Some(outcome) = last {
+            println!("  => {}", outcome.line());
         }
-        let ok = self.tracker.outcomes.iter().filter(|o| o.success()).count();
-        println!("handover: {} trials, {ok} as expected; {counts}", self.tracker.outcomes.len());
+        let scored = self.tracker.scored().count();
+        let ok = self.tracker.scored().filter(|o| o.success()).count();
+        println!("handover: {scored} trials scored, {ok} as expected; {counts}");
         if let Some(log) = self.log.take() {
             log.finish()?;
         }
@@ -264,11 +273,13 @@ fn replay(
                 summary.ignored,
                 if summary.truncated.is_some() { "; the dump was truncated" } else { "" }
             );
-            p.finish(&counts(&summary.report))
+            // The data covers up to the last message plus one sample period.
+            let end = handover::time::Timestamp::from_nanos(summary.last_ns + c.torque.period_ns());
+            p.finish(&counts(&summary.report), Some(end))
         }
         Err(e) => {
             // Keep what was decided so far: the log is closed properly.
-            let _ = p.finish("replay stopped by the error below");
+            let _ = p.finish("replay stopped by the error below", None);
             Err(e.into())
         }
     }
@@ -314,6 +325,6 @@ fn run(path: Option<PathBuf>, duration: Option<Duration>, log: Option<PathBuf>) 
     let parts = app::live_parts(&loaded, hand, sink)?;
     let report = handover::runtime::run(c, parts, stop)?;
     let mut p = printer.lock().unwrap_or_else(|e| e.into_inner());
-    p.finish(&counts(&report))?;
+    p.finish(&counts(&report), None)?;
     Ok(())
 }

@@ -22,6 +22,19 @@ pub enum Decision {
 }
 
 impl Decision {
+    /// The time the entry refers to.
+    pub fn at(&self) -> Timestamp {
+        match self {
+            Decision::Trial(m) => m.start,
+            Decision::Transition(t) => t.at,
+            Decision::Command { at, .. } | Decision::HandResult { at, .. } | Decision::Stalled { at, .. } => {
+                *at
+            }
+            Decision::Verdict(v) => v.window_end,
+            Decision::Vision(v) => v.frame_time,
+        }
+    }
+
     /// Whether this is an input (a verdict) rather than a decision.
     pub fn is_verdict(&self) -> bool {
         matches!(self, Decision::Verdict(_) | Decision::Vision(_))
@@ -62,6 +75,9 @@ pub struct TrialOutcome {
     /// From the start of the receiver's action to the release command.
     pub latency_s: Option<f64>,
     pub faults: u32,
+    /// False when the run ended before the trial did without a release: the
+    /// outcome is not known and the trial is not scored.
+    pub complete: bool,
 }
 
 impl TrialOutcome {
@@ -71,6 +87,12 @@ impl TrialOutcome {
     }
 
     pub fn line(&self) -> String {
+        if !self.complete {
+            return format!(
+                "trial {} {}: not scored, the run ended before the trial did",
+                self.trial, self.action
+            );
+        }
         let what = if self.released {
             match self.latency_s {
                 Some(l) => format!("released {:.0} ms after the action began", l * 1000.0),
@@ -93,15 +115,20 @@ impl TrialOutcome {
 #[derive(Default)]
 pub struct TrialTracker {
     current: Option<(TrialMarker, Option<Timestamp>, u32)>,
+    /// The latest time seen in the stream.
+    latest: Timestamp,
+    /// Closed trials, complete ones and (at most one) cut short.
     pub outcomes: Vec<TrialOutcome>,
 }
 
 impl TrialTracker {
     /// Feeds one decision; returns the outcome of a trial it closed.
     pub fn observe(&mut self, d: &Decision) -> Option<TrialOutcome> {
+        self.latest = self.latest.max(d.at());
         match d {
             Decision::Trial(m) => {
-                let closed = self.finish();
+                // The next trial began: this one is over, whatever its end said.
+                let closed = self.close(true);
                 self.current = Some((*m, None, 0));
                 closed
             }
@@ -121,8 +148,25 @@ impl TrialTracker {
         }
     }
 
-    /// Closes the open trial (at the end of a run).
+    /// Closes the open trial at the end of a run: complete if it released
+    /// (that cannot be undone) or its end time has passed.
     pub fn finish(&mut self) -> Option<TrialOutcome> {
+        self.close(false)
+    }
+
+    /// [`finish`](Self::finish) for a stream whose data is known to cover
+    /// time up to `end_of_data` (a replay: the last sample plus one period).
+    pub fn finish_at(&mut self, end_of_data: Timestamp) -> Option<TrialOutcome> {
+        self.latest = self.latest.max(end_of_data);
+        self.close(false)
+    }
+
+    /// Complete outcomes only: what a score counts.
+    pub fn scored(&self) -> impl Iterator<Item = &TrialOutcome> {
+        self.outcomes.iter().filter(|o| o.complete)
+    }
+
+    fn close(&mut self, next_began: bool) -> Option<TrialOutcome> {
         let (m, released, faults) = self.current.take()?;
         let outcome = TrialOutcome {
             trial: m.trial,
@@ -130,6 +174,7 @@ impl TrialTracker {
             released: released.is_some(),
             latency_s: released.map(|r| r.saturating_since(m.action_start).as_secs_f64()),
             faults,
+            complete: next_began || released.is_some() || self.latest >= m.end,
         };
         self.outcomes.push(outcome);
         Some(outcome)
@@ -166,9 +211,23 @@ mod tests {
         assert!(o.line().contains("released 300 ms"), "{}", o.line());
         t.observe(&Decision::Command { at: Timestamp::from_millis(3200), command: HandCommand::Release });
         let o = t.finish().unwrap();
-        assert!(o.released && !o.success(), "a release during a push is a failure");
+        assert!(o.released && o.complete && !o.success(), "a release during a push is a failure");
         assert!(o.line().ends_with("FAILURE"));
         assert_eq!(t.outcomes.len(), 2);
         assert_eq!(t.finish(), None);
+    }
+
+    #[test]
+    fn a_trial_cut_short_without_release_is_not_scored() {
+        let mut t = TrialTracker::default();
+        t.observe(&Decision::Trial(marker(0, ActionClass::Hold, 0)));
+        t.observe(&Decision::Command { at: Timestamp::from_millis(900), command: HandCommand::Hold });
+        let o = t.finish().unwrap();
+        assert!(!o.complete, "ended at 0.9 s, the trial runs to 2.5 s");
+        assert!(o.line().contains("not scored"));
+        assert_eq!(t.scored().count(), 0);
+        t.observe(&Decision::Trial(marker(1, ActionClass::Push, 2500)));
+        t.observe(&Decision::Command { at: Timestamp::from_millis(5100), command: HandCommand::Hold });
+        assert!(t.finish().unwrap().complete, "5.1 s is past the push trial's end");
     }
 }
