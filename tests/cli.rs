@@ -1,24 +1,10 @@
 //! The binary as an operator uses it: exit codes, messages, a short run.
 
+mod common;
+use common::{handover, root, text};
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn root() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn handover(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_handover"))
-        .args(args)
-        .current_dir(root())
-        .env("RUST_LOG", "warn")
-        .output()
-        .expect("binary runs")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
+use std::process::Command;
 
 /// The default config with one line replaced, written to a temp file.
 fn variant(dir: &tempfile::TempDir, from: &str, to: &str) -> PathBuf {

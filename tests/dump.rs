@@ -1,5 +1,8 @@
 //! Dumps: deterministic replay, a recorder killed mid-write, bad input.
 
+mod common;
+use common::{handover, root, text};
+
 use std::path::Path;
 use std::process::{Command, Output};
 use std::time::Duration;
@@ -12,25 +15,8 @@ use handover::dump::ros2::{Header, Image, JointState, RosMessage, StringMsg};
 
 const START_NS: u64 = 1_700_000_000_000_000_000;
 
-fn root() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
-
 fn config() -> Config {
     parse(DEFAULT_CONFIG_TOML, "default").unwrap()
-}
-
-fn handover(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_handover"))
-        .args(args)
-        .current_dir(root())
-        .env("RUST_LOG", "warn")
-        .output()
-        .expect("binary runs")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
 }
 
 fn replay(dump: &Path, log: &Path) -> Output {

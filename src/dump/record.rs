@@ -32,6 +32,110 @@ enum Item {
     Vision(crate::domain::VisionVerdict),
 }
 
+/// A dump being written with the session topics: joint states, trial
+/// annotations, recorded grasp verdicts and (optionally) camera images.
+struct SessionWriter {
+    w: DumpWriter,
+    joint_states: u16,
+    trial: u16,
+    vision: u16,
+    /// Colour and depth image channels, when frames are written.
+    images: Option<(u16, u16)>,
+    names: Vec<String>,
+    buf: Vec<u8>,
+    summary: RecordSummary,
+}
+
+impl SessionWriter {
+    fn create(config: &Config, out: &Path, images: bool) -> Result<Self, DumpError> {
+        use crate::dump::ros2::Image;
+        let mut w = DumpWriter::create(out, Duration::from_secs(1))?;
+        let t = &config.topics;
+        let joint_states =
+            w.channel(&t.joint_states, JointState::NAME, JointState::SCHEMA, Encoding::Ros2)?;
+        let trial = w.channel(&t.trial, StringMsg::NAME, StringMsg::SCHEMA, Encoding::Ros2)?;
+        let vision = w.channel(&t.vision_verdicts, StringMsg::NAME, StringMsg::SCHEMA, Encoding::Ros2)?;
+        let images = if images {
+            Some((
+                w.channel(&t.color, Image::NAME, Image::SCHEMA, Encoding::Ros2)?,
+                w.channel(&t.depth, Image::NAME, Image::SCHEMA, Encoding::Ros2)?,
+            ))
+        } else {
+            None
+        };
+        Ok(SessionWriter {
+            w,
+            joint_states,
+            trial,
+            vision,
+            images,
+            names: config.torque.joint_names.to_vec(),
+            buf: Vec::with_capacity(300 * 300 * 3 + 256),
+            summary: RecordSummary::default(),
+        })
+    }
+
+    fn put<M: RosMessage>(&mut self, channel: u16, ns: u64, msg: &M) -> Result<(), DumpError> {
+        self.buf.clear();
+        msg.encode_into(&mut self.buf).map_err(|e| DumpError::Format {
+            file: self.w.path().to_path_buf(),
+            message: format!("cannot encode: {e}"),
+        })?;
+        self.w.write(channel, ns, &self.buf)
+    }
+
+    fn torque(&mut self, ns: u64, torques_nm: &[f64]) -> Result<(), DumpError> {
+        let msg = JointState {
+            header: Header { stamp: ros_time(ns), frame_id: String::new() },
+            name: self.names.clone(),
+            position: vec![],
+            velocity: vec![],
+            effort: torques_nm.to_vec(),
+        };
+        self.put(self.joint_states, ns, &msg)?;
+        self.summary.joint_states += 1;
+        Ok(())
+    }
+
+    fn trial(&mut self, a: &TrialAnnotation) -> Result<(), DumpError> {
+        let msg = StringMsg { data: serde_json::to_string(a).unwrap_or_default() };
+        self.put(self.trial, a.start_ns, &msg)?;
+        self.summary.trials += 1;
+        Ok(())
+    }
+
+    fn vision(&mut self, r: &VisionRecord) -> Result<(), DumpError> {
+        let msg = StringMsg { data: serde_json::to_string(r).unwrap_or_default() };
+        self.put(self.vision, r.frame_ns, &msg)?;
+        self.summary.vision += 1;
+        Ok(())
+    }
+
+    /// One colour and one depth frame (square, `side` pixels).
+    fn frames(&mut self, ns: u64, side: u32, rgb: &[u8], depth: &[u8]) -> Result<(), DumpError> {
+        use crate::dump::ros2::Image;
+        let Some((color, depth_ch)) = self.images else { return Ok(()) };
+        for (ch, encoding, data, bpp) in [(color, "rgb8", rgb, 3u32), (depth_ch, "16UC1", depth, 2u32)] {
+            let img = Image {
+                header: Header { stamp: ros_time(ns), frame_id: "camera_color_frame".into() },
+                height: side,
+                width: side,
+                encoding,
+                is_bigendian: 0,
+                step: side * bpp,
+                data,
+            };
+            self.put(ch, ns, &img)?;
+        }
+        Ok(())
+    }
+
+    fn finish(self) -> Result<RecordSummary, DumpError> {
+        self.w.finish()?;
+        Ok(self.summary)
+    }
+}
+
 /// Records until `stop` is set or the torque source ends. `to_log_ns` maps
 /// the sources' clock to log time (Unix nanoseconds for a live recording).
 pub fn record(
@@ -42,11 +146,7 @@ pub fn record(
     to_log_ns: Arc<dyn Fn(Timestamp) -> u64 + Send + Sync>,
     stop: Arc<AtomicBool>,
 ) -> Result<RecordSummary, DumpError> {
-    let mut w = DumpWriter::create(out, Duration::from_secs(1))?;
-    let t = &config.topics;
-    let js_ch = w.channel(&t.joint_states, JointState::NAME, JointState::SCHEMA, Encoding::Ros2)?;
-    let trial_ch = w.channel(&t.trial, StringMsg::NAME, StringMsg::SCHEMA, Encoding::Ros2)?;
-    let vision_ch = w.channel(&t.vision_verdicts, StringMsg::NAME, StringMsg::SCHEMA, Encoding::Ros2)?;
+    let mut session = SessionWriter::create(config, out, false)?;
     let (tx, rx) = bounded::<Item>(1024);
     let torque_thread = {
         let (tx, stop) = (tx.clone(), stop.clone());
@@ -68,9 +168,6 @@ pub fn record(
             }
         })
     };
-    let mut summary = RecordSummary::default();
-    let mut buf = Vec::with_capacity(256);
-    let names: Vec<String> = config.torque.joint_names.to_vec();
     let result = (|| -> Result<(), DumpError> {
         loop {
             let item = match rx.recv_timeout(Duration::from_millis(100)) {
@@ -78,39 +175,12 @@ pub fn record(
                 Err(RecvTimeoutError::Timeout) if !stop.load(Ordering::Relaxed) => continue,
                 Err(_) => break,
             };
-            buf.clear();
-            let encode_err = |e: crate::dump::cdr::CdrEncodeError| DumpError::Format {
-                file: out.to_path_buf(),
-                message: format!("cannot encode: {e}"),
-            };
             match item {
-                Item::Torque(TorqueItem::Sample(s)) => {
-                    let ns = to_log_ns(s.time);
-                    let msg = JointState {
-                        header: Header { stamp: ros_time(ns), frame_id: String::new() },
-                        name: names.clone(),
-                        position: vec![],
-                        velocity: vec![],
-                        effort: s.torques_nm.to_vec(),
-                    };
-                    msg.encode_into(&mut buf).map_err(encode_err)?;
-                    w.write(js_ch, ns, &buf)?;
-                    summary.joint_states += 1;
-                }
+                Item::Torque(TorqueItem::Sample(s)) => session.torque(to_log_ns(s.time), &s.torques_nm)?,
                 Item::Torque(TorqueItem::Trial(m)) => {
-                    let a = TrialAnnotation::from_marker(&m, "scripted", |t| to_log_ns(t));
-                    let msg = StringMsg { data: serde_json::to_string(&a).unwrap_or_default() };
-                    msg.encode_into(&mut buf).map_err(encode_err)?;
-                    w.write(trial_ch, a.start_ns, &buf)?;
-                    summary.trials += 1;
+                    session.trial(&TrialAnnotation::from_marker(&m, "scripted", |t| to_log_ns(t)))?
                 }
-                Item::Vision(v) => {
-                    let r = VisionRecord::from_verdict(&v, |t| to_log_ns(t));
-                    let msg = StringMsg { data: serde_json::to_string(&r).unwrap_or_default() };
-                    msg.encode_into(&mut buf).map_err(encode_err)?;
-                    w.write(vision_ch, r.frame_ns, &buf)?;
-                    summary.vision += 1;
-                }
+                Item::Vision(v) => session.vision(&VisionRecord::from_verdict(&v, |t| to_log_ns(t)))?,
             }
         }
         Ok(())
@@ -120,10 +190,9 @@ pub fn record(
     let _ = torque_thread.join();
     let _ = vision_thread.join();
     // Whatever happened, close the file properly: what was written stays readable.
-    let finished = w.finish();
+    let finished = session.finish();
     result?;
-    finished?;
-    Ok(summary)
+    finished
 }
 
 fn ros_time(ns: u64) -> Time {
@@ -163,8 +232,6 @@ pub fn write_scripted_dump(
     start_ns: u64,
     frames: Frames,
 ) -> Result<RecordSummary, DumpError> {
-    let images = frames != Frames::None;
-    use crate::dump::ros2::Image;
     use crate::sources::scripted::{Pacer, ScriptedTorque, ScriptedVision};
     let origin = Timestamp::from_nanos(start_ns);
     let s = &config.sources.scripted;
@@ -174,29 +241,11 @@ pub fn write_scripted_dump(
     let mut vision = ScriptedVision::new(s, Pacer::unpaced(origin, vision_period), origin);
     let never = AtomicBool::new(false);
     let end_ns = start_ns.saturating_add((seconds * 1e9) as u64);
-    let mut w = DumpWriter::create(out, Duration::from_secs(1))?;
-    let t = &config.topics;
-    let js_ch = w.channel(&t.joint_states, JointState::NAME, JointState::SCHEMA, Encoding::Ros2)?;
-    let trial_ch = w.channel(&t.trial, StringMsg::NAME, StringMsg::SCHEMA, Encoding::Ros2)?;
-    let vision_ch = w.channel(&t.vision_verdicts, StringMsg::NAME, StringMsg::SCHEMA, Encoding::Ros2)?;
-    let (color_ch, depth_ch) = if images {
-        (
-            Some(w.channel(&t.color, Image::NAME, Image::SCHEMA, Encoding::Ros2)?),
-            Some(w.channel(&t.depth, Image::NAME, Image::SCHEMA, Encoding::Ros2)?),
-        )
-    } else {
-        (None, None)
-    };
+    let mut session = SessionWriter::create(config, out, frames != Frames::None)?;
     let scenes = [synthetic_frames(frames, 1), synthetic_frames(frames, 2)];
     let mut frame_index = 0usize;
-    let mut summary = RecordSummary::default();
-    let mut buf = Vec::with_capacity(300 * 300 * 3 + 256);
     let mut next_torque = torque.next(&never);
     let mut next_vision = vision.next(&never);
-    let encode_err = |e: crate::dump::cdr::CdrEncodeError| DumpError::Format {
-        file: out.to_path_buf(),
-        message: format!("cannot encode: {e}"),
-    };
     loop {
         let t_torque = match &next_torque {
             Some(TorqueItem::Sample(s)) => s.time.as_nanos(),
@@ -207,61 +256,24 @@ pub fn write_scripted_dump(
         if t_torque.min(t_vision) >= end_ns {
             break;
         }
-        buf.clear();
         if t_torque <= t_vision {
             match next_torque.take() {
-                Some(TorqueItem::Sample(s)) => {
-                    let msg = JointState {
-                        header: Header { stamp: ros_time(t_torque), frame_id: String::new() },
-                        name: config.torque.joint_names.to_vec(),
-                        position: vec![],
-                        velocity: vec![],
-                        effort: s.torques_nm.to_vec(),
-                    };
-                    msg.encode_into(&mut buf).map_err(encode_err)?;
-                    w.write(js_ch, t_torque, &buf)?;
-                    summary.joint_states += 1;
-                }
+                Some(TorqueItem::Sample(s)) => session.torque(t_torque, &s.torques_nm)?,
                 Some(TorqueItem::Trial(m)) => {
-                    let a = TrialAnnotation::from_marker(&m, "scripted", |t| t.as_nanos());
-                    let msg = StringMsg { data: serde_json::to_string(&a).unwrap_or_default() };
-                    msg.encode_into(&mut buf).map_err(encode_err)?;
-                    w.write(trial_ch, t_torque, &buf)?;
-                    summary.trials += 1;
+                    session.trial(&TrialAnnotation::from_marker(&m, "scripted", |t| t.as_nanos()))?
                 }
                 None => {}
             }
             next_torque = torque.next(&never);
         } else if let Some(v) = next_vision.take() {
-            let r = VisionRecord::from_verdict(&v, |t| t.as_nanos());
-            let msg = StringMsg { data: serde_json::to_string(&r).unwrap_or_default() };
-            msg.encode_into(&mut buf).map_err(encode_err)?;
-            w.write(vision_ch, t_vision, &buf)?;
-            summary.vision += 1;
-            if let (Some(c), Some(d)) = (color_ch, depth_ch) {
-                let (side, rgb, depth) = &scenes[frame_index % 2];
-                let side = *side;
-                frame_index += 1;
-                for (ch, encoding, data, bpp) in [(c, "rgb8", rgb, 3u32), (d, "16UC1", depth, 2u32)] {
-                    buf.clear();
-                    let img = Image {
-                        header: Header { stamp: ros_time(t_vision), frame_id: "camera_color_frame".into() },
-                        height: side,
-                        width: side,
-                        encoding,
-                        is_bigendian: 0,
-                        step: side * bpp,
-                        data,
-                    };
-                    img.encode_into(&mut buf).map_err(encode_err)?;
-                    w.write(ch, t_vision, &buf)?;
-                }
-            }
+            session.vision(&VisionRecord::from_verdict(&v, |t| t.as_nanos()))?;
+            let (side, rgb, depth) = &scenes[frame_index % 2];
+            frame_index += 1;
+            session.frames(t_vision, *side, rgb, depth)?;
             next_vision = vision.next(&never);
         }
     }
-    w.finish()?;
-    Ok(summary)
+    session.finish()
 }
 
 /// A 300x300 test scene: a colour gradient (or noise) and a 0.4 m plane
