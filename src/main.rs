@@ -182,14 +182,15 @@ impl Printer {
                 self.log = None;
             }
         }
-        if d.is_verdict() && !self.print_verdicts {
-            return;
-        }
+        // Verdicts too: they tell the tracker how far the data reached.
+        let closed = self.tracker.observe(d);
         // A closed or failing stdout must not take the controller down:
         // write errors are ignored (println! would panic on a broken pipe).
         let mut out = std::io::stdout().lock();
-        let _ = writeln!(out, "{}", d.line());
-        if let Some(outcome) = self.tracker.observe(d) {
+        if !d.is_verdict() || self.print_verdicts {
+            let _ = writeln!(out, "{}", d.line());
+        }
+        if let Some(outcome) = closed {
             let _ = writeln!(out, "  => {}", outcome.line());
         }
     }
@@ -210,6 +211,9 @@ impl Printer {
         let scored = self.tracker.scored().count();
         let ok = self.tracker.scored().filter(|o| o.success()).count();
         println!("handover: {scored} trials scored, {ok} as expected; {counts}");
+        if let Some(e) = &self.log_error {
+            eprintln!("warning: the decision log stopped early: {e}");
+        }
         if let Some(log) = self.log.take() {
             log.finish()?;
         }
