@@ -31,6 +31,8 @@ pub enum AppError {
     Runtime(#[from] crate::runtime::RuntimeError),
     #[error(transparent)]
     Dump(#[from] crate::dump::file::DumpError),
+    #[error(transparent)]
+    Sim(#[from] crate::sim::SimError),
 }
 
 /// Documented exit codes of the `handover` binary.
@@ -58,7 +60,8 @@ impl AppError {
             AppError::Model(_) => exit::MODEL,
             AppError::Hand { .. } => exit::HAND,
             AppError::Runtime(_) => exit::RUNTIME,
-            AppError::Dump(_) => exit::DUMP,
+            AppError::Dump(_) | AppError::Sim(crate::sim::SimError::Dump(_)) => exit::DUMP,
+            AppError::Sim(crate::sim::SimError::Arm(_)) => exit::RUNTIME,
         }
     }
 }

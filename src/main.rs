@@ -80,12 +80,39 @@ enum Command {
         #[arg(long, short, value_parser = parse_seconds)]
         duration: Option<Duration>,
     },
+    /// The physics simulator (Gen3 statics, human receivers).
+    #[command(subcommand)]
+    Sim(SimCommand),
     /// Validate a configuration file and print the effective configuration.
     ///
     /// Exits 3 with `file:line:column: key: problem` when the file is invalid.
     CheckConfig {
         /// File to check (default: the embedded config.toml).
         path: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand)]
+enum SimCommand {
+    /// Write a simulated session as a dump: every subject of a group performs
+    /// every action `--repeats` times; joint torques from the arm model, trial
+    /// annotations, and the ground-truth grasp state on topics.vision_verdicts.
+    Session {
+        /// Which subjects: `evaluation` (30, for the tables) or `collection` (10, for training).
+        #[arg(long, value_parser = ["evaluation", "collection"], default_value = "evaluation")]
+        subjects: String,
+        /// Trials per subject and action.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
+        repeats: u32,
+        /// Seed of the trial order and the sensor noise.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// The dump to write.
+        #[arg(long, short)]
+        out: PathBuf,
+        /// Configuration file (default: the embedded config.toml).
+        #[arg(long, short)]
+        config: Option<PathBuf>,
     },
 }
 
@@ -117,6 +144,9 @@ fn main() -> ExitCode {
         Command::Run { config, duration, log } => run(config, duration, log),
         Command::Replay { dump, config, realtime, log } => replay(config, dump, realtime, log),
         Command::Record { out, config, duration } => record(config, out, duration),
+        Command::Sim(SimCommand::Session { subjects, repeats, seed, out, config }) => {
+            sim_session(config, &subjects, repeats, seed, out)
+        }
     };
     match result {
         Ok(()) => ExitCode::from(exit::OK as u8),
@@ -287,6 +317,36 @@ fn replay(
             Err(e.into())
         }
     }
+}
+
+fn sim_session(
+    path: Option<PathBuf>,
+    group: &str,
+    repeats: u32,
+    seed: u64,
+    out: PathBuf,
+) -> Result<(), AppError> {
+    use handover::sim::receiver::{Group, Subject};
+    let loaded = config::load(path.as_deref())?;
+    let group = if group == "collection" { Group::Collection } else { Group::Evaluation };
+    let t0 = Instant::now();
+    let subjects = Subject::group(group);
+    let session =
+        handover::sim::session::Session::new(&subjects, repeats, loaded.config.object.mass_kg, seed)
+            .map_err(handover::sim::SimError::from)?;
+    // A fixed log-time origin keeps the dump byte-identical for a seed.
+    let s = handover::sim::write_session_dump(&loaded.config, &session, &out, 1_700_000_000_000_000_000)?;
+    println!(
+        "handover: simulated {} subjects x 6 actions x {repeats} = {} trials ({:.0} s of data, {} joint states) \
+         into {} in {:.2} s",
+        subjects.len(),
+        s.trials,
+        session.duration_s(),
+        s.joint_states,
+        out.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
 }
 
 fn record(path: Option<PathBuf>, out: PathBuf, duration: Option<Duration>) -> Result<(), AppError> {

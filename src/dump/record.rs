@@ -34,7 +34,7 @@ enum Item {
 
 /// A dump being written with the session topics: joint states, trial
 /// annotations, recorded grasp verdicts and (optionally) camera images.
-struct SessionWriter {
+pub(crate) struct SessionWriter {
     w: DumpWriter,
     joint_states: u16,
     trial: u16,
@@ -47,7 +47,7 @@ struct SessionWriter {
 }
 
 impl SessionWriter {
-    fn create(config: &Config, out: &Path, images: bool) -> Result<Self, DumpError> {
+    pub(crate) fn create(config: &Config, out: &Path, images: bool) -> Result<Self, DumpError> {
         use crate::dump::ros2::Image;
         let mut w = DumpWriter::create(out, Duration::from_secs(1))?;
         let t = &config.topics;
@@ -84,7 +84,7 @@ impl SessionWriter {
         self.w.write(channel, ns, &self.buf)
     }
 
-    fn torque(&mut self, ns: u64, torques_nm: &[f64]) -> Result<(), DumpError> {
+    pub(crate) fn torque(&mut self, ns: u64, torques_nm: &[f64]) -> Result<(), DumpError> {
         let msg = JointState {
             header: Header { stamp: ros_time(ns), frame_id: String::new() },
             name: self.names.clone(),
@@ -97,14 +97,14 @@ impl SessionWriter {
         Ok(())
     }
 
-    fn trial(&mut self, a: &TrialAnnotation) -> Result<(), DumpError> {
+    pub(crate) fn trial(&mut self, a: &TrialAnnotation) -> Result<(), DumpError> {
         let msg = StringMsg { data: serde_json::to_string(a).unwrap_or_default() };
         self.put(self.trial, a.start_ns, &msg)?;
         self.summary.trials += 1;
         Ok(())
     }
 
-    fn vision(&mut self, r: &VisionRecord) -> Result<(), DumpError> {
+    pub(crate) fn vision(&mut self, r: &VisionRecord) -> Result<(), DumpError> {
         let msg = StringMsg { data: serde_json::to_string(r).unwrap_or_default() };
         self.put(self.vision, r.frame_ns, &msg)?;
         self.summary.vision += 1;
@@ -130,7 +130,7 @@ impl SessionWriter {
         Ok(())
     }
 
-    fn finish(self) -> Result<RecordSummary, DumpError> {
+    pub(crate) fn finish(self) -> Result<RecordSummary, DumpError> {
         self.w.finish()?;
         Ok(self.summary)
     }

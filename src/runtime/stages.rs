@@ -142,8 +142,14 @@ pub fn step_fsm(
     let command = fsm.step(event, now);
     if let Some(tr) = fsm.transition() {
         if let Cause::Fault(reason) = tr.cause {
-            counters.faults.fetch_add(1, Ordering::Relaxed);
-            tracing::warn!("{}", decisions::fault_line(now, reason, "holding the object"));
+            // One line per fault entered; a fault renewed while already in
+            // fault (bad data streaming in) is only a debug line.
+            if tr.from == crate::fusion::State::Fault {
+                tracing::debug!("{}", decisions::fault_line(now, reason, "still holding"));
+            } else {
+                counters.faults.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!("{}", decisions::fault_line(now, reason, "holding the object"));
+            }
         }
         record(Decision::Transition(tr));
     }

@@ -121,19 +121,9 @@ impl Script {
     }
 }
 
-/// A standard normal value from (seed, index, joint): splitmix64 + Box-Muller.
+/// A standard normal value from (seed, index, joint).
 fn gaussian(seed: u64, index: u64, joint: u64) -> f64 {
-    let mut x = seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ joint.wrapping_mul(0xD1B5_4A32_D192_ED03);
-    let mut next = || {
-        x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = x;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        ((z >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    };
-    let (u1, u2) = (next(), next());
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    crate::rng::SplitMix64::at(seed, joint, index).gaussian()
 }
 
 /// Sleeps until each item's scheduled time on the system clock. Falling
