@@ -104,6 +104,7 @@ fn every_subcommand_has_help() {
         vec!["replay", "--help"],
         vec!["record", "--help"],
         vec!["check-config", "--help"],
+        vec!["sim", "session", "--help"],
     ] {
         let out = handover(&args);
         assert_eq!(out.status.code(), Some(0), "{args:?}");
@@ -164,4 +165,17 @@ fn sigterm_stops_the_run_cleanly_with_the_hand_holding() {
     assert!(stdout.contains("handover: 0 trials scored"), "summary printed: {stdout}");
     assert!(stdout.contains("trial 0 pull: not scored"), "{stdout}");
     assert!(!stdout.contains("command"), "no command on shutdown: {stdout}");
+}
+
+#[test]
+fn sim_session_writes_a_replayable_dump() {
+    let dir = tempfile::tempdir().unwrap();
+    let dump = dir.path().join("collection.mcap");
+    let out = handover(&["sim", "session", "--subjects", "collection", "--out", dump.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    assert!(text(&out.stdout).contains("10 subjects x 6 actions x 1 = 60 trials"), "{}", text(&out.stdout));
+    let log = dir.path().join("log.mcap");
+    let out = handover(&["replay", dump.to_str().unwrap(), "--log", log.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    assert!(text(&out.stdout).contains("60 trials scored"), "{}", text(&out.stdout));
 }
