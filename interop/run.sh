@@ -4,6 +4,7 @@
 #      and must release in its pull trial and hold in its push trial.
 #   2. `handover record` writes a dump, `handover replay` a decision log;
 #      rosbags and mcap read both back and check the values.
+#   3. `handover sim windows` writes training windows numpy loads.
 # Needs: python3 (with venv) and the handover binary ($HANDOVER or target/debug).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
@@ -34,4 +35,18 @@ echo "-- our dump and decision log read back with rosbags and mcap"
 "$bin" record --config "$root/config.toml" --out "$work/ours.mcap" --duration 4 > /dev/null
 "$bin" replay "$work/ours.mcap" --config "$root/config.toml" --log "$work/ours.log.mcap" > "$work/ours.out"
 "$py" "$here/check.py" "$work/ours.mcap" "$work/ours.log.mcap"
-echo "interop: both scenarios ok"
+echo "-- simulated training windows load in numpy"
+"$bin" sim windows --config "$root/config.toml" --repeats 2 --out "$work/windows" > /dev/null
+"$py" - "$work/windows" <<'PY'
+import csv, sys, collections
+import numpy as np
+d = sys.argv[1]
+w = np.load(f"{d}/windows.npy")
+rows = list(csv.DictReader(open(f"{d}/labels.csv")))
+assert w.shape == (120, 7, 40) and w.dtype == np.float32, (w.shape, w.dtype)
+assert np.isfinite(w).all()
+counts = collections.Counter(r["action"] for r in rows)
+assert len(rows) == 120 and set(counts.values()) == {20}, counts
+print(f"{d}: windows {w.shape} {w.dtype}, labels {dict(counts)}")
+PY
+echo "interop: all scenarios ok"

@@ -114,6 +114,25 @@ enum SimCommand {
         #[arg(long, short)]
         config: Option<PathBuf>,
     },
+    /// Write labelled torque windows for training: one window per trial
+    /// (windows.npy, float32 [N, 7, window] in N·m; labels.csv).
+    Windows {
+        /// Which subjects (the paper trains on the 10 collection subjects).
+        #[arg(long, value_parser = ["evaluation", "collection"], default_value = "collection")]
+        subjects: String,
+        /// Trials per subject and action (the paper: 30).
+        #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u32).range(1..=1000))]
+        repeats: u32,
+        /// Seed of the trial order, noise and window placement.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Folder to write into.
+        #[arg(long, short)]
+        out: PathBuf,
+        /// Configuration file (default: the embedded config.toml).
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+    },
 }
 
 fn parse_seconds(s: &str) -> Result<Duration, String> {
@@ -146,6 +165,9 @@ fn main() -> ExitCode {
         Command::Record { out, config, duration } => record(config, out, duration),
         Command::Sim(SimCommand::Session { subjects, repeats, seed, out, config }) => {
             sim_session(config, &subjects, repeats, seed, out)
+        }
+        Command::Sim(SimCommand::Windows { subjects, repeats, seed, out, config }) => {
+            sim_windows(config, &subjects, repeats, seed, out)
         }
     };
     match result {
@@ -319,18 +341,53 @@ fn replay(
     }
 }
 
-fn sim_session(
+fn group(name: &str) -> handover::sim::receiver::Group {
+    use handover::sim::receiver::Group;
+    if name == "collection" {
+        Group::Collection
+    } else {
+        Group::Evaluation
+    }
+}
+
+fn sim_windows(
     path: Option<PathBuf>,
-    group: &str,
+    name: &str,
     repeats: u32,
     seed: u64,
     out: PathBuf,
 ) -> Result<(), AppError> {
-    use handover::sim::receiver::{Group, Subject};
     let loaded = config::load(path.as_deref())?;
-    let group = if group == "collection" { Group::Collection } else { Group::Evaluation };
+    let c = &loaded.config;
     let t0 = Instant::now();
-    let subjects = Subject::group(group);
+    let subjects = handover::sim::receiver::Subject::group(group(name));
+    let session = handover::sim::session::Session::new(&subjects, repeats, c.object.mass_kg, seed)
+        .map_err(handover::sim::SimError::from)?;
+    let windows = handover::sim::windows::cut(&session, c.torque.rate_hz, c.torque.window_len(), seed)?;
+    handover::sim::windows::write(&out, &windows, c.torque.window_len()).map_err(|source| {
+        AppError::Dump(handover::dump::file::DumpError::Io { file: out.clone(), source })
+    })?;
+    println!(
+        "handover: {} labelled windows ({} subjects x 6 actions x {repeats}) into {} in {:.2} s",
+        windows.len(),
+        subjects.len(),
+        out.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn sim_session(
+    path: Option<PathBuf>,
+    name: &str,
+    repeats: u32,
+    seed: u64,
+    out: PathBuf,
+) -> Result<(), AppError> {
+    use handover::sim::receiver::Subject;
+    let loaded = config::load(path.as_deref())?;
+    let t0 = Instant::now();
+    let subjects = Subject::group(group(name));
     let session =
         handover::sim::session::Session::new(&subjects, repeats, loaded.config.object.mass_kg, seed)
             .map_err(handover::sim::SimError::from)?;

@@ -179,3 +179,15 @@ fn sim_session_writes_a_replayable_dump() {
     assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
     assert!(text(&out.stdout).contains("60 trials scored"), "{}", text(&out.stdout));
 }
+
+#[test]
+fn sim_windows_writes_labelled_training_windows() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = handover(&["sim", "windows", "--repeats", "1", "--out", dir.path().to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    assert!(text(&out.stdout).contains("60 labelled windows"), "{}", text(&out.stdout));
+    let npy = std::fs::metadata(dir.path().join("windows.npy")).unwrap().len();
+    assert!(npy > 60 * 7 * 40 * 4, "{npy} bytes");
+    let labels = std::fs::read_to_string(dir.path().join("labels.csv")).unwrap();
+    assert_eq!(labels.lines().count(), 61);
+}

@@ -7,14 +7,16 @@
 //! * [`receiver`]: subjects (two disjoint groups) and the force profiles of
 //!   the six receiver actions.
 //! * [`session`]: trials on a timeline and the torque sensor model.
+//! * [`windows`]: labelled 1-s torque windows for training.
 //!
-//! The rendered RGB-D scene, training-set export and the live sim source are
+//! The rendered RGB-D scene, image training sets and the live sim source are
 //! still to come; until then sessions carry the timeline's ground-truth grasp
 //! state on the vision-verdict topic.
 
 pub mod arm;
 pub mod receiver;
 pub mod session;
+pub mod windows;
 
 use std::path::Path;
 
@@ -30,6 +32,15 @@ pub enum SimError {
     Arm(#[from] arm::ArmError),
     #[error(transparent)]
     Dump(#[from] DumpError),
+}
+
+/// `collection-03`, `evaluation-17`: how trials name their subject.
+pub fn subject_name(s: &receiver::Subject) -> String {
+    let group = match s.group {
+        receiver::Group::Collection => "collection",
+        receiver::Group::Evaluation => "evaluation",
+    };
+    format!("{group}-{:02}", s.id)
 }
 
 /// Writes a session as a dump: joint states at the configured rate, trial
@@ -60,14 +71,7 @@ pub fn write_session_dump(
             let at = |s: f64| start_ns + ((tr.start_s + s) * 1e9).round() as u64;
             w.trial(&TrialAnnotation {
                 trial: tr.index,
-                subject: format!(
-                    "{}-{:02}",
-                    match tr.subject.group {
-                        receiver::Group::Collection => "collection",
-                        receiver::Group::Evaluation => "evaluation",
-                    },
-                    tr.subject.id
-                ),
+                subject: subject_name(&tr.subject),
                 action: tr.action,
                 start_ns: at(0.0),
                 action_start_ns: at(tl.action_start_s()),
