@@ -122,25 +122,35 @@ pub fn replay_hand(loaded: &LoadedConfig) -> Result<Box<dyn Hand>, AppError> {
     Ok(Box::new(hand))
 }
 
+/// A clock and the torque and camera sources paced on it.
+pub type LiveSources =
+    (Arc<SystemClock>, Box<dyn crate::sources::TorqueSource>, Box<dyn crate::sources::VisionSource>);
+
 /// The configured sources on the system clock, starting shortly from now.
-pub fn live_sources(
-    loaded: &LoadedConfig,
-) -> (Arc<SystemClock>, Box<dyn crate::sources::TorqueSource>, Box<dyn crate::sources::VisionSource>) {
+pub fn live_sources(loaded: &LoadedConfig) -> Result<LiveSources, AppError> {
     let config = &loaded.config;
     let clock = Arc::new(SystemClock::new());
     // Stream time zero a little after start-up, so the first sample is not late.
     let origin = clock.now().saturating_add(Duration::from_millis(50));
+    let tp = Pacer::realtime(clock.clone(), origin, config.torque.period_ns());
+    let vp = Pacer::realtime(clock.clone(), origin, (1e9 / config.vision.rate_hz).round() as u64);
     match config.sources.kind {
         SourceKind::Scripted => {
             let s = &config.sources.scripted;
-            let tp = Pacer::realtime(clock.clone(), origin, config.torque.period_ns());
-            let vp_ns = (1e9 / config.vision.rate_hz).round() as u64;
-            let vp = Pacer::realtime(clock.clone(), origin, vp_ns);
-            (
+            Ok((
                 clock,
                 Box::new(ScriptedTorque::new(s, tp, origin)),
                 Box::new(ScriptedVision::new(s, vp, origin)),
-            )
+            ))
+        }
+        SourceKind::Sim => {
+            use crate::sources::sim::{session, SimTorque, SimVision};
+            let session = session(config).map_err(crate::sim::SimError::from)?;
+            Ok((
+                clock,
+                Box::new(SimTorque::new(session.clone(), tp, origin)),
+                Box::new(SimVision::new(session, vp, origin)),
+            ))
         }
     }
 }
@@ -152,6 +162,6 @@ pub fn live_parts(
     on_decision: Box<dyn FnMut(&Decision) + Send>,
 ) -> Result<Parts, AppError> {
     let classifier = load_classifier(loaded)?;
-    let (clock, torque, vision) = live_sources(loaded);
+    let (clock, torque, vision) = live_sources(loaded)?;
     Ok(Parts { clock: clock as Arc<dyn Clock>, torque, vision, classifier, hand, on_decision })
 }

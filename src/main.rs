@@ -410,7 +410,7 @@ fn record(path: Option<PathBuf>, out: PathBuf, duration: Option<Duration>) -> Re
     let loaded = config::load(path.as_deref())?;
     println!("handover: recording {:?} sources into {}", loaded.config.sources.kind, out.display());
     let stop = stop_flag(duration);
-    let (clock, torque, vision) = app::live_sources(&loaded);
+    let (clock, torque, vision) = app::live_sources(&loaded)?;
     let to_log = handover::dump::record::unix_log_time(clock.as_ref());
     let s = handover::dump::record::record(&loaded.config, &out, torque, vision, to_log, stop)?;
     println!(

@@ -191,3 +191,32 @@ fn sim_windows_writes_labelled_training_windows() {
     let labels = std::fs::read_to_string(dir.path().join("labels.csv")).unwrap();
     assert_eq!(labels.lines().count(), 61);
 }
+
+#[test]
+fn run_on_the_simulator_source() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = variant(&dir, "kind = \"scripted\"", "kind = \"sim\"");
+    // The model path is relative to the config's folder: point it home.
+    let model = root().join("models/torque_fixture.onnx");
+    let text_now = std::fs::read_to_string(&path).unwrap();
+    let fixed = text_now.replacen(
+        "model = \"models/torque_fixture.onnx\"",
+        &format!("model = \"{}\"", model.display()),
+        1,
+    );
+    std::fs::write(&path, fixed).unwrap();
+    let log = dir.path().join("log.mcap");
+    let out = handover(&[
+        "run",
+        "--config",
+        path.to_str().unwrap(),
+        "--duration",
+        "2.5",
+        "--log",
+        log.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let stdout = text(&out.stdout);
+    assert!(stdout.contains("source Sim") && stdout.contains("trial 0 begins"), "{stdout}");
+    assert!(stdout.contains("waiting -> presenting"), "torques and vision flow: {stdout}");
+}

@@ -60,6 +60,23 @@ pub struct RuntimeConfig {
 #[serde(rename_all = "kebab-case")]
 pub enum SourceKind {
     Scripted,
+    Sim,
+}
+
+/// The simulator's subject groups, as the config names them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SubjectGroup {
+    Evaluation,
+    Collection,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimSourceConfig {
+    pub subjects: SubjectGroup,
+    pub repeats: u32,
+    pub seed: u64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -67,6 +84,7 @@ pub enum SourceKind {
 pub struct SourcesConfig {
     pub kind: SourceKind,
     pub scripted: ScriptedConfig,
+    pub sim: SimSourceConfig,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -303,6 +321,7 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     v.range_f64("sources.scripted.action_s", s.action_s, 0.1, 60.0);
     v.range_f64("sources.scripted.rest_s", s.rest_s, 0.0, 60.0);
     v.range_f64("sources.scripted.noise_nm", s.noise_nm, 0.0, 5.0);
+    v.range_u64("sources.sim.repeats", u64::from(c.sources.sim.repeats), 1, 100);
 
     let topics = c.topics.all();
     for (i, (key, topic)) in topics.iter().enumerate() {

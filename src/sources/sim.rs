@@ -1,0 +1,149 @@
+//! The simulator as a live source: a session's joint torques at the
+//! configured rate and, until the renderer lands, a camera that reports the
+//! timeline's ground-truth grasp. The session repeats when it ends.
+
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Duration;
+
+use crate::config::{Config, SubjectGroup};
+use crate::domain::{TorqueSample, VisionVerdict};
+use crate::sim::arm::ArmError;
+use crate::sim::receiver::{Group, Subject};
+use crate::sim::session::Session;
+use crate::sources::scripted::Pacer;
+use crate::sources::{TorqueItem, TorqueSource, TrialMarker, VisionSource};
+use crate::time::Timestamp;
+
+/// Builds the configured session, shared by the torque and camera sources.
+pub fn session(config: &Config) -> Result<Arc<Session>, ArmError> {
+    let s = &config.sources.sim;
+    let group = match s.subjects {
+        SubjectGroup::Evaluation => Group::Evaluation,
+        SubjectGroup::Collection => Group::Collection,
+    };
+    Ok(Arc::new(Session::new(&Subject::group(group), s.repeats, config.object.mass_kg, s.seed)?))
+}
+
+/// Seconds into the (repeating) session at `time`.
+fn session_time(session: &Session, origin: Timestamp, time: Timestamp) -> f64 {
+    let t = time.saturating_since(origin).as_secs_f64();
+    let len = session.duration_s();
+    if len > 0.0 {
+        t % len
+    } else {
+        0.0
+    }
+}
+
+/// Joint torques from the session, with trial markers.
+pub struct SimTorque {
+    session: Arc<Session>,
+    pacer: Pacer,
+    origin: Timestamp,
+    next_trial: Option<usize>,
+    pending: Option<TorqueSample>,
+}
+
+impl SimTorque {
+    pub fn new(session: Arc<Session>, pacer: Pacer, origin: Timestamp) -> Self {
+        SimTorque { session, pacer, origin, next_trial: None, pending: None }
+    }
+}
+
+impl TorqueSource for SimTorque {
+    fn next(&mut self, stop: &AtomicBool) -> Option<TorqueItem> {
+        if let Some(s) = self.pending.take() {
+            return Some(TorqueItem::Sample(s));
+        }
+        let (index, time) = self.pacer.wait_next(stop)?;
+        let t = session_time(&self.session, self.origin, time);
+        let torques_nm = match self.session.measured_torques(t, index) {
+            Ok(v) => v,
+            // The home pose and finite forces cannot fail; if they did, an
+            // all-NaN sample makes the intake fault and hold, as live.
+            Err(e) => {
+                tracing::error!("simulator: {e}");
+                [f64::NAN; 7]
+            }
+        };
+        let sample = TorqueSample { time, torques_nm };
+        let trial = self.session.trial_at(t)?;
+        if self.next_trial != Some(trial.index as usize) {
+            self.next_trial = Some(trial.index as usize);
+            self.pending = Some(sample);
+            // Session seconds to stream time, relative to this sample.
+            let offset = |s: f64| {
+                let d = s - t;
+                if d >= 0.0 {
+                    time.saturating_add(Duration::from_secs_f64(d))
+                } else {
+                    Timestamp::from_nanos(time.as_nanos().saturating_sub((-d * 1e9) as u64))
+                }
+            };
+            let tl = trial.timeline;
+            return Some(TorqueItem::Trial(TrialMarker {
+                trial: trial.index,
+                action: trial.action,
+                start: offset(trial.start_s),
+                action_start: offset(trial.start_s + tl.action_start_s()),
+                end: offset(trial.start_s + tl.len_s()),
+            }));
+        }
+        Some(TorqueItem::Sample(sample))
+    }
+}
+
+/// A camera that reports the ground-truth grasp of the session's timeline.
+pub struct SimVision {
+    session: Arc<Session>,
+    pacer: Pacer,
+    origin: Timestamp,
+}
+
+impl SimVision {
+    pub fn new(session: Arc<Session>, pacer: Pacer, origin: Timestamp) -> Self {
+        SimVision { session, pacer, origin }
+    }
+}
+
+impl VisionSource for SimVision {
+    fn next(&mut self, stop: &AtomicBool) -> Option<VisionVerdict> {
+        let (_, time) = self.pacer.wait_next(stop)?;
+        let t = session_time(&self.session, self.origin, time);
+        let grasped = self.session.trial_at(t).is_some_and(|tr| tr.grasped_at(t));
+        Some(VisionVerdict::new(time, grasped, true))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{parse, DEFAULT_CONFIG_TOML};
+
+    #[test]
+    fn sim_source_streams_trials_and_torques_in_order() {
+        let mut config = parse(DEFAULT_CONFIG_TOML, "default").unwrap();
+        config.sources.sim.subjects = SubjectGroup::Collection;
+        let session = session(&config).unwrap();
+        let period = config.torque.period_ns();
+        let mut src =
+            SimTorque::new(session.clone(), Pacer::unpaced(Timestamp::ZERO, period), Timestamp::ZERO);
+        let stop = AtomicBool::new(false);
+        let (mut trials, mut samples, mut last) = (vec![], 0u64, None);
+        while samples < (session.duration_s() * 40.0) as u64 {
+            match src.next(&stop).unwrap() {
+                TorqueItem::Trial(m) => trials.push(m),
+                TorqueItem::Sample(s) => {
+                    assert!(last.is_none_or(|l| s.time > l));
+                    assert!(s.torques_nm.iter().all(|v| v.is_finite()));
+                    last = Some(s.time);
+                    samples += 1;
+                }
+            }
+        }
+        assert_eq!(trials.len(), 60);
+        assert_eq!(trials[1].start, Timestamp::from_nanos((session.trials[1].start_s * 1e9).round() as u64));
+        assert!(trials.windows(2).all(|w| w[0].end <= w[1].start.saturating_add(Duration::from_millis(1))));
+    }
+}
