@@ -8,11 +8,33 @@ use std::process::Command;
 
 /// The default config with one line replaced, written to a temp file.
 fn variant(dir: &tempfile::TempDir, from: &str, to: &str) -> PathBuf {
-    let default = std::fs::read_to_string(root().join("config.toml")).unwrap();
-    assert_eq!(default.matches(from).count(), 1, "{from}");
+    variants(dir, &[(from, to)])
+}
+
+/// The default config with each `(from, to)` replaced once, in a temp file.
+fn variants(dir: &tempfile::TempDir, edits: &[(&str, &str)]) -> PathBuf {
+    let mut text = std::fs::read_to_string(root().join("config.toml")).unwrap();
+    for (from, to) in edits {
+        assert_eq!(text.matches(from).count(), 1, "{from}");
+        text = text.replacen(from, to, 1);
+    }
     let path = dir.path().join("handover.toml");
-    std::fs::write(&path, default.replacen(from, to, 1)).unwrap();
+    std::fs::write(&path, text).unwrap();
     path
+}
+
+/// `handover run --config CONFIG --duration SECONDS`, its log in `dir`.
+fn run_config(dir: &tempfile::TempDir, config: &Path, seconds: &str) -> std::process::Output {
+    let log = dir.path().join("log.mcap");
+    handover(&[
+        "run",
+        "--config",
+        config.to_str().unwrap(),
+        "--duration",
+        seconds,
+        "--log",
+        log.to_str().unwrap(),
+    ])
 }
 
 fn line_of(path: &Path, needle: &str) -> usize {
@@ -73,16 +95,7 @@ fn mismatched_model_is_refused_at_start_up() {
     let model = root().join("tests/fixtures/torque_window20.onnx");
     let path =
         variant(&dir, "model = \"models/torque_fixture.onnx\"", &format!("model = \"{}\"", model.display()));
-    let log = dir.path().join("log.mcap");
-    let out = handover(&[
-        "run",
-        "--config",
-        path.to_str().unwrap(),
-        "--duration",
-        "1",
-        "--log",
-        log.to_str().unwrap(),
-    ]);
+    let out = run_config(&dir, &path, "1");
     assert_eq!(out.status.code(), Some(4), "{}", text(&out.stderr));
     let err = text(&out.stderr);
     assert!(err.contains("torque_window20") && err.contains("model refused"), "{err}");
@@ -195,26 +208,13 @@ fn sim_windows_writes_labelled_training_windows() {
 #[test]
 fn run_on_the_simulator_source() {
     let dir = tempfile::tempdir().unwrap();
-    let path = variant(&dir, "kind = \"scripted\"", "kind = \"sim\"");
     // The model path is relative to the config's folder: point it home.
-    let model = root().join("models/torque_fixture.onnx");
-    let text_now = std::fs::read_to_string(&path).unwrap();
-    let fixed = text_now.replacen(
-        "model = \"models/torque_fixture.onnx\"",
-        &format!("model = \"{}\"", model.display()),
-        1,
+    let model = format!("model = \"{}\"", root().join("models/torque_fixture.onnx").display());
+    let path = variants(
+        &dir,
+        &[("kind = \"scripted\"", "kind = \"sim\""), ("model = \"models/torque_fixture.onnx\"", &model)],
     );
-    std::fs::write(&path, fixed).unwrap();
-    let log = dir.path().join("log.mcap");
-    let out = handover(&[
-        "run",
-        "--config",
-        path.to_str().unwrap(),
-        "--duration",
-        "2.5",
-        "--log",
-        log.to_str().unwrap(),
-    ]);
+    let out = run_config(&dir, &path, "2.5");
     assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
     let stdout = text(&out.stdout);
     assert!(stdout.contains("source Sim") && stdout.contains("trial 0 begins"), "{stdout}");

@@ -5,11 +5,11 @@
 //! decisions in the same order, byte for byte.
 
 use crate::config::Config;
-use crate::domain::{HandCommand, TorqueSample, VisionVerdict};
+use crate::domain::{TorqueSample, VisionVerdict};
 use crate::fusion::{Event, Fsm, FsmConfig};
 use crate::hand::Hand;
 use crate::runtime::decisions::Decision;
-use crate::runtime::stages::{step_fsm, Classify, Intake};
+use crate::runtime::stages::{execute, step_fsm, Classify, Intake};
 use crate::runtime::{Counters, RunReport};
 use crate::sources::TrialMarker;
 use crate::time::Timestamp;
@@ -126,18 +126,10 @@ impl Lockstep {
         let Some(command) = step_fsm(&mut self.fsm, event, now, &self.counters, &mut record) else {
             return;
         };
-        let ok = match command {
-            HandCommand::Release => self.hand.release().map(|_| ()),
-            HandCommand::Hold => self.hand.hold(),
-        }
-        .map_err(|e| tracing::error!("hand {command:?}: {e}"))
-        .is_ok();
+        let (ok, ack) = execute(self.hand.as_mut(), command);
         (self.sink)(&Decision::HandResult { at: now, command, ok });
-        let ack = match command {
-            HandCommand::Release => Event::ReleaseDone { ok },
-            HandCommand::Hold if ok => return,
-            HandCommand::Hold => Event::HoldFailed,
-        };
-        self.step(ack);
+        if let Some(ack) = ack {
+            self.step(ack);
+        }
     }
 }

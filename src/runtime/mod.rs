@@ -44,7 +44,7 @@ use crate::torque::{TorqueClassifier, TorqueRing};
 use decisions::Decision;
 use heartbeat::{Heartbeats, Worker};
 use latest::{latest, LatestSender};
-use stages::{step_fsm, Classify, Intake};
+use stages::{execute, step_fsm, Classify, Intake};
 
 /// Everything a run needs, built by the caller (main.rs, tests, benches).
 pub struct Parts {
@@ -512,21 +512,11 @@ fn hand_loop(
                 continue;
             }
         }
-        let result = match command {
-            HandCommand::Release => hand.release().map(|_| ()),
-            HandCommand::Hold => hand.hold(),
-        };
-        let ok = result.is_ok();
-        if let Err(e) = &result {
-            tracing::error!("hand {}: {e}", decisions::command_name(command));
-        }
+        let (ok, ack) = execute(hand.as_mut(), command);
         let _ = dec.try_send(Decision::HandResult { at: ctx.clock.now(), command, ok });
-        let event = match command {
-            HandCommand::Release => Event::ReleaseDone { ok },
-            HandCommand::Hold if ok => continue,
-            HandCommand::Hold => Event::HoldFailed,
-        };
-        ctx.to_fsm.critical(Input::Event(event));
+        if let Some(event) = ack {
+            ctx.to_fsm.critical(Input::Event(event));
+        }
     }
 }
 

@@ -6,6 +6,7 @@ use std::sync::atomic::Ordering;
 
 use crate::domain::{HandCommand, TorqueSample, JOINTS};
 use crate::fusion::{Cause, Event, FaultReason, Fsm};
+use crate::hand::Hand;
 use crate::runtime::decisions::{self, Decision};
 use crate::runtime::Counters;
 use crate::time::Timestamp;
@@ -122,6 +123,26 @@ impl Classify {
             }
         }
     }
+}
+
+/// Carries out a command on the hand (logging a failure) and returns
+/// whether it worked and the acknowledgement the FSM must hear: always for
+/// a release, only on failure for a hold.
+pub fn execute(hand: &mut dyn Hand, command: HandCommand) -> (bool, Option<Event>) {
+    let result = match command {
+        HandCommand::Release => hand.release().map(|_| ()),
+        HandCommand::Hold => hand.hold(),
+    };
+    if let Err(e) = &result {
+        tracing::error!("hand {}: {e}", decisions::command_name(command));
+    }
+    let ok = result.is_ok();
+    let ack = match command {
+        HandCommand::Release => Some(Event::ReleaseDone { ok }),
+        HandCommand::Hold if ok => None,
+        HandCommand::Hold => Some(Event::HoldFailed),
+    };
+    (ok, ack)
 }
 
 /// Steps the FSM and records what happened: the verdict it was given, the
