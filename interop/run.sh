@@ -5,6 +5,7 @@
 #   2. `handover record` writes a dump, `handover replay` a decision log;
 #      rosbags and mcap read both back and check the values.
 #   3. `handover sim windows` writes training windows numpy loads.
+#   4. ONNX Runtime gives the golden probabilities of each shipped model.
 # Needs: python3 (with venv) and the handover binary ($HANDOVER or target/debug).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
@@ -22,18 +23,26 @@ if [ ! -x "$venv/bin/python" ] || ! cmp -s "$here/requirements.txt" "$venv/requi
 fi
 py="$venv/bin/python"
 export RUST_LOG=warn
+# Scenarios 1 and 2 use the scripted source (idealised torques) and the
+# fixture model it pairs with; the default is the simulator and the CNN.
+scripted="$work/scripted.toml"
+sed -e 's/^kind = "sim"$/kind = "scripted"/' \
+    -e "s|^model = \"models/torque_cnn.onnx\"$|model = \"$root/models/torque_fixture.onnx\"|" \
+    "$root/config.toml" > "$scripted"
+grep -q '^kind = "scripted"$' "$scripted" && grep -q "torque_fixture.onnx\"$" "$scripted" \
+  || { echo "interop: could not derive the scripted config from config.toml"; exit 1; }
 
 echo "-- a dump written by Python's mcap-ros2-support replays"
 "$py" "$here/write_dump.py" "$work/python.mcap"
-"$bin" replay "$work/python.mcap" --config "$root/config.toml" --log "$work/python.log.mcap" > "$work/python.out"
+"$bin" replay "$work/python.mcap" --config "$scripted" --log "$work/python.log.mcap" > "$work/python.out"
 grep -q "trial 0 pull: released" "$work/python.out" || { cat "$work/python.out"; echo "pull trial not released"; exit 1; }
 grep -q "trial 1 push: held" "$work/python.out" || { cat "$work/python.out"; echo "push trial not held"; exit 1; }
 grep -q "60 images" "$work/python.out" || { cat "$work/python.out"; echo "images not read"; exit 1; }
 "$py" "$here/check.py" --foreign-dump "$work/python.mcap" "$work/python.log.mcap"
 
 echo "-- our dump and decision log read back with rosbags and mcap"
-"$bin" record --config "$root/config.toml" --out "$work/ours.mcap" --duration 4 > /dev/null
-"$bin" replay "$work/ours.mcap" --config "$root/config.toml" --log "$work/ours.log.mcap" > "$work/ours.out"
+"$bin" record --config "$scripted" --out "$work/ours.mcap" --duration 4 > /dev/null
+"$bin" replay "$work/ours.mcap" --config "$scripted" --log "$work/ours.log.mcap" > "$work/ours.out"
 "$py" "$here/check.py" "$work/ours.mcap" "$work/ours.log.mcap"
 echo "-- simulated training windows load in numpy"
 "$bin" sim windows --config "$root/config.toml" --repeats 2 --out "$work/windows" > /dev/null
@@ -43,10 +52,14 @@ import numpy as np
 d = sys.argv[1]
 w = np.load(f"{d}/windows.npy")
 rows = list(csv.DictReader(open(f"{d}/labels.csv")))
-assert w.shape == (120, 7, 40) and w.dtype == np.float32, (w.shape, w.dtype)
+assert w.shape[1:] == (7, 40) and w.shape[0] == len(rows) and w.dtype == np.float32, (w.shape, w.dtype)
 assert np.isfinite(w).all()
-counts = collections.Counter(r["action"] for r in rows)
-assert len(rows) == 120 and set(counts.values()) == {20}, counts
-print(f"{d}: windows {w.shape} {w.dtype}, labels {dict(counts)}")
+paper = collections.Counter(r["action"] for r in rows if r["kind"] == "paper")
+assert sum(paper.values()) == 120 and set(paper.values()) == {20}, paper
+labels = collections.Counter(r["label"] for r in rows)
+assert len(labels) == 6 and all(int(r["label_index"]) in range(6) for r in rows), labels
+print(f"{d}: windows {w.shape} {w.dtype}, paper windows {dict(paper)}, all labels {dict(labels)}")
 PY
+echo "-- ONNX Runtime agrees with the golden fixtures of the shipped models"
+"$py" "$here/check_models.py" "$root"
 echo "interop: all scenarios ok"

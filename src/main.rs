@@ -114,7 +114,8 @@ enum SimCommand {
         #[arg(long, short)]
         config: Option<PathBuf>,
     },
-    /// Write labelled torque windows for training: one window per trial
+    /// Write labelled torque windows for training: one window per trial inside
+    /// the action (the paper's) plus context windows through each trial
     /// (windows.npy, float32 [N, 7, window] in N·m; labels.csv).
     Windows {
         /// Which subjects (the paper trains on the 10 collection subjects).

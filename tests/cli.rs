@@ -94,7 +94,7 @@ fn mismatched_model_is_refused_at_start_up() {
     let dir = tempfile::tempdir().unwrap();
     let model = root().join("tests/fixtures/torque_window20.onnx");
     let path =
-        variant(&dir, "model = \"models/torque_fixture.onnx\"", &format!("model = \"{}\"", model.display()));
+        variant(&dir, "model = \"models/torque_cnn.onnx\"", &format!("model = \"{}\"", model.display()));
     let out = run_config(&dir, &path, "1");
     assert_eq!(out.status.code(), Some(4), "{}", text(&out.stderr));
     let err = text(&out.stderr);
@@ -128,9 +128,34 @@ fn every_subcommand_has_help() {
 
 #[test]
 fn run_on_the_embedded_default_prints_decisions_and_exits_zero() {
+    // The default: the simulator's evaluation subjects, the trained CNN.
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("decisions.mcap");
     let out = handover(&["run", "--duration", "5", "--log", log.to_str().unwrap()]);
+    let stdout = text(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "{stdout}\n{}", text(&out.stderr));
+    assert!(stdout.contains("source Sim") && stdout.contains("trial 0 begins"), "{stdout}");
+    assert!(stdout.contains("waiting -> presenting"), "torques and vision flow: {stdout}");
+    // Trial 0 (3.5 s) is complete and scored, and scored right.
+    let trial0 = stdout.lines().find(|l| l.contains("trial 0 ") && l.contains("expected")).expect(&stdout);
+    assert!(trial0.ends_with(": ok"), "{stdout}");
+    let releases = stdout.matches("command RELEASE").count();
+    assert_eq!(releases, stdout.matches("hand RELEASE done").count(), "{stdout}");
+    // The decision log was written and closed.
+    let reader = handover::dump::file::DumpReader::open(&log).unwrap();
+    let n = reader
+        .messages()
+        .unwrap()
+        .filter(|m| m.as_ref().is_ok_and(|m| m.topic() == "/handover/decision"))
+        .count();
+    assert!(n >= 5, "{n} decision records");
+}
+
+#[test]
+fn run_on_the_scripted_source_releases_a_pull_and_holds_a_push() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = common::scripted_config(dir.path());
+    let out = run_config(&dir, &path, "5");
     let stdout = text(&out.stdout);
     assert_eq!(out.status.code(), Some(0), "{stdout}\n{}", text(&out.stderr));
     // The script starts with pull, then push: the first is released, the second held.
@@ -146,14 +171,6 @@ fn run_on_the_embedded_default_prints_decisions_and_exits_zero() {
         "{stdout}"
     );
     assert_eq!(stdout.matches("command RELEASE").count(), 1, "{stdout}");
-    // The decision log was written and closed.
-    let reader = handover::dump::file::DumpReader::open(&log).unwrap();
-    let n = reader
-        .messages()
-        .unwrap()
-        .filter(|m| m.as_ref().is_ok_and(|m| m.topic() == "/handover/decision"))
-        .count();
-    assert!(n >= 5, "{n} decision records");
 }
 
 #[test]
@@ -176,7 +193,8 @@ fn sigterm_stops_the_run_cleanly_with_the_hand_holding() {
     let stdout = text(&out.stdout);
     assert_eq!(out.status.code(), Some(0), "{stdout}");
     assert!(stdout.contains("handover: 0 trials scored"), "summary printed: {stdout}");
-    assert!(stdout.contains("trial 0 pull: not scored"), "{stdout}");
+    let trial0 = stdout.lines().find(|l| l.contains("trial 0 ") && l.contains("not scored"));
+    assert!(trial0.is_some(), "{stdout}");
     assert!(!stdout.contains("command"), "no command on shutdown: {stdout}");
 }
 
@@ -198,25 +216,10 @@ fn sim_windows_writes_labelled_training_windows() {
     let dir = tempfile::tempdir().unwrap();
     let out = handover(&["sim", "windows", "--repeats", "1", "--out", dir.path().to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
-    assert!(text(&out.stdout).contains("60 labelled windows"), "{}", text(&out.stdout));
-    let npy = std::fs::metadata(dir.path().join("windows.npy")).unwrap().len();
-    assert!(npy > 60 * 7 * 40 * 4, "{npy} bytes");
     let labels = std::fs::read_to_string(dir.path().join("labels.csv")).unwrap();
-    assert_eq!(labels.lines().count(), 61);
-}
-
-#[test]
-fn run_on_the_simulator_source() {
-    let dir = tempfile::tempdir().unwrap();
-    // The model path is relative to the config's folder: point it home.
-    let model = format!("model = \"{}\"", root().join("models/torque_fixture.onnx").display());
-    let path = variants(
-        &dir,
-        &[("kind = \"scripted\"", "kind = \"sim\""), ("model = \"models/torque_fixture.onnx\"", &model)],
-    );
-    let out = run_config(&dir, &path, "2.5");
-    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
-    let stdout = text(&out.stdout);
-    assert!(stdout.contains("source Sim") && stdout.contains("trial 0 begins"), "{stdout}");
-    assert!(stdout.contains("waiting -> presenting"), "torques and vision flow: {stdout}");
+    let windows = labels.lines().count() - 1;
+    assert!(text(&out.stdout).contains(&format!("{windows} labelled windows")), "{}", text(&out.stdout));
+    assert_eq!(labels.lines().filter(|l| l.contains(",paper,")).count(), 60, "one per trial");
+    let npy = std::fs::metadata(dir.path().join("windows.npy")).unwrap().len();
+    assert!(npy > (windows * 7 * 40 * 4) as u64, "{npy} bytes");
 }

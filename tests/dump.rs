@@ -19,8 +19,17 @@ fn config() -> Config {
     parse(DEFAULT_CONFIG_TOML, "default").unwrap()
 }
 
+/// Replays a scripted dump with the scripted config (its fixture model).
 fn replay(dump: &Path, log: &Path) -> Output {
-    handover(&["replay", dump.to_str().unwrap(), "--log", log.to_str().unwrap()])
+    let config = common::scripted_config(log.parent().unwrap());
+    handover(&[
+        "replay",
+        dump.to_str().unwrap(),
+        "--config",
+        config.to_str().unwrap(),
+        "--log",
+        log.to_str().unwrap(),
+    ])
 }
 
 #[test]

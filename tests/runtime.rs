@@ -1,11 +1,12 @@
 //! The real runtime threads on the scripted source, with faults injected:
 //! the hand must hold on bad data and release only when the evidence is good.
+mod common;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use handover::config::{parse, Config, DEFAULT_CONFIG_TOML};
+use handover::config::{parse, Config};
 use handover::domain::{HandCommand, VisionVerdict};
 use handover::fusion::{Cause, FaultReason, State};
 use handover::hand::{Hand, HandError, ReleaseReport, AXES};
@@ -95,7 +96,7 @@ struct Outcome {
 
 fn config(actions: &[&str], approach_s: f64, action_s: f64, rest_s: f64) -> Config {
     let list: Vec<String> = actions.iter().map(|a| format!("\"{a}\"")).collect();
-    let text = DEFAULT_CONFIG_TOML
+    let text = common::scripted_toml()
         .replace(
             "actions = [\"pull\", \"push\", \"hold\", \"bump\", \"pull-up\", \"no-action\"]",
             &format!("actions = [{}]", list.join(", ")),
@@ -216,7 +217,7 @@ fn nan_torques_during_a_pull_hold_the_object_until_data_is_good_again() {
 fn out_of_range_torques_are_a_fault_too() {
     fn spike(t: f64, torques: &mut [f64; 7]) {
         if (1.3..1.35).contains(&t) {
-            torques[5] = 12.0; // joint 6 is limited to 9 N·m
+            torques[5] = 25.0; // joint 6's sensor range is 18 N·m
         }
     }
     let cfg = config(&["pull"], 1.2, 1.5, 0.3);

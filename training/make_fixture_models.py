@@ -24,6 +24,7 @@ Deterministic: the same onnx/numpy versions write the same bytes.
 Run: python training/make_fixture_models.py   (requirements-fixtures.txt)
 """
 
+import hashlib
 import json
 import os
 import sys
@@ -125,8 +126,11 @@ def card(window, classes, note):
 
 def write(model, card_obj, path):
     os.makedirs(os.path.dirname(path), exist_ok=True)
+    data = model.SerializeToString(deterministic=True)
     with open(path, "wb") as f:
-        f.write(model.SerializeToString(deterministic=True))
+        f.write(data)
+    # The controller refuses a model whose bytes do not match its card.
+    card_obj = {"sha256": hashlib.sha256(data).hexdigest(), **card_obj}
     with open(path[: -len(".onnx")] + ".json", "w") as f:
         json.dump(card_obj, f, indent=2, ensure_ascii=False)
         f.write("\n")
@@ -135,7 +139,7 @@ def write(model, card_obj, path):
 
 def main():
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    write(build(40, CLASSES), card(40, CLASSES, "Serves `handover run` and the tests until issue 5."),
+    write(build(40, CLASSES), card(40, CLASSES, "Serves the scripted source (sources.kind = \"scripted\") and the tests."),
           os.path.join(root, "models", "torque_fixture.onnx"))
     write(build(20, CLASSES), card(20, CLASSES, "Test fixture: a 20-sample window, refused by the 40-sample config."),
           os.path.join(root, "tests", "fixtures", "torque_window20.onnx"))

@@ -10,7 +10,7 @@
 //! | action | force | onset ramp | duration |
 //! |---|---|---|---|
 //! | pull | 6–18 N along `away` | 0.10–0.30 s | until released or the action ends |
-//! | pull-up | 5–14 N, elevated 30–60° from `away` toward `up` | 0.10–0.30 s | as pull |
+//! | pull-up | 5–14 N, elevated 40–70° from `away` toward `up` | 0.10–0.30 s | as pull |
 //! | push | 5–14 N along `-away` | 0.10–0.30 s | 0.6–1.4 s |
 //! | bump | 10–30 N peak half-sine, any direction in the `side`/`up` plane or `-away` | — | 50–150 ms |
 //! | hold | takes 30–80 % of the object's weight (`up`) | 0.15–0.40 s | held |
@@ -19,6 +19,9 @@
 //! Subjects scale strength (0.6–1.4x) and speed (ramps and durations
 //! 0.7–1.3x), scatter the direction (5–15° standard deviation), and add
 //! physiological tremor (8–12 Hz, 0.1–0.5 N) once they touch the object.
+//!
+//! A pull-up starts at 40° so that it stays apart from a pull whose direction
+//! is scattered upward (2 standard deviations of scatter reach 30°).
 
 use nalgebra::Vector3;
 
@@ -95,7 +98,7 @@ impl Subject {
         let ramp_s = r.range(0.10, 0.30) / self.speed;
         let (magnitude, elevation, duration_s) = match action {
             ActionClass::Pull => (r.range(6.0, 18.0), 0.0, f64::INFINITY),
-            ActionClass::PullUp => (r.range(5.0, 14.0), r.range(30.0, 60.0).to_radians(), f64::INFINITY),
+            ActionClass::PullUp => (r.range(5.0, 14.0), r.range(40.0, 70.0).to_radians(), f64::INFINITY),
             ActionClass::Push => (r.range(5.0, 14.0), 0.0, r.range(0.6, 1.4) / self.speed),
             ActionClass::Bump => (r.range(10.0, 30.0), 0.0, r.range(0.05, 0.15) / self.speed),
             ActionClass::Hold => (r.range(0.3, 0.8), 0.0, f64::INFINITY),

@@ -20,6 +20,8 @@ use crate::torque::ring::TorqueWindow;
 #[derive(Clone, Debug, Deserialize)]
 pub struct ModelCard {
     pub name: String,
+    /// Hex SHA-256 of the `.onnx` bytes: a card only vouches for its model.
+    pub sha256: String,
     pub input: CardInput,
     pub output: CardOutput,
     pub classes: Vec<String>,
@@ -147,6 +149,7 @@ impl TorqueClassifier {
     /// checks the output is `[1, 6]`. Refuses anything else.
     pub fn load(model: &Path, window: usize, rate_hz: f64) -> Result<Self, ModelError> {
         let card = load_card(&card_path(model), window, rate_hz)?;
+        check_sha256(model, &card.sha256)?;
         let plan = load_plan(model, window)?;
         let state = TypedSimpleState::new(&plan)
             .map_err(|e| ModelError::Load { file: model.to_path_buf(), message: format!("{e:#}") })?;
@@ -231,6 +234,36 @@ fn softmax(v: &mut [f32; ActionClass::COUNT]) {
     for x in v.iter_mut() {
         *x /= sum;
     }
+}
+
+/// Hex SHA-256 of a file's bytes.
+pub fn file_sha256(path: &Path) -> std::io::Result<String> {
+    use sha2::{Digest, Sha256};
+    let bytes = std::fs::read(path)?;
+    Ok(Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// Refuses a model whose bytes are not the ones its card describes (a
+/// retrained model beside an old card, a truncated copy).
+fn check_sha256(model: &Path, expected: &str) -> Result<(), ModelError> {
+    let actual = file_sha256(model).map_err(|e| ModelError::Load {
+        file: model.to_path_buf(),
+        message: if e.kind() == std::io::ErrorKind::NotFound {
+            "no such file (training/make_models.sh makes it)".to_string()
+        } else {
+            e.to_string()
+        },
+    })?;
+    if !actual.eq_ignore_ascii_case(expected) {
+        return Err(ModelError::Refused {
+            file: model.to_path_buf(),
+            message: format!(
+                "sha256 {actual} differs from its card's {expected}: the model and {} do not belong together",
+                card_path(model).display()
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// Loads the ONNX file and checks its declared and optimised shapes.

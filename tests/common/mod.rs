@@ -1,4 +1,5 @@
 //! Helpers shared by the integration tests that run the binary.
+#![allow(dead_code)] // each test binary uses its own subset
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -19,4 +20,29 @@ pub fn handover(args: &[&str]) -> Output {
 
 pub fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
+}
+
+/// The default config turned to the scripted source and the fixture model
+/// it pairs with (the default is the simulator and the trained CNN).
+pub fn scripted_toml() -> String {
+    let text = handover::config::DEFAULT_CONFIG_TOML;
+    let mut out = text.to_string();
+    for (from, to) in [
+        ("\nkind = \"sim\"\n", "\nkind = \"scripted\"\n".to_string()),
+        (
+            "\nmodel = \"models/torque_cnn.onnx\"\n",
+            format!("\nmodel = \"{}\"\n", root().join("models/torque_fixture.onnx").display()),
+        ),
+    ] {
+        assert_eq!(out.matches(from).count(), 1, "{from}");
+        out = out.replacen(from, &to, 1);
+    }
+    out
+}
+
+/// [`scripted_toml`] written to `dir/scripted.toml`.
+pub fn scripted_config(dir: &Path) -> std::path::PathBuf {
+    let path = dir.join("scripted.toml");
+    std::fs::write(&path, scripted_toml()).unwrap();
+    path
 }

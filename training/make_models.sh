@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# Regenerates the training data and the shipped models from seeds:
+#   training/make_models.sh            (about 2 minutes on an idle 2-core machine,
+#                                       plus torch's install the first time)
+# Data goes to target/data/, models to models/ (with their cards), golden
+# fixtures to tests/fixtures/. The venv is target/train-venv (VENV= overrides).
+set -euo pipefail
+root="$(cd "$(dirname "$0")/.." && pwd)"
+cd "$root"
+venv="${VENV:-target/train-venv}"
+if [ ! -x "$venv/bin/python" ]; then
+    python3 -m venv "$venv"
+    "$venv/bin/pip" install -q -r training/requirements.txt
+fi
+cargo build --release --locked
+bin=target/release/handover
+t0=$(date +%s)
+
+# Torque CNN: the paper's 10 collection subjects x 6 actions x 30 trials,
+# scored on the 30 evaluation subjects (10 trials each, another seed).
+collection="$bin sim windows --subjects collection --repeats 30 --seed 1 --out target/data/torque-collection"
+evaluation="$bin sim windows --subjects evaluation --repeats 10 --seed 2 --out target/data/torque-evaluation"
+$collection
+$evaluation
+"$venv/bin/python" training/train_torque.py \
+    --train target/data/torque-collection --eval target/data/torque-evaluation \
+    --out models/torque_cnn.onnx --golden tests/fixtures/torque_cnn_golden.json --epochs 16 --seed 7 \
+    --command "${collection#"$bin "} ; ${evaluation#"$bin "}"
+
+echo "make_models: done in $(( $(date +%s) - t0 )) s"
