@@ -26,6 +26,7 @@ pub struct Config {
     pub fusion: FusionConfig,
     pub hand: HandConfig,
     pub object: ObjectConfig,
+    pub camera: CameraConfig,
 }
 
 /// Which evidence may release the object (the paper's three columns).
@@ -208,6 +209,24 @@ pub struct ObjectConfig {
     pub depth_extent_m: f64,
     pub plane_tolerance_m: f64,
     pub mass_kg: f64,
+}
+
+/// The simulator's rendered camera (`handover sim images`, `sim session
+/// --frames`): sizes, pinhole intrinsics at a calibration size, depth range.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    pub width: u32,
+    pub height: u32,
+    pub calibration_width: u32,
+    pub calibration_height: u32,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub depth_scale: f64,
+    pub min_depth_m: f64,
+    pub max_depth_m: f64,
 }
 
 /// A configuration file that cannot be used. Its `Display` is the one line
@@ -425,6 +444,24 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     v.range_f64("object.depth_extent_m", o.depth_extent_m, 0.005, 1.0);
     v.range_f64("object.plane_tolerance_m", o.plane_tolerance_m, 0.0, 0.1);
     v.range_f64("object.mass_kg", o.mass_kg, 0.0, 3.0);
+
+    let cam = &c.camera;
+    v.range_u64("camera.width", u64::from(cam.width), 16, 1920);
+    v.range_u64("camera.height", u64::from(cam.height), 16, 1080);
+    v.range_u64("camera.calibration_width", u64::from(cam.calibration_width), 16, 8192);
+    v.range_u64("camera.calibration_height", u64::from(cam.calibration_height), 16, 8192);
+    v.range_f64("camera.fx", cam.fx, 1.0, 100_000.0);
+    v.range_f64("camera.fy", cam.fy, 1.0, 100_000.0);
+    v.range_f64("camera.cx", cam.cx, 0.0, f64::from(cam.calibration_width));
+    v.range_f64("camera.cy", cam.cy, 0.0, f64::from(cam.calibration_height));
+    v.range_f64("camera.depth_scale", cam.depth_scale, 0.1, 1.0);
+    v.range_f64("camera.min_depth_m", cam.min_depth_m, 0.0, 2.0);
+    v.range_f64("camera.max_depth_m", cam.max_depth_m, 0.3, 20.0);
+    v.check(
+        "camera.max_depth_m",
+        cam.max_depth_m > cam.min_depth_m,
+        &format!("must exceed camera.min_depth_m ({})", cam.min_depth_m),
+    );
     v.0
 }
 

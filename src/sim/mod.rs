@@ -15,6 +15,7 @@
 
 pub mod arm;
 pub mod receiver;
+pub mod render;
 pub mod session;
 pub mod windows;
 

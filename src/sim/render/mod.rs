@@ -1,0 +1,660 @@
+//! The simulator's RGB-D camera: a per-pixel ray caster of analytic
+//! primitives (spheres, capsules, capped cylinders, oriented boxes) in pure
+//! Rust, no GPU.
+//!
+//! Everything is in the camera frame, OpenCV convention (x right, y down, z
+//! forward, the camera at the origin). A pixel's ray is `((u - cx) / fx,
+//! (v - cy) / fy, 1)`: with z = 1 the ray parameter of a hit *is* its depth.
+//! Each primitive is only tested inside the screen rectangle of its
+//! bounding sphere, so a frame costs about one test per covered pixel.
+//!
+//! The output is what a RealSense-like module delivers: rgb8 colour (Lambert
+//! + ambient under one directional light, a procedural backdrop, optional
+//! blur, Gaussian sensor noise) and 16UC1 depth in millimetres aligned to
+//! colour, optionally at another size, with depth-dependent noise and
+//! missing pixels (0). Plus the noise-free ID buffer the ground truth comes
+//! from. Every random draw comes from `SplitMix64::at(seed, stream, frame)`,
+//! so a frame can be reproduced alone.
+
+pub mod scene;
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::config::CameraConfig;
+use crate::rng::SplitMix64;
+
+pub type V3 = Vector3<f64>;
+
+/// Pinhole intrinsics (pixels), OpenCV convention: pixel `(i, j)` has its
+/// centre at `u = i, v = j`; zero distortion.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Intrinsics {
+    pub width: u32,
+    pub height: u32,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+}
+
+impl Intrinsics {
+    /// The Gen3 vision module's colour camera, 1280x720 (Kinova's defaults).
+    pub const GEN3_COLOR: Intrinsics =
+        Intrinsics { width: 1280, height: 720, fx: 1297.67, fy: 1298.63, cx: 620.91, cy: 238.28 };
+
+    /// The same camera at `width` x `height` (pixel centres kept aligned).
+    pub fn scaled(&self, width: u32, height: u32) -> Intrinsics {
+        let sx = f64::from(width) / f64::from(self.width);
+        let sy = f64::from(height) / f64::from(self.height);
+        Intrinsics {
+            width,
+            height,
+            fx: self.fx * sx,
+            fy: self.fy * sy,
+            cx: (self.cx + 0.5) * sx - 0.5,
+            cy: (self.cy + 0.5) * sy - 0.5,
+        }
+    }
+
+    /// Pixel coordinates of a camera-frame point in front of the camera.
+    pub fn project(&self, p: &V3) -> Option<(f64, f64)> {
+        (p.z > 1e-9).then(|| (self.fx * p.x / p.z + self.cx, self.fy * p.y / p.z + self.cy))
+    }
+
+    /// The ray through pixel (i, j), scaled to z = 1.
+    pub fn ray(&self, i: u32, j: u32) -> V3 {
+        V3::new((f64::from(i) - self.cx) / self.fx, (f64::from(j) - self.cy) / self.fy, 1.0)
+    }
+
+    /// Row-major K, for CameraInfo.
+    pub fn k(&self) -> [f64; 9] {
+        [self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0]
+    }
+
+    fn pixels(&self) -> usize {
+        self.width as usize * self.height as usize
+    }
+}
+
+/// The rendered camera: colour and depth intrinsics and the depth range.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Camera {
+    pub color: Intrinsics,
+    pub depth: Intrinsics,
+    /// Closer than this the sensor reads nothing (0), as a D4xx below its
+    /// minimum range.
+    pub min_depth_m: f64,
+    pub max_depth_m: f64,
+}
+
+impl Camera {
+    /// From the `[camera]` section (validated there).
+    pub fn from_config(c: &CameraConfig) -> Camera {
+        let full = Intrinsics {
+            width: c.calibration_width,
+            height: c.calibration_height,
+            fx: c.fx,
+            fy: c.fy,
+            cx: c.cx,
+            cy: c.cy,
+        };
+        let dw = ((f64::from(c.width) * c.depth_scale).round() as u32).max(1);
+        let dh = ((f64::from(c.height) * c.depth_scale).round() as u32).max(1);
+        Camera {
+            color: full.scaled(c.width, c.height),
+            depth: full.scaled(dw, dh),
+            min_depth_m: c.min_depth_m,
+            max_depth_m: c.max_depth_m,
+        }
+    }
+
+    /// The default: Gen3 colour intrinsics at 320x180, depth at half size.
+    pub fn default_320x180() -> Camera {
+        Camera {
+            color: Intrinsics::GEN3_COLOR.scaled(320, 180),
+            depth: Intrinsics::GEN3_COLOR.scaled(160, 90),
+            min_depth_m: 0.17,
+            max_depth_m: 6.0,
+        }
+    }
+}
+
+/// An analytic solid, camera frame, metres.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Shape {
+    Sphere {
+        c: V3,
+        r: f64,
+    },
+    /// A cylinder from `a` to `b` with hemispherical ends.
+    Capsule {
+        a: V3,
+        b: V3,
+        r: f64,
+    },
+    /// A cylinder from `a` to `b` with flat caps.
+    Cylinder {
+        a: V3,
+        b: V3,
+        r: f64,
+    },
+    /// A box: centre, unit axes as the matrix's columns, half extents.
+    Cuboid {
+        c: V3,
+        axes: Matrix3<f64>,
+        half: V3,
+    },
+}
+
+/// Ray hits closer than this are ignored (self-intersection guard).
+const T_MIN: f64 = 1e-6;
+
+impl Shape {
+    /// Nearest hit of the ray `o + t d` (t > 0): (t, outward unit normal).
+    pub fn intersect(&self, o: &V3, d: &V3) -> Option<(f64, V3)> {
+        match *self {
+            Shape::Sphere { c, r } => sphere(o, d, &c, r),
+            Shape::Capsule { a, b, r } => {
+                let mut best = cylinder_side(o, d, &a, &b, r);
+                for c in [a, b] {
+                    if let Some(h) = sphere(o, d, &c, r) {
+                        if best.is_none_or(|b| h.0 < b.0) {
+                            best = Some(h);
+                        }
+                    }
+                }
+                best
+            }
+            Shape::Cylinder { a, b, r } => {
+                let mut best = cylinder_side(o, d, &a, &b, r);
+                let Some(axis) = (b - a).try_normalize(1e-12) else { return best };
+                for (p, n) in [(a, -axis), (b, axis)] {
+                    let dn = d.dot(&n);
+                    if dn.abs() < 1e-12 {
+                        continue;
+                    }
+                    let t = (p - o).dot(&n) / dn;
+                    let q = o + d * t - p;
+                    if t > T_MIN && q.norm_squared() <= r * r && best.is_none_or(|b| t < b.0) {
+                        best = Some((t, n));
+                    }
+                }
+                best
+            }
+            Shape::Cuboid { c, axes, half } => {
+                let ol = axes.transpose() * (o - c);
+                let dl = axes.transpose() * d;
+                let (mut t0, mut t1, mut axis, mut sign) = (f64::NEG_INFINITY, f64::INFINITY, 0, 0.0);
+                for k in 0..3 {
+                    if dl[k].abs() < 1e-12 {
+                        if ol[k].abs() > half[k] {
+                            return None;
+                        }
+                        continue;
+                    }
+                    let (mut ta, mut tb) = ((-half[k] - ol[k]) / dl[k], (half[k] - ol[k]) / dl[k]);
+                    let mut s = -1.0;
+                    if ta > tb {
+                        std::mem::swap(&mut ta, &mut tb);
+                        s = 1.0;
+                    }
+                    if ta > t0 {
+                        (t0, axis, sign) = (ta, k, s);
+                    }
+                    t1 = t1.min(tb);
+                }
+                (t0 <= t1 && t0 > T_MIN).then(|| (t0, axes.column(axis) * sign))
+            }
+        }
+    }
+
+    /// A sphere around the solid, for screen-space culling.
+    pub fn bounds(&self) -> (V3, f64) {
+        match *self {
+            Shape::Sphere { c, r } => (c, r),
+            Shape::Capsule { a, b, r } => ((a + b) / 2.0, (b - a).norm() / 2.0 + r),
+            Shape::Cylinder { a, b, r } => ((a + b) / 2.0, ((b - a).norm() / 2.0).hypot(r)),
+            Shape::Cuboid { c, half, .. } => (c, half.norm()),
+        }
+    }
+}
+
+fn sphere(o: &V3, d: &V3, c: &V3, r: f64) -> Option<(f64, V3)> {
+    let oc = o - c;
+    let (a, b, cc) = (d.norm_squared(), oc.dot(d), oc.norm_squared() - r * r);
+    let disc = b * b - a * cc;
+    if disc < 0.0 {
+        return None;
+    }
+    let s = disc.sqrt();
+    let t = [(-b - s) / a, (-b + s) / a].into_iter().find(|&t| t > T_MIN)?;
+    Some((t, (o + d * t - c) / r))
+}
+
+/// The open tube of a cylinder from `a` to `b` (no caps).
+fn cylinder_side(o: &V3, d: &V3, a: &V3, b: &V3, r: f64) -> Option<(f64, V3)> {
+    let axis = b - a;
+    let len = axis.norm();
+    let u = axis.try_normalize(1e-12)?;
+    let w = o - a;
+    let dp = d - u * d.dot(&u);
+    let wp = w - u * w.dot(&u);
+    let (qa, qb, qc) = (dp.norm_squared(), dp.dot(&wp), wp.norm_squared() - r * r);
+    if qa < 1e-18 {
+        return None;
+    }
+    let disc = qb * qb - qa * qc;
+    if disc < 0.0 {
+        return None;
+    }
+    let s = disc.sqrt();
+    for t in [(-qb - s) / qa, (-qb + s) / qa] {
+        let h = (w + d * t).dot(&u);
+        if t > T_MIN && (0.0..=len).contains(&h) {
+            let n = (w + d * t - u * h) / r;
+            return Some((t, n));
+        }
+    }
+    None
+}
+
+/// A solid with its colour and its label in the ID buffer.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Primitive {
+    pub shape: Shape,
+    /// Linear albedo, 0..1 per channel.
+    pub albedo: [f64; 3],
+    /// ID-buffer label (0 is the backdrop).
+    pub id: u16,
+}
+
+/// What lies behind the scene: a plane facing the camera.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Backdrop {
+    /// Unit normal toward the camera, and the plane's distance: points p
+    /// with n . p = -distance.
+    pub normal: V3,
+    pub distance_m: f64,
+    pub pattern: Pattern,
+    pub base: [f64; 3],
+    pub second: [f64; 3],
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Pattern {
+    Plain,
+    /// Stripes of `period_m` across the direction `angle_rad` in the plane.
+    Stripes {
+        period_m: f64,
+        angle_rad: f64,
+    },
+    /// From `base` to `second` over `span_m` along `angle_rad`.
+    Gradient {
+        span_m: f64,
+        angle_rad: f64,
+    },
+    /// A tiled wall (bricks) `w_m` x `h_m` with mortar lines.
+    Tiles {
+        w_m: f64,
+        h_m: f64,
+    },
+}
+
+impl Backdrop {
+    /// A plain grey wall square to the camera at `distance_m`.
+    pub fn plain(rgb: [f64; 3], distance_m: f64) -> Backdrop {
+        Backdrop { normal: -V3::z(), distance_m, pattern: Pattern::Plain, base: rgb, second: rgb }
+    }
+
+    fn hit(&self, d: &V3) -> Option<(f64, [f64; 3])> {
+        let dn = d.dot(&self.normal);
+        if dn > -1e-9 {
+            return None;
+        }
+        let t = self.distance_m / -dn;
+        let p = d * t;
+        // In-plane coordinates: x and y made orthogonal to the normal.
+        let ex = (V3::x() - self.normal * self.normal.x).normalize();
+        let ey = self.normal.cross(&ex);
+        let (x, y) = (p.dot(&ex), p.dot(&ey));
+        let mix = |k: f64| std::array::from_fn(|c| self.base[c] * (1.0 - k) + self.second[c] * k);
+        let rgb = match self.pattern {
+            Pattern::Plain => self.base,
+            Pattern::Stripes { period_m, angle_rad } => {
+                let s = x * angle_rad.cos() + y * angle_rad.sin();
+                mix(f64::from((s / period_m).rem_euclid(1.0) < 0.5))
+            }
+            Pattern::Gradient { span_m, angle_rad } => {
+                let s = x * angle_rad.cos() + y * angle_rad.sin();
+                mix((s / span_m + 0.5).clamp(0.0, 1.0))
+            }
+            Pattern::Tiles { w_m, h_m } => {
+                let row = (y / h_m).floor();
+                let fx = (x / w_m + 0.5 * row.rem_euclid(2.0)).rem_euclid(1.0);
+                let fy = (y / h_m).rem_euclid(1.0);
+                let mortar = fx < 0.04 || fy < 0.06;
+                mix(f64::from(mortar))
+            }
+        };
+        Some((t, rgb))
+    }
+}
+
+/// One directional light plus ambient.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Light {
+    /// Unit vector toward the light.
+    pub to_light: V3,
+    pub intensity: f64,
+    pub ambient: f64,
+}
+
+/// Sensor effects applied after shading.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sensor {
+    /// Standard deviation of the colour noise (8-bit levels).
+    pub color_noise: f64,
+    /// A [1 2 1]² blur over the colour image (defocus, slight motion).
+    pub blur: bool,
+    /// Depth noise sigma = `depth_noise_per_m2` x z² (metres), as stereo
+    /// depth error grows with the square of the distance.
+    pub depth_noise_per_m2: f64,
+    /// Probability that a depth pixel is missing at random.
+    pub dropout: f64,
+    /// Probability that a pixel on a depth edge (a neighbour over 2 cm
+    /// away) is missing, as stereo matching fails at occlusion borders.
+    pub edge_dropout: f64,
+}
+
+impl Sensor {
+    /// Ideal: no noise, no blur, no dropouts (tests).
+    pub const IDEAL: Sensor =
+        Sensor { color_noise: 0.0, blur: false, depth_noise_per_m2: 0.0, dropout: 0.0, edge_dropout: 0.0 };
+}
+
+/// Everything one frame shows.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Scene {
+    pub prims: Vec<Primitive>,
+    pub backdrop: Backdrop,
+    pub light: Light,
+    pub sensor: Sensor,
+}
+
+/// A rendered frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frame {
+    pub camera: Camera,
+    /// rgb8, row-major, colour size.
+    pub rgb: Vec<u8>,
+    /// Millimetres (0 = no reading), row-major, depth size.
+    pub depth_mm: Vec<u16>,
+    /// The label of the solid each colour pixel sees (0 = backdrop).
+    pub ids: Vec<u16>,
+}
+
+impl Frame {
+    /// The depth image as 16UC1 little-endian bytes.
+    pub fn depth_le_bytes(&self) -> Vec<u8> {
+        self.depth_mm.iter().flat_map(|d| d.to_le_bytes()).collect()
+    }
+}
+
+/// RNG streams of one frame.
+const STREAM_COLOR_NOISE: u64 = 0xC010;
+const STREAM_DEPTH_NOISE: u64 = 0xDE97;
+
+/// Nearest hit per pixel: depth (m, infinite = backdrop) and primitive.
+struct Cast {
+    t: Vec<f64>,
+    prim: Vec<u32>,
+    normal: Vec<V3>,
+}
+
+const NONE: u32 = u32::MAX;
+
+fn cast(k: &Intrinsics, prims: &[Primitive], normals: bool) -> Cast {
+    let n = k.pixels();
+    let mut c = Cast {
+        t: vec![f64::INFINITY; n],
+        prim: vec![NONE; n],
+        normal: if normals { vec![V3::zeros(); n] } else { Vec::new() },
+    };
+    let o = V3::zeros();
+    for (pi, p) in prims.iter().enumerate() {
+        let Some((i0, i1, j0, j1)) = screen_rect(k, &p.shape) else { continue };
+        for j in j0..j1 {
+            for i in i0..i1 {
+                let d = k.ray(i, j);
+                let px = j as usize * k.width as usize + i as usize;
+                if let Some((t, nrm)) = p.shape.intersect(&o, &d) {
+                    if t < c.t[px] {
+                        c.t[px] = t;
+                        c.prim[px] = pi as u32;
+                        if normals {
+                            c.normal[px] = nrm;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    c
+}
+
+/// Pixel range [i0, i1) x [j0, j1) that can see the shape: the projected
+/// corners of its bounding sphere's box (conservative under perspective).
+fn screen_rect(k: &Intrinsics, s: &Shape) -> Option<(u32, u32, u32, u32)> {
+    let (c, r) = s.bounds();
+    if c.z + r <= 1e-6 {
+        return None;
+    }
+    let (w, h) = (f64::from(k.width), f64::from(k.height));
+    let (mut u0, mut u1, mut v0, mut v1) =
+        (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    if c.z - r <= 1e-3 {
+        (u0, u1, v0, v1) = (0.0, w, 0.0, h);
+    } else {
+        for corner in 0..8 {
+            let p = c + V3::new(
+                if corner & 1 == 0 { -r } else { r },
+                if corner & 2 == 0 { -r } else { r },
+                if corner & 4 == 0 { -r } else { r },
+            );
+            let (u, v) = k.project(&p)?;
+            (u0, u1, v0, v1) = (u0.min(u), u1.max(u), v0.min(v), v1.max(v));
+        }
+    }
+    let clamp = |x: f64, hi: f64| x.clamp(0.0, hi) as u32;
+    let (i0, i1) = (clamp(u0.floor(), w), clamp(u1.ceil() + 1.0, w));
+    let (j0, j1) = (clamp(v0.floor(), h), clamp(v1.ceil() + 1.0, h));
+    (i0 < i1 && j0 < j1).then_some((i0, i1, j0, j1))
+}
+
+/// Approximately standard normal from one u64 (sum of four 16-bit
+/// uniforms, Irwin-Hall): a quarter of the cost of Box-Muller per pixel.
+fn fast_gaussian(r: &mut SplitMix64) -> f64 {
+    let x = r.next_u64();
+    let s: u64 = (0..4).map(|k| (x >> (16 * k)) & 0xFFFF).sum();
+    (s as f64 / 65535.0 - 2.0) * 3f64.sqrt()
+}
+
+/// Renders one frame. `seed` and `index` seed the sensor noise.
+pub fn render(scene: &Scene, camera: &Camera, seed: u64, index: u64) -> Frame {
+    let k = &camera.color;
+    let c = cast(k, &scene.prims, true);
+    let n = k.pixels();
+    let l = &scene.light;
+    let mut lin = vec![[0.0f64; 3]; n];
+    let mut ids = vec![0u16; n];
+    for j in 0..k.height {
+        for i in 0..k.width {
+            let px = j as usize * k.width as usize + i as usize;
+            let (albedo, normal) = if c.prim[px] != NONE {
+                let p = &scene.prims[c.prim[px] as usize];
+                ids[px] = p.id;
+                (p.albedo, c.normal[px])
+            } else {
+                match scene.backdrop.hit(&k.ray(i, j)) {
+                    Some((_, rgb)) => (rgb, scene.backdrop.normal),
+                    None => ([0.0; 3], -V3::z()),
+                }
+            };
+            let shade = l.ambient + l.intensity * normal.dot(&l.to_light).max(0.0);
+            lin[px] = albedo.map(|a| a * shade);
+        }
+    }
+    if scene.sensor.blur {
+        lin = blur(&lin, k.width as usize, k.height as usize);
+    }
+    let mut r = SplitMix64::at(seed, STREAM_COLOR_NOISE, index);
+    let sigma = scene.sensor.color_noise;
+    let mut rgb = Vec::with_capacity(n * 3);
+    for px in lin {
+        for ch in px {
+            let noise = if sigma > 0.0 { sigma * fast_gaussian(&mut r) } else { 0.0 };
+            rgb.push((ch * 255.0 + noise).round().clamp(0.0, 255.0) as u8);
+        }
+    }
+    Frame { camera: *camera, rgb, depth_mm: depth(scene, camera, seed, index), ids }
+}
+
+/// The depth image: its own cast at the depth intrinsics (aligned to
+/// colour: same viewpoint), noise, dropouts and the range limits.
+fn depth(scene: &Scene, camera: &Camera, seed: u64, index: u64) -> Vec<u16> {
+    let k = &camera.depth;
+    let c = cast(k, &scene.prims, false);
+    let (w, h) = (k.width as usize, k.height as usize);
+    let mut z = c.t;
+    for j in 0..h {
+        for i in 0..w {
+            let px = j * w + i;
+            if z[px].is_infinite() {
+                z[px] = scene.backdrop.hit(&k.ray(i as u32, j as u32)).map_or(0.0, |(t, _)| t);
+            }
+        }
+    }
+    let s = &scene.sensor;
+    let mut r = SplitMix64::at(seed, STREAM_DEPTH_NOISE, index);
+    let mut out = vec![0u16; w * h];
+    for j in 0..h {
+        for i in 0..w {
+            let px = j * w + i;
+            let zm = z[px];
+            // Drawn for every pixel, so one pixel's draws never depend on another's.
+            let (g, u_drop, u_edge) = (fast_gaussian(&mut r), r.uniform(), r.uniform());
+            if !(zm >= camera.min_depth_m && zm <= camera.max_depth_m) || u_drop < s.dropout {
+                continue;
+            }
+            let edge = [
+                (i > 0, px.wrapping_sub(1)),
+                (i + 1 < w, px + 1),
+                (j > 0, px.wrapping_sub(w)),
+                (j + 1 < h, px + w),
+            ]
+            .into_iter()
+            .any(|(ok, q)| ok && (z[q] - zm).abs() > 0.02);
+            if edge && u_edge < s.edge_dropout {
+                continue;
+            }
+            let noisy = zm + s.depth_noise_per_m2 * zm * zm * g;
+            out[px] = (noisy * 1000.0).round().clamp(1.0, f64::from(u16::MAX)) as u16;
+        }
+    }
+    out
+}
+
+fn blur(src: &[[f64; 3]], w: usize, h: usize) -> Vec<[f64; 3]> {
+    let pass = |src: &[[f64; 3]], dx: usize, dy: usize| -> Vec<[f64; 3]> {
+        let mut out = vec![[0.0; 3]; src.len()];
+        for j in 0..h {
+            for i in 0..w {
+                let at = |i: usize, j: usize| src[j.min(h - 1) * w + i.min(w - 1)];
+                let (a, b, c) =
+                    (at(i.saturating_sub(dx), j.saturating_sub(dy)), at(i, j), at(i + dx, j + dy));
+                out[j * w + i] = std::array::from_fn(|k| 0.25 * a[k] + 0.5 * b[k] + 0.25 * c[k]);
+            }
+        }
+        out
+    };
+    pass(&pass(src, 1, 0), 0, 1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: f64, b: f64, tol: f64) -> bool {
+        (a - b).abs() <= tol
+    }
+
+    #[test]
+    fn sphere_hits_front_and_misses_beside() {
+        let s = Shape::Sphere { c: V3::new(0.0, 0.0, 2.0), r: 0.5 };
+        let (t, n) = s.intersect(&V3::zeros(), &V3::z()).unwrap();
+        assert!(close(t, 1.5, 1e-12) && close(n.z, -1.0, 1e-12));
+        assert!(s.intersect(&V3::zeros(), &V3::new(0.3, 0.0, 1.0)).is_none());
+        // From inside, the far wall.
+        let (t, _) = s.intersect(&V3::new(0.0, 0.0, 2.0), &V3::z()).unwrap();
+        assert!(close(t, 0.5, 1e-12));
+    }
+
+    #[test]
+    fn cylinder_has_side_and_caps_and_capsule_round_ends() {
+        let (a, b) = (V3::new(-0.5, 0.0, 2.0), V3::new(0.5, 0.0, 2.0));
+        let cyl = Shape::Cylinder { a, b, r: 0.1 };
+        let (t, n) = cyl.intersect(&V3::zeros(), &V3::z()).unwrap();
+        assert!(close(t, 1.9, 1e-12) && close(n.z, -1.0, 1e-12), "side");
+        // Along the axis: the cap at a, normal -x.
+        let (t, n) = cyl.intersect(&V3::new(-1.0, 0.0, 2.0), &V3::x()).unwrap();
+        assert!(close(t, 0.5, 1e-12) && close(n.x, -1.0, 1e-12), "cap");
+        assert!(cyl.intersect(&V3::new(-1.0, 0.2, 2.0), &V3::x()).is_none(), "beside the cap");
+        let cap = Shape::Capsule { a, b, r: 0.1 };
+        let (t, _) = cap.intersect(&V3::new(-1.0, 0.0, 2.0), &V3::x()).unwrap();
+        assert!(close(t, 0.4, 1e-12), "hemisphere end reaches 0.1 beyond a");
+        // Slanted ray onto the tube agrees with the implicit surface.
+        let d = V3::new(0.1, 0.02, 1.0);
+        let (t, n) = cyl.intersect(&V3::zeros(), &d).unwrap();
+        let p = d * t;
+        assert!(close((p.y).hypot(p.z - 2.0), 0.1, 1e-9) && close(n.norm(), 1.0, 1e-9));
+    }
+
+    #[test]
+    fn rotated_box_hits_its_faces() {
+        let rot = nalgebra::Rotation3::from_axis_angle(&V3::y_axis(), 0.3).into_inner();
+        let bx = Shape::Cuboid { c: V3::new(0.0, 0.0, 1.0), axes: rot, half: V3::new(0.1, 0.2, 0.05) };
+        let (t, n) = bx.intersect(&V3::zeros(), &V3::z()).unwrap();
+        // The front face: local z = -0.05, normal the rotated -z.
+        let face_n = -(rot * V3::z());
+        assert!(close(n.dot(&face_n), 1.0, 1e-12));
+        assert!(close((V3::z() * t - V3::new(0.0, 0.0, 1.0)).dot(&face_n), 0.05, 1e-12));
+        assert!(bx.intersect(&V3::zeros(), &V3::new(0.0, 0.3, 1.0)).is_none());
+        assert!(bx.intersect(&V3::new(0.0, 0.0, 2.0), &V3::z()).is_none(), "behind the ray");
+    }
+
+    #[test]
+    fn intrinsics_scale_and_project_consistently() {
+        let k = Intrinsics::GEN3_COLOR.scaled(320, 180);
+        assert!(close(k.fx, 1297.67 / 4.0, 1e-9) && close(k.cy, (238.28 + 0.5) / 4.0 - 0.5, 1e-9));
+        let (u, v) = k.project(&(k.ray(17, 99) * 0.7)).unwrap();
+        assert!(close(u, 17.0, 1e-9) && close(v, 99.0, 1e-9));
+    }
+
+    #[test]
+    fn culling_keeps_every_hit_pixel() {
+        // A capsule crossing the image: culled and brute-force casts agree.
+        let k = Intrinsics::GEN3_COLOR.scaled(64, 36);
+        let p = Primitive {
+            shape: Shape::Capsule { a: V3::new(-0.2, -0.1, 0.5), b: V3::new(0.15, 0.12, 0.9), r: 0.03 },
+            albedo: [1.0; 3],
+            id: 3,
+        };
+        let c = cast(&k, &[p], false);
+        for j in 0..k.height {
+            for i in 0..k.width {
+                let hit = p.shape.intersect(&V3::zeros(), &k.ray(i, j)).is_some();
+                assert_eq!(hit, c.prim[(j * k.width + i) as usize] == 0, "pixel {i},{j}");
+            }
+        }
+    }
+}

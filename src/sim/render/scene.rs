@@ -1,0 +1,797 @@
+//! What the eye-in-hand camera sees during a trial: the held object, the
+//! receiver's hand and forearm, a varied backdrop; and the ground truth
+//! (pixel boxes from the ID buffer, fingertip points, the grasp flag).
+//!
+//! # Camera mount
+//! The camera sits on a bracket on the wrist at [`MOUNT_IN_EE`] (0.11 m
+//! along the end effector's y, 0.15 m behind the flange along -z), looking
+//! along the end effector's z (the URDF's colour frame convention: camera x
+//! = -EE x, y = -EE y) and tilted toward the object by [`mount_tilt_rad`]
+//! (about 14°) so that the object at `session::OBJECT_IN_EE` appears at the
+//! image's centre row, about 0.33 m away. Kinova's own colour frame sits
+//! 0.16 m from such an object, inside the D4xx minimum range and too close
+//! to see a hand around it; the bracket is this simulator's assumption.
+//!
+//! # Object and hand
+//! The object is held square to the camera, its axis along image -y
+//! (upright). The receiver faces the robot: their hand comes from the far
+//! side (greater depth), palm toward the camera, fingers wrapping round the
+//! object's right side and the thumb round its left. Fingers are chains of
+//! three capsules laid on a curve around the object (a circle for the
+//! bottle and the can, a superellipse for the box) grown by the hand's
+//! opening, so a closing hand keeps its phalanx lengths.
+
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+
+use super::{
+    render, Backdrop, Camera, Frame, Intrinsics, Light, Pattern, Primitive, Scene, Sensor, Shape, V3,
+};
+use crate::domain::ActionClass;
+use crate::rng::SplitMix64;
+use crate::sim::receiver::{Subject, TaskFrame};
+use crate::sim::session::{Trial, OBJECT_IN_EE};
+
+/// Camera position in the end-effector frame (m).
+pub const MOUNT_IN_EE: Vector3<f64> = Vector3::new(0.0, 0.11, -0.15);
+
+/// ID-buffer labels.
+pub const ID_OBJECT: u16 = 1;
+pub const ID_THUMB_TIP: u16 = 2;
+/// Index, middle, ring, little fingertips: 3..=6.
+pub const ID_FINGER_TIP: u16 = 3;
+pub const ID_HAND: u16 = 7;
+pub const ID_FOREARM: u16 = 8;
+
+/// A fingertip counts as visible with at least this many pixels at
+/// 320x180 (scaled with the image area): about a 3x3 patch, less is a
+/// sliver no labeller would box.
+pub const MIN_TIP_PIXELS_320X180: u32 = 10;
+
+/// The camera's tilt toward the object about its own x axis (rad): the
+/// object direction's angle below the end-effector z, less the angle below
+/// the optical axis at which the image centre row lies (full-size Gen3
+/// intrinsics, so the mount does not depend on the rendered size).
+pub fn mount_tilt_rad() -> f64 {
+    let to_object = OBJECT_IN_EE - MOUNT_IN_EE;
+    let below = (-to_object.y).atan2(to_object.z);
+    let k = Intrinsics::GEN3_COLOR;
+    let centre_row = (f64::from(k.height) - 1.0) / 2.0;
+    below - ((centre_row - k.cy) / k.fy).atan()
+}
+
+/// The camera's pose in the end-effector frame (camera axes in EE axes).
+pub fn camera_in_ee() -> Isometry3<f64> {
+    // Base orientation: x = -EE x, y = -EE y, z = EE z (URDF rpy (pi, pi, 0)).
+    let base = Rotation3::from_matrix_unchecked(Matrix3::from_diagonal(&V3::new(-1.0, -1.0, 1.0)));
+    // Tilting about camera x by -tilt turns the optical axis toward camera +y (down).
+    let tilt = Rotation3::from_axis_angle(&V3::x_axis(), -mount_tilt_rad());
+    Isometry3::from_parts(
+        Translation3::from(MOUNT_IN_EE),
+        UnitQuaternion::from_rotation_matrix(&(base * tilt)),
+    )
+}
+
+/// The held object's centre in the camera frame.
+pub fn object_in_camera() -> V3 {
+    camera_in_ee().inverse_transform_point(&OBJECT_IN_EE.into()).coords
+}
+
+/// The objects the robot hands over.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ObjectKind {
+    /// White plastic bottle: 7 cm body, 20 cm tall with shoulder and neck.
+    Bottle,
+    /// A carton 7.5 cm wide, 14 cm tall, 6.5 cm deep.
+    Box,
+    /// A drinks can: 6.6 cm diameter, 12.2 cm tall.
+    Can,
+}
+
+impl ObjectKind {
+    pub const ALL: [ObjectKind; 3] = [ObjectKind::Bottle, ObjectKind::Box, ObjectKind::Can];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ObjectKind::Bottle => "bottle",
+            ObjectKind::Box => "box",
+            ObjectKind::Can => "can",
+        }
+    }
+
+    /// Extent along the camera axis (m): what `[object] depth_extent_m`
+    /// describes (bottle and can diameter, box depth).
+    pub fn depth_extent_m(self) -> f64 {
+        match self {
+            ObjectKind::Bottle => 0.070,
+            ObjectKind::Box => 0.065,
+            ObjectKind::Can => 0.066,
+        }
+    }
+
+    /// Half width and half depth of the cross-section, and the curve's
+    /// exponent (2 round, 4 boxy).
+    fn section(self) -> (f64, f64, f64) {
+        match self {
+            ObjectKind::Bottle => (0.035, 0.035, 2.0),
+            ObjectKind::Box => (0.0375, 0.0325, 4.0),
+            ObjectKind::Can => (0.033, 0.033, 2.0),
+        }
+    }
+
+    /// The solids, centred at `o` (camera axes).
+    fn prims(self, o: V3) -> Vec<Primitive> {
+        let at = |x: f64, y: f64, z: f64| o + V3::new(x, y, z);
+        let p = |shape, albedo| Primitive { shape, albedo, id: ID_OBJECT };
+        match self {
+            ObjectKind::Bottle => {
+                let white = [0.92, 0.92, 0.90];
+                vec![
+                    p(Shape::Cylinder { a: at(0.0, 0.09, 0.0), b: at(0.0, -0.04, 0.0), r: 0.035 }, white),
+                    p(Shape::Sphere { c: at(0.0, -0.04, 0.0), r: 0.035 }, white),
+                    p(Shape::Cylinder { a: at(0.0, -0.06, 0.0), b: at(0.0, -0.098, 0.0), r: 0.013 }, white),
+                    p(
+                        Shape::Cylinder { a: at(0.0, -0.095, 0.0), b: at(0.0, -0.11, 0.0), r: 0.015 },
+                        [0.15, 0.3, 0.75],
+                    ),
+                ]
+            }
+            ObjectKind::Box => vec![p(
+                Shape::Cuboid { c: o, axes: Matrix3::identity(), half: V3::new(0.0375, 0.07, 0.0325) },
+                [0.85, 0.55, 0.18],
+            )],
+            ObjectKind::Can => vec![
+                p(
+                    Shape::Cylinder { a: at(0.0, 0.061, 0.0), b: at(0.0, -0.055, 0.0), r: 0.033 },
+                    [0.75, 0.08, 0.1],
+                ),
+                p(
+                    Shape::Cylinder { a: at(0.0, -0.055, 0.0), b: at(0.0, -0.061, 0.0), r: 0.031 },
+                    [0.7, 0.7, 0.72],
+                ),
+            ],
+        }
+    }
+
+    /// The 8 corners of the object's bounding box (camera frame).
+    pub fn corners(self, o: V3) -> [V3; 8] {
+        let (hx, hz, _) = self.section();
+        let (top, bottom) = match self {
+            ObjectKind::Bottle => (-0.11, 0.09),
+            ObjectKind::Box => (-0.07, 0.07),
+            ObjectKind::Can => (-0.061, 0.061),
+        };
+        std::array::from_fn(|k| {
+            let x = if k & 1 == 0 { -hx } else { hx };
+            let y = if k & 2 == 0 { top } else { bottom };
+            let z = if k & 4 == 0 { -hz } else { hz };
+            o + V3::new(x, y, z)
+        })
+    }
+}
+
+/// How the object is chosen for a trial.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ObjectChoice {
+    /// Every trial hands over this object.
+    Fixed(ObjectKind),
+    /// Each trial draws one, seeded by the scenario seed and trial index.
+    PerTrial,
+}
+
+/// The five digits, thumb first.
+pub const FINGERS: [&str; 5] = ["thumb", "index", "middle", "ring", "little"];
+
+/// A receiver's hand, drawn once per subject.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HandModel {
+    pub skin: [f64; 3],
+    pub sleeve: Option<[f64; 3]>,
+    pub palm_len: f64,
+    pub palm_width: f64,
+    pub palm_thick: f64,
+    /// Phalanx lengths (proximal, middle, distal) and radius, thumb first
+    /// (the thumb's are metacarpal, proximal, distal).
+    pub fingers: [([f64; 3], f64); 5],
+}
+
+impl HandModel {
+    pub fn of(subject: &Subject) -> HandModel {
+        let mut r = SplitMix64::at(subject.seed, 0x4A4D, 0);
+        // Skin tones from light to dark, then varied a little.
+        const TONES: [[f64; 3]; 6] = [
+            [0.93, 0.76, 0.65],
+            [0.87, 0.67, 0.54],
+            [0.78, 0.57, 0.42],
+            [0.64, 0.45, 0.32],
+            [0.48, 0.32, 0.22],
+            [0.34, 0.23, 0.16],
+        ];
+        let tone = TONES[(r.next_u64() % TONES.len() as u64) as usize];
+        let shade = r.range(0.92, 1.06);
+        let skin = tone.map(|c| (c * shade).min(1.0));
+        let s = r.range(0.88, 1.12);
+        let sleeve =
+            (r.uniform() < 0.6).then(|| [r.range(0.05, 0.8), r.range(0.05, 0.8), r.range(0.05, 0.8)]);
+        let f = |l: [f64; 3], rad: f64| (l.map(|x| x * s), rad * s);
+        HandModel {
+            skin,
+            sleeve,
+            palm_len: 0.095 * s,
+            palm_width: 0.084 * s,
+            palm_thick: 0.028 * s,
+            fingers: [
+                f([0.046, 0.032, 0.028], 0.0105),
+                f([0.042, 0.025, 0.021], 0.0090),
+                f([0.046, 0.028, 0.022], 0.0092),
+                f([0.043, 0.026, 0.021], 0.0088),
+                f([0.034, 0.019, 0.019], 0.0078),
+            ],
+        }
+    }
+}
+
+/// How one trial's receiver grasps and moves, drawn per trial.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Style {
+    /// Grasp height along image y from the object's centre (m).
+    height: f64,
+    /// Wrapped tip angles (rad; 0 = behind the object, pi/2 = its right),
+    /// thumb (negative: the left side) then fingers.
+    tips: [f64; 5],
+    /// Rotation of the whole hand about the object's axis (rad).
+    yaw: f64,
+    /// Where the hand starts and leaves to (object frame, m).
+    far: V3,
+    /// Hover place of no-action and bump (object frame, m).
+    hover: V3,
+}
+
+impl Style {
+    fn draw(r: &mut SplitMix64, action: ActionClass) -> Style {
+        let deg = f64::to_radians;
+        let tips = [
+            -deg(r.range(98.0, 112.0)),
+            deg(r.range(98.0, 112.0)),
+            deg(r.range(98.0, 112.0)),
+            deg(r.range(96.0, 110.0)),
+            deg(r.range(94.0, 108.0)),
+        ];
+        let hover = if action == ActionClass::NoAction {
+            V3::new(r.range(-0.03, 0.06), r.range(-0.03, 0.03), r.range(0.12, 0.22))
+        } else {
+            V3::new(r.range(0.0, 0.03), r.range(-0.02, 0.02), r.range(0.05, 0.08))
+        };
+        Style {
+            height: r.range(0.0, 0.03),
+            tips,
+            yaw: deg(r.range(-8.0, 8.0)),
+            far: V3::new(r.range(0.05, 0.2), r.range(-0.05, 0.1), r.range(0.4, 0.6)),
+            hover,
+        }
+    }
+}
+
+/// The hand's state at one instant.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct HandState {
+    /// 1 = wrapped at contact, 0 = open.
+    closure: f64,
+    /// Translation of the whole hand (object frame, m).
+    offset: V3,
+    /// For a bump: bring the index tip onto the object, times this (0..1).
+    touch: f64,
+}
+
+fn smooth(x: f64) -> f64 {
+    let x = x.clamp(0.0, 1.0);
+    x * x * (3.0 - 2.0 * x)
+}
+
+fn lerp(a: V3, b: V3, s: f64) -> V3 {
+    a + (b - a) * s
+}
+
+/// Where the hand is at `tau` seconds from the action's start; `None` in
+/// the present phase (no one near).
+fn hand_state(trial: &Trial, style: &Style, tau: f64, weight_n: f64) -> Option<HandState> {
+    let tl = &trial.timeline;
+    let (approach, action, rest) = (tl.approach_s, tl.action_s, tl.rest_s.max(1e-3));
+    if tau < -approach {
+        return None;
+    }
+    let zero = V3::zeros();
+    let leave = smooth((tau - action) / rest);
+    let wraps = matches!(
+        trial.action,
+        ActionClass::Pull | ActionClass::PullUp | ActionClass::Push | ActionClass::Hold
+    );
+    if wraps {
+        // Closing ends 0.15 s before the action starts: when `grasped_at` turns true.
+        let close_start = -0.35f64.min(approach);
+        let pre = V3::new(0.0, 0.0, 0.03);
+        if tau < close_start {
+            let s = smooth((tau + approach) / (approach + close_start).max(1e-3));
+            return Some(HandState { closure: 0.0, offset: lerp(style.far, pre, s), touch: 0.0 });
+        }
+        if tau < -0.15 {
+            let s = smooth((tau - close_start) / (-0.15 - close_start));
+            return Some(HandState { closure: s, offset: lerp(pre, zero, s), touch: 0.0 });
+        }
+        if tau <= action {
+            // Fingers press and slide a little with the force (at most 3 mm).
+            let cam = TaskFrame { away: V3::z(), up: -V3::y(), side: V3::z().cross(&-V3::y()) };
+            let f = trial.profile.force(tau, &cam, weight_n) * 2e-4;
+            let shift = if f.norm() > 0.003 { f.normalize() * 0.003 } else { f };
+            return Some(HandState { closure: 1.0, offset: shift, touch: 0.0 });
+        }
+        let open = smooth((tau - action) / 0.1);
+        return Some(HandState { closure: 1.0 - open, offset: lerp(zero, style.far, leave), touch: 0.0 });
+    }
+    let arrive = smooth((tau + approach) / (approach - 0.3).max(1e-3));
+    let mut offset = lerp(style.far, style.hover, arrive);
+    let mut touch = 0.0;
+    if trial.action == ActionClass::Bump {
+        let d = trial.profile.duration_s.min(action);
+        touch = if tau < 0.0 { smooth((tau + 0.3) / 0.3) } else { 1.0 - smooth((tau - d) / 0.25) };
+    } else {
+        // Hovering hands drift a little.
+        offset += V3::new(0.01 * (2.1 * tau).sin(), 0.006 * (1.3 * tau).cos(), 0.0);
+    }
+    if tau > action {
+        offset = lerp(offset, style.far, leave);
+        touch = 0.0;
+    }
+    Some(HandState { closure: 0.0, offset, touch })
+}
+
+/// The curve a digit of radius `r` lies on around the object (xz plane of
+/// the object frame): angle 0 behind, pi/2 to the right.
+#[derive(Clone, Copy)]
+struct Curve {
+    ax: f64,
+    az: f64,
+    exp: f64,
+}
+
+impl Curve {
+    fn at(&self, th: f64) -> (f64, f64) {
+        let sp = |v: f64| v.signum() * v.abs().powf(2.0 / self.exp);
+        (self.ax * sp(th.sin()), self.az * sp(th.cos()))
+    }
+
+    /// The angle one chord of `len` back from `th` (toward `dir`).
+    fn back(&self, th: f64, len: f64, dir: f64) -> f64 {
+        let p = self.at(th);
+        let (mut lo, mut hi) = (0.0, std::f64::consts::PI);
+        for _ in 0..40 {
+            let mid = 0.5 * (lo + hi);
+            let q = self.at(th + dir * mid);
+            if (q.0 - p.0).hypot(q.1 - p.1) < len {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        th + dir * 0.5 * (lo + hi)
+    }
+}
+
+/// The hand's solids (object frame, relative to the object's centre) and
+/// the five tip points (ends of the distal phalanges).
+fn hand_prims(m: &HandModel, style: &Style, kind: ObjectKind, st: &HandState) -> (Vec<Primitive>, [V3; 5]) {
+    let (hx, hz, exp) = kind.section();
+    let grow = (1.0 - st.closure) * 0.05;
+    let open_by = |digit: usize| (1.0 - st.closure) * (50f64 + 10.0 * digit as f64).to_radians();
+    let spacing = m.palm_width / 4.0;
+    let mut prims = Vec::with_capacity(24);
+    let mut tips = [V3::zeros(); 5];
+    let mut knuckles = Vec::with_capacity(4);
+    let cap =
+        |a: V3, b: V3, r: f64, id: u16| Primitive { shape: Shape::Capsule { a, b, r }, albedo: m.skin, id };
+    // Fingers: tip first, then back along the curve.
+    for digit in 1..5 {
+        let (l, r) = m.fingers[digit];
+        let curve = Curve { ax: hx + r + grow, az: hz + r + grow, exp };
+        let y = style.height + (digit as f64 - 2.5) * spacing;
+        let t3 = style.tips[digit] - open_by(digit);
+        let t2 = curve.back(t3, l[2], -1.0);
+        let t1 = curve.back(t2, l[1], -1.0);
+        let t0 = curve.back(t1, l[0], -1.0);
+        let pt = |th: f64| {
+            let (x, z) = curve.at(th);
+            V3::new(x, y, z)
+        };
+        let (p0, p1, p2, p3) = (pt(t0), pt(t1), pt(t2), pt(t3));
+        prims.push(cap(p0, p1, r, ID_HAND));
+        prims.push(cap(p1, p2, r * 0.95, ID_HAND));
+        prims.push(cap(p2, p3, r * 0.9, ID_FINGER_TIP + digit as u16 - 1));
+        tips[digit] = p3;
+        knuckles.push(p0);
+    }
+    // Palm: behind the object, its distal edge at the knuckles, fingers along +x.
+    let mean_k = knuckles.iter().sum::<V3>() / knuckles.len() as f64;
+    let (f, s, n) = (V3::x(), -V3::y(), -V3::z());
+    let palm_c =
+        V3::new(mean_k.x - m.palm_len / 2.0, style.height - 0.5 * spacing, mean_k.z + 0.3 * m.palm_thick);
+    prims.push(Primitive {
+        shape: Shape::Cuboid {
+            c: palm_c,
+            axes: Matrix3::from_columns(&[f, s, n]),
+            half: V3::new(m.palm_len / 2.0, m.palm_width / 2.0, m.palm_thick / 2.0),
+        },
+        albedo: m.skin,
+        id: ID_HAND,
+    });
+    // Thumb: its own base at the palm's proximal thumb-side corner, opposed:
+    // metacarpal toward the object's left, two phalanges round it.
+    let (l, r) = m.fingers[0];
+    let curve = Curve { ax: hx + r + grow, az: hz + r + grow, exp };
+    let base = palm_c - f * (0.3 * m.palm_len) + s * (0.42 * m.palm_width) + n * (0.2 * m.palm_thick);
+    let y = style.height - 1.2 * spacing;
+    let t3 = style.tips[0] + open_by(0);
+    let t2 = curve.back(t3, l[2], 1.0);
+    let t1 = curve.back(t2, l[1], 1.0);
+    let pt = |th: f64| {
+        let (x, z) = curve.at(th);
+        V3::new(x, y, z)
+    };
+    let (p1, p2, p3) = (pt(t1), pt(t2), pt(t3));
+    prims.push(cap(palm_c - f * (0.25 * m.palm_len) + s * (0.2 * m.palm_width), base, r * 1.5, ID_HAND));
+    prims.push(cap(base, p1, r * 1.1, ID_HAND));
+    prims.push(cap(p1, p2, r, ID_HAND));
+    prims.push(cap(p2, p3, r * 0.92, ID_THUMB_TIP));
+    tips[0] = p3;
+    // Forearm: from the wrist away from the camera, toward the receiver.
+    let wrist = palm_c - f * (m.palm_len / 2.0);
+    let along = V3::new(-0.55, 0.12, 0.83).normalize();
+    prims.push(Primitive {
+        shape: Shape::Capsule {
+            a: wrist + along * 0.02,
+            b: wrist + along * 0.28,
+            r: 0.5 * m.palm_width * 0.7,
+        },
+        albedo: m.sleeve.unwrap_or(m.skin),
+        id: ID_FOREARM,
+    });
+    // The whole hand: yaw about the object's axis, then the offset, plus the
+    // bump's touch that brings the index tip onto the object.
+    let yaw = Rotation3::from_axis_angle(&V3::y_axis(), style.yaw);
+    let mut shift = st.offset;
+    if st.touch > 0.0 {
+        let tip = yaw * tips[1] + st.offset;
+        let (_, r) = m.fingers[1];
+        let c = Curve { ax: hx + r, az: hz + r, exp };
+        let (x, z) = c.at(tip.x.atan2(tip.z));
+        shift += V3::new(x - tip.x, 0.0, z - tip.z) * st.touch;
+    }
+    let place = |p: V3| yaw * p + shift;
+    for p in &mut prims {
+        p.shape = match p.shape {
+            Shape::Capsule { a, b, r } => Shape::Capsule { a: place(a), b: place(b), r },
+            Shape::Cuboid { c, axes, half } => Shape::Cuboid { c: place(c), axes: yaw.matrix() * axes, half },
+            other => other,
+        };
+    }
+    (prims, tips.map(place))
+}
+
+/// A pixel box, inclusive pixel indices (0-based).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PixelBox {
+    pub xmin: u32,
+    pub ymin: u32,
+    pub xmax: u32,
+    pub ymax: u32,
+    pub pixels: u32,
+}
+
+/// One fingertip's ground truth.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Fingertip {
+    /// 0 thumb .. 4 little (see [`FINGERS`]).
+    pub digit: usize,
+    /// The distal phalanx's end, camera frame (m).
+    pub point: V3,
+    /// Its pixels in the ID buffer, when it has enough to count.
+    pub bbox: Option<PixelBox>,
+}
+
+/// Ground truth of one frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GroundTruth {
+    pub grasped: bool,
+    pub object: ObjectKind,
+    pub object_center: V3,
+    /// Depth of the object's front and back planes (m).
+    pub front_z: f64,
+    pub back_z: f64,
+    pub object_box: Option<PixelBox>,
+    /// Empty when no hand is near (present phase).
+    pub tips: Vec<Fingertip>,
+}
+
+/// The 3D part of the ground truth, known before rendering.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Truth3d {
+    pub grasped: bool,
+    pub object: ObjectKind,
+    pub object_center: V3,
+    pub tips: Option<[V3; 5]>,
+}
+
+/// Renders a session's frames: the camera, the scenario's seed and object
+/// choice, and the object's weight (for the hand's small force shift).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Renderer {
+    pub camera: Camera,
+    pub seed: u64,
+    pub objects: ObjectChoice,
+    pub weight_n: f64,
+}
+
+const STREAM_TRIAL: u64 = 0x7A1A;
+const STREAM_LOOK: u64 = 0x100C;
+
+impl Renderer {
+    pub fn new(camera: Camera, seed: u64, objects: ObjectChoice, object_mass_kg: f64) -> Renderer {
+        Renderer { camera, seed, objects, weight_n: object_mass_kg * crate::sim::arm::GRAVITY_MPS2 }
+    }
+
+    pub fn object_kind(&self, trial: Option<&Trial>) -> ObjectKind {
+        match (self.objects, trial) {
+            (ObjectChoice::Fixed(k), _) => k,
+            (ObjectChoice::PerTrial, Some(t)) => {
+                let mut r = SplitMix64::at(self.seed, STREAM_TRIAL, u64::from(t.index));
+                ObjectKind::ALL[(r.next_u64() % 3) as usize]
+            }
+            (ObjectChoice::PerTrial, None) => ObjectKind::Bottle,
+        }
+    }
+
+    /// The scene of frame `index` at session time `t_s` within `trial`.
+    pub fn scene(&self, trial: Option<&Trial>, t_s: f64, index: u64) -> (Scene, Truth3d) {
+        let kind = self.object_kind(trial);
+        let o = object_in_camera();
+        let mut prims = kind.prims(o);
+        let mut tips = None;
+        if let Some(tr) = trial {
+            let mut r = SplitMix64::at(self.seed, STREAM_TRIAL, u64::from(tr.index));
+            r.next_u64(); // the object draw
+            let style = Style::draw(&mut r, tr.action);
+            let tau = t_s - tr.start_s - tr.timeline.action_start_s();
+            if let Some(st) = hand_state(tr, &style, tau, self.weight_n) {
+                let model = HandModel::of(&tr.subject);
+                let (hand, t) = hand_prims(&model, &style, kind, &st);
+                prims.extend(hand.into_iter().map(|mut p| {
+                    p.shape = translate(p.shape, o);
+                    p
+                }));
+                tips = Some(t.map(|p| p + o));
+            }
+        }
+        let grasped = trial.is_some_and(|tr| tr.grasped_at(t_s));
+        let (backdrop, light, sensor) = self.look(index);
+        (Scene { prims, backdrop, light, sensor }, Truth3d { grasped, object: kind, object_center: o, tips })
+    }
+
+    /// Per-frame backdrop, light and sensor, from (seed, frame index).
+    fn look(&self, index: u64) -> (Backdrop, Light, Sensor) {
+        let mut r = SplitMix64::at(self.seed, STREAM_LOOK, index);
+        let yaw = r.range(-0.35, 0.35);
+        let pitch = r.range(-0.2, 0.2);
+        let normal = -V3::new(yaw.sin(), pitch.sin(), 1.0).normalize();
+        let colour = |r: &mut SplitMix64| {
+            let g = r.range(0.2, 0.9);
+            [g * r.range(0.7, 1.1), g * r.range(0.7, 1.1), g * r.range(0.7, 1.1)].map(|c: f64| c.min(1.0))
+        };
+        let (base, second) = (colour(&mut r), colour(&mut r));
+        let angle_rad = r.range(0.0, std::f64::consts::PI);
+        let pattern = match r.next_u64() % 4 {
+            0 => Pattern::Plain,
+            1 => Pattern::Stripes { period_m: r.range(0.05, 0.4), angle_rad },
+            2 => Pattern::Gradient { span_m: r.range(0.5, 2.5), angle_rad },
+            _ => Pattern::Tiles { w_m: r.range(0.1, 0.4), h_m: r.range(0.05, 0.2) },
+        };
+        let backdrop = Backdrop { normal, distance_m: r.range(1.0, 3.0), pattern, base, second };
+        let to_light = V3::new(r.range(-0.7, 0.7), -r.range(0.2, 1.0), -r.range(0.3, 1.0)).normalize();
+        let light = Light { to_light, intensity: r.range(0.5, 0.9), ambient: r.range(0.2, 0.4) };
+        let sensor = Sensor {
+            color_noise: r.range(1.0, 5.0),
+            blur: r.uniform() < 0.25,
+            depth_noise_per_m2: 0.0025,
+            dropout: 0.01,
+            edge_dropout: 0.5,
+        };
+        (backdrop, light, sensor)
+    }
+
+    /// Renders frame `index` and reads its ground truth.
+    pub fn frame(&self, trial: Option<&Trial>, t_s: f64, index: u64) -> (Frame, GroundTruth) {
+        let (scene, truth) = self.scene(trial, t_s, index);
+        let frame = render(&scene, &self.camera, self.seed, index);
+        let gt = ground_truth(&frame, &truth);
+        (frame, gt)
+    }
+}
+
+fn translate(s: Shape, by: V3) -> Shape {
+    match s {
+        Shape::Sphere { c, r } => Shape::Sphere { c: c + by, r },
+        Shape::Capsule { a, b, r } => Shape::Capsule { a: a + by, b: b + by, r },
+        Shape::Cylinder { a, b, r } => Shape::Cylinder { a: a + by, b: b + by, r },
+        Shape::Cuboid { c, axes, half } => Shape::Cuboid { c: c + by, axes, half },
+    }
+}
+
+/// Boxes of every label in the ID buffer.
+fn label_boxes(frame: &Frame) -> [Option<PixelBox>; 9] {
+    let w = frame.camera.color.width;
+    let mut boxes: [Option<PixelBox>; 9] = [None; 9];
+    for (px, &id) in frame.ids.iter().enumerate() {
+        let Some(slot) = boxes.get_mut(id as usize) else { continue };
+        let (x, y) = (px as u32 % w, px as u32 / w);
+        let b = slot.get_or_insert(PixelBox { xmin: x, ymin: y, xmax: x, ymax: y, pixels: 0 });
+        (b.xmin, b.ymin, b.xmax, b.ymax) = (b.xmin.min(x), b.ymin.min(y), b.xmax.max(x), b.ymax.max(y));
+        b.pixels += 1;
+    }
+    boxes
+}
+
+/// The visible-pixel threshold for a fingertip at this image size.
+pub fn min_tip_pixels(k: &Intrinsics) -> u32 {
+    let area = f64::from(k.width) * f64::from(k.height) / (320.0 * 180.0);
+    ((f64::from(MIN_TIP_PIXELS_320X180) * area).round() as u32).max(3)
+}
+
+/// Ground truth of a rendered frame.
+pub fn ground_truth(frame: &Frame, truth: &Truth3d) -> GroundTruth {
+    let boxes = label_boxes(frame);
+    let min = min_tip_pixels(&frame.camera.color);
+    let half = truth.object.depth_extent_m() / 2.0;
+    let tips = truth.tips.map_or(Vec::new(), |t| {
+        (0..5)
+            .map(|digit| {
+                let id = if digit == 0 { ID_THUMB_TIP } else { ID_FINGER_TIP + digit as u16 - 1 };
+                let bbox = boxes[id as usize].filter(|b| b.pixels >= min);
+                Fingertip { digit, point: t[digit], bbox }
+            })
+            .collect()
+    });
+    GroundTruth {
+        grasped: truth.grasped,
+        object: truth.object,
+        object_center: truth.object_center,
+        front_z: truth.object_center.z - half,
+        back_z: truth.object_center.z + half,
+        object_box: boxes[ID_OBJECT as usize],
+        tips,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::receiver::Group;
+    use crate::sim::session::Session;
+
+    fn session() -> Session {
+        Session::new(&Subject::group(Group::Collection)[..2], 1, 0.35, 3).unwrap()
+    }
+
+    fn renderer(kind: ObjectChoice) -> Renderer {
+        Renderer::new(Camera::default_320x180(), 11, kind, 0.35)
+    }
+
+    #[test]
+    fn the_mount_puts_the_object_mid_image_at_a_third_of_a_metre() {
+        let o = object_in_camera();
+        assert!((0.25..0.35).contains(&o.z), "{o:?}");
+        let (u, v) = Camera::default_320x180().color.project(&o).unwrap();
+        assert!((u - 159.5).abs() < 6.0 && (v - 89.5).abs() < 1.0, "({u}, {v})");
+    }
+
+    #[test]
+    fn a_rendered_box_projects_onto_its_ground_truth() {
+        let s = session();
+        let r = renderer(ObjectChoice::Fixed(ObjectKind::Box));
+        let tr = &s.trials[0];
+        // Present phase: the object alone; on a plain backdrop, no dropouts.
+        let (mut scene, truth) = r.scene(Some(tr), tr.start_s + 0.1, 4);
+        assert!(truth.tips.is_none());
+        scene.backdrop = Backdrop::plain([0.5; 3], 2.0);
+        scene.sensor.dropout = 0.0;
+        let frame = render(&scene, &r.camera, r.seed, 4);
+        let gt = ground_truth(&frame, &truth);
+        let k = &r.camera.color;
+        let corners = ObjectKind::Box.corners(truth.object_center);
+        let uv: Vec<(f64, f64)> = corners.iter().map(|c| k.project(c).unwrap()).collect();
+        let (u0, u1) = uv.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.0), b.max(p.0)));
+        let (v0, v1) = uv.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.1), b.max(p.1)));
+        let b = gt.object_box.unwrap();
+        for (px, exact) in [(b.xmin, u0), (b.xmax, u1), (b.ymin, v0), (b.ymax, v1)] {
+            assert!((f64::from(px) - exact).abs() <= 1.0, "{px} vs {exact} ({b:?})");
+        }
+        // The front face centre's depth, at the depth image's own intrinsics.
+        let front = truth.object_center - V3::new(0.0, 0.0, 0.0325);
+        let (u, v) = r.camera.depth.project(&front).unwrap();
+        let d = frame.depth_mm[v.round() as usize * r.camera.depth.width as usize + u.round() as usize];
+        let sigma_mm = 1000.0 * scene.sensor.depth_noise_per_m2 * front.z * front.z;
+        assert!((f64::from(d) - 1000.0 * front.z).abs() <= 0.5 + 4.0 * sigma_mm, "{d} mm vs {}", front.z);
+        // And the centre's pixel sees the box.
+        let (uc, vc) = k.project(&truth.object_center).unwrap();
+        assert_eq!(frame.ids[vc.round() as usize * k.width as usize + uc.round() as usize], ID_OBJECT);
+    }
+
+    fn mid_action(tr: &Trial) -> f64 {
+        tr.start_s + tr.timeline.action_start_s() + 0.5 * tr.timeline.action_s
+    }
+
+    fn between_planes(gt: &GroundTruth, tol: f64) -> Vec<usize> {
+        gt.tips
+            .iter()
+            .filter(|t| t.point.z >= gt.front_z - tol && t.point.z <= gt.back_z + tol)
+            .map(|t| t.digit)
+            .collect()
+    }
+
+    #[test]
+    fn wrapping_hands_put_three_visible_tips_beside_the_object_and_no_action_none() {
+        let s = session();
+        for kind in ObjectKind::ALL {
+            let r = renderer(ObjectChoice::Fixed(kind));
+            // One subject's six actions per object keeps the debug test short.
+            for tr in &s.trials[..6] {
+                let t = mid_action(tr);
+                let (_, gt) = r.frame(Some(tr), t, (t * 30.0) as u64);
+                assert_eq!(gt.grasped, tr.grasped_at(t));
+                let beside = between_planes(&gt, 0.01);
+                let visible: Vec<usize> = gt
+                    .tips
+                    .iter()
+                    .filter(|t| t.bbox.is_some_and(|b| b.xmax - b.xmin >= 7 && b.ymax - b.ymin >= 7))
+                    .map(|t| t.digit)
+                    .collect();
+                match tr.action {
+                    ActionClass::NoAction => assert!(beside.is_empty(), "{kind:?} {beside:?}"),
+                    ActionClass::Bump => {}
+                    _ => {
+                        let both: Vec<usize> =
+                            beside.iter().copied().filter(|d| visible.contains(d)).collect();
+                        assert!(both.len() >= 3 && both.contains(&0), "{kind:?} {}: {both:?}", tr.action);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn no_hand_while_presenting_and_the_grasp_agrees_with_the_timeline() {
+        let s = session();
+        let r = renderer(ObjectChoice::PerTrial);
+        let tr = s.trials.iter().find(|t| t.action == ActionClass::Pull).unwrap();
+        let (scene, truth) = r.scene(Some(tr), tr.start_s + 0.2, 0);
+        assert!(truth.tips.is_none() && scene.prims.iter().all(|p| p.id == ID_OBJECT));
+        let a = tr.start_s + tr.timeline.action_start_s();
+        for (t, wrapped) in [(a - 0.3, false), (a - 0.1, true), (a + 1.9, true), (a + 2.1, false)] {
+            let (_, truth) = r.scene(Some(tr), t, 0);
+            assert_eq!(truth.grasped, wrapped, "t = {t}");
+            let tips = truth.tips.unwrap();
+            let o = truth.object_center;
+            let near = tips.iter().filter(|p| ((p.x - o.x).hypot(p.z - o.z)) < 0.06).count();
+            assert_eq!(near >= 4, wrapped, "t = {t}: {near} tips near the object");
+        }
+    }
+
+    #[test]
+    fn a_frame_renders_the_same_twice() {
+        let s = session();
+        let r = renderer(ObjectChoice::PerTrial);
+        let tr = &s.trials[3];
+        let t = mid_action(tr);
+        let (a, ga) = r.frame(Some(tr), t, 77);
+        let (b, gb) = r.frame(Some(tr), t, 77);
+        assert_eq!((a.rgb == b.rgb, a.depth_mm == b.depth_mm, ga == gb), (true, true, true));
+        let (c, _) = r.frame(Some(tr), t, 78);
+        assert_ne!(a.rgb, c.rgb, "another frame index draws another look");
+    }
+}
