@@ -60,7 +60,9 @@ impl AppError {
             AppError::Model(_) => exit::MODEL,
             AppError::Hand { .. } => exit::HAND,
             AppError::Runtime(_) => exit::RUNTIME,
-            AppError::Dump(_) | AppError::Sim(crate::sim::SimError::Dump(_)) => exit::DUMP,
+            AppError::Dump(_)
+            | AppError::Sim(crate::sim::SimError::Dump(_))
+            | AppError::Sim(crate::sim::SimError::Images(_)) => exit::DUMP,
             AppError::Sim(crate::sim::SimError::Arm(_)) => exit::RUNTIME,
         }
     }

@@ -113,6 +113,42 @@ enum SimCommand {
         /// Configuration file (default: the embedded config.toml).
         #[arg(long, short)]
         config: Option<PathBuf>,
+        /// Also render the eye-in-hand camera: rgb8 colour and 16UC1 depth
+        /// at the vision rate on topics.color / topics.depth, and a
+        /// CameraInfo on topics.camera_info (size from [camera]).
+        #[arg(long)]
+        frames: bool,
+    },
+    /// Render image training sets: images/NAME.png (RGB), images/NAME.xml
+    /// (Pascal VOC as labelImg writes it: thumb_tip, finger_tip, object),
+    /// depth/NAME.png (16-bit, mm) and index.csv (trial, action, grasp,
+    /// object kind, fingertip points in the camera frame).
+    Images {
+        /// Which subjects (the image set trains the detector: collection).
+        #[arg(long, value_parser = ["evaluation", "collection"], default_value = "collection")]
+        subjects: String,
+        /// Trials per subject and action.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
+        repeats: u32,
+        /// Keep every K-th frame of the session at the vision rate.
+        #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=100_000))]
+        every: u64,
+        /// Seed of the trial order, objects, hands and looks.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// A small set for a person to look at (6 frames: every action,
+        /// each object kind twice) plus contact-sheet.png with the boxes drawn.
+        #[arg(long)]
+        sample: bool,
+        /// Write into a folder that is not empty.
+        #[arg(long)]
+        force: bool,
+        /// Folder to write into.
+        #[arg(long, short)]
+        out: PathBuf,
+        /// Configuration file (default: the embedded config.toml).
+        #[arg(long, short)]
+        config: Option<PathBuf>,
     },
     /// Write labelled torque windows for training: one window per trial
     /// (windows.npy, float32 [N, 7, window] in N·m; labels.csv).
@@ -163,8 +199,11 @@ fn main() -> ExitCode {
         Command::Run { config, duration, log } => run(config, duration, log),
         Command::Replay { dump, config, realtime, log } => replay(config, dump, realtime, log),
         Command::Record { out, config, duration } => record(config, out, duration),
-        Command::Sim(SimCommand::Session { subjects, repeats, seed, out, config }) => {
-            sim_session(config, &subjects, repeats, seed, out)
+        Command::Sim(SimCommand::Session { subjects, repeats, seed, out, config, frames }) => {
+            sim_session(config, &subjects, repeats, seed, out, frames)
+        }
+        Command::Sim(SimCommand::Images { subjects, repeats, every, seed, sample, force, out, config }) => {
+            sim_images(config, &subjects, ImageArgs { repeats, every, seed, sample, force }, out)
         }
         Command::Sim(SimCommand::Windows { subjects, repeats, seed, out, config }) => {
             sim_windows(config, &subjects, repeats, seed, out)
@@ -377,31 +416,141 @@ fn sim_windows(
     Ok(())
 }
 
+/// Threads that render simulator frames (the output does not depend on it).
+const RENDER_THREADS: usize = 2;
+
+fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::with_draw_target(Some(len), indicatif::ProgressDrawTarget::stderr());
+    if let Ok(style) = indicatif::ProgressStyle::with_template(&format!(
+        "{what} {{bar:40}} {{pos}}/{{len}} frames, {{per_sec}}, eta {{eta}}"
+    )) {
+        bar.set_style(style);
+    }
+    bar
+}
+
 fn sim_session(
     path: Option<PathBuf>,
     name: &str,
     repeats: u32,
     seed: u64,
     out: PathBuf,
+    frames: bool,
 ) -> Result<(), AppError> {
     use handover::sim::receiver::Subject;
+    use handover::sim::render::scene::{ObjectChoice, Renderer};
     let loaded = config::load(path.as_deref())?;
+    let c = &loaded.config;
     let t0 = Instant::now();
     let subjects = Subject::group(group(name));
-    let session =
-        handover::sim::session::Session::new(&subjects, repeats, loaded.config.object.mass_kg, seed)
-            .map_err(handover::sim::SimError::from)?;
+    let session = handover::sim::session::Session::new(&subjects, repeats, c.object.mass_kg, seed)
+        .map_err(handover::sim::SimError::from)?;
+    let camera = handover::sim::render::Camera::from_config(&c.camera);
+    let renderer = Renderer::new(camera, seed, ObjectChoice::PerTrial, c.object.mass_kg);
+    let dump_frames =
+        frames.then_some(handover::sim::DumpFrames { renderer: &renderer, threads: RENDER_THREADS });
+    let bar =
+        frames.then(|| progress_bar((session.duration_s() * c.vision.rate_hz).ceil() as u64, "rendering"));
     // A fixed log-time origin keeps the dump byte-identical for a seed.
-    let s = handover::sim::write_session_dump(&loaded.config, &session, &out, 1_700_000_000_000_000_000)?;
+    let s = handover::sim::write_session_dump_with(
+        c,
+        &session,
+        &out,
+        1_700_000_000_000_000_000,
+        dump_frames,
+        |n| {
+            if let Some(b) = &bar {
+                b.set_position(n);
+            }
+        },
+    )?;
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let secs = t0.elapsed().as_secs_f64();
+    let rendered = if frames {
+        format!(
+            ", {} {}x{} frames ({:.1} frames/s)",
+            s.frames,
+            camera.color.width,
+            camera.color.height,
+            s.frames as f64 / secs.max(1e-9)
+        )
+    } else {
+        String::new()
+    };
     println!(
-        "handover: simulated {} subjects x 6 actions x {repeats} = {} trials ({:.0} s of data, {} joint states) \
-         into {} in {:.2} s",
+        "handover: simulated {} subjects x 6 actions x {repeats} = {} trials ({:.0} s of data, {} joint states{rendered}) \
+         into {} in {secs:.2} s",
         subjects.len(),
         s.trials,
         session.duration_s(),
         s.joint_states,
         out.display(),
-        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+struct ImageArgs {
+    repeats: u32,
+    every: u64,
+    seed: u64,
+    sample: bool,
+    force: bool,
+}
+
+fn sim_images(path: Option<PathBuf>, name: &str, a: ImageArgs, out: PathBuf) -> Result<(), AppError> {
+    use handover::sim::images;
+    use handover::sim::receiver::Subject;
+    use handover::sim::render::scene::{ObjectChoice, Renderer};
+    let loaded = config::load(path.as_deref())?;
+    let c = &loaded.config;
+    let sim_err = |e: images::ImagesError| AppError::from(handover::sim::SimError::from(e));
+    images::check_out_dir(&out, a.force).map_err(sim_err)?;
+    let t0 = Instant::now();
+    let subjects = Subject::group(group(name));
+    let session = handover::sim::session::Session::new(&subjects, a.repeats, c.object.mass_kg, a.seed)
+        .map_err(handover::sim::SimError::from)?;
+    let camera = handover::sim::render::Camera::from_config(&c.camera);
+    let renderer = Renderer::new(camera, a.seed, ObjectChoice::PerTrial, c.object.mass_kg);
+    let (frames, kinds) = if a.sample {
+        let (f, k) = images::sample_frames(&session, c.vision.rate_hz);
+        (f, Some(k))
+    } else {
+        (images::session_frames(&session, c.vision.rate_hz, a.every), None)
+    };
+    let bar = progress_bar(frames.len() as u64, "rendering");
+    let mut sheet = Vec::new();
+    let summary = images::write_set(
+        &out,
+        &renderer,
+        &frames,
+        kinds.as_deref(),
+        RENDER_THREADS,
+        |n| bar.set_position(n as u64),
+        |f, gt| {
+            if a.sample {
+                sheet.push((f.clone(), gt.clone()));
+            }
+        },
+    )
+    .map_err(sim_err)?;
+    bar.finish_and_clear();
+    if let Some((w, h, rgb)) = images::contact_sheet(&sheet, 3) {
+        let file = out.join("contact-sheet.png");
+        let png = images::png_rgb(w, h, &rgb)
+            .map_err(|message| sim_err(images::ImagesError::Png { path: file.clone(), message }))?;
+        std::fs::write(&file, png)
+            .map_err(|source| sim_err(images::ImagesError::Io { path: file.clone(), source }))?;
+    }
+    let secs = t0.elapsed().as_secs_f64();
+    println!(
+        "handover: {} frames ({} boxes, {:.1} MB) into {} in {secs:.2} s ({:.1} frames/s)",
+        summary.frames,
+        summary.boxes,
+        summary.bytes as f64 / 1e6,
+        out.display(),
+        summary.frames as f64 / secs.max(1e-9)
     );
     Ok(())
 }

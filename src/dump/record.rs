@@ -24,6 +24,8 @@ pub struct RecordSummary {
     pub joint_states: u64,
     pub trials: u64,
     pub vision: u64,
+    /// Colour + depth frame pairs (each with a CameraInfo).
+    pub frames: u64,
 }
 
 #[allow(clippy::large_enum_variant)] // one per message on the recorder's own channel
@@ -39,8 +41,8 @@ pub(crate) struct SessionWriter {
     joint_states: u16,
     trial: u16,
     vision: u16,
-    /// Colour and depth image channels, when frames are written.
-    images: Option<(u16, u16)>,
+    /// Colour, depth and camera-info channels, when frames are written.
+    images: Option<(u16, u16, u16)>,
     names: Vec<String>,
     buf: Vec<u8>,
     summary: RecordSummary,
@@ -48,7 +50,7 @@ pub(crate) struct SessionWriter {
 
 impl SessionWriter {
     pub(crate) fn create(config: &Config, out: &Path, images: bool) -> Result<Self, DumpError> {
-        use crate::dump::ros2::Image;
+        use crate::dump::ros2::{CameraInfo, Image};
         let mut w = DumpWriter::create(out, Duration::from_secs(1))?;
         let t = &config.topics;
         let joint_states =
@@ -59,6 +61,7 @@ impl SessionWriter {
             Some((
                 w.channel(&t.color, Image::NAME, Image::SCHEMA, Encoding::Ros2)?,
                 w.channel(&t.depth, Image::NAME, Image::SCHEMA, Encoding::Ros2)?,
+                w.channel(&t.camera_info, CameraInfo::NAME, CameraInfo::SCHEMA, Encoding::Ros2)?,
             ))
         } else {
             None
@@ -111,23 +114,58 @@ impl SessionWriter {
         Ok(())
     }
 
-    /// One colour and one depth frame (square, `side` pixels).
-    fn frames(&mut self, ns: u64, side: u32, rgb: &[u8], depth: &[u8]) -> Result<(), DumpError> {
+    /// One colour frame (rgb8) and one depth frame (16UC1 little-endian),
+    /// each `(width, height, bytes)`; the sizes may differ (depth aligned to
+    /// colour at another resolution).
+    pub(crate) fn frames(
+        &mut self,
+        ns: u64,
+        rgb: (u32, u32, &[u8]),
+        depth: (u32, u32, &[u8]),
+    ) -> Result<(), DumpError> {
         use crate::dump::ros2::Image;
-        let Some((color, depth_ch)) = self.images else { return Ok(()) };
-        for (ch, encoding, data, bpp) in [(color, "rgb8", rgb, 3u32), (depth_ch, "16UC1", depth, 2u32)] {
+        let Some((color, depth_ch, _)) = self.images else { return Ok(()) };
+        for (ch, encoding, (width, height, data), bpp) in
+            [(color, "rgb8", rgb, 3u32), (depth_ch, "16UC1", depth, 2u32)]
+        {
             let img = Image {
                 header: Header { stamp: ros_time(ns), frame_id: "camera_color_frame".into() },
-                height: side,
-                width: side,
+                height,
+                width,
                 encoding,
                 is_bigendian: 0,
-                step: side * bpp,
+                step: width * bpp,
                 data,
             };
             self.put(ch, ns, &img)?;
         }
+        self.summary.frames += 1;
         Ok(())
+    }
+
+    /// The colour camera's calibration (pinhole, zero distortion), as a
+    /// driver publishes it beside every frame.
+    pub(crate) fn camera_info(
+        &mut self,
+        ns: u64,
+        width: u32,
+        height: u32,
+        k: [f64; 9],
+    ) -> Result<(), DumpError> {
+        use crate::dump::ros2::CameraInfo;
+        let Some((_, _, info)) = self.images else { return Ok(()) };
+        let msg = CameraInfo {
+            header: Header { stamp: ros_time(ns), frame_id: "camera_color_frame".into() },
+            height,
+            width,
+            distortion_model: "plumb_bob".into(),
+            d: vec![0.0; 5],
+            k,
+            r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            p: [k[0], 0.0, k[2], 0.0, 0.0, k[4], k[5], 0.0, 0.0, 0.0, 1.0, 0.0],
+            ..CameraInfo::default()
+        };
+        self.put(info, ns, &msg)
     }
 
     pub(crate) fn finish(self) -> Result<RecordSummary, DumpError> {
@@ -269,7 +307,7 @@ pub fn write_scripted_dump(
             session.vision(&VisionRecord::from_verdict(&v, |t| t.as_nanos()))?;
             let (side, rgb, depth) = &scenes[frame_index % 2];
             frame_index += 1;
-            session.frames(t_vision, *side, rgb, depth)?;
+            session.frames(t_vision, (*side, *side, rgb), (*side, *side, depth))?;
             next_vision = vision.next(&never);
         }
     }

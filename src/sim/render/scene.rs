@@ -307,7 +307,7 @@ fn hand_state(trial: &Trial, style: &Style, tau: f64, weight_n: f64) -> Option<H
     );
     if wraps {
         // Closing ends 0.15 s before the action starts: when `grasped_at` turns true.
-        let close_start = -0.35f64.min(approach);
+        let close_start = -(0.35f64.min(approach));
         let pre = V3::new(0.0, 0.0, 0.03);
         if tau < close_start {
             let s = smooth((tau + approach) / (approach + close_start).max(1e-3));

@@ -1,0 +1,586 @@
+//! Image training sets from the rendered scene: `handover sim images`.
+//!
+//! For each frame NAME: `images/NAME.png` (8-bit RGB), `images/NAME.xml`
+//! (Pascal VOC exactly as labelImg writes it), `depth/NAME.png` (16-bit
+//! grayscale, millimetres, 0 = no reading), and one row of `index.csv`.
+//! Box coordinates are VOC's 1-based inclusive pixels (labelImg clamps its
+//! minimum to 1 for the same reason); `truncated` follows labelImg's rule
+//! (the box touches the image border).
+//!
+//! Frames render on worker threads and are written in frame order, so the
+//! output is byte-identical whatever the thread count.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use crate::domain::ActionClass;
+use crate::sim::render::scene::{GroundTruth, ObjectKind, PixelBox, Renderer, FINGERS};
+use crate::sim::render::Frame;
+use crate::sim::session::{Session, Trial};
+use crate::sim::subject_name;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ImagesError {
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{}: cannot encode PNG: {message}", path.display())]
+    Png { path: PathBuf, message: String },
+    #[error("{}: folder is not empty; pass --force to write into it anyway", dir.display())]
+    NotEmpty { dir: PathBuf },
+    #[error("VOC annotation: {0}")]
+    Voc(String),
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ImagesError + '_ {
+    move |source| ImagesError::Io { path: path.to_path_buf(), source }
+}
+
+/// Renders `count` items on `threads` workers (`render(i)` must depend on
+/// `i` only) and lets `body` take them in index order through the closure
+/// it is given (`None` after the last). Workers stop when `body` returns.
+pub fn ordered<T: Send, R>(
+    count: usize,
+    threads: usize,
+    render: impl Fn(usize) -> T + Sync,
+    body: impl FnOnce(&mut dyn FnMut() -> Option<T>) -> R,
+) -> R {
+    if threads <= 1 || count < 2 {
+        let mut i = 0;
+        let mut next = || {
+            let item = (i < count).then(|| render(i));
+            i += 1;
+            item
+        };
+        return body(&mut next);
+    }
+    let counter = AtomicUsize::new(0);
+    std::thread::scope(|s| {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<(usize, T)>(threads * 4);
+        for _ in 0..threads {
+            let (tx, counter, render) = (tx.clone(), &counter, &render);
+            s.spawn(move || loop {
+                let i = counter.fetch_add(1, Ordering::Relaxed);
+                if i >= count || tx.send((i, render(i))).is_err() {
+                    break;
+                }
+            });
+        }
+        drop(tx);
+        let (mut pending, mut want) = (BTreeMap::new(), 0usize);
+        let mut next = move || loop {
+            if let Some(item) = pending.remove(&want) {
+                want += 1;
+                return Some(item);
+            }
+            match rx.recv() {
+                Ok((i, item)) => {
+                    pending.insert(i, item);
+                }
+                Err(_) => return None,
+            }
+        };
+        let result = body(&mut next);
+        // Dropping the receiver releases workers blocked on a full channel.
+        counter.store(count, Ordering::Relaxed);
+        drop(next);
+        result
+    })
+}
+
+/// [`ordered`] for a writer that takes every item: `write(i, item)`.
+pub fn in_order<T: Send, E>(
+    count: usize,
+    threads: usize,
+    render: impl Fn(usize) -> T + Sync,
+    mut write: impl FnMut(usize, T) -> Result<(), E>,
+) -> Result<(), E> {
+    ordered(count, threads, render, |next| {
+        for i in 0..count {
+            match next() {
+                Some(item) => write(i, item)?,
+                None => break,
+            }
+        }
+        Ok(())
+    })
+}
+
+/// 8-bit RGB PNG.
+pub fn png_rgb(width: u32, height: u32, rgb: &[u8]) -> Result<Vec<u8>, String> {
+    encode(width, height, png::ColorType::Rgb, png::BitDepth::Eight, rgb)
+}
+
+/// 16-bit grayscale PNG (PNG stores samples big-endian).
+pub fn png_gray16(width: u32, height: u32, v: &[u16]) -> Result<Vec<u8>, String> {
+    let be: Vec<u8> = v.iter().flat_map(|d| d.to_be_bytes()).collect();
+    encode(width, height, png::ColorType::Grayscale, png::BitDepth::Sixteen, &be)
+}
+
+fn encode(w: u32, h: u32, c: png::ColorType, d: png::BitDepth, data: &[u8]) -> Result<Vec<u8>, String> {
+    let mut out = Vec::new();
+    let mut e = png::Encoder::new(&mut out, w, h);
+    e.set_color(c);
+    e.set_depth(d);
+    let mut wr = e.write_header().map_err(|e| e.to_string())?;
+    wr.write_image_data(data).map_err(|e| e.to_string())?;
+    wr.finish().map_err(|e| e.to_string())?;
+    Ok(out)
+}
+
+/// One VOC object.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct VocObject {
+    pub name: String,
+    pub truncated: bool,
+    pub difficult: bool,
+    /// 1-based inclusive pixels: xmin, ymin, xmax, ymax.
+    pub bndbox: [u32; 4],
+}
+
+/// One VOC annotation (the fields labelImg writes).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Voc {
+    pub folder: String,
+    pub filename: String,
+    pub path: String,
+    pub width: u32,
+    pub height: u32,
+    pub depth: u32,
+    pub objects: Vec<VocObject>,
+}
+
+fn escape(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+}
+
+fn unescape(s: &str) -> String {
+    s.replace("&lt;", "<").replace("&gt;", ">").replace("&amp;", "&")
+}
+
+impl Voc {
+    /// A box's object, with labelImg's `truncated` rule.
+    pub fn object(name: &str, b: &PixelBox, width: u32, height: u32) -> VocObject {
+        let bndbox = [b.xmin + 1, b.ymin + 1, b.xmax + 1, b.ymax + 1];
+        let truncated = bndbox[3] == height || bndbox[1] == 1 || bndbox[2] == width || bndbox[0] == 1;
+        VocObject { name: name.to_string(), truncated, difficult: false, bndbox }
+    }
+
+    /// The XML, byte for byte as labelImg's PascalVocWriter saves it: no
+    /// declaration, tab indentation, a trailing newline.
+    pub fn to_xml(&self) -> String {
+        let mut x = String::new();
+        let _ = writeln!(x, "<annotation>");
+        let _ = writeln!(x, "\t<folder>{}</folder>", escape(&self.folder));
+        let _ = writeln!(x, "\t<filename>{}</filename>", escape(&self.filename));
+        let _ = writeln!(x, "\t<path>{}</path>", escape(&self.path));
+        let _ = writeln!(x, "\t<source>\n\t\t<database>Unknown</database>\n\t</source>");
+        let _ = writeln!(
+            x,
+            "\t<size>\n\t\t<width>{}</width>\n\t\t<height>{}</height>\n\t\t<depth>{}</depth>\n\t</size>",
+            self.width, self.height, self.depth
+        );
+        let _ = writeln!(x, "\t<segmented>0</segmented>");
+        for o in &self.objects {
+            let [a, b, c, d] = o.bndbox;
+            let _ = writeln!(x, "\t<object>");
+            let _ = writeln!(x, "\t\t<name>{}</name>", escape(&o.name));
+            let _ = writeln!(x, "\t\t<pose>Unspecified</pose>");
+            let _ = writeln!(x, "\t\t<truncated>{}</truncated>", u8::from(o.truncated));
+            let _ = writeln!(x, "\t\t<difficult>{}</difficult>", u8::from(o.difficult));
+            let _ = writeln!(x, "\t\t<bndbox>");
+            let _ = writeln!(
+                x,
+                "\t\t\t<xmin>{a}</xmin>\n\t\t\t<ymin>{b}</ymin>\n\t\t\t<xmax>{c}</xmax>\n\t\t\t<ymax>{d}</ymax>"
+            );
+            let _ = writeln!(x, "\t\t</bndbox>");
+            let _ = writeln!(x, "\t</object>");
+        }
+        let _ = writeln!(x, "</annotation>");
+        x
+    }
+
+    /// Reads the fields back (the flat subset of XML labelImg writes).
+    pub fn parse(xml: &str) -> Result<Voc, ImagesError> {
+        let err = |m: &str| ImagesError::Voc(m.to_string());
+        fn tag<'a>(s: &'a str, name: &str) -> Option<&'a str> {
+            let (open, close) = (format!("<{name}>"), format!("</{name}>"));
+            let start = s.find(&open)? + open.len();
+            let end = start + s[start..].find(&close)?;
+            Some(&s[start..end])
+        }
+        let text =
+            |s: &str, name: &str| tag(s, name).map(unescape).ok_or_else(|| err(&format!("no <{name}>")));
+        let num = |s: &str, name: &str| -> Result<u32, ImagesError> {
+            text(s, name)?.trim().parse().map_err(|_| err(&format!("<{name}> is not a number")))
+        };
+        let root = tag(xml, "annotation").ok_or_else(|| err("no <annotation>"))?;
+        let size = tag(root, "size").ok_or_else(|| err("no <size>"))?;
+        let mut objects = Vec::new();
+        let mut rest = root;
+        while let Some(o) = tag(rest, "object") {
+            let b = tag(o, "bndbox").ok_or_else(|| err("object without <bndbox>"))?;
+            objects.push(VocObject {
+                name: text(o, "name")?,
+                truncated: num(o, "truncated")? != 0,
+                difficult: num(o, "difficult")? != 0,
+                bndbox: [num(b, "xmin")?, num(b, "ymin")?, num(b, "xmax")?, num(b, "ymax")?],
+            });
+            let end = rest.find("</object>").map_or(rest.len(), |i| i + "</object>".len());
+            rest = &rest[end..];
+        }
+        Ok(Voc {
+            folder: text(root, "folder")?,
+            filename: text(root, "filename")?,
+            path: text(root, "path")?,
+            width: num(size, "width")?,
+            height: num(size, "height")?,
+            depth: num(size, "depth")?,
+            objects,
+        })
+    }
+}
+
+/// The labelled boxes of a frame: thumb tip, visible finger tips, object.
+pub fn voc_objects(gt: &GroundTruth, width: u32, height: u32) -> Vec<VocObject> {
+    let mut v = Vec::new();
+    for t in &gt.tips {
+        if let Some(b) = &t.bbox {
+            let name = if t.digit == 0 { "thumb_tip" } else { "finger_tip" };
+            v.push(Voc::object(name, b, width, height));
+        }
+    }
+    if let Some(b) = &gt.object_box {
+        v.push(Voc::object("object", b, width, height));
+    }
+    v
+}
+
+/// One frame to render: session time, frame index, its trial.
+#[derive(Clone, Copy, Debug)]
+pub struct FrameRef<'a> {
+    pub index: u64,
+    pub t_s: f64,
+    pub trial: Option<&'a Trial>,
+}
+
+/// Every `every`-th frame of a session at `rate_hz`.
+pub fn session_frames(session: &Session, rate_hz: f64, every: u64) -> Vec<FrameRef<'_>> {
+    let n = (session.duration_s() * rate_hz).floor() as u64;
+    (0..n)
+        .step_by(every.max(1) as usize)
+        .map(|index| {
+            let t_s = index as f64 / rate_hz;
+            FrameRef { index, t_s, trial: session.trial_at(t_s) }
+        })
+        .collect()
+}
+
+/// A small set for a person to look at: each action once, mid-action (a
+/// bump at its touch), each from another subject, the object kinds in turn
+/// (each twice). Six frames keep the committed sample small: noisy
+/// colour PNGs hardly compress.
+pub fn sample_frames(session: &Session, rate_hz: f64) -> (Vec<FrameRef<'_>>, Vec<ObjectKind>) {
+    let (mut frames, mut kinds) = (Vec::new(), Vec::new());
+    for (n, action) in ActionClass::ALL.into_iter().enumerate() {
+        let mut of_action = session.trials.iter().filter(|t| t.action == action);
+        let count = of_action.clone().count();
+        let Some(tr) = of_action.nth(n * 3 % count.max(1)) else { continue };
+        let a = tr.start_s + tr.timeline.action_start_s();
+        let t = if action == ActionClass::Bump { a + 0.03 } else { a + 0.8 };
+        let index = (t * rate_hz).round() as u64;
+        frames.push(FrameRef { index, t_s: index as f64 / rate_hz, trial: Some(tr) });
+        kinds.push(ObjectKind::ALL[kinds.len() % 3]);
+    }
+    (frames, kinds)
+}
+
+/// What `write_set` wrote.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct SetSummary {
+    pub frames: usize,
+    pub boxes: usize,
+    pub bytes: u64,
+}
+
+/// Fails unless `dir` is missing or empty, or `force`.
+pub fn check_out_dir(dir: &Path, force: bool) -> Result<(), ImagesError> {
+    match std::fs::read_dir(dir) {
+        Ok(entries) => {
+            let empty = entries.into_iter().next().is_none();
+            if empty || force {
+                Ok(())
+            } else {
+                Err(ImagesError::NotEmpty { dir: dir.to_path_buf() })
+            }
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(ImagesError::Io { path: dir.to_path_buf(), source: e }),
+    }
+}
+
+/// The files of one frame, encoded (on a worker thread).
+struct Encoded {
+    name: String,
+    rgb_png: Vec<u8>,
+    depth_png: Vec<u8>,
+    xml: String,
+    csv: String,
+    boxes: usize,
+    frame: Frame,
+    gt: GroundTruth,
+}
+
+/// Renders and writes `frames` into `dir` (see the module docs). `objects`
+/// overrides the renderer's object choice per frame (the sample set).
+/// `progress` is told after each frame.
+pub fn write_set(
+    dir: &Path,
+    renderer: &Renderer,
+    frames: &[FrameRef<'_>],
+    objects: Option<&[ObjectKind]>,
+    threads: usize,
+    mut progress: impl FnMut(usize),
+    mut each: impl FnMut(&Frame, &GroundTruth),
+) -> Result<SetSummary, ImagesError> {
+    let (images, depth) = (dir.join("images"), dir.join("depth"));
+    for d in [&images, &depth] {
+        std::fs::create_dir_all(d).map_err(io(d))?;
+    }
+    // labelImg writes the image's path as the labeller saw it: absolute.
+    let abs_images = std::path::absolute(&images).unwrap_or_else(|_| images.clone());
+    let mut csv = String::from("name,trial,subject,action,time_s,grasped,object");
+    for f in FINGERS {
+        let _ = write!(csv, ",{f}_x,{f}_y,{f}_z");
+    }
+    csv.push('\n');
+    let mut summary = SetSummary::default();
+    let render = |i: usize| -> Result<Encoded, ImagesError> {
+        let f = &frames[i];
+        let r = match objects.and_then(|o| o.get(i)) {
+            Some(&k) => {
+                Renderer { objects: crate::sim::render::scene::ObjectChoice::Fixed(k), ..renderer.clone() }
+            }
+            None => renderer.clone(),
+        };
+        let (frame, gt) = r.frame(f.trial, f.t_s, f.index);
+        let k = &frame.camera;
+        let name = format!("frame_{:06}", f.index);
+        let png_err = |path: PathBuf| move |message| ImagesError::Png { path, message };
+        let rgb_png = png_rgb(k.color.width, k.color.height, &frame.rgb)
+            .map_err(png_err(images.join(format!("{name}.png"))))?;
+        let depth_png = png_gray16(k.depth.width, k.depth.height, &frame.depth_mm)
+            .map_err(png_err(depth.join(format!("{name}.png"))))?;
+        let objects = voc_objects(&gt, k.color.width, k.color.height);
+        let voc = Voc {
+            folder: "images".into(),
+            filename: format!("{name}.png"),
+            path: abs_images.join(format!("{name}.png")).display().to_string(),
+            width: k.color.width,
+            height: k.color.height,
+            depth: 3,
+            objects,
+        };
+        let mut row = String::new();
+        let (trial, subject, action) = match f.trial {
+            Some(t) => (t.index.to_string(), subject_name(&t.subject), t.action.name()),
+            None => (String::new(), String::new(), ""),
+        };
+        let _ =
+            write!(row, "{name},{trial},{subject},{action},{:.4},{},{}", f.t_s, gt.grasped, gt.object.name());
+        for d in 0..5 {
+            match gt.tips.get(d) {
+                Some(t) => {
+                    let _ = write!(row, ",{:.5},{:.5},{:.5}", t.point.x, t.point.y, t.point.z);
+                }
+                None => row.push_str(",,,"),
+            }
+        }
+        row.push('\n');
+        Ok(Encoded {
+            name,
+            rgb_png,
+            depth_png,
+            xml: voc.to_xml(),
+            csv: row,
+            boxes: voc.objects.len(),
+            frame,
+            gt,
+        })
+    };
+    in_order(frames.len(), threads, render, |i, e| -> Result<(), ImagesError> {
+        let e = e?;
+        for (path, bytes) in [
+            (images.join(format!("{}.png", e.name)), &e.rgb_png[..]),
+            (images.join(format!("{}.xml", e.name)), e.xml.as_bytes()),
+            (depth.join(format!("{}.png", e.name)), &e.depth_png[..]),
+        ] {
+            std::fs::write(&path, bytes).map_err(io(&path))?;
+            summary.bytes += bytes.len() as u64;
+        }
+        csv.push_str(&e.csv);
+        summary.frames += 1;
+        summary.boxes += e.boxes;
+        each(&e.frame, &e.gt);
+        progress(i + 1);
+        Ok(())
+    })?;
+    let index = dir.join("index.csv");
+    std::fs::write(&index, csv.as_bytes()).map_err(io(&index))?;
+    summary.bytes += csv.len() as u64;
+    Ok(summary)
+}
+
+/// A grid of frames with their ground-truth boxes drawn (thumb tips red,
+/// finger tips green, the object blue), `cols` wide.
+pub fn contact_sheet(frames: &[(Frame, GroundTruth)], cols: usize) -> Option<(u32, u32, Vec<u8>)> {
+    let first = frames.first()?;
+    let (w, h) = (first.0.camera.color.width as usize, first.0.camera.color.height as usize);
+    let cols = cols.max(1);
+    let rows = frames.len().div_ceil(cols);
+    let gap = 4;
+    let (sw, sh) = (cols * (w + gap) + gap, rows * (h + gap) + gap);
+    let mut sheet = vec![255u8; sw * sh * 3];
+    for (n, (frame, gt)) in frames.iter().enumerate() {
+        if frame.camera.color.width as usize != w || frame.camera.color.height as usize != h {
+            continue;
+        }
+        let (ox, oy) = (gap + (n % cols) * (w + gap), gap + (n / cols) * (h + gap));
+        for y in 0..h {
+            let src = &frame.rgb[y * w * 3..(y + 1) * w * 3];
+            let dst = ((oy + y) * sw + ox) * 3;
+            sheet[dst..dst + w * 3].copy_from_slice(src);
+        }
+        let mut rect = |b: &PixelBox, c: [u8; 3]| {
+            let mut put = |x: u32, y: u32| {
+                let i = ((oy + y as usize) * sw + ox + x as usize) * 3;
+                sheet[i..i + 3].copy_from_slice(&c);
+            };
+            for x in b.xmin..=b.xmax {
+                put(x, b.ymin);
+                put(x, b.ymax);
+            }
+            for y in b.ymin..=b.ymax {
+                put(b.xmin, y);
+                put(b.xmax, y);
+            }
+        };
+        if let Some(b) = &gt.object_box {
+            rect(b, [40, 90, 255]);
+        }
+        for t in &gt.tips {
+            if let Some(b) = &t.bbox {
+                rect(b, if t.digit == 0 { [255, 30, 30] } else { [30, 230, 30] });
+            }
+        }
+    }
+    Some((sw as u32, sh as u32, sheet))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::receiver::{Group, Subject};
+    use crate::sim::render::scene::ObjectChoice;
+    use crate::sim::render::Camera;
+
+    const LABELIMG: &str = "<annotation>\n\t<folder>images</folder>\n\t<filename>a.png</filename>\n\t\
+        <path>/data/images/a.png</path>\n\t<source>\n\t\t<database>Unknown</database>\n\t</source>\n\t\
+        <size>\n\t\t<width>320</width>\n\t\t<height>180</height>\n\t\t<depth>3</depth>\n\t</size>\n\t\
+        <segmented>0</segmented>\n\t<object>\n\t\t<name>thumb_tip</name>\n\t\t<pose>Unspecified</pose>\n\t\t\
+        <truncated>0</truncated>\n\t\t<difficult>0</difficult>\n\t\t<bndbox>\n\t\t\t<xmin>10</xmin>\n\t\t\t\
+        <ymin>20</ymin>\n\t\t\t<xmax>30</xmax>\n\t\t\t<ymax>40</ymax>\n\t\t</bndbox>\n\t</object>\n\
+        </annotation>\n";
+
+    #[test]
+    fn voc_matches_labelimg_layout_and_parses_back() {
+        let b = PixelBox { xmin: 9, ymin: 19, xmax: 29, ymax: 39, pixels: 100 };
+        let voc = Voc {
+            folder: "images".into(),
+            filename: "a.png".into(),
+            path: "/data/images/a.png".into(),
+            width: 320,
+            height: 180,
+            depth: 3,
+            objects: vec![Voc::object("thumb_tip", &b, 320, 180)],
+        };
+        assert_eq!(voc.to_xml(), LABELIMG);
+        assert_eq!(Voc::parse(&voc.to_xml()).unwrap(), voc);
+        // labelImg's truncation rule: a box on the border.
+        let edge = PixelBox { xmin: 0, ymin: 5, xmax: 7, ymax: 9, pixels: 1 };
+        assert!(Voc::object("object", &edge, 320, 180).truncated);
+        let many =
+            Voc { objects: vec![voc.objects[0].clone(), Voc::object("object", &edge, 320, 180)], ..voc };
+        assert_eq!(Voc::parse(&many.to_xml()).unwrap(), many);
+        assert!(Voc::parse("<annotation></annotation>").is_err());
+    }
+
+    #[test]
+    fn in_order_is_the_same_on_any_thread_count() {
+        let run = |threads| {
+            let mut v = Vec::new();
+            in_order(
+                50,
+                threads,
+                |i| i * i,
+                |i, x| -> Result<(), ()> {
+                    v.push((i, x));
+                    Ok(())
+                },
+            )
+            .unwrap();
+            v
+        };
+        assert_eq!(run(1), run(2));
+        assert_eq!(run(3), (0..50).map(|i| (i, i * i)).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn an_image_set_is_byte_identical_on_one_and_two_threads() {
+        let session = Session::new(&Subject::group(Group::Collection)[..1], 1, 0.35, 2).unwrap();
+        let mut cam = Camera::default_320x180();
+        cam.color = cam.color.scaled(96, 54);
+        cam.depth = cam.color.scaled(48, 27);
+        let r = Renderer::new(cam, 5, ObjectChoice::PerTrial, 0.35);
+        let frames = session_frames(&session, 30.0, 90);
+        assert!(frames.len() >= 6);
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+        let s1 = write_set(&a, &r, &frames, None, 1, |_| {}, |_, _| {}).unwrap();
+        let s2 = write_set(&b, &r, &frames, None, 2, |_| {}, |_, _| {}).unwrap();
+        assert_eq!(s1, s2);
+        for f in &frames {
+            for file in
+                [format!("images/frame_{:06}.png", f.index), format!("depth/frame_{:06}.png", f.index)]
+            {
+                assert_eq!(std::fs::read(a.join(&file)).unwrap(), std::fs::read(b.join(&file)).unwrap());
+            }
+            // The XML names its own folder; otherwise the same.
+            let xml = format!("images/frame_{:06}.xml", f.index);
+            let (xa, xb) = (
+                std::fs::read_to_string(a.join(&xml)).unwrap(),
+                std::fs::read_to_string(b.join(&xml)).unwrap(),
+            );
+            assert_eq!(
+                xa.replace(&*a.display().to_string(), "D"),
+                xb.replace(&*b.display().to_string(), "D")
+            );
+            let voc = Voc::parse(&xa).unwrap();
+            assert_eq!((voc.width, voc.height, voc.filename), (96, 54, format!("frame_{:06}.png", f.index)));
+        }
+        let ia = std::fs::read(a.join("index.csv")).unwrap();
+        assert_eq!(ia, std::fs::read(b.join("index.csv")).unwrap());
+        assert_eq!(ia.iter().filter(|&&c| c == b'\n').count(), frames.len() + 1);
+        // The PNG decodes to what was rendered.
+        let decoder = png::Decoder::new(std::fs::File::open(a.join("depth/frame_000090.png")).unwrap());
+        let info = decoder.read_info().unwrap().info().clone();
+        assert_eq!((info.width, info.height, info.bit_depth), (48, 27, png::BitDepth::Sixteen));
+        assert!(matches!(check_out_dir(&a, false), Err(ImagesError::NotEmpty { .. })));
+        assert!(check_out_dir(&a, true).is_ok() && check_out_dir(&dir.path().join("new"), false).is_ok());
+    }
+}
