@@ -9,7 +9,7 @@
 //! bounding sphere, so a frame costs about one test per covered pixel.
 //!
 //! The output is what a RealSense-like module delivers: rgb8 colour (Lambert
-//! + ambient under one directional light, a procedural backdrop, optional
+//! plus ambient under one directional light, a procedural backdrop, optional
 //! blur, Gaussian sensor noise) and 16UC1 depth in millimetres aligned to
 //! colour, optionally at another size, with depth-dependent noise and
 //! missing pixels (0). Plus the noise-free ID buffer the ground truth comes

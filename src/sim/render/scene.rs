@@ -389,6 +389,7 @@ fn hand_prims(m: &HandModel, style: &Style, kind: ObjectKind, st: &HandState) ->
     let cap =
         |a: V3, b: V3, r: f64, id: u16| Primitive { shape: Shape::Capsule { a, b, r }, albedo: m.skin, id };
     // Fingers: tip first, then back along the curve.
+    #[allow(clippy::needless_range_loop)] // `digit` also picks the label and the height
     for digit in 1..5 {
         let (l, r) = m.fingers[digit];
         let curve = Curve { ax: hx + r + grow, az: hz + r + grow, exp };
