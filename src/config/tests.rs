@@ -152,3 +152,17 @@ fn load_reads_files_and_names_missing_ones() {
     assert!(matches!(err, ConfigError::Read { .. }));
     assert!(err.to_string().contains("nope.toml"));
 }
+
+#[test]
+fn camera_section_is_checked_and_located() {
+    let c = parse(DEFAULT_CONFIG_TOML, DEFAULT_CONFIG_NAME).unwrap();
+    assert_eq!((c.camera.width, c.camera.height, c.camera.depth_scale), (320, 180, 0.5));
+    let text = replace_once(DEFAULT_CONFIG_TOML, "depth_scale = 0.5", "depth_scale = 2.0");
+    let err = invalid(&text);
+    assert_eq!(err.key(), "camera.depth_scale");
+    assert!(err.to_string().contains(&format!(":{}:", line_of(&text, "depth_scale = 2.0"))), "{err}");
+    let text = replace_once(DEFAULT_CONFIG_TOML, "max_depth_m = 6.0", "max_depth_m = 0.15");
+    assert_eq!(invalid(&text).key(), "camera.max_depth_m");
+    let text = replace_once(DEFAULT_CONFIG_TOML, "cx = 620.91", "cx = 1620.91");
+    assert_eq!(invalid(&text).key(), "camera.cx");
+}
