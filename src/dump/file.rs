@@ -9,7 +9,7 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// The QoS rosbag2 records for a reliable, volatile, keep-all publisher
 /// (`offered_qos_profiles` channel metadata, YAML, as the ROS 2 profile asks).
@@ -49,15 +49,19 @@ pub enum Encoding {
     Json,
 }
 
-/// Writes an MCAP file: lz4-compressed chunks, flushed at least every
-/// `flush_every` so that a killed writer loses at most that much.
+/// Writes an MCAP file: lz4-compressed chunks, flushed once the messages'
+/// log time has advanced by `flush_every`, so that a killed writer loses at
+/// most that much data. Log time, not the wall clock, decides, so the same
+/// messages always give the same bytes however fast they are written (live,
+/// log time follows the wall clock anyway).
 pub struct DumpWriter {
     path: PathBuf,
     writer: Option<mcap::Writer<BufWriter<File>>>,
     channels: BTreeMap<String, u16>,
     sequence: BTreeMap<u16, u32>,
     flush_every: Duration,
-    last_flush: Instant,
+    /// Log time of the first message after the last flush.
+    chunk_start_ns: Option<u64>,
 }
 
 impl DumpWriter {
@@ -78,7 +82,7 @@ impl DumpWriter {
             channels: BTreeMap::new(),
             sequence: BTreeMap::new(),
             flush_every,
-            last_flush: Instant::now(),
+            chunk_start_ns: None,
         })
     }
 
@@ -126,7 +130,8 @@ impl DumpWriter {
             publish_time: log_time_ns,
         };
         let path = self.path.clone();
-        let due = self.last_flush.elapsed() >= self.flush_every;
+        let start = *self.chunk_start_ns.get_or_insert(log_time_ns);
+        let due = log_time_ns.saturating_sub(start) >= self.flush_every.as_nanos() as u64;
         let w = self.writer_mut()?;
         w.write_to_known_channel(&header, data).map_err(|e| mcap_err(&path, e))?;
         if due {
@@ -139,7 +144,7 @@ impl DumpWriter {
     pub fn flush(&mut self) -> Result<(), DumpError> {
         let path = self.path.clone();
         self.writer_mut()?.flush().map_err(|e| mcap_err(&path, e))?;
-        self.last_flush = Instant::now();
+        self.chunk_start_ns = None;
         Ok(())
     }
 

@@ -175,6 +175,29 @@ mod tests {
         assert!(trials[0].contains("\"subject\":\"collection-00\""), "{}", trials[0]);
     }
 
+    /// The arm's real-time port streams at 1 kHz; the simulator samples at
+    /// whatever torque.rate_hz says, on the same continuous force model.
+    #[test]
+    fn a_session_samples_torques_at_1_khz_too() {
+        let text = DEFAULT_CONFIG_TOML.replace("\nrate_hz = 40.0\n", "\nrate_hz = 1000.0\n");
+        let config = parse(&text, "1khz").unwrap();
+        assert_eq!(config.torque.period_ns(), 1_000_000);
+        let session = Session::new(&Subject::group(Group::Collection)[..1], 1, 0.35, 5).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let s = write_session_dump(&config, &session, &dir.path().join("1khz.mcap"), 0).unwrap();
+        assert_eq!(s.joint_states, (session.duration_s() * 1000.0).round() as u64);
+        let r = DumpReader::open(&dir.path().join("1khz.mcap")).unwrap();
+        let stamps: Vec<u64> = r
+            .messages()
+            .unwrap()
+            .map(|m| m.unwrap())
+            .filter(|m| m.topic() == config.topics.joint_states)
+            .take(5)
+            .map(|m| m.log_time_ns)
+            .collect();
+        assert!(stamps.windows(2).all(|w| w[1] - w[0] == 1_000_000), "{stamps:?}");
+    }
+
     #[test]
     fn a_session_dump_with_frames_has_images_and_camera_info_on_any_thread_count() {
         use crate::dump::ros2::{CameraInfo, Image, RosMessage};
