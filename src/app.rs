@@ -1,6 +1,7 @@
 //! Assembles a runtime from a configuration: the glue between config and
 //! the stages, kept out of main.rs so tests and benches build the same thing.
 
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -33,6 +34,8 @@ pub enum AppError {
     Dump(#[from] crate::dump::file::DumpError),
     #[error(transparent)]
     Sim(#[from] crate::sim::SimError),
+    #[error(transparent)]
+    Eval(#[from] crate::eval::EvalError),
 }
 
 /// Documented exit codes of the `handover` binary.
@@ -64,8 +67,29 @@ impl AppError {
             | AppError::Sim(crate::sim::SimError::Dump(_))
             | AppError::Sim(crate::sim::SimError::Images(_)) => exit::DUMP,
             AppError::Sim(crate::sim::SimError::Arm(_)) => exit::RUNTIME,
+            AppError::Eval(_) => exit::DUMP,
         }
     }
+}
+
+/// Writes `dir/summary.json` and `dir/report.html`; returns their paths.
+pub fn write_eval(
+    dir: &Path,
+    evaluation: &crate::eval::Evaluation,
+    summary: &crate::eval::Summary,
+) -> Result<Vec<PathBuf>, AppError> {
+    let io = |file: &Path| {
+        let file = file.to_path_buf();
+        move |source| AppError::Dump(crate::dump::file::DumpError::Io { file, source })
+    };
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let json = dir.join("summary.json");
+    let mut text = serde_json::to_string_pretty(summary).unwrap_or_default();
+    text.push('\n');
+    std::fs::write(&json, text).map_err(io(&json))?;
+    let html = dir.join("report.html");
+    std::fs::write(&html, crate::eval::report::html(evaluation, summary)).map_err(io(&html))?;
+    Ok(vec![json, html])
 }
 
 /// The hand options a configuration asks for.

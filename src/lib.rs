@@ -5,6 +5,7 @@ pub mod app;
 pub mod config;
 pub mod domain;
 pub mod dump;
+pub mod eval;
 pub mod fusion;
 pub mod hand;
 pub mod rng;

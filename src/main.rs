@@ -31,7 +31,7 @@ struct Cli {
 enum Command {
     /// Run the controller: sources -> torque CNN + vision -> fusion FSM -> hand.
     ///
-    /// Without --config it runs the embedded default: the scripted arm and
+    /// Without --config it runs the embedded default: the simulated arm and
     /// camera and the dry-run `log` hand (no hardware, no network). Prints
     /// every decision and each trial's outcome; stops on Ctrl-C / SIGTERM
     /// (the hand is left holding) or after --duration.
@@ -45,6 +45,25 @@ enum Command {
         /// Decision log (MCAP) to write (default: runtime.decision_log).
         #[arg(long)]
         log: Option<PathBuf>,
+    },
+    /// Evaluate a dump with trial annotations, as the paper's Tables II and III.
+    ///
+    /// Replays every trial in each mode, scores it by Table I, prints the
+    /// tables (with unsafe, missed and late releases and the release latency)
+    /// and writes DIR/summary.json (byte-identical for the same dump) and
+    /// DIR/report.html (self-contained, with plots).
+    Eval {
+        /// The dump to evaluate (e.g. from `handover sim session`).
+        dump: PathBuf,
+        /// Modes to replay, comma-separated: fusion, torque, vision.
+        #[arg(long, value_delimiter = ',', default_value = "fusion,torque,vision")]
+        modes: Vec<EvalMode>,
+        /// Folder for summary.json and report.html.
+        #[arg(long, short, default_value = "eval")]
+        out: PathBuf,
+        /// Configuration file (default: the embedded config.toml).
+        #[arg(long, short)]
+        config: Option<PathBuf>,
     },
     /// Replay a dump (MCAP, ROS 2 messages) through the controller.
     ///
@@ -172,6 +191,32 @@ enum SimCommand {
     },
 }
 
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum EvalMode {
+    Fusion,
+    Torque,
+    Vision,
+}
+
+impl From<EvalMode> for handover::config::FusionMode {
+    fn from(m: EvalMode) -> Self {
+        match m {
+            EvalMode::Fusion => Self::Fusion,
+            EvalMode::Torque => Self::TorqueOnly,
+            EvalMode::Vision => Self::VisionOnly,
+        }
+    }
+}
+
+/// `eval` replays each trial three times: its per-command dry-run hand
+/// lines would drown the tables, so it logs warnings only unless RUST_LOG says.
+fn default_log_level(command: &Command) -> &'static str {
+    match command {
+        Command::Eval { .. } => "warn",
+        _ => "info",
+    }
+}
+
 fn parse_seconds(s: &str) -> Result<Duration, String> {
     let v: f64 = s.parse().map_err(|e| format!("{s:?} is not a number of seconds: {e}"))?;
     if !(v > 0.0 && v <= 7.0 * 86_400.0) {
@@ -188,7 +233,7 @@ fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_log_level(&cli.command))),
         )
         .with_writer(writer)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
@@ -198,6 +243,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::CheckConfig { path } => check_config(path),
         Command::Run { config, duration, log } => run(config, duration, log),
+        Command::Eval { dump, modes, out, config } => eval(config, dump, &modes, out),
         Command::Replay { dump, config, realtime, log } => replay(config, dump, realtime, log),
         Command::Record { out, config, duration } => record(config, out, duration),
         Command::Sim(SimCommand::Session { subjects, repeats, seed, out, config, frames }) => {
@@ -325,6 +371,40 @@ fn counts(r: &handover::runtime::RunReport) -> String {
         r.vision_verdicts,
         r.dropped_events
     )
+}
+
+fn eval(path: Option<PathBuf>, dump: PathBuf, modes: &[EvalMode], out: PathBuf) -> Result<(), AppError> {
+    let loaded = config::load(path.as_deref())?;
+    let modes: Vec<_> = modes.iter().map(|&m| m.into()).collect();
+    let t0 = Instant::now();
+    // Fail on a bad model before the first replay.
+    drop(app::load_classifier(&loaded)?);
+    let bar = indicatif::ProgressBar::with_draw_target(
+        Some(modes.len() as u64),
+        indicatif::ProgressDrawTarget::stderr(),
+    );
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("evaluating {bar:40} {pos}/{len} modes, {elapsed}")
+    {
+        bar.set_style(style);
+    }
+    bar.tick();
+    let parts = || Ok::<_, AppError>((app::load_classifier(&loaded)?, app::replay_hand(&loaded)?));
+    let evaluation =
+        handover::eval::evaluate(&loaded.config, &dump, &modes, parts, |n| bar.set_position(n as u64));
+    bar.finish_and_clear();
+    let evaluation = evaluation?;
+    let summary = evaluation.summary();
+    print!("{}", summary.tables());
+    let written = app::write_eval(&out, &evaluation, &summary)?;
+    println!(
+        "handover: evaluated {} trials x {} modes in {:.1} s; wrote {}",
+        summary.trials,
+        modes.len(),
+        t0.elapsed().as_secs_f64(),
+        written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+    );
+    Ok(())
 }
 
 fn replay(

@@ -223,3 +223,38 @@ fn sim_windows_writes_labelled_training_windows() {
     let npy = std::fs::metadata(dir.path().join("windows.npy")).unwrap().len();
     assert!(npy > (windows * 7 * 40 * 4) as u64, "{npy} bytes");
 }
+
+#[test]
+fn eval_prints_the_tables_and_writes_the_same_summary_twice() {
+    let dir = tempfile::tempdir().unwrap();
+    let dump = dir.path().join("collection.mcap");
+    let out = handover(&["sim", "session", "--subjects", "collection", "--out", dump.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    for d in [&a, &b] {
+        let out = handover(&["eval", dump.to_str().unwrap(), "--out", d.to_str().unwrap()]);
+        let stdout = text(&out.stdout);
+        assert_eq!(out.status.code(), Some(0), "{stdout}\n{}", text(&out.stderr));
+        assert!(stdout.contains("Table II") && stdout.contains("Table III"), "{stdout}");
+        assert!(
+            stdout.contains("vision-only") && stdout.contains("evaluated 60 trials x 3 modes"),
+            "{stdout}"
+        );
+    }
+    let (sa, sb) =
+        (std::fs::read(a.join("summary.json")).unwrap(), std::fs::read(b.join("summary.json")).unwrap());
+    assert_eq!(sa, sb, "summary.json is byte-identical on the same dump");
+    let html = std::fs::read_to_string(a.join("report.html")).unwrap();
+    assert!(html.contains("<svg") && html.contains("Table III"));
+    // Only the fusion mode, and a dump without trials is refused (exit 6).
+    let out = handover(&["eval", dump.to_str().unwrap(), "--modes", "fusion", "--out", a.to_str().unwrap()]);
+    assert!(!text(&out.stdout).contains("vision-only"), "{}", text(&out.stdout));
+    let empty = dir.path().join("empty.mcap");
+    handover::dump::file::DumpWriter::create(&empty, std::time::Duration::from_secs(1))
+        .unwrap()
+        .finish()
+        .unwrap();
+    let out = handover(&["eval", empty.to_str().unwrap(), "--out", b.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(6), "{}", text(&out.stderr));
+    assert!(text(&out.stderr).contains("no trial annotations"), "{}", text(&out.stderr));
+}

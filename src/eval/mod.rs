@@ -1,0 +1,499 @@
+//! `handover eval`: the paper's evaluation on any dump with trial
+//! annotations. Every trial is replayed in each fusion mode (fusion,
+//! torque-only, vision-only), scored by Table I (no-action, bump, push:
+//! success = no release; hold, pull, pull-up: success = release) and
+//! summarised as Tables II and III, with what the paper does not count:
+//! unsafe releases, late and missed releases, release latency.
+//!
+//! The replay is the lock-step runtime (`dump::replay`), the same code path
+//! as `handover replay`, so the figures are the controller's own. Output is
+//! deterministic: the same dump gives a byte-identical summary.
+
+pub mod report;
+mod svg;
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+
+use serde::Serialize;
+
+use crate::config::{Config, FusionMode};
+use crate::domain::{ActionClass, JOINTS};
+use crate::dump::file::{DumpError, DumpReader};
+use crate::dump::replay::{replay, torques_by_name, ReplaySummary};
+use crate::dump::ros2::{JointState, RosMessage, StringMsg};
+use crate::dump::trial::TrialAnnotation;
+use crate::hand::Hand;
+use crate::runtime::decisions::{Decision, TrialTracker};
+use crate::runtime::lockstep::Lockstep;
+use crate::time::Timestamp;
+use crate::torque::TorqueClassifier;
+
+/// The paper's Table III success rates (180 trials each).
+pub const PAPER_RATES: [(FusionMode, f64); 3] =
+    [(FusionMode::TorqueOnly, 0.90), (FusionMode::VisionOnly, 0.79), (FusionMode::Fusion, 0.98)];
+
+/// A release later than this after the action began is counted late.
+pub const LATE_RELEASE_S: f64 = 1.0;
+
+/// Where in the action the torque CNN's verdict for the confusion matrix is
+/// read: the paper's window, 0.5 to 1.5 s into the action.
+const CONFUSION_WINDOW_S: (f64, f64) = (0.5, 1.5);
+
+pub fn mode_name(m: FusionMode) -> &'static str {
+    match m {
+        FusionMode::Fusion => "fusion",
+        FusionMode::TorqueOnly => "torque-only",
+        FusionMode::VisionOnly => "vision-only",
+    }
+}
+
+/// One trial in one mode.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TrialResult {
+    pub released: bool,
+    pub success: bool,
+    /// Released in a no-action, bump or push trial.
+    pub unsafe_release: bool,
+    pub latency_ms: Option<f64>,
+    pub faults: u32,
+}
+
+/// What a trial's class probabilities did (from the fusion run), for the
+/// report's traces and the confusion matrix.
+#[derive(Clone, Debug, Default)]
+pub struct TrialTrace {
+    /// (seconds from the trial's start, probabilities in class order).
+    pub probabilities: Vec<(f64, [f32; ActionClass::COUNT])>,
+    /// (seconds from the trial's start, joint torques N·m).
+    pub torques: Vec<(f64, [f64; JOINTS])>,
+    pub release_s: Option<f64>,
+    pub action_start_s: f64,
+    pub len_s: f64,
+}
+
+#[derive(Clone, Debug)]
+pub struct Trial {
+    pub index: u32,
+    pub subject: String,
+    pub action: ActionClass,
+    /// Per mode, in the order asked for.
+    pub results: Vec<(FusionMode, TrialResult)>,
+    /// The torque CNN's majority class in the paper's window.
+    pub torque_class: Option<ActionClass>,
+    pub trace: TrialTrace,
+}
+
+/// Everything `eval` found.
+#[derive(Clone, Debug)]
+pub struct Evaluation {
+    pub dump_name: String,
+    pub modes: Vec<FusionMode>,
+    pub trials: Vec<Trial>,
+    /// Replay counts per mode: faults, torque samples rejected.
+    pub faults: Vec<(FusionMode, u64)>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error(transparent)]
+    Dump(#[from] DumpError),
+    #[error("{file}: no trial annotations on {topic}: nothing to evaluate")]
+    NoTrials { file: String, topic: String },
+    #[error("{file}: the {mode} replay scored {got} trials of the {want} annotated")]
+    Incomplete { file: String, mode: &'static str, got: usize, want: usize },
+}
+
+/// Replays `dump` once per mode. `parts` makes a fresh classifier and hand
+/// for each; `progress` is told how many modes are done.
+pub fn evaluate<E: From<EvalError>>(
+    config: &Config,
+    dump: &Path,
+    modes: &[FusionMode],
+    mut parts: impl FnMut() -> Result<(TorqueClassifier, Box<dyn Hand>), E>,
+    mut progress: impl FnMut(usize),
+) -> Result<Evaluation, E> {
+    let (annotations, torques) = read_trials(config, dump).map_err(EvalError::from)?;
+    if annotations.is_empty() {
+        let topic = config.topics.trial.clone();
+        return Err(EvalError::NoTrials { file: dump.display().to_string(), topic }.into());
+    }
+    let mut trials: Vec<Trial> = annotations
+        .iter()
+        .map(|a| Trial {
+            index: a.trial,
+            subject: a.subject.clone(),
+            action: a.action,
+            results: Vec::new(),
+            torque_class: None,
+            trace: TrialTrace {
+                action_start_s: ns_s(a.action_start_ns.saturating_sub(a.start_ns)),
+                len_s: ns_s(a.end_ns.saturating_sub(a.start_ns)),
+                ..TrialTrace::default()
+            },
+        })
+        .collect();
+    let by_index: BTreeMap<u32, usize> = trials.iter().enumerate().map(|(i, t)| (t.index, i)).collect();
+    for (i, samples) in torques.into_iter().enumerate() {
+        trials[i].trace.torques = samples;
+    }
+    let mut faults = Vec::new();
+    for (done, &mode) in modes.iter().enumerate() {
+        let mut c = config.clone();
+        c.runtime.mode = mode;
+        let decisions: Arc<Mutex<Vec<Decision>>> = Arc::default();
+        let sink = decisions.clone();
+        let (classifier, hand) = parts()?;
+        let summary: ReplaySummary = replay(&c, dump, false, |start| {
+            let sink = Box::new(move |d: &Decision| {
+                if let Ok(mut v) = sink.lock() {
+                    v.push(*d);
+                }
+            });
+            Lockstep::new(&c, classifier, hand, start, sink)
+        })
+        .map_err(EvalError::from)?;
+        let decisions = std::mem::take(&mut *decisions.lock().unwrap_or_else(|e| e.into_inner()));
+        let mut tracker = TrialTracker::default();
+        for d in &decisions {
+            tracker.observe(d);
+        }
+        tracker.finish_at(Timestamp::from_nanos(summary.last_ns + c.torque.period_ns()));
+        let mut scored = 0;
+        for o in tracker.scored() {
+            let Some(&i) = by_index.get(&o.trial) else { continue };
+            scored += 1;
+            trials[i].results.push((
+                mode,
+                TrialResult {
+                    released: o.released,
+                    success: o.success(),
+                    unsafe_release: o.released && !o.action.is_receiving(),
+                    latency_ms: o.latency_s.map(|s| (s * 1e4).round() / 10.0),
+                    faults: o.faults,
+                },
+            ));
+        }
+        if scored != trials.len() {
+            return Err(EvalError::Incomplete {
+                file: dump.display().to_string(),
+                mode: mode_name(mode),
+                got: scored,
+                want: trials.len(),
+            }
+            .into());
+        }
+        faults.push((mode, summary.report.faults));
+        if done == 0 || mode == FusionMode::Fusion {
+            attach_traces(&mut trials, &annotations, &decisions);
+        }
+        progress(done + 1);
+    }
+    let dump_name =
+        dump.file_name().map_or_else(|| dump.display().to_string(), |n| n.to_string_lossy().into());
+    Ok(Evaluation { dump_name, modes: modes.to_vec(), trials, faults })
+}
+
+fn ns_s(ns: u64) -> f64 {
+    ns as f64 * 1e-9
+}
+
+/// The trial annotations, and each trial's torque samples, from the dump.
+#[allow(clippy::type_complexity)]
+fn read_trials(
+    config: &Config,
+    dump: &Path,
+) -> Result<(Vec<TrialAnnotation>, Vec<Vec<(f64, [f64; JOINTS])>>), DumpError> {
+    let reader = DumpReader::open(dump)?;
+    let mut annotations: Vec<TrialAnnotation> = Vec::new();
+    let mut samples: Vec<(u64, [f64; JOINTS])> = Vec::new();
+    let format = |m: &crate::dump::file::DumpMessage, why: String| DumpError::Format {
+        file: dump.to_path_buf(),
+        message: format!("topic {}, message {}: {why}", m.topic(), m.index),
+    };
+    for m in reader.messages()? {
+        let m = match m {
+            Ok(m) => m,
+            Err(DumpError::Truncated { .. }) => break,
+            Err(e) => return Err(e),
+        };
+        if m.topic() == config.topics.trial {
+            let s: StringMsg = RosMessage::decode(&m.data).map_err(|e| format(&m, e.to_string()))?;
+            let a: TrialAnnotation =
+                serde_json::from_str(&s.data).map_err(|e| format(&m, format!("trial annotation: {e}")))?;
+            annotations.push(a);
+        } else if m.topic() == config.topics.joint_states {
+            let js: JointState = RosMessage::decode(&m.data).map_err(|e| format(&m, e.to_string()))?;
+            if let Ok(t) = torques_by_name(&js, &config.torque.joint_names) {
+                samples.push((m.log_time_ns, t));
+            }
+        }
+    }
+    let per_trial = annotations
+        .iter()
+        .map(|a| {
+            let lo = samples.partition_point(|(t, _)| *t < a.start_ns);
+            let hi = samples.partition_point(|(t, _)| *t < a.end_ns);
+            samples[lo..hi].iter().map(|(t, v)| (ns_s(t - a.start_ns), *v)).collect()
+        })
+        .collect();
+    Ok((annotations, per_trial))
+}
+
+/// Class probabilities and the release mark per trial, and the torque
+/// CNN's class in the paper's window.
+fn attach_traces(trials: &mut [Trial], annotations: &[TrialAnnotation], decisions: &[Decision]) {
+    // Decisions carry runtime time = log time in a replay.
+    let starts: Vec<u64> = annotations.iter().map(|a| a.start_ns).collect();
+    let trial_of = |ns: u64| -> Option<usize> {
+        let i = starts.partition_point(|&s| s <= ns).checked_sub(1)?;
+        (ns < annotations[i].end_ns).then_some(i)
+    };
+    for t in trials.iter_mut() {
+        t.trace.probabilities.clear();
+        t.trace.release_s = None;
+    }
+    for d in decisions {
+        let ns = d.at().as_nanos();
+        let Some(i) = trial_of(ns) else { continue };
+        let rel = ns_s(ns - annotations[i].start_ns);
+        match d {
+            Decision::Verdict(v) => {
+                let p = ActionClass::ALL.map(|c| v.probability(c));
+                trials[i].trace.probabilities.push((rel, p));
+            }
+            Decision::Command { command: crate::domain::HandCommand::Release, .. } => {
+                trials[i].trace.release_s.get_or_insert(rel);
+            }
+            _ => {}
+        }
+    }
+    for t in trials.iter_mut() {
+        let (lo, hi) =
+            (t.trace.action_start_s + CONFUSION_WINDOW_S.0, t.trace.action_start_s + CONFUSION_WINDOW_S.1);
+        let mut votes = [0u32; ActionClass::COUNT];
+        for (s, p) in &t.trace.probabilities {
+            if (lo..=hi).contains(s) {
+                let best = (0..ActionClass::COUNT).max_by(|&a, &b| p[a].total_cmp(&p[b])).unwrap_or(0);
+                votes[best] += 1;
+            }
+        }
+        let top = (0..ActionClass::COUNT).max_by_key(|&c| (votes[c], std::cmp::Reverse(c))).unwrap_or(0);
+        t.torque_class = (votes[top] > 0).then(|| ActionClass::ALL[top]);
+    }
+}
+
+/// Per-mode totals (Table III and beyond).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ModeSummary {
+    pub trials: usize,
+    pub successes: usize,
+    pub rate: f64,
+    pub paper_rate: Option<f64>,
+    pub unsafe_releases: usize,
+    pub missed_releases: usize,
+    pub late_releases: usize,
+    pub faults: u64,
+    pub latency_ms: LatencySummary,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct LatencySummary {
+    pub releases: usize,
+    pub median: Option<f64>,
+    pub p90: Option<f64>,
+    pub max: Option<f64>,
+}
+
+/// One row of Table II.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ActionRow {
+    pub action: &'static str,
+    pub expected: &'static str,
+    pub trials: usize,
+    /// mode -> (successes, failures)
+    pub modes: BTreeMap<&'static str, (usize, usize)>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Summary {
+    pub dump: String,
+    pub trials: usize,
+    pub late_release_after_ms: f64,
+    pub table_ii: Vec<ActionRow>,
+    pub table_iii: BTreeMap<&'static str, ModeSummary>,
+    pub torque_confusion: Confusion,
+    pub per_trial: Vec<TrialSummary>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Confusion {
+    pub classes: Vec<&'static str>,
+    /// rows: true action, columns: the CNN's class in the paper's window.
+    pub counts: Vec<Vec<usize>>,
+    pub no_verdict: usize,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TrialSummary {
+    pub trial: u32,
+    pub subject: String,
+    pub action: &'static str,
+    pub torque_class: Option<&'static str>,
+    pub modes: BTreeMap<&'static str, TrialResult>,
+}
+
+fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
+    if sorted.is_empty() {
+        return None;
+    }
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    Some(sorted[i])
+}
+
+impl Evaluation {
+    pub fn summary(&self) -> Summary {
+        let mut table_iii = BTreeMap::new();
+        for &mode in &self.modes {
+            let results: Vec<(&Trial, &TrialResult)> = self
+                .trials
+                .iter()
+                .filter_map(|t| t.results.iter().find(|(m, _)| *m == mode).map(|(_, r)| (t, r)))
+                .collect();
+            let successes = results.iter().filter(|(_, r)| r.success).count();
+            let mut lat: Vec<f64> = results
+                .iter()
+                .filter(|(t, _)| t.action.is_receiving())
+                .filter_map(|(_, r)| r.latency_ms)
+                .collect();
+            lat.sort_by(f64::total_cmp);
+            table_iii.insert(
+                mode_name(mode),
+                ModeSummary {
+                    trials: results.len(),
+                    successes,
+                    rate: if results.is_empty() { 0.0 } else { successes as f64 / results.len() as f64 },
+                    paper_rate: PAPER_RATES.iter().find(|(m, _)| *m == mode).map(|(_, r)| *r),
+                    unsafe_releases: results.iter().filter(|(_, r)| r.unsafe_release).count(),
+                    missed_releases: results
+                        .iter()
+                        .filter(|(t, r)| t.action.is_receiving() && !r.released)
+                        .count(),
+                    late_releases: results
+                        .iter()
+                        .filter(|(t, r)| {
+                            t.action.is_receiving() && r.latency_ms.is_some_and(|l| l > LATE_RELEASE_S * 1e3)
+                        })
+                        .count(),
+                    faults: self.faults.iter().find(|(m, _)| *m == mode).map_or(0, |(_, f)| *f),
+                    latency_ms: LatencySummary {
+                        releases: lat.len(),
+                        median: percentile(&lat, 0.5),
+                        p90: percentile(&lat, 0.9),
+                        max: lat.last().copied(),
+                    },
+                },
+            );
+        }
+        let table_ii = ActionClass::ALL
+            .iter()
+            .map(|&a| {
+                let of: Vec<&Trial> = self.trials.iter().filter(|t| t.action == a).collect();
+                let modes = self
+                    .modes
+                    .iter()
+                    .map(|&m| {
+                        let ok = of
+                            .iter()
+                            .filter(|t| t.results.iter().any(|(mm, r)| *mm == m && r.success))
+                            .count();
+                        (mode_name(m), (ok, of.len() - ok))
+                    })
+                    .collect();
+                ActionRow {
+                    action: a.name(),
+                    expected: if a.is_receiving() { "release" } else { "hold" },
+                    trials: of.len(),
+                    modes,
+                }
+            })
+            .collect();
+        let mut counts = vec![vec![0; ActionClass::COUNT]; ActionClass::COUNT];
+        let mut no_verdict = 0;
+        for t in &self.trials {
+            match t.torque_class {
+                Some(c) => counts[t.action.index()][c.index()] += 1,
+                None => no_verdict += 1,
+            }
+        }
+        Summary {
+            dump: self.dump_name.clone(),
+            trials: self.trials.len(),
+            late_release_after_ms: LATE_RELEASE_S * 1e3,
+            table_ii,
+            table_iii,
+            torque_confusion: Confusion {
+                classes: ActionClass::ALL.iter().map(|c| c.name()).collect(),
+                counts,
+                no_verdict,
+            },
+            per_trial: self
+                .trials
+                .iter()
+                .map(|t| TrialSummary {
+                    trial: t.index,
+                    subject: t.subject.clone(),
+                    action: t.action.name(),
+                    torque_class: t.torque_class.map(|c| c.name()),
+                    modes: t.results.iter().map(|(m, r)| (mode_name(*m), r.clone())).collect(),
+                })
+                .collect(),
+        }
+    }
+}
+
+impl Summary {
+    /// Tables II and III as text, the paper's figures beside ours.
+    pub fn tables(&self) -> String {
+        let modes: Vec<&str> = self.table_iii.keys().copied().collect();
+        let mut out = String::new();
+        out.push_str("Table II: trials per action (successes / failures)\n");
+        out.push_str(&format!("{:<10} {:>8} {:>7}", "action", "expected", "trials"));
+        for m in &modes {
+            out.push_str(&format!(" {m:>13}"));
+        }
+        out.push('\n');
+        for r in &self.table_ii {
+            out.push_str(&format!("{:<10} {:>8} {:>7}", r.action, r.expected, r.trials));
+            for m in &modes {
+                let (ok, bad) = r.modes.get(m).copied().unwrap_or((0, 0));
+                out.push_str(&format!(" {:>13}", format!("{ok} / {bad}")));
+            }
+            out.push('\n');
+        }
+        out.push_str("\nTable III: success per mode\n");
+        out.push_str(&format!(
+            "{:<12} {:>6} {:>9} {:>7} {:>7} {:>7} {:>7} {:>5} {:>12}\n",
+            "mode", "trials", "successes", "rate", "paper", "unsafe", "missed", "late", "median ms"
+        ));
+        for (m, s) in &self.table_iii {
+            out.push_str(&format!(
+                "{:<12} {:>6} {:>9} {:>6.1}% {:>7} {:>7} {:>7} {:>5} {:>12}\n",
+                m,
+                s.trials,
+                s.successes,
+                s.rate * 100.0,
+                s.paper_rate.map_or("-".to_string(), |r| format!("{:.0}%", r * 100.0)),
+                s.unsafe_releases,
+                s.missed_releases,
+                s.late_releases,
+                s.latency_ms.median.map_or("-".to_string(), |l| format!("{l:.0}")),
+            ));
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests;
