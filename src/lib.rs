@@ -13,3 +13,4 @@ pub mod sim;
 pub mod sources;
 pub mod time;
 pub mod torque;
+pub mod vision;

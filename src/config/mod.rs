@@ -152,6 +152,11 @@ impl TorqueConfig {
 #[serde(deny_unknown_fields)]
 pub struct VisionConfig {
     pub rate_hz: f64,
+    /// The SSD fingertip detector (`.onnx`, its card beside it as `.json`).
+    pub detector_model: PathBuf,
+    pub score_threshold: f32,
+    pub nms_iou: f32,
+    pub max_detections: u32,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -380,7 +385,15 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     }
     v.check("torque.model", !t.model.as_os_str().is_empty(), "must name an .onnx file");
 
-    v.range_f64("vision.rate_hz", c.vision.rate_hz, 1.0, 240.0);
+    let vi = &c.vision;
+    v.range_f64("vision.rate_hz", vi.rate_hz, 1.0, 240.0);
+    v.check("vision.detector_model", !vi.detector_model.as_os_str().is_empty(), "must name an .onnx file");
+    // 0 would keep every anchor's every class: thousands of boxes a frame.
+    let score = f64::from(vi.score_threshold);
+    v.check("vision.score_threshold", score > 0.0 && score <= 1.0, &format!("{score} must be in (0, 1]"));
+    let nms = f64::from(vi.nms_iou);
+    v.check("vision.nms_iou", nms > 0.0 && nms <= 1.0, &format!("{nms} must be in (0, 1]"));
+    v.range_u64("vision.max_detections", u64::from(vi.max_detections), 1, 100);
 
     let f = &c.fusion;
     // Above 0.5 strictly: at 0.5 a tie between pull and push could pass.
