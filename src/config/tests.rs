@@ -166,3 +166,23 @@ fn camera_section_is_checked_and_located() {
     let text = replace_once(DEFAULT_CONFIG_TOML, "cx = 620.91", "cx = 1620.91");
     assert_eq!(invalid(&text).key(), "camera.cx");
 }
+
+#[test]
+fn vision_detector_keys_are_checked_and_located() {
+    let c = parse(DEFAULT_CONFIG_TOML, DEFAULT_CONFIG_NAME).unwrap();
+    assert_eq!(c.vision.detector_model, PathBuf::from("models/fingertip_ssd.onnx"));
+    assert_eq!((c.vision.score_threshold, c.vision.nms_iou, c.vision.max_detections), (0.5, 0.45, 12));
+    for (from, to, key) in [
+        ("score_threshold = 0.5", "score_threshold = 0.0", "vision.score_threshold"),
+        ("score_threshold = 0.5", "score_threshold = nan", "vision.score_threshold"),
+        ("nms_iou = 0.45", "nms_iou = 1.5", "vision.nms_iou"),
+        ("max_detections = 12", "max_detections = 0", "vision.max_detections"),
+        ("detector_model = \"models/fingertip_ssd.onnx\"", "detector_model = \"\"", "vision.detector_model"),
+    ] {
+        let text = replace_once(DEFAULT_CONFIG_TOML, from, to);
+        let err = invalid(&text);
+        let ConfigError::Invalid { key: k, line, .. } = &err else { panic!("unexpected {err:?}") };
+        assert_eq!(k, key, "{to}");
+        assert_eq!(*line, line_of(&text, to), "{to}");
+    }
+}
