@@ -59,9 +59,11 @@ impl DepthEstimator {
     }
 
     /// Median depth (m) of the valid pixels under a colour box of a
-    /// `color_w` x `color_h` image; `None` when no pixel has a reading. The
-    /// depth frame must have passed [`DepthFrame::check`].
+    /// `color_w` x `color_h` image; `None` when no pixel has a reading or
+    /// the depth frame fails [`DepthFrame::check`].
     pub fn box_depth(&mut self, depth: &DepthFrame, color_w: u32, color_h: u32, b: &PixelBox) -> Option<f32> {
+        // Cheap next to the median; keeps a malformed frame from indexing out.
+        depth.check().ok()?;
         let [x0, x1, y0, y1] = depth_window(b, color_w, color_h, depth)?;
         let cap = self.scratch.capacity();
         // Same stride in both directions, the smallest whose grid fits.

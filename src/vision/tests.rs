@@ -534,6 +534,8 @@ fn an_all_invalid_box_has_no_depth() {
     {
         assert_eq!(est.box_depth(&depth, 3, 2, &pb(b)), None, "{b:?}");
     }
+    // A buffer shorter than its size says: no depth rather than a panic.
+    assert_eq!(est.box_depth(&DepthFrame::mono16_le(3, 3, &mm), 3, 3, &pb([0.0, 0.0, 3.0, 3.0])), None);
     let m = m_bytes(&[f32::NAN; 4]);
     assert_eq!(est.box_depth(&DepthFrame::float32_le(2, 2, &m), 2, 2, &pb([0.0, 0.0, 2.0, 2.0])), None);
 }
