@@ -28,6 +28,7 @@ export RUST_LOG=warn
 scripted="$work/scripted.toml"
 sed -e 's/^kind = "sim"$/kind = "scripted"/' \
     -e "s|^model = \"models/torque_cnn.onnx\"$|model = \"$root/models/torque_fixture.onnx\"|" \
+    -e 's/^verdicts = "detector"$/verdicts = "ground-truth"/' \
     "$root/config.toml" > "$scripted"
 grep -q '^kind = "scripted"$' "$scripted" && grep -q "torque_fixture.onnx\"$" "$scripted" \
   || { echo "interop: could not derive the scripted config from config.toml"; exit 1; }

@@ -36,6 +36,8 @@ pub enum AppError {
     Sim(#[from] crate::sim::SimError),
     #[error(transparent)]
     Eval(#[from] crate::eval::EvalError),
+    #[error(transparent)]
+    Vision(#[from] crate::vision::VisionError),
 }
 
 /// Documented exit codes of the `handover` binary.
@@ -68,6 +70,7 @@ impl AppError {
             | AppError::Sim(crate::sim::SimError::Images(_)) => exit::DUMP,
             AppError::Sim(crate::sim::SimError::Arm(_)) => exit::RUNTIME,
             AppError::Eval(_) => exit::DUMP,
+            AppError::Vision(_) => exit::MODEL,
         }
     }
 }
@@ -139,6 +142,17 @@ pub fn load_classifier(loaded: &LoadedConfig) -> Result<TorqueClassifier, ModelE
     TorqueClassifier::load(&loaded.resolve(&t.model), t.window_len(), t.rate_hz)
 }
 
+/// The SSD vision pipeline when `vision.verdicts = "detector"`; `None`
+/// when verdicts are the ground truth (or a dump's recorded ones).
+pub fn load_vision(loaded: &LoadedConfig) -> Result<Option<crate::vision::VisionPipeline>, AppError> {
+    match loaded.config.vision.verdicts {
+        crate::config::VisionVerdicts::GroundTruth => Ok(None),
+        crate::config::VisionVerdicts::Detector => {
+            Ok(Some(crate::vision::VisionPipeline::load(&loaded.config, &loaded.base_dir)?))
+        }
+    }
+}
+
 /// The hand of a replay: always the dry-run `log` hand. A recorded
 /// session must never move a real hand.
 pub fn replay_hand(loaded: &LoadedConfig) -> Result<Box<dyn Hand>, AppError> {
@@ -172,11 +186,17 @@ pub fn live_sources(loaded: &LoadedConfig) -> Result<LiveSources, AppError> {
         SourceKind::Sim => {
             use crate::sources::sim::{session, SimTorque, SimVision};
             let session = session(config).map_err(crate::sim::SimError::from)?;
-            Ok((
-                clock,
-                Box::new(SimTorque::new(session.clone(), tp, origin)),
-                Box::new(SimVision::new(session, vp, origin)),
-            ))
+            let vision = match load_vision(loaded)? {
+                None => SimVision::new(session.clone(), vp, origin),
+                Some(pipeline) => {
+                    use crate::sim::render::{scene::ObjectChoice, scene::Renderer, Camera};
+                    let camera = Camera::from_config(&config.camera);
+                    let seed = config.sources.sim.seed;
+                    let renderer = Renderer::new(camera, seed, ObjectChoice::PerTrial, config.object.mass_kg);
+                    SimVision::with_detector(session.clone(), vp, origin, renderer, pipeline)
+                }
+            };
+            Ok((clock, Box::new(SimTorque::new(session, tp, origin)), Box::new(vision)))
         }
     }
 }

@@ -389,7 +389,13 @@ fn eval(path: Option<PathBuf>, dump: PathBuf, modes: &[EvalMode], out: PathBuf) 
         bar.set_style(style);
     }
     bar.tick();
-    let parts = || Ok::<_, AppError>((app::load_classifier(&loaded)?, app::replay_hand(&loaded)?));
+    let parts = || {
+        Ok::<_, AppError>((
+            app::load_classifier(&loaded)?,
+            app::load_vision(&loaded)?,
+            app::replay_hand(&loaded)?,
+        ))
+    };
     let evaluation =
         handover::eval::evaluate(&loaded.config, &dump, &modes, parts, |n| bar.set_position(n as u64));
     bar.finish_and_clear();
@@ -424,6 +430,7 @@ fn replay(
         log_path.display()
     );
     let classifier = app::load_classifier(&loaded)?;
+    let mut vision = app::load_vision(&loaded)?;
     let hand = app::replay_hand(&loaded)?;
     let printer =
         Arc::new(Mutex::new(Printer::new(c.runtime.print_verdicts, DecisionLog::create(&log_path)?)));
@@ -436,7 +443,7 @@ fn replay(
         });
         Lockstep::new(c, classifier, hand, start, sink)
     };
-    let result = handover::dump::replay::replay(c, &dump, realtime, make);
+    let result = handover::dump::replay::replay(c, &dump, realtime, vision.as_mut(), make);
     let mut p = printer.lock().unwrap_or_else(|e| e.into_inner());
     match result {
         Ok(summary) => {

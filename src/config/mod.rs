@@ -64,6 +64,17 @@ pub enum SourceKind {
     Sim,
 }
 
+/// Where vision verdicts come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum VisionVerdicts {
+    /// The SSD on camera frames (rendered by the simulator, or a dump's).
+    Detector,
+    /// The simulator's ground-truth grasp (a dump's recorded verdicts):
+    /// no pixels, no detector; for testing the rest of the pipeline.
+    GroundTruth,
+}
+
 /// The simulator's subject groups, as the config names them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -152,6 +163,8 @@ impl TorqueConfig {
 #[serde(deny_unknown_fields)]
 pub struct VisionConfig {
     pub rate_hz: f64,
+    /// Where the camera's verdicts come from.
+    pub verdicts: VisionVerdicts,
     /// The SSD fingertip detector (`.onnx`, its card beside it as `.json`).
     pub detector_model: PathBuf,
     pub score_threshold: f32,

@@ -10,13 +10,14 @@ use crate::domain::{TorqueSample, JOINTS};
 use crate::dump::cdr::CdrDecode;
 use crate::dump::file::{DumpError, DumpMessage, DumpReader};
 use crate::dump::ros2::{
-    CameraInfo, Image, JointState, RosMessage, StringMsg, MESSAGE_ENCODING, SCHEMA_ENCODING,
+    CameraInfo, Image, JointState, RosMessage, StringMsg, Time, MESSAGE_ENCODING, SCHEMA_ENCODING,
 };
 use crate::dump::trial::{TrialAnnotation, VisionRecord};
 use crate::fusion::FaultReason;
 use crate::runtime::lockstep::Lockstep;
 use crate::runtime::RunReport;
 use crate::time::Timestamp;
+use crate::vision::{ColorEncoding, ColorFrame, DepthEncoding, DepthFrame, VisionPipeline};
 
 /// What one replay went through.
 #[derive(Debug, Default)]
@@ -26,6 +27,8 @@ pub struct ReplaySummary {
     pub torque_messages: u64,
     pub images: u64,
     pub ignored: u64,
+    /// Colour + depth pairs the detector turned into verdicts.
+    pub frames_processed: u64,
     /// The file ended mid-chunk: everything before was replayed.
     pub truncated: Option<String>,
     pub first_ns: u64,
@@ -132,6 +135,7 @@ pub fn replay(
     config: &Config,
     dump: &Path,
     realtime: bool,
+    mut vision: Option<&mut VisionPipeline>,
     make: impl FnOnce(Timestamp) -> Lockstep,
 ) -> Result<ReplaySummary, DumpError> {
     let reader = DumpReader::open(dump)?;
@@ -142,6 +146,7 @@ pub fn replay(
     let mut make = Some(make);
     let wall_start = Instant::now();
     let mut images_noted = false;
+    let mut frames = FramePair::default();
     let result = (|| -> Result<(), DumpError> {
         for m in messages.by_ref() {
             let m = match m {
@@ -187,12 +192,22 @@ pub fn replay(
                     summary.images += 1;
                     let img: Image<'_> = decode(dump, &m)?;
                     img.validate().map_err(|e| message_err(dump, &m, e.to_string()))?;
-                    if !images_noted {
-                        images_noted = true;
-                        tracing::info!(
-                            "{}: camera images present; the vision stage that reads them is not built yet",
-                            m.topic()
-                        );
+                    match vision.as_deref_mut() {
+                        Some(p) => {
+                            let is_color = m.topic() == config.topics.color;
+                            if let Some(v) = frames.offer(p, is_color, &img, dump, &m)? {
+                                summary.frames_processed += 1;
+                                c.vision(v, at);
+                            }
+                        }
+                        None if !images_noted => {
+                            images_noted = true;
+                            tracing::info!(
+                                "{}: camera images ignored (vision.verdicts = \"ground-truth\")",
+                                m.topic()
+                            );
+                        }
+                        None => {}
                     }
                 }
                 Role::CameraInfo => {
@@ -205,6 +220,8 @@ pub fn replay(
                     let marker = a.to_marker().map_err(|e| message_err(dump, &m, e))?;
                     c.trial(marker, at);
                 }
+                // The detector's own verdicts replace any recorded ones.
+                Role::Vision if vision.is_some() => summary.ignored += 1,
                 Role::Vision => {
                     let s: StringMsg = decode(dump, &m)?;
                     let r: VisionRecord = serde_json::from_str(&s.data)
@@ -222,8 +239,75 @@ pub fn replay(
             topic: config.topics.joint_states.clone(),
         });
     }
+    if vision.is_some() && summary.images == 0 && result.is_ok() {
+        tracing::warn!(
+            "{}: no camera images on {} / {}: the detector had nothing to see and the hand held; \
+             vision.verdicts = \"ground-truth\" replays the recorded verdicts instead",
+            dump.display(),
+            config.topics.color,
+            config.topics.depth
+        );
+    }
     if let Some(c) = ctl {
         summary.report = c.finish(Timestamp::from_nanos(summary.last_ns));
     }
     result.map(|()| summary)
+}
+
+/// The newest colour and depth image, paired by header stamp: a verdict is
+/// made once both halves of one capture are in (their order in a dump is
+/// free). The verdict is stamped with the colour image's log time, the
+/// clock the replayed torque samples are on. Buffers are kept and refilled,
+/// so a long replay does not allocate per frame.
+#[derive(Default)]
+struct FramePair {
+    color: Vec<u8>,
+    color_meta: Option<(Time, u32, u32, usize, ColorEncoding, u64)>,
+    depth: Vec<u8>,
+    depth_meta: Option<(Time, u32, u32, usize, DepthEncoding)>,
+}
+
+impl FramePair {
+    fn offer(
+        &mut self,
+        pipeline: &mut VisionPipeline,
+        is_color: bool,
+        img: &Image<'_>,
+        dump: &Path,
+        m: &DumpMessage,
+    ) -> Result<Option<crate::domain::VisionVerdict>, DumpError> {
+        let (stamp, step) = (img.header.stamp, img.step as usize);
+        if is_color {
+            let enc = ColorEncoding::from_ros(img.encoding).ok_or_else(|| {
+                message_err(dump, m, format!("colour encoding {:?} (rgb8 or bgr8)", img.encoding))
+            })?;
+            self.color.clear();
+            self.color.extend_from_slice(img.data);
+            self.color_meta = Some((stamp, img.width, img.height, step, enc, m.log_time_ns));
+        } else {
+            let enc = DepthEncoding::from_ros(img.encoding).ok_or_else(|| {
+                message_err(dump, m, format!("depth encoding {:?} (16UC1 or 32FC1)", img.encoding))
+            })?;
+            self.depth.clear();
+            self.depth.extend_from_slice(img.data);
+            self.depth_meta = Some((stamp, img.width, img.height, step, enc));
+        }
+        let (Some(c), Some(d)) = (self.color_meta, self.depth_meta) else { return Ok(None) };
+        if c.0 != d.0 {
+            return Ok(None);
+        }
+        // Each capture is used once.
+        (self.color_meta, self.depth_meta) = (None, None);
+        let color = ColorFrame { width: c.1, height: c.2, step: c.3, encoding: c.4, data: &self.color };
+        let depth = DepthFrame { width: d.1, height: d.2, step: d.3, encoding: d.4, data: &self.depth };
+        match pipeline.process(&color, &depth, Timestamp::from_nanos(c.5)) {
+            Ok(v) => Ok(Some(v)),
+            // A frame the detector cannot use gives no verdict: the FSM sees
+            // vision go stale and holds, as live.
+            Err(e) => {
+                tracing::error!("{}", message_err(dump, m, format!("vision stage: {e}")));
+                Ok(None)
+            }
+        }
+    }
 }

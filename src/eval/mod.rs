@@ -29,6 +29,7 @@ use crate::runtime::decisions::{Decision, TrialTracker};
 use crate::runtime::lockstep::Lockstep;
 use crate::time::Timestamp;
 use crate::torque::TorqueClassifier;
+use crate::vision::VisionPipeline;
 
 /// The paper's Table III success rates (180 trials each).
 pub const PAPER_RATES: [(FusionMode, f64); 3] =
@@ -105,13 +106,14 @@ pub enum EvalError {
     Incomplete { file: String, mode: &'static str, got: usize, want: usize },
 }
 
-/// Replays `dump` once per mode. `parts` makes a fresh classifier and hand
-/// for each; `progress` is told how many modes are done.
+/// Replays `dump` once per mode. `parts` makes a fresh classifier, vision
+/// pipeline (`None`: the dump's recorded verdicts) and hand for each;
+/// `progress` is told how many modes are done.
 pub fn evaluate<E: From<EvalError>>(
     config: &Config,
     dump: &Path,
     modes: &[FusionMode],
-    mut parts: impl FnMut() -> Result<(TorqueClassifier, Box<dyn Hand>), E>,
+    mut parts: impl FnMut() -> Result<(TorqueClassifier, Option<VisionPipeline>, Box<dyn Hand>), E>,
     mut progress: impl FnMut(usize),
 ) -> Result<Evaluation, E> {
     let (annotations, torques) = read_trials(config, dump).map_err(EvalError::from)?;
@@ -144,8 +146,8 @@ pub fn evaluate<E: From<EvalError>>(
         c.runtime.mode = mode;
         let decisions: Arc<Mutex<Vec<Decision>>> = Arc::default();
         let sink = decisions.clone();
-        let (classifier, hand) = parts()?;
-        let summary: ReplaySummary = replay(&c, dump, false, |start| {
+        let (classifier, mut vision, hand) = parts()?;
+        let summary: ReplaySummary = replay(&c, dump, false, vision.as_mut(), |start| {
             let sink = Box::new(move |d: &Decision| {
                 if let Ok(mut v) = sink.lock() {
                     v.push(*d);

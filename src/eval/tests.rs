@@ -69,7 +69,7 @@ fn evaluating_a_sim_session_is_deterministic_and_scores_every_trial() {
         let c = TorqueClassifier::load(&model, 40, 40.0).unwrap();
         let mut hand = crate::hand::LogHand::new(crate::app::hand_options(&config.hand)).unwrap();
         crate::hand::Hand::connect(&mut hand).unwrap();
-        Ok::<_, EvalError>((c, Box::new(hand) as Box<dyn Hand>))
+        Ok::<_, EvalError>((c, None, Box::new(hand) as Box<dyn Hand>))
     };
     let modes = [FusionMode::Fusion, FusionMode::TorqueOnly, FusionMode::VisionOnly];
     let mut seen = Vec::new();

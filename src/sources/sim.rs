@@ -1,6 +1,7 @@
 //! The simulator as a live source: a session's joint torques at the
-//! configured rate and, until the renderer lands, a camera that reports the
-//! timeline's ground-truth grasp. The session repeats when it ends.
+//! configured rate and its eye-in-hand camera (rendered frames through the
+//! vision pipeline, or the timeline's ground-truth grasp). The session
+//! repeats when it ends.
 
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -10,10 +11,12 @@ use crate::config::{Config, SubjectGroup};
 use crate::domain::{TorqueSample, VisionVerdict};
 use crate::sim::arm::ArmError;
 use crate::sim::receiver::{Group, Subject};
+use crate::sim::render::scene::Renderer;
 use crate::sim::session::Session;
 use crate::sources::scripted::Pacer;
 use crate::sources::{TorqueItem, TorqueSource, TrialMarker, VisionSource};
 use crate::time::Timestamp;
+use crate::vision::{ColorFrame, DepthFrame, VisionPipeline};
 
 /// Builds the configured session, shared by the torque and camera sources.
 pub fn session(config: &Config) -> Result<Arc<Session>, ArmError> {
@@ -94,25 +97,55 @@ impl TorqueSource for SimTorque {
     }
 }
 
-/// A camera that reports the ground-truth grasp of the session's timeline.
+/// The simulated camera: each frame either reports the timeline's
+/// ground-truth grasp or, with a detector, is rendered and run through the
+/// vision pipeline (SSD, depth, grasp test), as a real camera's would be.
+/// The pacer skips frames the camera was too slow for: always the newest.
 pub struct SimVision {
     session: Arc<Session>,
     pacer: Pacer,
     origin: Timestamp,
+    detector: Option<Box<(Renderer, VisionPipeline)>>,
 }
 
 impl SimVision {
     pub fn new(session: Arc<Session>, pacer: Pacer, origin: Timestamp) -> Self {
-        SimVision { session, pacer, origin }
+        SimVision { session, pacer, origin, detector: None }
+    }
+
+    /// A camera whose verdicts come from `pipeline` on frames `renderer` draws.
+    pub fn with_detector(
+        session: Arc<Session>,
+        pacer: Pacer,
+        origin: Timestamp,
+        renderer: Renderer,
+        pipeline: VisionPipeline,
+    ) -> Self {
+        SimVision { session, pacer, origin, detector: Some(Box::new((renderer, pipeline))) }
     }
 }
 
 impl VisionSource for SimVision {
     fn next(&mut self, stop: &AtomicBool) -> Option<VisionVerdict> {
-        let (_, time) = self.pacer.wait_next(stop)?;
-        let t = session_time(&self.session, self.origin, time);
-        let grasped = self.session.trial_at(t).is_some_and(|tr| tr.grasped_at(t));
-        Some(VisionVerdict::new(time, grasped, true))
+        loop {
+            let (index, time) = self.pacer.wait_next(stop)?;
+            let t = session_time(&self.session, self.origin, time);
+            let trial = self.session.trial_at(t);
+            let Some(d) = self.detector.as_deref_mut() else {
+                return Some(VisionVerdict::new(time, trial.is_some_and(|tr| tr.grasped_at(t)), true));
+            };
+            let (renderer, pipeline) = (&d.0, &mut d.1);
+            let (frame, _) = renderer.frame(trial, t, index);
+            let depth = frame.depth_le_bytes();
+            let (c, k) = (&frame.camera.color, &frame.camera.depth);
+            let color = ColorFrame::rgb8(c.width, c.height, &frame.rgb);
+            let depth = DepthFrame::mono16_le(k.width, k.height, &depth);
+            match pipeline.process(&color, &depth, time) {
+                Ok(v) => return Some(v),
+                // No verdict for this frame: vision goes stale if it lasts.
+                Err(e) => tracing::error!("simulated camera frame {index}: vision stage: {e}"),
+            }
+        }
     }
 }
 

@@ -22,8 +22,9 @@ pub fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
 }
 
-/// The default config turned to the scripted source and the fixture model
-/// it pairs with (the default is the simulator and the trained CNN).
+/// The default config turned to the scripted source, the fixture model it
+/// pairs with and recorded vision verdicts (the default is the simulator,
+/// the trained CNN and the detector).
 pub fn scripted_toml() -> String {
     let text = handover::config::DEFAULT_CONFIG_TOML;
     let mut out = text.to_string();
@@ -37,7 +38,8 @@ pub fn scripted_toml() -> String {
         assert_eq!(out.matches(from).count(), 1, "{from}");
         out = out.replacen(from, &to, 1);
     }
-    out
+    // Scripted dumps carry recorded verdicts, not pixels.
+    out.replace("\nverdicts = \"detector\"\n", "\nverdicts = \"ground-truth\"\n")
 }
 
 /// [`scripted_toml`] written to `dir/scripted.toml`.
