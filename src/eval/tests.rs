@@ -94,3 +94,45 @@ fn evaluating_a_sim_session_is_deterministic_and_scores_every_trial() {
     assert!(html.contains("<svg") && html.contains("Table III"), "plots and tables");
     assert!(!html.contains("<script") && !html.contains("src=\"http"), "self-contained");
 }
+
+/// The whole vision branch on rendered frames: the SSD, depth and the grasp
+/// test give the verdicts; fusion stays safe and vision alone still cannot
+/// tell a push from a pull.
+#[test]
+fn the_detector_on_rendered_frames_drives_the_evaluation() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = DEFAULT_CONFIG_TOML
+        .replace("\nverdicts = \"ground-truth\"\n", "\nverdicts = \"detector\"\n")
+        .replace("\nrate_hz = 30.0\n", "\nrate_hz = 10.0\n");
+    let config = parse(&text, "detector").unwrap();
+    if !root.join(&config.vision.detector_model).is_file() {
+        println!("skipped: {} not trained yet", config.vision.detector_model.display());
+        return;
+    }
+    let session = Session::new(&Subject::group(Group::Evaluation)[..1], 1, 0.35, 3).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let dump = dir.path().join("frames.mcap");
+    let camera = crate::sim::render::Camera::from_config(&config.camera);
+    let renderer = crate::sim::render::scene::Renderer::new(
+        camera,
+        3,
+        crate::sim::render::scene::ObjectChoice::PerTrial,
+        0.35,
+    );
+    let frames = crate::sim::DumpFrames { renderer: &renderer, threads: 2 };
+    crate::sim::write_session_dump_with(&config, &session, &dump, 1_000_000_000, Some(frames), |_| {})
+        .unwrap();
+    let parts = || {
+        let c = TorqueClassifier::load(&root.join(&config.torque.model), 40, 40.0).unwrap();
+        let v = VisionPipeline::load(&config, root).unwrap();
+        let mut hand = crate::hand::LogHand::new(crate::app::hand_options(&config.hand)).unwrap();
+        crate::hand::Hand::connect(&mut hand).unwrap();
+        Ok::<_, EvalError>((c, Some(v), Box::new(hand) as Box<dyn Hand>))
+    };
+    let e = evaluate(&config, &dump, &[FusionMode::Fusion, FusionMode::VisionOnly], parts, |_| {}).unwrap();
+    let s = e.summary();
+    assert_eq!(s.table_iii["fusion"].unsafe_releases, 0, "{}", s.tables());
+    assert!(s.table_iii["fusion"].successes >= 5, "{}", s.tables());
+    let push = s.table_ii.iter().find(|r| r.action == "push").unwrap();
+    assert_eq!(push.modes["vision-only"], (0, 1), "the detector sees the push grasp: {}", s.tables());
+}
