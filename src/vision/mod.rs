@@ -3,7 +3,7 @@
 //! plane test -> a [`VisionVerdict`](crate::domain::VisionVerdict).
 //!
 //! The model's contract (input, outputs, card, decoding) is
-//! `shared-notes/ssd-contract.md`: the network gives raw deltas and logits;
+//! `docs/ssd-contract.md`: the network gives raw deltas and logits;
 //! anchors, softmax, thresholds and NMS are done here.
 //!
 //! Like the rest of the core, nothing here reads a clock or does I/O after
