@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Regenerates the training data and the shipped models from seeds:
-#   training/make_models.sh            (about 2 minutes on an idle 2-core machine,
+#   training/make_models.sh            (torque CNN about 2 minutes on an idle 2-core
+#                                       machine, the SSD detector about 40 more;
 #                                       plus torch's install the first time)
 # Data goes to target/data/, models to models/ (with their cards), golden
 # fixtures to tests/fixtures/. The venv is target/train-venv (VENV= overrides).
@@ -26,5 +27,23 @@ $evaluation
     --train target/data/torque-collection --eval target/data/torque-evaluation \
     --out models/torque_cnn.onnx --golden tests/fixtures/torque_cnn_golden.json --epochs 16 --seed 7 \
     --command "${collection#"$bin "} ; ${evaluation#"$bin "}"
+
+echo "make_models: torque CNN done in $(( $(date +%s) - t0 )) s"
+t1=$(date +%s)
+
+# SSD fingertip detector: labelled RGB frames (Pascal VOC XML, as labelImg
+# writes them) of the 10 collection subjects (2 held out for model selection),
+# scored on the 30 evaluation subjects' frames (another seed).
+images_collection="$bin sim images --subjects collection --repeats 5 --every 10 --seed 3 --out target/data/images-collection"
+images_evaluation="$bin sim images --subjects evaluation --repeats 1 --every 15 --seed 4 --out target/data/images-evaluation"
+rm -rf target/data/images-collection target/data/images-evaluation
+$images_collection
+$images_evaluation
+"$venv/bin/python" training/train_ssd.py \
+    --train target/data/images-collection --eval target/data/images-evaluation \
+    --out models/fingertip_ssd.onnx --golden tests/fixtures/fingertip_ssd_golden.json \
+    --val-subjects collection-08,collection-09 --epochs "${SSD_EPOCHS:-16}" --seed 11 \
+    --command "${images_collection#"$bin "} ; ${images_evaluation#"$bin "}"
+echo "make_models: SSD detector done in $(( $(date +%s) - t1 )) s"
 
 echo "make_models: done in $(( $(date +%s) - t0 )) s"
