@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Regenerates the training data and the shipped models from seeds:
 #   training/make_models.sh            (torque CNN about 2 minutes on an idle 2-core
-#                                       machine, the SSD detector about 40 more;
+#                                       machine, the SSD detector about 12 more;
 #                                       plus torch's install the first time)
 # Data goes to target/data/, models to models/ (with their cards), golden
 # fixtures to tests/fixtures/. The venv is target/train-venv (VENV= overrides).
@@ -42,7 +42,7 @@ $images_evaluation
 "$venv/bin/python" training/train_ssd.py \
     --train target/data/images-collection --eval target/data/images-evaluation \
     --out models/fingertip_ssd.onnx --golden tests/fixtures/fingertip_ssd_golden.json \
-    --val-subjects collection-08,collection-09 --epochs "${SSD_EPOCHS:-16}" --seed 11 \
+    --val-subjects collection-08,collection-09 --epochs "${SSD_EPOCHS:-12}" --seed 11 --threads 1 \
     --command "${images_collection#"$bin "} ; ${images_evaluation#"$bin "}"
 echo "make_models: SSD detector done in $(( $(date +%s) - t1 )) s"
 

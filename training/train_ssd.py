@@ -16,7 +16,7 @@ never trained on) is only scored.
 
 Network (tract-friendly: Conv, BatchNorm folded into Conv at export, ReLU,
 Transpose, Reshape, Concat only): a 16..128-channel depthwise-separable
-backbone at the camera's own 320x180 (no resize), SSDLite heads (depthwise
+backbone (4x4 stride-4 stem, 24..128 channels) at the camera's own 320x180 (no resize), SSDLite heads (depthwise
 3x3 + pointwise) on three feature maps, strides 8, 16 and 32.
 
 Deterministic on one machine: seeded, two threads at most.
@@ -32,6 +32,7 @@ import json
 import math
 import os
 import platform
+import shlex
 import sys
 import time
 import xml.etree.ElementTree as ET
@@ -52,12 +53,16 @@ GOLDEN_SCORE = 0.5
 EVAL_SCORE = 0.01  # for AP: the whole precision/recall curve
 TOP_K = 200
 
-# Anchors per feature map, (w, h) in pixels of the 320x180 input.
-# stride 8: fingertips (8..24 px, square, or longer than wide / wider than long)
+# Anchors per feature map, (w, h) in pixels of the 320x180 input, centred on the cell, or
+# (w, h, dx, dy) shifted by (dx, dy) px from the cell's centre.
+# stride 8: fingertips, 4..26 px; a quarter are slivers (a tip half behind the object, or
+# seen side-on, about 9x5 px) that a centred 8-px grid misses, so the two smallest sizes
+# sit at four sub-cell positions (+-2 px)
 # stride 16: close fingertips, far / small objects
-# stride 32: the object (about 60x150, often cut by the image's top or bottom)
+# stride 32: the object (about 60..85 x 130..180, often cut by the image's top or bottom)
+SMALL = [(w, h, dx, dy) for (w, h) in ((8, 6), (11, 7)) for dy in (-2, 2) for dx in (-2, 2)]
 ANCHOR_SIZES = [
-    [(10, 10), (15, 15), (21, 21), (20, 12), (12, 20)],
+    SMALL + [(12, 12), (16, 16), (21, 20), (16, 10), (11, 16)],
     [(30, 30), (44, 44), (28, 56), (40, 90), (64, 64)],
     [(56, 112), (64, 150), (76, 176), (50, 176), (96, 176), (120, 120)],
 ]
@@ -209,8 +214,9 @@ def make_anchors(fsizes, h, w):
     for (fh, fw), sizes in zip(fsizes, ANCHOR_SIZES):
         for i in range(fh):
             for j in range(fw):
-                for aw, ah in sizes:
-                    out.append([(j + 0.5) / fw, (i + 0.5) / fh, aw / w, ah / h])
+                for a in sizes:
+                    aw, ah, dx, dy = (tuple(a) + (0, 0))[:4]
+                    out.append([(j + 0.5) / fw + dx / w, (i + 0.5) / fh + dy / h, aw / w, ah / h])
     return np.array(out, np.float32)
 
 
@@ -349,7 +355,7 @@ def normalise_u8(x_u8):
     return np.ascontiguousarray(x.transpose(0, 3, 1, 2))
 
 
-def batch_targets(tlist, anchors_xyxy, anchors_cs):
+def batch_targets(tlist, anchors_xyxy, anchors_cs, threshold):
     G = max(1, max(len(b) for b, _ in tlist))
     B = len(tlist)
     gt = torch.zeros(B, G, 4)
@@ -361,7 +367,7 @@ def batch_targets(tlist, anchors_xyxy, anchors_cs):
             gt[i, : len(b)] = torch.from_numpy(b)
             gl[i, : len(b)] = torch.from_numpy(l)
             valid[i, : len(b)] = True
-    return match(gt, gl, valid, anchors_xyxy, anchors_cs)
+    return match(gt, gl, valid, anchors_xyxy, anchors_cs, threshold)
 
 
 # ---------------------------------------------------------------- decoding and metrics (reference for Rust)
@@ -522,7 +528,8 @@ def main():
     ap.add_argument("--lr", type=float, default=4e-3)
     ap.add_argument("--flip", type=float, default=0.5, help="horizontal flip probability")
     ap.add_argument("--seed", type=int, default=11)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--match-iou", type=float, default=0.4, help="anchor-box IoU that makes an anchor positive")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (1 or 2; 1 is faster on a busy machine)")
     ap.add_argument("--val-every", type=int, default=3, help="epochs between held-out mAP checks")
     ap.add_argument("--command", default="", help="the command that made the data (for the card)")
     a = ap.parse_args()
@@ -565,6 +572,7 @@ def main():
         if len(bs):
             best = box_iou(torch.from_numpy(bs)[None], anchors_xyxy)[0].max(1).values.numpy()
             cov[CLASSES[c]] = {"boxes": int(len(bs)), "best_anchor_iou_ge_0.5": float((best >= 0.5).mean()),
+                               "best_anchor_iou_ge_match": float((best >= a.match_iou).mean()),
                                "median_best_iou": float(np.median(best))}
     print(f"anchor coverage: {cov}")
 
@@ -585,7 +593,7 @@ def main():
         for i in range(0, len(ti), a.batch):
             idx = ti[perm[i : i + a.batch]]
             xb, tb = augment(x[idx], [targets[k] for k in idx], gen, a.flip)
-            loc_t, lab = batch_targets(tb, anchors_xyxy, anchors_cs)
+            loc_t, lab = batch_targets(tb, anchors_xyxy, anchors_cs, a.match_iou)
             loc, conf = net(xb.contiguous(memory_format=cl))
             ll, lc = multibox_loss(loc, conf, loc_t, lab)
             loss = ll + lc
@@ -676,9 +684,11 @@ def main():
             b_t, s_t = exported(torch.from_numpy(xin))
         max_diff = max(max_diff, float(np.abs(b_ort - b_t.numpy()).max()), float(np.abs(s_ort - s_t.numpy()).max()))
         dets = detect(b_ort[0], s_ort[0], anchors, GOLDEN_SCORE, src_w, src_h)
-        case = {"name": enames[i], "image_rgb_b64": base64.b64encode(ex[i].tobytes()).decode()}
-        if n == 0:  # the first case also stores the exact model input (the others derive it from the RGB)
+        case = {"name": enames[i]}
+        if n == 0:  # the first case stores the exact model input, the others the RGB it is derived from
             case["input_b64"] = base64.b64encode(xin.astype("<f4").tobytes()).decode()
+        else:
+            case["image_rgb_b64"] = base64.b64encode(ex[i].tobytes()).decode()
         case["boxes_b64"] = base64.b64encode(b_ort.astype("<f4").tobytes()).decode()
         case["scores_b64"] = base64.b64encode(s_ort.astype("<f4").tobytes()).decode()
         case["detections"] = [{"class": CLASSES[c], "score": s, "box_px": bx} for c, s, bx in dets]
@@ -702,7 +712,7 @@ def main():
     card = {
         "name": name,
         "kind": "ssd",
-        "description": "SSD fingertip and object detector: depthwise-separable backbone (16..128 channels) at the "
+        "description": "SSD fingertip and object detector: depthwise-separable backbone (24..128 channels, 4x4 stride-4 stem) at the "
                        "camera's 320x180, SSDLite heads on feature maps of stride 8, 16 and 32; raw outputs, "
                        "decoding and NMS in the controller.",
         "sha256": sha,
@@ -717,9 +727,9 @@ def main():
         "decode": "center_size",
         "anchor_layout": {
             "order": "feature map (stride 8, 16, 32), row, column, anchor",
-            "feature_maps": [{"stride": s, "rows": fh, "cols": fw, "sizes_px_wh": [list(z) for z in sz]}
+            "feature_maps": [{"stride": s, "rows": fh, "cols": fw, "sizes_px_w_h_or_w_h_dx_dy": [list(z) for z in sz]}
                              for s, (fh, fw), sz in zip((8, 16, 32), fsizes, ANCHOR_SIZES)],
-            "centre": "((col + 0.5) / cols, (row + 0.5) / rows)",
+            "centre": "((col + 0.5) / cols + dx / W, (row + 0.5) / rows + dy / H), dx = dy = 0 unless listed",
             "coverage_train_boxes": cov,
         },
         "postprocess": {"softmax": True, "score_threshold": GOLDEN_SCORE, "nms_iou": NMS_IOU, "per_class": True,
@@ -728,10 +738,10 @@ def main():
                  "format": "Pascal VOC XML beside each image (labelImg)",
                  "train_images": int(len(ti)), "held_out_images": int(len(vi)),
                  "held_out_subjects": sorted(val_subjects), "evaluation_images": int(len(ex))},
-        "command": " ".join([os.path.relpath(sys.argv[0])] + sys.argv[1:]),
+        "command": shlex.join([os.path.relpath(sys.argv[0])] + sys.argv[1:]),
         "training": {"epochs": a.epochs, "best_epoch": best[2], "batch": a.batch, "lr": a.lr, "optimiser": "AdamW, one-cycle",
                      "seed": a.seed, "flip_p": a.flip, "loss": "MultiBox: smooth-L1 + cross-entropy, 3:1 hard negatives, "
-                     "IoU >= 0.5 matching plus each box's best anchor",
+                     f"IoU >= {a.match_iou} matching plus each box's best anchor",
                      "augmentation": "per-channel gain 0.85..1.15, saturation 0.6..1.4, contrast 0.65..1.35, "
                                      "brightness +-0.15, Gaussian noise sigma 0..0.04; scale 0.8..1.45 (+-8% aspect), "
                                      "random translation, horizontal flip; boxes less than 45% visible dropped",
@@ -773,7 +783,8 @@ def write_markdown(path, card):
     ]
     for fm in lay["feature_maps"]:
         lines.append(f"  - stride {fm['stride']}, {fm['rows']}x{fm['cols']} cells, (w, h) px "
-                     + ", ".join(f"{w}x{h}" for w, h in fm["sizes_px_wh"]))
+                     + ", ".join(f"{z[0]}x{z[1]}" + (f" at ({z[2]:+d}, {z[3]:+d}) px" if len(z) > 2 else "")
+                               for z in fm["sizes_px_w_h_or_w_h_dx_dy"]))
     d = card["data"]
     lines += [
         f"- Data: `{d['command']}`; {d['train_images']} training images, {d['held_out_images']} of held-out "
@@ -804,7 +815,8 @@ def write_markdown(path, card):
     lines += ["", f"Golden fixture: `{card['golden']['file']}` (ONNX Runtime outputs of three evaluation images; "
               f"ONNX Runtime vs torch max |diff| {card['golden']['onnxruntime_vs_torch_max_abs_diff']:.1e}).", "",
               "Limits: trained on the simulator's renders (one eye-in-hand camera pose family, three object kinds, "
-              "synthetic hands); a real camera needs labelled images of its own (labelImg), trained the same way.", ""]
+              "synthetic hands); a real camera needs labelled images of its own (labelImg), trained the same way. "
+              "Most missed fingertips are slivers under 8 px (a tip half hidden behind the object).", ""]
     with open(path, "w") as f:
         f.write("\n".join(lines))
 
