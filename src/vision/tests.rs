@@ -395,14 +395,27 @@ fn the_trained_detector_matches_onnx_runtime_on_the_golden_fixture() {
             let info = reader.next_frame(&mut buf).unwrap();
             assert_eq!((info.width, info.height, info.color_type), (sw, sh, png::ColorType::Rgb), "case {n}");
             buf.truncate(info.buffer_size());
-            buf
+            Some(buf)
         } else {
-            base64(case["image_rgb_b64"].as_str().unwrap())
+            case["image_rgb_b64"].as_str().map(base64)
         };
-        let input = f32s(case["input_b64"].as_str().unwrap());
-        let ours = pre.run(&ColorFrame::rgb8(sw, sh, &rgb)).unwrap();
-        let d = max_diff(ours, &input);
-        assert!(d <= tol.max(1e-4), "case {n}: preprocessing differs from the fixture's input by {d}");
+        // A case stores the exact model input, the pixels (then our
+        // pre-processing makes the input, by the fixture's `input_from_rgb`
+        // formula), or both (then both must agree).
+        let ours = rgb.map(|rgb| pre.run(&ColorFrame::rgb8(sw, sh, &rgb)).unwrap().to_vec());
+        let input = match (case["input_b64"].as_str().map(f32s), ours) {
+            (Some(input), Some(ours)) => {
+                let d = max_diff(&ours, &input);
+                assert!(
+                    d <= tol.max(1e-4),
+                    "case {n}: preprocessing differs from the fixture's input by {d}"
+                );
+                input
+            }
+            (Some(input), None) => input,
+            (None, Some(ours)) => ours,
+            (None, None) => panic!("case {n} has neither an input nor an image"),
+        };
         // The fixture's own input, so the network is checked on its own.
         let (boxes, scores) = det.run(&input).unwrap();
         let (boxes, scores) = (boxes.to_vec(), scores.to_vec());
