@@ -236,34 +236,16 @@ fn softmax(v: &mut [f32; ActionClass::COUNT]) {
     }
 }
 
-/// Hex SHA-256 of a file's bytes.
-pub fn file_sha256(path: &Path) -> std::io::Result<String> {
-    use sha2::{Digest, Sha256};
-    let bytes = std::fs::read(path)?;
-    Ok(Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect())
-}
+pub use crate::model_file::file_sha256;
 
-/// Refuses a model whose bytes are not the ones its card describes (a
-/// retrained model beside an old card, a truncated copy).
+/// Refuses a model whose bytes are not the ones its card describes.
 fn check_sha256(model: &Path, expected: &str) -> Result<(), ModelError> {
-    let actual = file_sha256(model).map_err(|e| ModelError::Load {
-        file: model.to_path_buf(),
-        message: if e.kind() == std::io::ErrorKind::NotFound {
-            "no such file (training/make_models.sh makes it)".to_string()
-        } else {
-            e.to_string()
-        },
-    })?;
-    if !actual.eq_ignore_ascii_case(expected) {
-        return Err(ModelError::Refused {
-            file: model.to_path_buf(),
-            message: format!(
-                "sha256 {actual} differs from its card's {expected}: the model and {} do not belong together",
-                card_path(model).display()
-            ),
-        });
-    }
-    Ok(())
+    use crate::model_file::{verify_sha256, Mismatch};
+    let file = model.to_path_buf();
+    verify_sha256(model, expected, &card_path(model), "training/make_models.sh").map_err(|m| match m {
+        Mismatch::Unreadable(message) => ModelError::Load { file, message },
+        Mismatch::Differs(message) => ModelError::Refused { file, message },
+    })
 }
 
 /// Loads the ONNX file and checks its declared and optimised shapes.

@@ -11,7 +11,6 @@ use tract_onnx::tract_hir::internal::{DimLike, Factoid};
 
 use super::card::{card_path, load_card, SsdCard};
 use super::{DetClass, VisionError};
-use crate::torque::classifier::file_sha256;
 
 type Plan = TypedSimplePlan;
 
@@ -87,24 +86,12 @@ impl SsdDetector {
 
 /// Refuses a model whose bytes are not the ones its card describes.
 fn check_sha256(model: &Path, expected: &str) -> Result<(), VisionError> {
-    let actual = file_sha256(model).map_err(|e| VisionError::Load {
-        file: model.to_path_buf(),
-        message: if e.kind() == std::io::ErrorKind::NotFound {
-            "no such file (the SSD training script in training/ makes it)".to_string()
-        } else {
-            e.to_string()
-        },
-    })?;
-    if !actual.eq_ignore_ascii_case(expected) {
-        return Err(VisionError::Refused {
-            file: model.to_path_buf(),
-            message: format!(
-                "sha256 {actual} differs from its card's {expected}: the model and {} do not belong together",
-                card_path(model).display()
-            ),
-        });
-    }
-    Ok(())
+    use crate::model_file::{verify_sha256, Mismatch};
+    let file = model.to_path_buf();
+    verify_sha256(model, expected, &card_path(model), "training/make_models.sh").map_err(|m| match m {
+        Mismatch::Unreadable(message) => VisionError::Load { file, message },
+        Mismatch::Differs(message) => VisionError::Refused { file, message },
+    })
 }
 
 /// Loads the ONNX file and checks its declared and optimised shapes.
