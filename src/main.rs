@@ -379,15 +379,7 @@ fn eval(path: Option<PathBuf>, dump: PathBuf, modes: &[EvalMode], out: PathBuf) 
     let t0 = Instant::now();
     // Fail on a bad model before the first replay.
     drop(app::load_classifier(&loaded)?);
-    let bar = indicatif::ProgressBar::with_draw_target(
-        Some(modes.len() as u64),
-        indicatif::ProgressDrawTarget::stderr(),
-    );
-    if let Ok(style) =
-        indicatif::ProgressStyle::with_template("evaluating {bar:40} {pos}/{len} modes, {elapsed}")
-    {
-        bar.set_style(style);
-    }
+    let bar = progress_bar(modes.len() as u64, "evaluating", "modes");
     bar.tick();
     let parts = || {
         Ok::<_, AppError>((
@@ -507,10 +499,11 @@ fn sim_windows(
 /// Threads that render simulator frames (the output does not depend on it).
 const RENDER_THREADS: usize = 2;
 
-fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
+/// A progress bar on stderr (drawn only on a terminal): `what` counting `unit`s.
+fn progress_bar(len: u64, what: &str, unit: &str) -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::with_draw_target(Some(len), indicatif::ProgressDrawTarget::stderr());
     if let Ok(style) = indicatif::ProgressStyle::with_template(&format!(
-        "{what} {{bar:40}} {{pos}}/{{len}} frames, {{per_sec}}, eta {{eta}}"
+        "{what} {{bar:40}} {{pos}}/{{len}} {unit}, {{per_sec}}, eta {{eta}}"
     )) {
         bar.set_style(style);
     }
@@ -537,8 +530,9 @@ fn sim_session(
     let renderer = Renderer::new(camera, seed, ObjectChoice::PerTrial, c.object.mass_kg);
     let dump_frames =
         frames.then_some(handover::sim::DumpFrames { renderer: &renderer, threads: RENDER_THREADS });
-    let bar =
-        frames.then(|| progress_bar((session.duration_s() * c.vision.rate_hz).ceil() as u64, "rendering"));
+    let bar = frames.then(|| {
+        progress_bar((session.duration_s() * c.vision.rate_hz).ceil() as u64, "rendering", "frames")
+    });
     // A fixed log-time origin keeps the dump byte-identical for a seed.
     let s = handover::sim::write_session_dump_with(
         c,
@@ -607,7 +601,7 @@ fn sim_images(path: Option<PathBuf>, name: &str, a: ImageArgs, out: PathBuf) -> 
     } else {
         (images::session_frames(&session, c.vision.rate_hz, a.every), None)
     };
-    let bar = progress_bar(frames.len() as u64, "rendering");
+    let bar = progress_bar(frames.len() as u64, "rendering", "frames");
     let mut sheet = Vec::new();
     let summary = images::write_set(
         &out,
