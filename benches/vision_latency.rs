@@ -1,7 +1,8 @@
 //! Latency of the whole per-frame vision path (pre-processing + SSD
 //! inference + decoding + depth and grasp test), single-threaded, over
 //! rendered frames of every action: p50, p99, max and frames per second.
-//! Run: `cargo bench --bench vision_latency` (needs models/fingertip_ssd.onnx).
+//! Run: `cargo bench --bench vision_latency` (needs models/fingertip_ssd.onnx);
+//! each stage's p50/p99 are printed too.
 //! `VISION_LATENCY_FRAMES` sets the count (default 2000).
 
 use std::path::Path;
@@ -36,21 +37,35 @@ fn main() {
         })
         .collect();
     let mut times = Vec::with_capacity(n);
+    let clock = handover::time::SystemClock::new();
+    let mut stage: [Vec<f64>; 4] = Default::default();
     let mut grasped = 0;
     for i in 0..n + 50 {
         let (f, depth) = &frames[i % frames.len()];
         let color = ColorFrame::rgb8(f.camera.color.width, f.camera.color.height, &f.rgb);
         let depth = DepthFrame::mono16_le(f.camera.depth.width, f.camera.depth.height, depth);
         let t0 = Instant::now();
-        let v = pipeline.process(&color, &depth, Timestamp::from_nanos(i as u64)).expect("frame");
+        let (v, st) =
+            pipeline.process_timed(&color, &depth, Timestamp::from_nanos(i as u64), &clock).expect("frame");
         let dt = t0.elapsed().as_secs_f64() * 1e3;
         if i >= 50 {
+            for (k, d) in [st.preprocess, st.inference, st.decode, st.depth_grasp].iter().enumerate() {
+                stage[k].push(d.as_secs_f64() * 1e3);
+            }
             // The first 50 warm caches and tract's buffers.
             times.push(dt);
             grasped += v.grasped as usize;
         }
     }
     times.sort_by(f64::total_cmp);
+    let mut stage_json = Vec::new();
+    for (k, name) in ["preprocess", "inference", "decode", "depth_grasp"].iter().enumerate() {
+        let s = &mut stage[k];
+        s.sort_by(f64::total_cmp);
+        let (p50, p99) = (s[s.len() / 2], s[((s.len() - 1) as f64 * 0.99).round() as usize]);
+        println!("  {name:<12} p50 {p50:7.3} ms  p99 {p99:7.3} ms");
+        stage_json.push(format!("\"{name}_p50_ms\":{p50:.3}"));
+    }
     let q = |p: f64| times[((times.len() - 1) as f64 * p).round() as usize];
     let (p50, p99, max) = (q(0.5), q(0.99), times[times.len() - 1]);
     println!(
@@ -61,7 +76,8 @@ fn main() {
         1e3 / p50
     );
     println!(
-        "{{\"frames\":{n},\"p50_ms\":{p50:.3},\"p99_ms\":{p99:.3},\"max_ms\":{max:.3},\"fps_at_p50\":{:.1}}}",
-        1e3 / p50
+        "{{\"frames\":{n},\"p50_ms\":{p50:.3},\"p99_ms\":{p99:.3},\"max_ms\":{max:.3},\"fps_at_p50\":{:.1},{}}}",
+        1e3 / p50,
+        stage_json.join(",")
     );
 }

@@ -136,10 +136,20 @@ impl Decoder {
             )));
         }
         let (sw, sh) = (width as f32, height as f32);
+        // p_c >= t needs exp(l_j - l_c) <= 1 / t for every class j, so a
+        // class whose logit trails the best by more than ln(1 / t) cannot
+        // pass: most anchors (confident background) end here without exp.
+        let margin = (1.0 / self.params.score_threshold).ln();
         self.candidates.clear();
         for (k, anchor) in self.anchors.iter().enumerate() {
             let mut p = [0.0f32; CLASSES];
             p.copy_from_slice(&scores[k * CLASSES..(k + 1) * CLASSES]);
+            let best = p.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            // Written so that NaN goes on to the softmax (and fails there).
+            let hopeless = p[1..].iter().all(|&l| best - l > margin);
+            if hopeless {
+                continue;
+            }
             softmax(&mut p);
             let mut bbox = None;
             for (ci, &score) in p.iter().enumerate().skip(1) {
@@ -165,11 +175,16 @@ impl Decoder {
 }
 
 /// In place; a row with a NaN stays NaN (and then fails every threshold).
+/// A term below exp(-87) (1.6e-38, the smallest normal f32) is 0: subnormal
+/// floats run about a hundred times slower on x86, and a probability that
+/// small is 0 for every threshold.
 fn softmax(v: &mut [f32; CLASSES]) {
     let max = v.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let mut sum = 0.0;
     for x in v.iter_mut() {
-        *x = (*x - max).exp();
+        let d = *x - max;
+        // Written so that NaN stays NaN.
+        *x = if d < -87.0 { 0.0 } else { d.exp() };
         sum += *x;
     }
     for x in v.iter_mut() {

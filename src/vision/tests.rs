@@ -182,6 +182,43 @@ proptest! {
     }
 }
 
+/// The plain decoding the shortcut must reproduce: softmax in f64 at every
+/// anchor, every class against the threshold.
+fn reference_candidates(scores: &[f32], thr: f32) -> Vec<(u32, usize)> {
+    let mut out = Vec::new();
+    for (k, l) in scores.chunks(4).enumerate() {
+        let max = l.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64;
+        let e: Vec<f64> = l.iter().map(|&x| (x as f64 - max).exp()).collect();
+        let sum: f64 = e.iter().sum();
+        for (c, v) in e.iter().enumerate().skip(1) {
+            if v / sum >= thr as f64 {
+                out.push((k as u32, c));
+            }
+        }
+    }
+    out
+}
+
+proptest! {
+    // Logits as a trained model gives them: background far ahead (-300 ..
+    // 300 apart, where exp underflows), a few near the threshold.
+    #[test]
+    fn decoding_keeps_what_a_full_softmax_keeps(
+        scores in proptest::collection::vec(prop_oneof![-300.0f32..300.0, -3.0f32..3.0], 4 * 40),
+        thr in prop_oneof![Just(0.5f32), 0.02f32..0.99],
+    ) {
+        let anchors: Vec<[f32; 4]> = (0..40).map(|k| [(k % 8) as f32 / 8.0, (k / 8) as f32 / 5.0, 0.1, 0.1]).collect();
+        let mut d = Decoder::new(anchors, VAR, params(thr, 1.0, 1000));
+        let mut got: Vec<(u32, usize)> =
+            d.decode(&[0.0; 160], &scores, 100, 100).unwrap().iter().map(|x| (x.anchor, x.class.index())).collect();
+        got.sort_unstable();
+        let want = reference_candidates(&scores, thr);
+        // Exactly at the threshold f32 and f64 may round apart; the drawn
+        // logits almost never land there.
+        prop_assert_eq!(got, want);
+    }
+}
+
 // ---- model card ----------------------------------------------------------
 
 fn card_json(anchors: usize) -> serde_json::Value {
