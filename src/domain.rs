@@ -181,12 +181,42 @@ pub struct VisionVerdict {
     pub grasped: bool,
     /// Whether the held object itself was detected.
     pub object_seen: bool,
+    /// Whether the object's box had valid depth (its front plane); false
+    /// when it was not seen.
+    pub object_depth: bool,
     fingertips: [Option<Fingertip>; MAX_FINGERTIPS],
 }
 
+/// What a frame said about the scene, for the log: a camera that sees no
+/// object, or no depth on it, can never say "grasped".
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SceneCondition {
+    /// The object was found and its depth measured.
+    Clear,
+    NoObject,
+    /// The object's box held no valid depth reading (0 / NaN / out of range).
+    NoObjectDepth,
+}
+
 impl VisionVerdict {
+    /// A verdict without fingertips; `object_seen` also says its depth was
+    /// measured (see [`VisionVerdict::object_depth`]).
     pub fn new(frame_time: Timestamp, grasped: bool, object_seen: bool) -> Self {
-        VisionVerdict { frame_time, grasped, object_seen, fingertips: [None; MAX_FINGERTIPS] }
+        VisionVerdict {
+            frame_time,
+            grasped,
+            object_seen,
+            object_depth: object_seen,
+            fingertips: [None; MAX_FINGERTIPS],
+        }
+    }
+
+    pub fn condition(&self) -> SceneCondition {
+        match (self.object_seen, self.object_depth) {
+            (false, _) => SceneCondition::NoObject,
+            (true, false) => SceneCondition::NoObjectDepth,
+            (true, true) => SceneCondition::Clear,
+        }
     }
 
     /// Adds a fingertip; returns false (and drops it) when full.

@@ -9,7 +9,7 @@ use crate::domain::{TorqueSample, VisionVerdict};
 use crate::fusion::{Event, Fsm, FsmConfig};
 use crate::hand::Hand;
 use crate::runtime::decisions::Decision;
-use crate::runtime::stages::{execute, step_fsm, Classify, Intake};
+use crate::runtime::stages::{execute, step_fsm, Classify, Intake, SceneWatch};
 use crate::runtime::{Counters, RunReport};
 use crate::sources::TrialMarker;
 use crate::time::Timestamp;
@@ -19,6 +19,7 @@ use crate::torque::{TorqueClassifier, TorqueRing};
 pub struct Lockstep {
     intake: Intake,
     classify: Classify,
+    scene: SceneWatch,
     fsm: Fsm,
     hand: Box<dyn Hand>,
     counters: Counters,
@@ -44,6 +45,7 @@ impl Lockstep {
         Lockstep {
             intake: Intake::new(writer, t.range_nm),
             classify: Classify::new(classifier, reader, u64::from(t.stride)),
+            scene: SceneWatch::default(),
             fsm: Fsm::new(FsmConfig::new(config.runtime.mode, config), start),
             hand,
             counters: Counters::default(),
@@ -100,6 +102,7 @@ impl Lockstep {
     pub fn vision(&mut self, verdict: VisionVerdict, at: Timestamp) {
         self.advance_to(at);
         self.counters.vision_verdicts.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        self.scene.observe(&verdict);
         self.step(Event::Vision(verdict));
     }
 

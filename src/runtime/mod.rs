@@ -393,13 +393,15 @@ fn classifier_loop(ctx: Ctx, mut stage: Classify, wake: Receiver<()>) {
     }
 }
 
-/// Camera: forwards each vision verdict, newest wins (the vision stage
-/// that turns frames into verdicts comes later).
+/// Camera: forwards each vision verdict (the source runs the vision stage
+/// on its newest frame), newest wins.
 fn camera_loop(ctx: Ctx, mut source: Box<dyn VisionSource>, out: LatestSender<VisionVerdict>) {
+    let mut scene = stages::SceneWatch::default();
     while !ctx.stopping() {
         ctx.beat(Worker::Camera);
         let Some(v) = source.next(&ctx.stop) else { break };
         ctx.counters.vision_verdicts.fetch_add(1, Ordering::Relaxed);
+        scene.observe(&v);
         out.send(v);
     }
     // A camera that ends leaves the FSM without vision: it goes stale.

@@ -4,7 +4,7 @@
 
 use std::sync::atomic::Ordering;
 
-use crate::domain::{HandCommand, TorqueSample, JOINTS};
+use crate::domain::{HandCommand, SceneCondition, TorqueSample, VisionVerdict, JOINTS};
 use crate::fusion::{Cause, Event, FaultReason, Fsm};
 use crate::hand::Hand;
 use crate::runtime::decisions::{self, Decision};
@@ -69,6 +69,55 @@ impl Intake {
             self.healthy = true;
         }
         Accepted { stored: true, fault }
+    }
+}
+
+/// Watches the vision verdicts' scene: logs a line when the camera stops
+/// seeing the object (or depth on it), and when it sees it again, not for
+/// every frame. Such frames say "not grasped", so the FSM holds.
+#[derive(Debug)]
+pub struct SceneWatch {
+    last: SceneCondition,
+    frames: u64,
+}
+
+impl Default for SceneWatch {
+    fn default() -> Self {
+        SceneWatch { last: SceneCondition::Clear, frames: 0 }
+    }
+}
+
+impl SceneWatch {
+    /// The condition after this verdict, and whether it changed.
+    pub fn observe(&mut self, v: &VisionVerdict) -> (SceneCondition, bool) {
+        let now = v.condition();
+        let changed = now != self.last;
+        if changed {
+            match now {
+                SceneCondition::NoObject => tracing::warn!(
+                    "vision: no object detected in the frame of {}; no grasp can be seen, the hand holds",
+                    v.frame_time
+                ),
+                SceneCondition::NoObjectDepth => tracing::warn!(
+                    "vision: no valid depth on the object in the frame of {} (all readings 0, NaN or out of \
+                     range); no grasp can be seen, the hand holds",
+                    v.frame_time
+                ),
+                SceneCondition::Clear => {
+                    tracing::info!(
+                        "vision: object and its depth seen again from the frame of {} (after {} frames without)",
+                        v.frame_time,
+                        self.frames
+                    );
+                    self.frames = 0;
+                }
+            }
+        }
+        if now != SceneCondition::Clear {
+            self.frames += 1;
+        }
+        self.last = now;
+        (now, changed)
     }
 }
 
@@ -181,4 +230,67 @@ pub fn step_fsm(
         record(Decision::Command { at: now, command: c });
     }
     command
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::{Arc, Mutex};
+
+    use super::*;
+
+    /// The log lines written while `f` runs.
+    fn logged(f: impl FnOnce()) -> String {
+        let buf = Arc::new(Mutex::new(Vec::new()));
+        let sink = buf.clone();
+        let subscriber = tracing_subscriber::fmt()
+            .with_ansi(false)
+            .without_time()
+            .with_writer(move || {
+                struct W(Arc<Mutex<Vec<u8>>>);
+                impl std::io::Write for W {
+                    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+                        self.0.lock().unwrap().extend_from_slice(b);
+                        Ok(b.len())
+                    }
+                    fn flush(&mut self) -> std::io::Result<()> {
+                        Ok(())
+                    }
+                }
+                W(sink.clone())
+            })
+            .finish();
+        tracing::subscriber::with_default(subscriber, f);
+        let out = buf.lock().unwrap().clone();
+        String::from_utf8(out).unwrap()
+    }
+
+    #[test]
+    fn the_scene_watch_logs_each_change_once() {
+        let at = |ms: u64, seen: bool, depth: bool| {
+            let mut v = VisionVerdict::new(Timestamp::from_nanos(ms * 1_000_000), false, seen);
+            v.object_depth = depth;
+            v
+        };
+        let mut w = SceneWatch::default();
+        let mut changes = Vec::new();
+        let log = logged(|| {
+            for (ms, seen, depth) in [
+                (0, true, true),
+                (33, false, false),
+                (66, false, false),
+                (99, true, false),
+                (133, true, true),
+            ] {
+                let (c, changed) = w.observe(&at(ms, seen, depth));
+                if changed {
+                    changes.push(c);
+                }
+            }
+        });
+        assert_eq!(changes, [SceneCondition::NoObject, SceneCondition::NoObjectDepth, SceneCondition::Clear]);
+        assert_eq!(log.lines().count(), 3, "{log}");
+        assert!(log.contains("WARN") && log.contains("no object detected in the frame of 0.033"), "{log}");
+        assert!(log.contains("no valid depth on the object in the frame of 0.099"), "{log}");
+        assert!(log.contains("seen again from the frame of 0.133000000 (after 3 frames without)"), "{log}");
+    }
 }

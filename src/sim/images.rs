@@ -252,7 +252,7 @@ pub fn voc_objects(gt: &GroundTruth, width: u32, height: u32) -> Vec<VocObject> 
     for t in &gt.tips {
         if let Some(b) = &t.bbox {
             let name = if t.digit == 0 { "thumb_tip" } else { "finger_tip" };
-            v.push(Voc::object(name, b, width, height));
+            v.push(VocObject { difficult: t.difficult(), ..Voc::object(name, b, width, height) });
         }
     }
     if let Some(b) = &gt.object_box {

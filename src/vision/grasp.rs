@@ -140,6 +140,7 @@ impl GraspStage {
         let front = object.and_then(|o| self.depth.box_depth(depth, color_w, color_h, &o.bbox));
         let mut tally = TipTally::default();
         let mut verdict = VisionVerdict::new(frame_time, false, object.is_some());
+        verdict.object_depth = front.is_some();
         for d in detections {
             let class = match d.class {
                 DetClass::Thumb => FingertipClass::Thumb,

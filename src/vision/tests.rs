@@ -11,7 +11,7 @@ use super::depth::{box_centre_px, deproject, depth_window, median};
 use super::grasp::{tip_counts, LATERAL_MARGIN};
 use super::*;
 use crate::config::{parse, DEFAULT_CONFIG_NAME, DEFAULT_CONFIG_TOML};
-use crate::domain::{FingertipClass, PixelBox, VisionVerdict};
+use crate::domain::{FingertipClass, PixelBox, SceneCondition, VisionVerdict};
 use crate::sim::render::{Camera, Intrinsics, V3};
 use crate::time::Timestamp;
 
@@ -726,6 +726,7 @@ fn no_object_means_not_grasped_and_not_seen() {
     let tips: Vec<Detection> = hand(true, 3, 0.0).into_iter().skip(1).collect();
     let v = judge(&tips, &[330; 4]);
     assert_eq!((v.grasped, v.object_seen), (false, false));
+    assert_eq!(v.condition(), SceneCondition::NoObject);
     assert_eq!(v.fingertips().count(), 4, "the tips are still reported");
 }
 
@@ -748,7 +749,9 @@ fn tips_without_depth_do_not_count_and_have_no_position() {
     let mm = mm_bytes(&vec![0u16; 160 * 90]);
     let v =
         stage().verdict(&hand(true, 3, 0.0), 320, 180, &DepthFrame::mono16_le(160, 90, &mm), Timestamp::ZERO);
-    assert_eq!(v.map(|v| (v.grasped, v.object_seen)).unwrap(), (false, true));
+    let v = v.unwrap();
+    assert_eq!((v.grasped, v.object_seen, v.condition()), (false, true, SceneCondition::NoObjectDepth));
+    assert_eq!(judge(&hand(true, 3, 0.0), &[330; 4]).condition(), SceneCondition::Clear);
 }
 
 #[test]

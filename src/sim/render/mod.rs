@@ -442,6 +442,20 @@ fn cast(k: &Intrinsics, prims: &[Primitive], normals: bool) -> Cast {
     c
 }
 
+/// How many of the image's pixels see `shape` when nothing else is in the
+/// way: the denominator of a label's visible fraction.
+pub fn silhouette_pixels(k: &Intrinsics, shape: &Shape) -> u32 {
+    let Some((i0, i1, j0, j1)) = screen_rect(k, shape) else { return 0 };
+    let o = V3::zeros();
+    let mut n = 0;
+    for j in j0..j1 {
+        for i in i0..i1 {
+            n += u32::from(shape.intersect(&o, &k.ray(i, j)).is_some());
+        }
+    }
+    n
+}
+
 /// Pixel range [i0, i1) x [j0, j1) that can see the shape: the projected
 /// corners of its bounding sphere's box (conservative under perspective).
 fn screen_rect(k: &Intrinsics, s: &Shape) -> Option<(u32, u32, u32, u32)> {

@@ -495,6 +495,33 @@ pub struct Fingertip {
     pub point: V3,
     /// Its pixels in the ID buffer, when it has enough to count.
     pub bbox: Option<PixelBox>,
+    /// The pixels its distal phalanx would cover with nothing in front of
+    /// it (inside the image).
+    pub silhouette_pixels: u32,
+}
+
+/// Below this visible fraction of its silhouette a labelled fingertip is
+/// `difficult` in VOC's sense ("substantially occluded"): mostly a sliver of
+/// a far finger between two near ones, which no labeller would box as a tip.
+/// VOC scoring neither counts nor penalises difficult boxes.
+pub const DIFFICULT_VISIBLE_FRACTION: f64 = 0.3;
+
+impl Fingertip {
+    /// Visible pixels over the unoccluded silhouette (0 when not visible).
+    pub fn visible_fraction(&self) -> f64 {
+        match self.bbox {
+            Some(b) if self.silhouette_pixels > 0 => {
+                (f64::from(b.pixels) / f64::from(self.silhouette_pixels)).min(1.0)
+            }
+            _ => 0.0,
+        }
+    }
+
+    /// Visible, but too occluded to count in a score (see
+    /// [`DIFFICULT_VISIBLE_FRACTION`]).
+    pub fn difficult(&self) -> bool {
+        self.bbox.is_some() && self.visible_fraction() < DIFFICULT_VISIBLE_FRACTION
+    }
 }
 
 /// Ground truth of one frame.
@@ -518,6 +545,8 @@ pub struct Truth3d {
     pub object: ObjectKind,
     pub object_center: V3,
     pub tips: Option<[V3; 5]>,
+    /// Each distal phalanx's unoccluded pixels (0 without a hand).
+    pub tip_silhouettes: [u32; 5],
 }
 
 /// Renders a session's frames: the camera, the scenario's seed and object
@@ -571,8 +600,18 @@ impl Renderer {
             }
         }
         let grasped = trial.is_some_and(|tr| tr.grasped_at(t_s));
+        let mut tip_silhouettes = [0; 5];
+        for p in &prims {
+            let digit = match p.id {
+                ID_THUMB_TIP => 0,
+                id if (ID_FINGER_TIP..ID_FINGER_TIP + 4).contains(&id) => usize::from(id - ID_FINGER_TIP) + 1,
+                _ => continue,
+            };
+            tip_silhouettes[digit] = super::silhouette_pixels(&self.camera.color, &p.shape);
+        }
         let (backdrop, light, sensor) = self.look(index);
-        (Scene { prims, backdrop, light, sensor }, Truth3d { grasped, object: kind, object_center: o, tips })
+        let truth = Truth3d { grasped, object: kind, object_center: o, tips, tip_silhouettes };
+        (Scene { prims, backdrop, light, sensor }, truth)
     }
 
     /// Per-frame backdrop, light and sensor, from (seed, frame index).
@@ -654,7 +693,7 @@ pub fn ground_truth(frame: &Frame, truth: &Truth3d) -> GroundTruth {
             .map(|digit| {
                 let id = if digit == 0 { ID_THUMB_TIP } else { ID_FINGER_TIP + digit as u16 - 1 };
                 let bbox = boxes[id as usize].filter(|b| b.pixels >= min);
-                Fingertip { digit, point: t[digit], bbox }
+                Fingertip { digit, point: t[digit], bbox, silhouette_pixels: truth.tip_silhouettes[digit] }
             })
             .collect()
     });
@@ -781,6 +820,46 @@ mod tests {
             let near = tips.iter().filter(|p| ((p.x - o.x).hypot(p.z - o.z)) < 0.06).count();
             assert_eq!(near >= 4, wrapped, "t = {t}: {near} tips near the object");
         }
+    }
+
+    #[test]
+    fn a_sphere_covers_its_projected_disc_and_an_occluded_tip_is_difficult() {
+        let k = Camera::default_320x180().color;
+        let (z, r) = (0.3, 0.01);
+        let disc = std::f64::consts::PI * (k.fx * r / z).powi(2);
+        let n = f64::from(crate::sim::render::silhouette_pixels(
+            &k,
+            &Shape::Sphere { c: V3::new(0.0, 0.0, z), r },
+        ));
+        assert!((n - disc).abs() <= 0.1 * disc, "{n} pixels, the disc {disc:.1}");
+        let behind_camera = Shape::Sphere { c: V3::new(0.0, 0.0, -1.0), r };
+        assert_eq!(crate::sim::render::silhouette_pixels(&k, &behind_camera), 0);
+
+        // The same hold frame with nothing in front of a tip, then with the
+        // tip's own silhouette almost covered.
+        let s = session();
+        let r = renderer(ObjectChoice::Fixed(ObjectKind::Bottle));
+        let tr = s.trials.iter().find(|t| t.action == ActionClass::Hold).unwrap();
+        let t = mid_action(tr);
+        let (_, gt) = r.frame(Some(tr), t, 7);
+        for tip in &gt.tips {
+            let f = tip.visible_fraction();
+            assert!((0.0..=1.0).contains(&f), "{tip:?}");
+            assert_eq!(tip.difficult(), tip.bbox.is_some() && f < DIFFICULT_VISIBLE_FRACTION);
+        }
+        let clear = gt.tips.iter().find(|t| t.visible_fraction() > 0.9).expect("a tip in full view");
+        let covered = Fingertip {
+            bbox: clear.bbox.map(|b| PixelBox { pixels: clear.silhouette_pixels / 5, ..b }),
+            ..*clear
+        };
+        assert!(!clear.difficult() && covered.difficult());
+        let voc = crate::sim::images::voc_objects(&gt, 320, 180);
+        let hard = gt.tips.iter().filter(|t| t.difficult()).count();
+        assert_eq!(
+            voc.iter().filter(|o| o.difficult).count(),
+            hard,
+            "difficult tips are marked in the VOC XML"
+        );
     }
 
     #[test]
