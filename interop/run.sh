@@ -6,6 +6,9 @@
 #      rosbags and mcap read both back and check the values.
 #   3. `handover sim windows` writes training windows numpy loads.
 #   4. ONNX Runtime gives the golden probabilities of each shipped model.
+#   5. tract (the controller's engine) and ONNX Runtime time the same models
+#      on the same inputs in the same run: the ratio per model (builds the
+#      engines bench in the release profile).
 # Needs: python3 (with venv) and the handover binary ($HANDOVER or target/debug).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
@@ -63,4 +66,6 @@ print(f"{d}: windows {w.shape} {w.dtype}, paper windows {dict(paper)}, all label
 PY
 echo "-- ONNX Runtime agrees with the golden fixtures of the shipped models"
 "$py" "$here/check_models.py" "$root"
+echo "-- tract vs ONNX Runtime, one thread, same models and inputs, same run"
+"$py" "$here/engine_ratio.py" --runs 200 --rounds 2
 echo "interop: all scenarios ok"
