@@ -38,6 +38,8 @@ pub enum AppError {
     Eval(#[from] crate::eval::EvalError),
     #[error(transparent)]
     Vision(#[from] crate::vision::VisionError),
+    #[error(transparent)]
+    Latency(#[from] crate::latency::LatencyError),
 }
 
 /// Documented exit codes of the `handover` binary.
@@ -71,6 +73,11 @@ impl AppError {
             AppError::Sim(crate::sim::SimError::Arm(_)) => exit::RUNTIME,
             AppError::Eval(_) => exit::DUMP,
             AppError::Vision(_) => exit::MODEL,
+            AppError::Latency(crate::latency::LatencyError::Model(_)) => exit::MODEL,
+            AppError::Latency(
+                crate::latency::LatencyError::Hand(_) | crate::latency::LatencyError::Pty(_),
+            ) => exit::HAND,
+            AppError::Latency(_) => exit::RUNTIME,
         }
     }
 }

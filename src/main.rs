@@ -102,12 +102,41 @@ enum Command {
     /// The physics simulator (Gen3 statics, human receivers).
     #[command(subcommand)]
     Sim(SimCommand),
+    /// Measurements of the controller itself.
+    #[command(subcommand)]
+    Bench(BenchCommand),
     /// Validate a configuration file and print the effective configuration.
     ///
     /// Exits 3 with `file:line:column: key: problem` when the file is invalid.
     CheckConfig {
         /// File to check (default: the embedded config.toml).
         path: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Torque sample -> release bytes on the wire: the runtime's threads with
+    /// the configured torque CNN, FSM and SDH driver, the hand on a
+    /// pseudo-terminal against the simulated SDH firmware, fed by the
+    /// simulator's pull, pull-up and hold trials. Prints p50/p99/p99.9/max of
+    /// the release latency and the 40 Hz cycle's jitter; --json writes them.
+    Latency {
+        /// Torque cycles run faster than real time (release latencies).
+        #[arg(long, default_value_t = 10_000)]
+        cycles: u64,
+        /// How much faster than real time those cycles run.
+        #[arg(long, default_value_t = 20.0)]
+        speedup: f64,
+        /// Torque cycles at the real rate (the cycle's jitter); 0 skips them.
+        #[arg(long, default_value_t = 400)]
+        realtime_cycles: u64,
+        /// Write the figures as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Configuration file (default: the embedded config.toml).
+        #[arg(long, short)]
+        config: Option<PathBuf>,
     },
 }
 
@@ -212,7 +241,7 @@ impl From<EvalMode> for handover::config::FusionMode {
 /// lines would drown the tables, so it logs warnings only unless RUST_LOG says.
 fn default_log_level(command: &Command) -> &'static str {
     match command {
-        Command::Eval { .. } => "warn",
+        Command::Eval { .. } | Command::Bench(_) => "warn",
         _ => "info",
     }
 }
@@ -254,6 +283,10 @@ fn main() -> ExitCode {
         }
         Command::Sim(SimCommand::Windows { subjects, repeats, seed, out, config }) => {
             sim_windows(config, &subjects, repeats, seed, out)
+        }
+        Command::Bench(BenchCommand::Latency { cycles, speedup, realtime_cycles, json, config }) => {
+            let opts = handover::latency::LatencyOptions { cycles, speedup, realtime_cycles };
+            bench_latency(config, &opts, json)
         }
     };
     match result {
@@ -678,5 +711,23 @@ fn run(path: Option<PathBuf>, duration: Option<Duration>, log: Option<PathBuf>) 
     let report = handover::runtime::run(c, parts, stop)?;
     let mut p = printer.lock().unwrap_or_else(|e| e.into_inner());
     p.finish(&counts(&report), None)?;
+    Ok(())
+}
+
+fn bench_latency(
+    path: Option<PathBuf>,
+    opts: &handover::latency::LatencyOptions,
+    json: Option<PathBuf>,
+) -> Result<(), AppError> {
+    let loaded = config::load(path.as_deref())?;
+    let report = handover::latency::run(&loaded, opts)?;
+    print!("{}", handover::latency::table(&report));
+    if let Some(path) = json {
+        let mut text = serde_json::to_string_pretty(&report).unwrap_or_default();
+        text.push('\n');
+        std::fs::write(&path, text).map_err(|source| {
+            AppError::Dump(handover::dump::file::DumpError::Io { file: path.clone(), source })
+        })?;
+    }
     Ok(())
 }

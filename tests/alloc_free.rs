@@ -128,3 +128,66 @@ fn release_and_hold_do_not_allocate() {
     assert_eq!(allocations() - before, 0);
     assert!(sim.lock().released());
 }
+
+/// A whole torque cycle through the stages both runtimes share (range
+/// checks and ring, window and the trained CNN, FSM step): everything
+/// outside the model call allocates nothing; the model call's own count
+/// (tract's tensors) is printed.
+#[test]
+fn a_torque_cycle_allocates_only_inside_the_model_call() {
+    use handover::runtime::stages::{step_fsm, Classify, Intake};
+    use handover::runtime::Counters;
+    use handover::torque::TorqueClassifier;
+
+    let config = parse(DEFAULT_CONFIG_TOML, "default").unwrap();
+    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(&config.torque.model);
+    let load = || TorqueClassifier::load(&model, 40, 40.0).expect("the trained torque CNN loads");
+    // The model call alone, warmed up: its allocations per call.
+    let mut alone = load();
+    let (mut w, r) = TorqueRing::pair(40, PERIOD_NS * 3 / 2);
+    for i in 0..40 {
+        w.push(&TorqueSample { time: Timestamp::from_nanos(i * PERIOD_NS), torques_nm: [0.5; JOINTS] });
+    }
+    let mut window = TorqueWindow::new(40);
+    r.read_into(&mut window).unwrap();
+    for _ in 0..10 {
+        alone.classify(&window).unwrap();
+    }
+    let before = allocations();
+    alone.classify(&window).unwrap();
+    let per_call = allocations() - before;
+
+    let (writer, reader) = TorqueRing::pair(40, PERIOD_NS * 3 / 2);
+    let mut intake = Intake::new(writer, config.torque.range_nm);
+    let mut classify = Classify::new(load(), reader, 1);
+    let mut fsm = Fsm::new(FsmConfig::new(FusionMode::Fusion, &config), Timestamp::ZERO);
+    let counters = Counters::default();
+    let mut sink = |_d: handover::runtime::decisions::Decision| {};
+    let mut cycle = |i: u64| {
+        let now = Timestamp::from_nanos(i * PERIOD_NS);
+        // A slow pull on joint 2, over a hold pattern.
+        let mut torques_nm = [0.3; JOINTS];
+        torques_nm[1] += (i % 160) as f64 * 0.05;
+        let sample = TorqueSample { time: now, torques_nm };
+        let accepted = intake.accept(&sample, &counters);
+        assert!(accepted.stored && accepted.fault.is_none());
+        let mut verdicts = 0;
+        if let Some(e) = classify.poll(&counters) {
+            verdicts += 1;
+            step_fsm(&mut fsm, e, now, &counters, &mut sink);
+        }
+        step_fsm(&mut fsm, Event::Vision(VisionVerdict::new(now, true, true)), now, &counters, &mut sink);
+        verdicts
+    };
+    for i in 0..200 {
+        cycle(i);
+    }
+    let (before, mut verdicts) = (allocations(), 0);
+    for i in 200..5_200 {
+        verdicts += cycle(i);
+    }
+    let total = allocations() - before;
+    println!("model call: {per_call} allocations (tract); {verdicts} calls in 5000 cycles, {total} allocations in all");
+    assert!(verdicts >= 4_900, "one verdict per cycle at stride 1: {verdicts}");
+    assert_eq!(total, verdicts * per_call, "allocations outside the model call");
+}

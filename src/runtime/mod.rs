@@ -297,19 +297,23 @@ fn supervise(
     let mut reported = [false; Worker::ALL.len()];
     while !ctx.stopping() {
         std::thread::sleep(POLL);
-        // The intake ends with its stream: the run is over. Any other worker
-        // only ends on stop, so its end means it panicked: stop holding.
-        if let Some((name, _)) = threads.iter().find(|(_, h)| h.is_finished()) {
-            if *name != Worker::Camera.name() {
-                if *name != Worker::TorqueIntake.name() {
-                    tracing::error!(
-                        thread = name,
-                        "thread ended unexpectedly; stopping with the hand holding"
-                    );
-                }
-                ctx.stop.store(true, Ordering::Relaxed);
-                break;
+        // The intake ends with its stream: the run is over (the classifier,
+        // woken by the closed ring, may have ended just before it). Any
+        // other worker only ends on stop, so its end means it panicked:
+        // stop holding.
+        let finished = |w: Worker| threads.iter().any(|(n, h)| *n == w.name() && h.is_finished());
+        if let Some((name, _)) = threads.iter().find(|(n, h)| h.is_finished() && *n != Worker::Camera.name())
+        {
+            // The intake's thread may still be returning: give it a moment.
+            let grace = std::time::Instant::now() + Duration::from_millis(100);
+            while !finished(Worker::TorqueIntake) && std::time::Instant::now() < grace {
+                std::thread::sleep(Duration::from_millis(2));
             }
+            if !finished(Worker::TorqueIntake) {
+                tracing::error!(thread = name, "thread ended unexpectedly; stopping with the hand holding");
+            }
+            ctx.stop.store(true, Ordering::Relaxed);
+            break;
         }
         let now = ctx.clock.now();
         for w in Worker::ALL {

@@ -145,6 +145,18 @@ impl Session {
         })
     }
 
+    /// Keeps only the trials of `actions`, back to back from time zero
+    /// (benches that want a release in every trial).
+    pub fn retain_actions(&mut self, actions: &[ActionClass]) {
+        self.trials.retain(|t| actions.contains(&t.action));
+        let mut t = 0.0;
+        for (i, tr) in self.trials.iter_mut().enumerate() {
+            tr.index = i as u32;
+            tr.start_s = t;
+            t += tr.timeline.len_s();
+        }
+    }
+
     pub fn duration_s(&self) -> f64 {
         self.trials.last().map_or(0.0, |t| t.start_s + t.timeline.len_s())
     }
