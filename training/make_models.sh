@@ -17,6 +17,9 @@ cargo build --release --locked
 bin=target/release/handover
 t0=$(date +%s)
 
+# ONLY=ssd or ONLY=torque regenerates one model.
+only="${ONLY:-all}"
+if [ "$only" != ssd ]; then
 # Torque CNN: the paper's 10 collection subjects x 6 actions x 30 trials,
 # scored on the 30 evaluation subjects (10 trials each, another seed).
 collection="$bin sim windows --subjects collection --repeats 30 --seed 1 --out target/data/torque-collection"
@@ -29,7 +32,9 @@ $evaluation
     --command "${collection#"$bin "} ; ${evaluation#"$bin "}"
 
 echo "make_models: torque CNN done in $(( $(date +%s) - t0 )) s"
+fi
 t1=$(date +%s)
+if [ "$only" != torque ]; then
 
 # SSD fingertip detector: labelled RGB frames (Pascal VOC XML, as labelImg
 # writes them) of the 10 collection subjects (2 held out for model selection),
@@ -42,8 +47,9 @@ $images_evaluation
 "$venv/bin/python" training/train_ssd.py \
     --train target/data/images-collection --eval target/data/images-evaluation \
     --out models/fingertip_ssd.onnx --golden tests/fixtures/fingertip_ssd_golden.json \
-    --val-subjects collection-08,collection-09 --epochs "${SSD_EPOCHS:-12}" --seed 11 --threads 1 \
+    --val-subjects collection-08,collection-09 --epochs "${SSD_EPOCHS:-20}" --seed 11 --threads 1 \
     --command "${images_collection#"$bin "} ; ${images_evaluation#"$bin "}"
 echo "make_models: SSD detector done in $(( $(date +%s) - t1 )) s"
+fi
 
 echo "make_models: done in $(( $(date +%s) - t0 )) s"

@@ -15,9 +15,10 @@ same way, held-out images then chosen by file name). Training uses the
 never trained on) is only scored.
 
 Network (tract-friendly: Conv, BatchNorm folded into Conv at export, ReLU,
-Transpose, Reshape, Concat only): a 16..128-channel depthwise-separable
-backbone (4x4 stride-4 stem, 24..128 channels) at the camera's own 320x180 (no resize), SSDLite heads (depthwise
-3x3 + pointwise) on three feature maps, strides 8, 16 and 32.
+Add, Resize (nearest, integer scale), Slice, Transpose, Reshape, Concat): a 16..128-channel depthwise-separable
+backbone (4x4 stride-4 stem, 24..128 channels) at the camera's own 320x180 (no resize), a light top-down path
+(1x1 lateral convs, nearest 2x upsampling, Slice, Add) and SSDLite heads (depthwise 3x3 + pointwise) on four
+feature maps, strides 4, 8, 16 and 32.
 
 Deterministic on one machine: seeded, two threads at most.
 Run: training/make_models.sh (it generates the data first).
@@ -55,17 +56,18 @@ TOP_K = 200
 
 # Anchors per feature map, (w, h) in pixels of the 320x180 input, centred on the cell, or
 # (w, h, dx, dy) shifted by (dx, dy) px from the cell's centre.
-# stride 8: fingertips, 4..26 px; a quarter are slivers (a tip half behind the object, or
-# seen side-on, about 9x5 px) that a centred 8-px grid misses, so the two smallest sizes
-# sit at four sub-cell positions (+-2 px)
+# stride 4: small fingertips, 4..12 px (far fingers side-on are about 10x6 px; a 6-px box
+# needs an anchor within 2 px to reach IoU 0.5, which an 8-px grid cannot give)
+# stride 8: fingertips, 9..26 px
 # stride 16: close fingertips, far / small objects
 # stride 32: the object (about 60..85 x 130..180, often cut by the image's top or bottom)
-SMALL = [(w, h, dx, dy) for (w, h) in ((8, 6), (11, 7)) for dy in (-2, 2) for dx in (-2, 2)]
 ANCHOR_SIZES = [
-    SMALL + [(12, 12), (16, 16), (21, 20), (16, 10), (11, 16)],
+    [(6, 5), (10, 6), (6, 10), (9, 9)],
+    [(14, 9), (12, 12), (16, 16), (21, 20), (16, 10), (11, 16)],
     [(30, 30), (44, 44), (28, 56), (40, 90), (64, 64)],
     [(56, 112), (64, 150), (76, 176), (50, 176), (96, 176), (120, 120)],
 ]
+STRIDES = [4, 8, 16, 32]
 
 
 # ---------------------------------------------------------------- data
@@ -166,25 +168,42 @@ class FingertipSSD(nn.Module):
     def __init__(self, num_classes=len(CLASSES), width=1.0):
         super().__init__()
         c = [int(round(v * width)) for v in (24, 32, 48, 64, 96, 128)]
-        self.stage8 = nn.Sequential(
+        self.stage4 = nn.Sequential(
             *conv_bn(3, c[0], 4, 4),  # /4: a 4x4 "patchify" stem (no padding: 320x180 -> 80x45)
             *dw_sep(c[0], c[1], 1),
-            *dw_sep(c[1], c[2], 2),  # /8
-            *dw_sep(c[2], c[3], 1),
-            *dw_sep(c[3], c[3], 1),
-            *dw_sep(c[3], c[3], 1),
         )
+        self.stage8 = nn.Sequential(*dw_sep(c[1], c[2], 2), *dw_sep(c[2], c[3], 1), *dw_sep(c[3], c[3], 1),
+                                    *dw_sep(c[3], c[3], 1))
         self.stage16 = nn.Sequential(*dw_sep(c[3], c[4], 2), *dw_sep(c[4], c[4], 1), *dw_sep(c[4], c[4], 1))
         self.stage32 = nn.Sequential(*dw_sep(c[4], c[5], 2), *dw_sep(c[5], c[5], 1))
+        # Top-down (FPN-like, light): the coarser map, projected by a 1x1 conv, upsampled 2x
+        # (nearest) and added to the finer one, gives the small-tip heads the context that
+        # tells a thumb from a finger; a depthwise-separable block smooths the stride-4 sum.
+        self.lat8 = nn.Sequential(*conv_bn(c[4], c[3], 1))
+        self.lat4 = nn.Sequential(*conv_bn(c[3], c[1], 1))
+        self.smooth4 = nn.Sequential(*dw_sep(c[1], c[2], 1))
         ks = [len(s) for s in ANCHOR_SIZES]
-        self.heads = nn.ModuleList([Head(c[3], ks[0], num_classes), Head(c[4], ks[1], num_classes),
-                                    Head(c[5], ks[2], num_classes)])
+        self.heads = nn.ModuleList([Head(c[2], ks[0], num_classes), Head(c[3], ks[1], num_classes),
+                                    Head(c[4], ks[2], num_classes), Head(c[5], ks[3], num_classes)])
 
-    def forward(self, x):
-        f8 = self.stage8(x)
+    @staticmethod
+    def up_to(x, like):
+        # An exact 2x (a Resize with integer scales, the same in torch, ONNX Runtime and
+        # tract), then cut to the finer map's size (45 rows at stride 4 -> 23 at stride 8).
+        y = F.interpolate(x, scale_factor=2.0, mode="nearest")
+        return y[:, :, : like.shape[2], : like.shape[3]]
+
+    def features(self, x):
+        f4 = self.stage4(x)
+        f8 = self.stage8(f4)
         f16 = self.stage16(f8)
         f32 = self.stage32(f16)
-        outs = [h(f) for h, f in zip(self.heads, (f8, f16, f32))]
+        p8 = f8 + self.up_to(self.lat8(f16), f8)
+        p4 = self.smooth4(f4 + self.up_to(self.lat4(p8), f4))
+        return p4, p8, f16, f32
+
+    def forward(self, x):
+        outs = [h(f) for h, f in zip(self.heads, self.features(x))]
         return torch.cat([o[0] for o in outs], 1), torch.cat([o[1] for o in outs], 1)
 
 
@@ -201,11 +220,7 @@ class Exported(nn.Module):
 
 def feature_sizes(net, h, w):
     with torch.no_grad():
-        x = torch.zeros(1, 3, h, w)
-        f8 = net.stage8(x)
-        f16 = net.stage16(f8)
-        f32 = net.stage32(f16)
-    return [tuple(f.shape[2:]) for f in (f8, f16, f32)]
+        return [tuple(f.shape[2:]) for f in net.eval().features(torch.zeros(1, 3, h, w))]
 
 
 def make_anchors(fsizes, h, w):
@@ -283,12 +298,13 @@ def multibox_loss(loc, conf, loc_t, labels, neg_pos=3):
     pos = labels > 0
     n_pos = pos.sum(1, keepdim=True)
     loss_l = F.smooth_l1_loss(loc[pos], loc_t[pos], reduction="sum")
-    ce = F.cross_entropy(conf.reshape(-1, conf.shape[-1]), labels.reshape(-1), reduction="none").view(labels.shape)
+    ce = F.cross_entropy(conf.reshape(-1, conf.shape[-1]), labels.reshape(-1), reduction="none",
+                         ignore_index=IGNORE).view(labels.shape)
     with torch.no_grad():  # hard negatives: the 3 x positives highest-loss background anchors per image
         neg_ce = ce.clone()
-        neg_ce[pos] = -1.0
+        neg_ce[labels != 0] = -1.0
         rank = neg_ce.argsort(1, descending=True).argsort(1)
-        neg = rank < (neg_pos * n_pos).clamp(min=neg_pos)  # at least a few negatives on empty images
+        neg = (rank < (neg_pos * n_pos).clamp(min=neg_pos)) & (labels == 0)  # a few negatives on empty images
     loss_c = ce[pos | neg].sum()
     n = max(1, int(n_pos.sum()))
     return loss_l / n, loss_c / n
@@ -329,9 +345,9 @@ def augment(x_u8, targets, gen, flip_p=0.5):
     x = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
 
     out = []
-    for b, (boxes, labels, _) in enumerate(targets):
+    for b, (boxes, labels, difficult) in enumerate(targets):
         if len(boxes) == 0:
-            out.append((np.zeros((0, 4), np.float32), np.zeros(0, np.int64)))
+            out.append((np.zeros((0, 4), np.float32), np.zeros(0, np.int64), np.zeros(0, bool)))
             continue
         p = boxes * 2 - 1  # to [-1, 1]; input = a * output + t  =>  output = (input - t) / a
         X = (p[:, [0, 2]] - float(tx[b])) / float(ax[b])
@@ -344,7 +360,7 @@ def augment(x_u8, targets, gen, flip_p=0.5):
         wpx = (cb[:, 2] - cb[:, 0]) * W / 2
         hpx = (cb[:, 3] - cb[:, 1]) * H / 2
         keep = (carea >= 0.45 * area) & (wpx >= 3) & (hpx >= 3)
-        out.append(((cb[keep] + 1) / 2, labels[keep]))
+        out.append(((cb[keep] + 1) / 2, labels[keep], difficult[keep]))
     return x, out
 
 
@@ -355,19 +371,30 @@ def normalise_u8(x_u8):
     return np.ascontiguousarray(x.transpose(0, 3, 1, 2))
 
 
+IGNORE = -1  # an anchor's label that neither a positive nor a negative loss sees
+
+
 def batch_targets(tlist, anchors_xyxy, anchors_cs, threshold):
-    G = max(1, max(len(b) for b, _ in tlist))
+    """Matches the boxes that count; background anchors on a difficult box (VOC's "difficult":
+    substantially occluded) are IGNORE, so the net is neither taught to find nor to miss it."""
+    G = max(1, max(len(b) for b, _, _ in tlist))
     B = len(tlist)
     gt = torch.zeros(B, G, 4)
     gt[..., 2:] = 1e-3
     gl = torch.zeros(B, G, dtype=torch.int64)
     valid = torch.zeros(B, G, dtype=torch.bool)
-    for i, (b, l) in enumerate(tlist):
+    hard = torch.zeros(B, G, dtype=torch.bool)
+    for i, (b, l, d) in enumerate(tlist):
         if len(b):
             gt[i, : len(b)] = torch.from_numpy(b)
             gl[i, : len(b)] = torch.from_numpy(l)
-            valid[i, : len(b)] = True
-    return match(gt, gl, valid, anchors_xyxy, anchors_cs, threshold)
+            valid[i, : len(b)] = torch.from_numpy(~d)
+            hard[i, : len(b)] = torch.from_numpy(d)
+    loc_t, labels = match(gt, gl, valid, anchors_xyxy, anchors_cs, threshold)
+    if hard.any():
+        iou = box_iou(gt, anchors_xyxy).masked_fill(~hard[:, :, None], 0.0).amax(1)  # B A
+        labels[(labels == 0) & (iou >= 0.3)] = IGNORE
+    return loc_t, labels
 
 
 # ---------------------------------------------------------------- decoding and metrics (reference for Rust)
@@ -485,14 +512,21 @@ def evaluate(net, x_u8, targets, anchors, src_w, src_h):
     for thr, key in ((0.5, "mAP@0.5"), (0.7, "mAP@0.7")):
         ap = voc_ap(dets, targets, src_w, src_h, thr)
         res[key] = {"mean": float(np.mean(list(ap.values()))), **ap}
-    # operating point of the controller (score >= 0.5): recall and precision at IoU 0.5
+    # the same with the difficult boxes counted as any other (to see what VOC's convention leaves out)
+    every = [(b, l, np.zeros_like(d)) for b, l, d in targets]
+    ap = voc_ap(dets, every, src_w, src_h, 0.5)
+    res["mAP@0.5_difficult_counted"] = {"mean": float(np.mean(list(ap.values()))), **ap}
+    res["difficult_boxes"] = {CLASSES[c]: int(sum((d[l == c]).sum() for _, l, d in targets)) for c in range(1, len(CLASSES))}
+    # operating point of the controller (score >= 0.5): recall and precision at IoU 0.5 (VOC's rule: a
+    # detection of a difficult box is neither right nor wrong)
     scale = np.array([src_w, src_h, src_w, src_h], np.float32)
     op = {}
     for c in range(1, len(CLASSES)):
         tp = fp = npos = 0
-        for d, (b, l, _) in zip(dets, targets):
+        for d, (b, l, diff) in zip(dets, targets):
             g = b[l == c] * scale
-            npos += len(g)
+            gd = diff[l == c]
+            npos += int((~gd).sum())
             used = np.zeros(len(g), bool)
             for k, s, bx in d:
                 if k != c or s < GOLDEN_SCORE:
@@ -500,6 +534,8 @@ def evaluate(net, x_u8, targets, anchors, src_w, src_h):
                 if len(g):
                     ious = iou_1n(np.array(bx), g)
                     j = int(ious.argmax())
+                    if ious[j] >= 0.5 and gd[j]:
+                        continue
                     if ious[j] >= 0.5 and not used[j]:
                         used[j] = True
                         tp += 1
@@ -713,7 +749,8 @@ def main():
         "name": name,
         "kind": "ssd",
         "description": "SSD fingertip and object detector: depthwise-separable backbone (24..128 channels, 4x4 stride-4 stem) at the "
-                       "camera's 320x180, SSDLite heads on feature maps of stride 8, 16 and 32; raw outputs, "
+                       "camera's 320x180, a light top-down path (1x1 laterals, nearest 2x upsampling) and SSDLite heads on "
+                       "feature maps of stride 4, 8, 16 and 32; raw outputs, "
                        "decoding and NMS in the controller.",
         "sha256": sha,
         "input": {"name": "image", "shape": [1, 3, H, W], "layout": "NCHW", "color": "rgb",
@@ -726,9 +763,9 @@ def main():
         "variances": VARIANCES,
         "decode": "center_size",
         "anchor_layout": {
-            "order": "feature map (stride 8, 16, 32), row, column, anchor",
+            "order": "feature map (stride 4, 8, 16, 32), row, column, anchor",
             "feature_maps": [{"stride": s, "rows": fh, "cols": fw, "sizes_px_w_h_or_w_h_dx_dy": [list(z) for z in sz]}
-                             for s, (fh, fw), sz in zip((8, 16, 32), fsizes, ANCHOR_SIZES)],
+                             for s, (fh, fw), sz in zip(STRIDES, fsizes, ANCHOR_SIZES)],
             "centre": "((col + 0.5) / cols + dx / W, (row + 0.5) / rows + dy / H), dx = dy = 0 unless listed",
             "coverage_train_boxes": cov,
         },
@@ -812,11 +849,22 @@ def write_markdown(path, card):
               "| class | boxes | recall | precision |", "|---|---|---|---|"]
     for c, v in op.items():
         lines.append(f"| {c} | {v['boxes']} | {v['recall']:.4f} | {v['precision']:.4f} |")
+    e = m["evaluation_subjects"]
+    if "difficult_boxes" in e:
+        hard = e["difficult_boxes"]
+        every = e["mAP@0.5_difficult_counted"]
+        lines += ["", "Difficult boxes (VOC's rule, as `handover sim images` marks them: a fingertip with less than 30% "
+                  "of its unoccluded silhouette visible, written `<difficult>1</difficult>`) neither count nor "
+                  "penalise, in training (their anchors are ignored) and in scoring: on the evaluation subjects "
+                  + ", ".join(f"{n} {c}" for c, n in hard.items() if n) + " boxes. Counted as any other box: mAP@0.5 "
+                  f"{every['mean']:.4f} (" + ", ".join(f"{c} {every[c]:.4f}" for c in card["classes"][1:]) + ")."]
+    lines += ["", "tract's time for this file on one core, beside ONNX Runtime's in the same run: "
+              "`interop/engine_ratio.py` (BENCHMARKS.md has the figures)."]
     lines += ["", f"Golden fixture: `{card['golden']['file']}` (ONNX Runtime outputs of three evaluation images; "
               f"ONNX Runtime vs torch max |diff| {card['golden']['onnxruntime_vs_torch_max_abs_diff']:.1e}).", "",
               "Limits: trained on the simulator's renders (one eye-in-hand camera pose family, three object kinds, "
               "synthetic hands); a real camera needs labelled images of its own (labelImg), trained the same way. "
-              "Most missed fingertips are slivers under 8 px (a tip half hidden behind the object).", ""]
+              "Most missed fingertips are small: under 8 px on a side (far fingers seen side-on, about 10x6 px).", ""]
     with open(path, "w") as f:
         f.write("\n".join(lines))
 
