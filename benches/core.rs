@@ -1,5 +1,5 @@
 //! Criterion benchmarks of the hot-path stages. Run: `cargo bench --bench core`.
-//! (The latency harness and the CI budgets come with issue 8.)
+//! `benches/ci.sh` runs them in a short mode against `benches/budgets.toml`.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 
@@ -29,15 +29,22 @@ fn ring(c: &mut Criterion) {
 }
 
 fn classifier(c: &mut Criterion) {
-    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/torque_fixture.onnx");
-    let mut clf = TorqueClassifier::load(&model, 40, 40.0).expect("fixture model");
     let (mut w, r) = TorqueRing::pair(40, PERIOD_NS * 3 / 2);
     for i in 0..40 {
         w.push(&TorqueSample { time: Timestamp::from_nanos(i * PERIOD_NS), torques_nm: [0.5; JOINTS] });
     }
     let mut win = TorqueWindow::new(40);
     r.read_into(&mut win).unwrap();
-    c.bench_function("torque_cnn_fixture_7x40", |b| b.iter(|| clf.classify(black_box(&win)).unwrap()));
+    // The trained CNN (normalisation + tract + softmax), and the scripted
+    // source's fixture model.
+    for (name, file) in [
+        ("torque_cnn_7x40", "models/torque_cnn.onnx"),
+        ("torque_cnn_fixture_7x40", "models/torque_fixture.onnx"),
+    ] {
+        let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(file);
+        let mut clf = TorqueClassifier::load(&model, 40, 40.0).expect("shipped model");
+        c.bench_function(name, |b| b.iter(|| clf.classify(black_box(&win)).unwrap()));
+    }
 }
 
 fn fsm(c: &mut Criterion) {

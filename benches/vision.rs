@@ -136,6 +136,18 @@ fn stages(c: &mut Criterion) {
             det.run(black_box(&input)).map(|(bx, _)| bx[0])
         })
     });
+    // Decoding the trained model's own outputs on this frame.
+    let (boxes, scores) = {
+        let (_, det, ..) = p.stages();
+        let (b, s) = det.run(&input).expect("inference");
+        (b.to_vec(), s.to_vec())
+    };
+    c.bench_function("vision_decode_nms_model", |b| {
+        b.iter(|| {
+            let (_, _, dec, _) = p.stages();
+            dec.decode(black_box(&boxes), black_box(&scores), 320, 180).map(|d| d.len())
+        })
+    });
     c.bench_function("vision_whole_path_320x180", |b| {
         b.iter(|| p.process(black_box(&rgb), black_box(&depth), Timestamp::ZERO).map(|v| v.grasped))
     });

@@ -27,6 +27,59 @@ pub struct Config {
     pub hand: HandConfig,
     pub object: ObjectConfig,
     pub camera: CameraConfig,
+    /// Optional: without it every thread runs with normal scheduling.
+    #[serde(default)]
+    pub realtime: RealtimeConfig,
+}
+
+/// One thread's scheduling: a SCHED_FIFO priority (1..=99; 0 = the normal
+/// scheduler) and the CPUs it may run on (empty = any).
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ThreadScheduling {
+    #[serde(default)]
+    pub priority: u8,
+    #[serde(default)]
+    pub cpus: Vec<usize>,
+}
+
+/// Real-time settings of the runtime's threads, applied by each thread to
+/// itself when it starts (see `runtime::realtime`).
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RealtimeConfig {
+    /// mlockall(MCL_CURRENT | MCL_FUTURE) at start-up: no page faults later.
+    #[serde(default)]
+    pub lock_memory: bool,
+    /// Stack each thread touches at start so its pages are mapped (KiB).
+    #[serde(default)]
+    pub prefault_stack_kib: u32,
+    #[serde(default)]
+    pub torque_intake: ThreadScheduling,
+    #[serde(default)]
+    pub classifier: ThreadScheduling,
+    #[serde(default)]
+    pub camera: ThreadScheduling,
+    #[serde(default)]
+    pub fsm: ThreadScheduling,
+    #[serde(default)]
+    pub hand_writer: ThreadScheduling,
+    #[serde(default)]
+    pub decisions: ThreadScheduling,
+}
+
+impl RealtimeConfig {
+    /// (key, settings) per runtime thread, in `Worker` order.
+    pub fn threads(&self) -> [(&'static str, &ThreadScheduling); 6] {
+        [
+            ("torque_intake", &self.torque_intake),
+            ("classifier", &self.classifier),
+            ("camera", &self.camera),
+            ("fsm", &self.fsm),
+            ("hand_writer", &self.hand_writer),
+            ("decisions", &self.decisions),
+        ]
+    }
 }
 
 /// Which evidence may release the object (the paper's three columns).
@@ -351,7 +404,6 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     v.range_u64("runtime.tick_ms", c.runtime.tick_ms, 1, 100);
     v.range_u64("runtime.heartbeat_timeout_ms", c.runtime.heartbeat_timeout_ms, 50, 10_000);
     v.check("runtime.decision_log", !c.runtime.decision_log.as_os_str().is_empty(), "must name a file");
-
     let s = &c.sources.scripted;
     v.check("sources.scripted.actions", !s.actions.is_empty(), "must name at least one action");
     v.range_f64("sources.scripted.approach_s", s.approach_s, 0.0, 60.0);
@@ -488,6 +540,23 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
         cam.max_depth_m > cam.min_depth_m,
         &format!("must exceed camera.min_depth_m ({})", cam.min_depth_m),
     );
+
+    v.range_u64("realtime.prefault_stack_kib", u64::from(c.realtime.prefault_stack_kib), 0, 1024);
+    for (key, t) in c.realtime.threads() {
+        v.range_u64(&format!("realtime.{key}.priority"), u64::from(t.priority), 0, 99);
+        let too_big = t.cpus.iter().find(|&&cpu| cpu >= 1024);
+        v.check(
+            &format!("realtime.{key}.cpus"),
+            too_big.is_none(),
+            &format!("CPU {} is beyond 1023", too_big.copied().unwrap_or(0)),
+        );
+        let dup = t.cpus.iter().enumerate().find(|(i, cpu)| t.cpus[..*i].contains(cpu));
+        v.check(
+            &format!("realtime.{key}.cpus"),
+            dup.is_none(),
+            &format!("CPU {} is listed twice", dup.map_or(0, |(_, c)| *c)),
+        );
+    }
     v.0
 }
 

@@ -186,3 +186,40 @@ fn vision_detector_keys_are_checked_and_located() {
         assert_eq!(*line, line_of(&text, to), "{to}");
     }
 }
+
+#[test]
+fn realtime_section_is_optional_checked_and_located() {
+    let c = parse(DEFAULT_CONFIG_TOML, DEFAULT_CONFIG_NAME).unwrap();
+    assert_eq!((c.realtime.fsm.priority, c.realtime.camera.priority, c.realtime.lock_memory), (85, 0, false));
+    // A file without the section runs every thread on the normal scheduler.
+    let cut = &DEFAULT_CONFIG_TOML[..DEFAULT_CONFIG_TOML.find("\n[realtime]").unwrap()];
+    let c = parse(cut, "cut.toml").unwrap();
+    assert_eq!(c.realtime, RealtimeConfig::default());
+    for (from, to, key) in [
+        (
+            "fsm = { priority = 85, cpus = [] }",
+            "fsm = { priority = 100, cpus = [] }",
+            "realtime.fsm.priority",
+        ),
+        (
+            "classifier = { priority = 75, cpus = [] }",
+            "classifier = { priority = 75, cpus = [1, 1] }",
+            "realtime.classifier.cpus",
+        ),
+        (
+            "camera = { priority = 0, cpus = [] }",
+            "camera = { priority = 0, cpus = [4096] }",
+            "realtime.camera.cpus",
+        ),
+        ("prefault_stack_kib = 256", "prefault_stack_kib = 4096", "realtime.prefault_stack_kib"),
+    ] {
+        let text = replace_once(DEFAULT_CONFIG_TOML, from, to);
+        let err = invalid(&text);
+        let ConfigError::Invalid { key: k, line, .. } = &err else { panic!("unexpected {err:?}") };
+        assert_eq!(k, key, "{to}");
+        assert_eq!(*line, line_of(&text, to), "{to}");
+    }
+    let text =
+        replace_once(DEFAULT_CONFIG_TOML, "fsm = { priority = 85, cpus = [] }", "fsm = { priorty = 85 }");
+    assert!(parse(&text, "typo.toml").unwrap_err().to_string().contains("priorty"));
+}

@@ -25,6 +25,7 @@ pub mod decisions;
 pub mod heartbeat;
 pub mod latest;
 pub mod lockstep;
+pub mod realtime;
 pub mod stages;
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -201,11 +202,35 @@ pub fn run(config: &Config, parts: Parts, stop: Arc<AtomicBool>) -> Result<RunRe
     let max_order_age = Duration::from_millis(config.fusion.torque_stale_ms);
     let timeouts = StallTimeouts::new(config);
 
+    let rt = &config.realtime;
+    // One warning for the whole run when real-time settings are refused.
+    let rt_warned = Arc::new(AtomicBool::new(false));
+    if rt.lock_memory {
+        match realtime::lock_memory() {
+            Ok(()) => tracing::info!("memory locked (mlockall)"),
+            Err(e) => {
+                rt_warned.store(true, Ordering::Relaxed);
+                tracing::warn!("real-time: {e}; going on with pageable memory");
+            }
+        }
+    }
     let mut threads: Vec<(&'static str, JoinHandle<()>)> = Vec::new();
     let mut spawn = |w: Worker, f: Box<dyn FnOnce() + Send>| -> Result<(), RuntimeError> {
+        let sched = rt.threads()[w as usize].1.clone();
+        let (prefault_kib, warned) = (rt.prefault_stack_kib, rt_warned.clone());
+        let body = move || {
+            for e in realtime::enter(&sched, prefault_kib) {
+                if !warned.swap(true, Ordering::Relaxed) {
+                    tracing::warn!(thread = w.name(), "real-time: {e}; going on with normal scheduling");
+                } else {
+                    tracing::debug!(thread = w.name(), "real-time: {e}");
+                }
+            }
+            f()
+        };
         let h = std::thread::Builder::new()
             .name(w.name().to_string())
-            .spawn(f)
+            .spawn(body)
             .map_err(|source| RuntimeError::Spawn { name: w.name(), source })?;
         threads.push((w.name(), h));
         Ok(())
