@@ -1,0 +1,100 @@
+//! Checks the short benchmark run of `benches/ci.sh` against
+//! `benches/budgets.toml`: prints one row per stage (measured median,
+//! budget, limit = budget x factor) and exits 1 when any stage is past its
+//! limit or was not measured. Over budget but under the limit is printed as
+//! a warning only: CI machines are noisy.
+//!
+//! Run: `cargo bench --bench budgets -- DIR` (DIR holds vision_latency.json
+//! and latency.json; criterion's estimates are read from target/criterion).
+
+use std::path::{Path, PathBuf};
+
+use serde_json::Value;
+
+fn read_json(p: &Path) -> Result<Value, String> {
+    let text = std::fs::read_to_string(p).map_err(|e| format!("{}: {e}", p.display()))?;
+    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))
+}
+
+/// A dotted path into a JSON value (`accelerated.release_latency.p99_us`).
+fn at<'a>(v: &'a Value, path: &str) -> Option<&'a Value> {
+    path.split('.').try_fold(v, |v, k| v.get(k))
+}
+
+fn main() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir: PathBuf = std::env::args()
+        .skip(1)
+        .find(|a| !a.starts_with('-'))
+        .map(PathBuf::from)
+        .unwrap_or(root.join("target/bench-ci"));
+    let budgets_path = root.join("benches/budgets.toml");
+    let budgets: toml::Table = match std::fs::read_to_string(&budgets_path)
+        .map_err(|e| e.to_string())
+        .and_then(|t| t.parse::<toml::Table>().map_err(|e| e.to_string()))
+    {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("budgets: {}: {e}", budgets_path.display());
+            std::process::exit(1);
+        }
+    };
+    let factor = budgets.get("factor").and_then(|v| v.as_float()).unwrap_or(3.0);
+    let criterion_dir = std::env::var_os("CRITERION_HOME")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root.join("target/criterion"));
+
+    // (section, key, unit, measured)
+    let mut rows: Vec<(String, String, Option<f64>, f64)> = Vec::new();
+    let num = |v: &toml::Value| v.as_float().or_else(|| v.as_integer().map(|i| i as f64));
+    for (section, table) in budgets.iter().filter_map(|(k, v)| v.as_table().map(|t| (k, t))) {
+        for (key, budget) in table {
+            let Some(budget) = num(budget) else { continue };
+            let measured = match section.as_str() {
+                // criterion reports nanoseconds; budgets are microseconds
+                "criterion_us" => read_json(&criterion_dir.join(key).join("new/estimates.json"))
+                    .ok()
+                    .and_then(|v| at(&v, "median.point_estimate").and_then(Value::as_f64))
+                    .map(|ns| ns / 1e3),
+                "vision_path" => read_json(&dir.join("vision_latency.json"))
+                    .ok()
+                    .and_then(|v| v.get(key).and_then(Value::as_f64)),
+                "latency" => read_json(&dir.join("latency.json"))
+                    .ok()
+                    .and_then(|v| at(&v, key).and_then(Value::as_f64)),
+                _ => None,
+            };
+            rows.push((section.clone(), key.clone(), measured, budget));
+        }
+    }
+    println!(
+        "{:<58} {:>12} {:>10} {:>10}  status   (budget x {factor} = limit)",
+        "stage", "measured", "budget", "limit"
+    );
+    let mut failed = 0;
+    for (section, key, measured, budget) in &rows {
+        let limit = budget * factor;
+        let status = match measured {
+            None => {
+                failed += 1;
+                "FAIL (not measured)"
+            }
+            Some(m) if *m > limit => {
+                failed += 1;
+                "FAIL"
+            }
+            Some(m) if m > budget => "over budget",
+            Some(_) => "ok",
+        };
+        let shown = measured.map_or("-".to_string(), |m| format!("{m:.3}"));
+        println!("{:<58} {shown:>12} {budget:>10.3} {limit:>10.3}  {status}", format!("{section}.{key}"));
+    }
+    if rows.is_empty() {
+        eprintln!("budgets: {} states no budget", budgets_path.display());
+        std::process::exit(1);
+    }
+    if failed > 0 {
+        eprintln!("budgets: {failed} stage(s) past the limit or not measured");
+        std::process::exit(1);
+    }
+}
