@@ -216,5 +216,6 @@ pub fn live_parts(
 ) -> Result<Parts, AppError> {
     let classifier = load_classifier(loaded)?;
     let (clock, torque, vision) = live_sources(loaded)?;
-    Ok(Parts { clock: clock as Arc<dyn Clock>, torque, vision, classifier, hand, on_decision })
+    let notify = crate::runtime::service::Notifier::from_env();
+    Ok(Parts { clock: clock as Arc<dyn Clock>, torque, vision, classifier, hand, on_decision, notify })
 }

@@ -94,6 +94,9 @@ pub struct PhaseReport {
     pub cycle_lateness: Stats,
     /// |interval between consecutive samples - the period|.
     pub cycle_jitter: Stats,
+    /// Times the feed fell more than a period behind (the machine paused
+    /// it) and shifted its schedule rather than burst.
+    pub schedule_slips: u64,
     pub run: RunCounts,
 }
 
@@ -173,6 +176,19 @@ struct FeedTorque {
     samples: u64,
     limit: u64,
     emitted: Emitted,
+    /// Times the schedule was shifted (see `next`).
+    slips: u64,
+    /// Each sample's emission against its unshifted slot (us).
+    lateness_us: Vec<f64>,
+    report: Arc<Mutex<(u64, Vec<f64>)>>,
+}
+
+impl Drop for FeedTorque {
+    fn drop(&mut self) {
+        if let Ok(mut r) = self.report.lock() {
+            *r = (self.slips, std::mem::take(&mut self.lateness_us));
+        }
+    }
 }
 
 impl TorqueSource for FeedTorque {
@@ -183,9 +199,19 @@ impl TorqueSource for FeedTorque {
             return None;
         }
         let due = self.start + self.wall_period.mul_f64(self.samples as f64);
-        sleep_until(due, stop)?;
+        // A feed that fell behind (the machine paused it) must not catch up
+        // in a burst: on the virtual clock a burst is a jump in time, which
+        // the controller rightly sees as stalled threads. Shift the
+        // schedule instead; the lateness still counts, once.
+        let behind = Instant::now().saturating_duration_since(due);
+        if behind > self.wall_period {
+            self.start += behind;
+            self.slips += 1;
+        }
+        sleep_until(due.max(self.start + self.wall_period.mul_f64(self.samples as f64)), stop)?;
         self.clock.advance_to(s.time);
         let now = Instant::now();
+        self.lateness_us.push(now.saturating_duration_since(due).as_secs_f64() * 1e6);
         if let Ok(mut e) = self.emitted.lock() {
             e.push(now);
         }
@@ -300,6 +326,7 @@ fn phase(loaded: &LoadedConfig, cycles: u64, speedup: f64) -> Result<PhaseReport
     hand.connect()?;
 
     let emitted: Emitted = Arc::new(Mutex::new(Vec::with_capacity(cycles as usize)));
+    let slips = Arc::new(Mutex::new((0u64, Vec::new())));
     let start = Instant::now() + Duration::from_millis(20);
     let wall_period = Duration::from_nanos((period_ns as f64 / speedup).round() as u64);
     let torque = FeedTorque {
@@ -310,6 +337,9 @@ fn phase(loaded: &LoadedConfig, cycles: u64, speedup: f64) -> Result<PhaseReport
         samples: 0,
         limit: cycles,
         emitted: emitted.clone(),
+        slips: 0,
+        lateness_us: Vec::with_capacity(cycles as usize),
+        report: slips.clone(),
     };
     let frame_ns = (1e9 / config.vision.rate_hz).round() as u64;
     let vision = FeedVision {
@@ -340,6 +370,7 @@ fn phase(loaded: &LoadedConfig, cycles: u64, speedup: f64) -> Result<PhaseReport
         classifier,
         hand: Box::new(hand),
         on_decision,
+        notify: None,
     };
     let mut run_config = config.clone();
     run_config.hand = hand_cfg;
@@ -369,11 +400,7 @@ fn phase(loaded: &LoadedConfig, cycles: u64, speedup: f64) -> Result<PhaseReport
             latencies.push(tap.saturating_duration_since(*sent).as_secs_f64() * 1e6);
         }
     }
-    let lateness: Vec<f64> = emitted
-        .iter()
-        .enumerate()
-        .map(|(i, t)| t.saturating_duration_since(start + wall_period.mul_f64(i as f64)).as_secs_f64() * 1e6)
-        .collect();
+    let (schedule_slips, lateness) = slips.lock().map(|s| s.clone()).unwrap_or_default();
     let jitter: Vec<f64> = emitted
         .windows(2)
         .map(|w| ((w[1] - w[0]).as_secs_f64() - wall_period.as_secs_f64()).abs() * 1e6)
@@ -385,6 +412,7 @@ fn phase(loaded: &LoadedConfig, cycles: u64, speedup: f64) -> Result<PhaseReport
         release_latency: Stats::of(latencies),
         releases_completed_by_vision: by_vision,
         cycle_lateness: Stats::of(lateness),
+        schedule_slips,
         cycle_jitter: Stats::of(jitter),
         run: report.into(),
     })
@@ -415,11 +443,12 @@ pub fn table(r: &LatencyReport) -> String {
         let Some(p) = p else { continue };
         let _ = writeln!(
             t,
-            "-- {label}: {} cycles at {}x in {:.1} s; {} releases ({} completed by a camera frame), {} faults, \
-             {} stalls, {} dropped events",
+            "-- {label}: {} cycles at {}x in {:.1} s ({} schedule slips); {} releases ({} completed by a camera \
+             frame), {} faults, {} stalls, {} dropped events",
             p.cycles,
             p.speedup,
             p.wall_s,
+            p.schedule_slips,
             p.run.releases,
             p.releases_completed_by_vision,
             p.run.faults,

@@ -159,6 +159,7 @@ fn run_parts(
         classifier,
         hand: Box::new(RecordingHand { log: hand_log.clone(), clock: clock.clone(), fail_release }),
         on_decision: Box::new(move |d: &Decision| sink.lock().unwrap().push(*d)),
+        notify: None,
     };
     let stop = Arc::new(AtomicBool::new(false));
     let timer = {

@@ -26,6 +26,7 @@ pub mod heartbeat;
 pub mod latest;
 pub mod lockstep;
 pub mod realtime;
+pub mod service;
 pub mod stages;
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -56,6 +57,8 @@ pub struct Parts {
     pub hand: Box<dyn Hand>,
     /// Called on the decisions thread for every record, in order.
     pub on_decision: Box<dyn FnMut(&Decision) + Send>,
+    /// systemd's notify socket, when run as a `Type=notify` service.
+    pub notify: Option<service::Notifier>,
 }
 
 /// Counters of one run.
@@ -177,7 +180,7 @@ impl Ctx {
 /// Runs the controller until `stop` is set or the torque source ends. The
 /// hand must already be connected; it is left holding when the run ends.
 pub fn run(config: &Config, parts: Parts, stop: Arc<AtomicBool>) -> Result<RunReport, RuntimeError> {
-    let Parts { clock, torque, vision, classifier, hand, on_decision } = parts;
+    let Parts { clock, torque, vision, classifier, hand, on_decision, notify } = parts;
     let (vision_tx, vision_rx, vision_replaced) = latest::<VisionVerdict>();
     let counters = Arc::new(Counters { vision_replaced, ..Counters::default() });
     let (fsm_tx, fsm_rx) = bounded::<Input>(256);
@@ -259,7 +262,11 @@ pub fn run(config: &Config, parts: Parts, stop: Arc<AtomicBool>) -> Result<RunRe
         stop.store(true, Ordering::Relaxed);
     }
 
-    supervise(&ctx, &dec_tx, &timeouts, &threads);
+    let service = notify.as_ref().map(|n| (n, config.runtime.mode.uses_vision()));
+    supervise(&ctx, &dec_tx, &timeouts, &threads, service);
+    if let Some(n) = &notify {
+        n.stopping();
+    }
     drop(dec_tx);
     // Producers first, the decisions printer last; a printer stuck on a
     // blocked stdout is left behind after a grace period rather than
@@ -312,14 +319,18 @@ impl StallTimeouts {
 }
 
 /// Watches heartbeats until the stop flag is set, the torque stream ends or
-/// a worker dies.
+/// a worker dies; tells systemd (`service`: the notifier and whether the
+/// mode needs the camera) when the controller is running and, while every
+/// thread beats, that it is alive.
 fn supervise(
     ctx: &Ctx,
     dec: &Sender<Decision>,
     timeouts: &StallTimeouts,
     threads: &[(&'static str, JoinHandle<()>)],
+    service: Option<(&service::Notifier, bool)>,
 ) {
     let mut reported = [false; Worker::ALL.len()];
+    let mut state = service::ServiceState::default();
     while !ctx.stopping() {
         std::thread::sleep(POLL);
         // The intake ends with its stream: the run is over (the classifier,
@@ -373,6 +384,22 @@ fn supervise(
             // recover on fresh sensor data while a stage is dead.
             if w != Worker::Decisions {
                 ctx.to_fsm.critical(Input::Event(Event::Fault(FaultReason::ThreadStalled)));
+            }
+        }
+        if let Some((notifier, needs_vision)) = service {
+            let c = &ctx.counters;
+            let live = c.torque_verdicts.load(Ordering::Relaxed) > 0
+                && (!needs_vision || c.vision_verdicts.load(Ordering::Relaxed) > 0);
+            // The decision printer is not on the decision path (see above).
+            let all_beating = Worker::ALL.iter().all(|&w| w == Worker::Decisions || !reported[w as usize]);
+            let interval = notifier.ping_interval().map(duration_nanos);
+            let n = state.poll(now.as_nanos(), live, all_beating, interval);
+            if n.ready {
+                tracing::info!("running: models loaded, hand connected, sensors live (READY=1)");
+                notifier.ready("running: sensors live");
+            }
+            if n.watchdog {
+                notifier.watchdog();
             }
         }
     }
