@@ -14,7 +14,7 @@ out=target/bench-ci
 mkdir -p "$out"
 if [ "${BENCH_LONG:-0}" = 1 ]; then
     short=(--warm-up-time 2 --measurement-time 5)
-    frames=5000 cycles=100000 rt_cycles=10000
+    frames=5000 cycles=50000 rt_cycles=4000
 else
     short=(--warm-up-time 0.3 --measurement-time 1 --sample-size 20)
     frames=500 cycles=10000 rt_cycles=400
