@@ -40,6 +40,10 @@ pub enum AppError {
     Vision(#[from] crate::vision::VisionError),
     #[error(transparent)]
     Latency(#[from] crate::latency::LatencyError),
+    #[error(transparent)]
+    Hil(#[from] crate::hil::HilError),
+    #[error("{0} fault-matrix row(s) failed")]
+    HilFailed(usize),
 }
 
 /// Documented exit codes of the `handover` binary.
@@ -77,7 +81,7 @@ impl AppError {
             AppError::Latency(
                 crate::latency::LatencyError::Hand(_) | crate::latency::LatencyError::Pty(_),
             ) => exit::HAND,
-            AppError::Latency(_) => exit::RUNTIME,
+            AppError::Latency(_) | AppError::Hil(_) | AppError::HilFailed(_) => exit::RUNTIME,
         }
     }
 }
@@ -175,6 +179,15 @@ pub type LiveSources =
 
 /// The configured sources on the system clock, starting shortly from now.
 pub fn live_sources(loaded: &LoadedConfig) -> Result<LiveSources, AppError> {
+    live_sources_with(loaded, load_vision(loaded)?)
+}
+
+/// [`live_sources`] with the vision pipeline already loaded (`None`: the
+/// ground-truth verdicts).
+fn live_sources_with(
+    loaded: &LoadedConfig,
+    pipeline: Option<crate::vision::VisionPipeline>,
+) -> Result<LiveSources, AppError> {
     let config = &loaded.config;
     let clock = Arc::new(SystemClock::new());
     // Stream time zero a little after start-up, so the first sample is not late.
@@ -193,7 +206,7 @@ pub fn live_sources(loaded: &LoadedConfig) -> Result<LiveSources, AppError> {
         SourceKind::Sim => {
             use crate::sources::sim::{session, SimTorque, SimVision};
             let session = session(config).map_err(crate::sim::SimError::from)?;
-            let vision = match load_vision(loaded)? {
+            let vision = match pipeline {
                 None => SimVision::new(session.clone(), vp, origin),
                 Some(pipeline) => {
                     use crate::sim::render::{scene::ObjectChoice, scene::Renderer, Camera};
@@ -208,14 +221,18 @@ pub fn live_sources(loaded: &LoadedConfig) -> Result<LiveSources, AppError> {
     }
 }
 
-/// Builds the runtime's parts for a live (system clock) run.
+/// Builds the runtime's parts for a live (system clock) run: the models
+/// first, then the hand (`connect`), then the sources, so that a model that
+/// is refused never touches the hand and the sources' clock starts last.
 pub fn live_parts(
     loaded: &LoadedConfig,
-    hand: Box<dyn Hand>,
+    connect: impl FnOnce() -> Result<Box<dyn Hand>, AppError>,
     on_decision: Box<dyn FnMut(&Decision) + Send>,
 ) -> Result<Parts, AppError> {
     let classifier = load_classifier(loaded)?;
-    let (clock, torque, vision) = live_sources(loaded)?;
+    let pipeline = load_vision(loaded)?;
+    let hand = connect()?;
+    let (clock, torque, vision) = live_sources_with(loaded, pipeline)?;
     let notify = crate::runtime::service::Notifier::from_env();
     Ok(Parts { clock: clock as Arc<dyn Clock>, torque, vision, classifier, hand, on_decision, notify })
 }

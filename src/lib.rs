@@ -8,6 +8,7 @@ pub mod dump;
 pub mod eval;
 pub mod fusion;
 pub mod hand;
+pub mod hil;
 pub mod latency;
 pub mod model_file;
 pub mod rng;

@@ -105,6 +105,18 @@ enum Command {
     /// Measurements of the controller itself.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// The hardware-in-the-loop fault matrix: this binary run as a separate
+    /// process against the simulated SDH firmware on a pseudo-terminal (the
+    /// simulator's arm and camera at real time inside it), judged from the
+    /// hand's side; one row per injected fault, pass/fail. Exit 1 if a row fails.
+    Hil {
+        /// Seconds of the normal run.
+        #[arg(long, default_value_t = 12.0)]
+        normal_s: f64,
+        /// Seconds of each hand-fault run.
+        #[arg(long, default_value_t = 6.0)]
+        fault_s: f64,
+    },
     /// Validate a configuration file and print the effective configuration.
     ///
     /// Exits 3 with `file:line:column: key: problem` when the file is invalid.
@@ -241,7 +253,7 @@ impl From<EvalMode> for handover::config::FusionMode {
 /// lines would drown the tables, so it logs warnings only unless RUST_LOG says.
 fn default_log_level(command: &Command) -> &'static str {
     match command {
-        Command::Eval { .. } | Command::Bench(_) => "warn",
+        Command::Eval { .. } | Command::Bench(_) | Command::Hil { .. } => "warn",
         _ => "info",
     }
 }
@@ -284,6 +296,7 @@ fn main() -> ExitCode {
         Command::Sim(SimCommand::Windows { subjects, repeats, seed, out, config }) => {
             sim_windows(config, &subjects, repeats, seed, out)
         }
+        Command::Hil { normal_s, fault_s } => hil(normal_s, fault_s),
         Command::Bench(BenchCommand::Latency { cycles, speedup, realtime_cycles, json, config }) => {
             let opts = handover::latency::LatencyOptions { cycles, speedup, realtime_cycles };
             bench_latency(config, &opts, json)
@@ -698,7 +711,6 @@ fn run(path: Option<PathBuf>, duration: Option<Duration>, log: Option<PathBuf>) 
 
     let stop = stop_flag(duration);
     let log_path = log.unwrap_or_else(|| loaded.resolve(&c.runtime.decision_log));
-    let hand = app::connect_hand(&loaded)?;
     let printer =
         Arc::new(Mutex::new(Printer::new(c.runtime.print_verdicts, DecisionLog::create(&log_path)?)));
     let sink_printer = printer.clone();
@@ -707,7 +719,7 @@ fn run(path: Option<PathBuf>, duration: Option<Duration>, log: Option<PathBuf>) 
             p.decision(d);
         }
     });
-    let parts = app::live_parts(&loaded, hand, sink)?;
+    let parts = app::live_parts(&loaded, || app::connect_hand(&loaded), sink)?;
     let report = handover::runtime::run(c, parts, stop)?;
     let mut p = printer.lock().unwrap_or_else(|e| e.into_inner());
     p.finish(&counts(&report), None)?;
@@ -730,4 +742,18 @@ fn bench_latency(
         })?;
     }
     Ok(())
+}
+
+fn hil(normal_s: f64, fault_s: f64) -> Result<(), AppError> {
+    let binary = std::env::current_exe()
+        .map_err(|source| AppError::Hil(handover::hil::HilError::Io { dir: PathBuf::from("."), source }))?;
+    let base = std::env::current_dir()
+        .map_err(|source| AppError::Hil(handover::hil::HilError::Io { dir: PathBuf::from("."), source }))?;
+    let rows = handover::hil::matrix(&binary, &base, normal_s, fault_s)?;
+    print!("{}", handover::hil::matrix_table(&rows));
+    if rows.iter().all(|r| r.pass) {
+        Ok(())
+    } else {
+        Err(AppError::HilFailed(rows.iter().filter(|r| !r.pass).count()))
+    }
 }

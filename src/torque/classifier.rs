@@ -70,6 +70,9 @@ pub enum ModelError {
     BadOutput([f32; ActionClass::COUNT]),
 }
 
+/// Why a model that is not there is refused, and what makes it.
+pub const MISSING_MODEL: &str = "no such file (training/make_models.sh makes the shipped models)";
+
 /// The card's path for a model: the same path with `.json`.
 pub fn card_path(model: &Path) -> PathBuf {
     model.with_extension("json")
@@ -148,6 +151,9 @@ impl TorqueClassifier {
     /// Loads `model` (and its card), fixes the input to `[1, 7, window]` and
     /// checks the output is `[1, 6]`. Refuses anything else.
     pub fn load(model: &Path, window: usize, rate_hz: f64) -> Result<Self, ModelError> {
+        if !model.is_file() {
+            return Err(ModelError::Load { file: model.to_path_buf(), message: MISSING_MODEL.to_string() });
+        }
         let card = load_card(&card_path(model), window, rate_hz)?;
         check_sha256(model, &card.sha256)?;
         let plan = load_plan(model, window)?;

@@ -306,8 +306,9 @@ fn a_missing_model_is_named() {
     assert!(matches!(err, VisionError::Load { .. }), "{err:?}");
     let shown = err.to_string();
     assert!(shown.contains("ssd.onnx") && shown.contains("no such file"), "{shown}");
-    // No card either: the card is named.
+    // A model without its card: the card is named.
     std::fs::remove_file(dir.path().join("ssd.json")).unwrap();
+    std::fs::write(&model, b"placeholder").unwrap();
     let err = SsdDetector::load(&model).err().expect("refused");
     assert!(matches!(err, VisionError::CardRead { .. }) && err.to_string().contains("ssd.json"), "{err}");
 }

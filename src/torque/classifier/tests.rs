@@ -99,8 +99,18 @@ fn configured_rate_must_match_the_card() {
 fn missing_corrupt_and_malformed_files_are_named() {
     let dir = tempfile::tempdir().unwrap();
     let model = dir.path().join("m.onnx");
+    // Neither model nor card: the model is named first.
+    let err = TorqueClassifier::load(&model, 40, 40.0).err().unwrap();
+    assert!(
+        matches!(err, ModelError::Load { .. }) && err.to_string().contains("m.onnx: cannot load"),
+        "{err}"
+    );
+    assert!(err.to_string().contains("no such file"), "{err}");
+    // A model without its card: the card is named.
+    std::fs::write(&model, b"placeholder").unwrap();
     let err = TorqueClassifier::load(&model, 40, 40.0).err().unwrap();
     assert!(matches!(err, ModelError::CardRead { .. }) && err.to_string().contains("m.json"), "{err}");
+    std::fs::remove_file(&model).unwrap();
 
     std::fs::copy(repo("models/torque_fixture.json"), dir.path().join("m.json")).unwrap();
     let err = TorqueClassifier::load(&model, 40, 40.0).err().unwrap();
