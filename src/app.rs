@@ -78,6 +78,7 @@ impl AppError {
             AppError::Eval(_) => exit::DUMP,
             AppError::Vision(_) => exit::MODEL,
             AppError::Latency(crate::latency::LatencyError::Model(_)) => exit::MODEL,
+            AppError::Latency(crate::latency::LatencyError::Options(_)) => exit::USAGE,
             AppError::Latency(
                 crate::latency::LatencyError::Hand(_) | crate::latency::LatencyError::Pty(_),
             ) => exit::HAND,

@@ -34,6 +34,9 @@ use crate::sources::sim::{SimTorque, SimVision};
 use crate::sources::{TorqueItem, TorqueSource, VisionSource};
 use crate::time::{Clock, Timestamp, VirtualClock};
 
+/// The budget of one release, torque sample to bytes on the wire (us).
+pub const RELEASE_DEADLINE_US: f64 = 1_000.0;
+
 /// What to run.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LatencyOptions {
@@ -97,6 +100,13 @@ pub struct PhaseReport {
     /// Times the feed fell more than a period behind (the machine paused
     /// it) and shifted its schedule rather than burst.
     pub schedule_slips: u64,
+    /// Releases slower than [`RELEASE_DEADLINE_US`].
+    pub deadline_misses: u64,
+    /// Resident memory after warm-up (a tenth of the cycles) and at the end,
+    /// and the growth between (KiB): a soak's leak check.
+    pub rss_warm_kb: Option<u64>,
+    pub rss_end_kb: Option<u64>,
+    pub rss_growth_kb: Option<i64>,
     pub run: RunCounts,
 }
 
@@ -146,10 +156,18 @@ pub enum LatencyError {
     Runtime(#[from] crate::runtime::RuntimeError),
     #[error("{releases} releases decided but {taps} seen on the tty")]
     Unmatched { releases: usize, taps: usize },
+    #[error("{0}")]
+    Options(String),
 }
 
 /// Runs both phases on `loaded`'s torque model, FSM and hand settings.
 pub fn run(loaded: &LoadedConfig, opts: &LatencyOptions) -> Result<LatencyReport, LatencyError> {
+    if !(1.0..=100.0).contains(&opts.speedup) {
+        return Err(LatencyError::Options(format!("--speedup {} must be in 1..=100", opts.speedup)));
+    }
+    if opts.cycles == 0 {
+        return Err(LatencyError::Options("--cycles must be at least 1".into()));
+    }
     let config = &loaded.config;
     let model = loaded.resolve(&config.torque.model);
     let accelerated = phase(loaded, opts.cycles, opts.speedup)?;
@@ -180,15 +198,41 @@ struct FeedTorque {
     slips: u64,
     /// Each sample's emission against its unshifted slot (us).
     lateness_us: Vec<f64>,
-    report: Arc<Mutex<(u64, Vec<f64>)>>,
+    /// Resident memory a tenth of the way in (after warm-up) and at the
+    /// last sample (the threads still running).
+    rss_warm_kb: Option<u64>,
+    rss_end_kb: Option<u64>,
+    report: Arc<Mutex<FeedReport>>,
+}
+
+#[derive(Clone, Debug, Default)]
+struct FeedReport {
+    slips: u64,
+    lateness_us: Vec<f64>,
+    rss_warm_kb: Option<u64>,
+    rss_end_kb: Option<u64>,
 }
 
 impl Drop for FeedTorque {
     fn drop(&mut self) {
         if let Ok(mut r) = self.report.lock() {
-            *r = (self.slips, std::mem::take(&mut self.lateness_us));
+            *r = FeedReport {
+                slips: self.slips,
+                lateness_us: std::mem::take(&mut self.lateness_us),
+                rss_warm_kb: self.rss_warm_kb,
+                rss_end_kb: self.rss_end_kb,
+            };
         }
     }
+}
+
+/// This process's resident memory (KiB), from /proc/self/statm.
+pub fn resident_kb() -> Option<u64> {
+    let statm = std::fs::read_to_string("/proc/self/statm").ok()?;
+    let pages: u64 = statm.split_whitespace().nth(1)?.parse().ok()?;
+    // SAFETY: sysconf has no memory effects.
+    let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) };
+    Some(pages * u64::try_from(page).ok()? / 1024)
 }
 
 impl TorqueSource for FeedTorque {
@@ -212,6 +256,12 @@ impl TorqueSource for FeedTorque {
         self.clock.advance_to(s.time);
         let now = Instant::now();
         self.lateness_us.push(now.saturating_duration_since(due).as_secs_f64() * 1e6);
+        if self.samples == self.limit / 10 {
+            self.rss_warm_kb = resident_kb();
+        }
+        if self.samples + 1 == self.limit {
+            self.rss_end_kb = resident_kb();
+        }
         if let Ok(mut e) = self.emitted.lock() {
             e.push(now);
         }
@@ -325,8 +375,16 @@ fn phase(loaded: &LoadedConfig, cycles: u64, speedup: f64) -> Result<PhaseReport
     let mut hand = SdhHand::new(transport, crate::app::hand_options(&hand_cfg))?;
     hand.connect()?;
 
-    let emitted: Emitted = Arc::new(Mutex::new(Vec::with_capacity(cycles as usize)));
-    let slips = Arc::new(Mutex::new((0u64, Vec::new())));
+    // The harness's own buffers are touched now, so their pages do not
+    // show up as the controller's memory growth later.
+    let prefaulted = |fill| {
+        let mut v = Vec::with_capacity(cycles as usize);
+        v.resize(cycles as usize, fill);
+        v.clear();
+        v
+    };
+    let emitted: Emitted = Arc::new(Mutex::new(prefaulted(Instant::now())));
+    let feed_report = Arc::new(Mutex::new(FeedReport::default()));
     let start = Instant::now() + Duration::from_millis(20);
     let wall_period = Duration::from_nanos((period_ns as f64 / speedup).round() as u64);
     let torque = FeedTorque {
@@ -338,8 +396,15 @@ fn phase(loaded: &LoadedConfig, cycles: u64, speedup: f64) -> Result<PhaseReport
         limit: cycles,
         emitted: emitted.clone(),
         slips: 0,
-        lateness_us: Vec::with_capacity(cycles as usize),
-        report: slips.clone(),
+        lateness_us: {
+            let mut v = Vec::with_capacity(cycles as usize);
+            v.resize(cycles as usize, 0.0);
+            v.clear();
+            v
+        },
+        rss_warm_kb: None,
+        rss_end_kb: None,
+        report: feed_report.clone(),
     };
     let frame_ns = (1e9 / config.vision.rate_hz).round() as u64;
     let vision = FeedVision {
@@ -400,7 +465,14 @@ fn phase(loaded: &LoadedConfig, cycles: u64, speedup: f64) -> Result<PhaseReport
             latencies.push(tap.saturating_duration_since(*sent).as_secs_f64() * 1e6);
         }
     }
-    let (schedule_slips, lateness) = slips.lock().map(|s| s.clone()).unwrap_or_default();
+    let feed = feed_report.lock().map(|s| s.clone()).unwrap_or_default();
+    let rss_end_kb = feed.rss_end_kb;
+    let (schedule_slips, lateness) = (feed.slips, feed.lateness_us);
+    let rss_growth_kb = match (feed.rss_warm_kb, rss_end_kb) {
+        (Some(a), Some(b)) => Some(b as i64 - a as i64),
+        _ => None,
+    };
+    let deadline_misses = latencies.iter().filter(|&&us| us > RELEASE_DEADLINE_US).count() as u64;
     let jitter: Vec<f64> = emitted
         .windows(2)
         .map(|w| ((w[1] - w[0]).as_secs_f64() - wall_period.as_secs_f64()).abs() * 1e6)
@@ -413,6 +485,10 @@ fn phase(loaded: &LoadedConfig, cycles: u64, speedup: f64) -> Result<PhaseReport
         releases_completed_by_vision: by_vision,
         cycle_lateness: Stats::of(lateness),
         schedule_slips,
+        deadline_misses,
+        rss_warm_kb: feed.rss_warm_kb,
+        rss_end_kb,
+        rss_growth_kb,
         cycle_jitter: Stats::of(jitter),
         run: report.into(),
     })
@@ -454,6 +530,16 @@ pub fn table(r: &LatencyReport) -> String {
             p.run.faults,
             p.run.stalls,
             p.run.dropped_events
+        );
+        let _ = writeln!(
+            t,
+            "   {} releases past the {:.0} us deadline; resident memory {} KiB after warm-up, {} KiB at the end \
+             ({} KiB growth)",
+            p.deadline_misses,
+            RELEASE_DEADLINE_US,
+            p.rss_warm_kb.map_or("?".into(), |v| v.to_string()),
+            p.rss_end_kb.map_or("?".into(), |v| v.to_string()),
+            p.rss_growth_kb.map_or("?".into(), |v| format!("{v:+}"))
         );
         row(&mut t, "torque sample -> release bytes on the tty", &p.release_latency);
         row(&mut t, "torque sample lateness vs its schedule", &p.cycle_lateness);
