@@ -238,10 +238,8 @@ pub fn run(opts: &RigOptions) -> Result<RigReport, HilError> {
                     TrialSeen { trial, action, opened_after_ms: None, controller_released: None },
                     Instant::now(),
                 ));
-            } else if let Some((trial, released)) = parse_trial_end(&line) {
-                if let Some((t, _)) = trials.iter_mut().find(|(t, _)| t.trial == trial) {
-                    t.controller_released = Some(released);
-                }
+            } else {
+                note_trial_end(&mut trials, &line);
             }
             stdout_text.push_str(&line);
             stdout_text.push('\n');
@@ -268,11 +266,7 @@ pub fn run(opts: &RigOptions) -> Result<RigReport, HilError> {
         let _ = h.join();
     }
     while let Ok(line) = rx.try_recv() {
-        if let Some((trial, released)) = parse_trial_end(&line) {
-            if let Some((t, _)) = trials.iter_mut().find(|(t, _)| t.trial == trial) {
-                t.controller_released = Some(released);
-            }
-        }
+        note_trial_end(&mut trials, &line);
         stdout_text.push_str(&line);
         stdout_text.push('\n');
     }
@@ -289,6 +283,15 @@ pub fn run(opts: &RigOptions) -> Result<RigReport, HilError> {
         stdout: stdout_text,
         stderr,
     })
+}
+
+/// Records the controller's own verdict when `line` is a trial's end.
+fn note_trial_end(trials: &mut [(TrialSeen, Instant)], line: &str) {
+    if let Some((trial, released)) = parse_trial_end(line) {
+        if let Some((t, _)) = trials.iter_mut().find(|(t, _)| t.trial == trial) {
+            t.controller_released = Some(released);
+        }
+    }
 }
 
 /// `"1.05 trial 3 begins: receiver will pull-up"` -> (3, PullUp).

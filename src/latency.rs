@@ -226,6 +226,14 @@ impl Drop for FeedTorque {
     }
 }
 
+/// An empty vector with room for `n`, every page of it written once.
+fn prefaulted<T: Clone>(n: usize, fill: T) -> Vec<T> {
+    let mut v = Vec::with_capacity(n);
+    v.resize(n, fill);
+    v.clear();
+    v
+}
+
 /// This process's resident memory (KiB), from /proc/self/statm.
 pub fn resident_kb() -> Option<u64> {
     let statm = std::fs::read_to_string("/proc/self/statm").ok()?;
@@ -377,13 +385,7 @@ fn phase(loaded: &LoadedConfig, cycles: u64, speedup: f64) -> Result<PhaseReport
 
     // The harness's own buffers are touched now, so their pages do not
     // show up as the controller's memory growth later.
-    let prefaulted = |fill| {
-        let mut v = Vec::with_capacity(cycles as usize);
-        v.resize(cycles as usize, fill);
-        v.clear();
-        v
-    };
-    let emitted: Emitted = Arc::new(Mutex::new(prefaulted(Instant::now())));
+    let emitted: Emitted = Arc::new(Mutex::new(prefaulted(cycles as usize, Instant::now())));
     let feed_report = Arc::new(Mutex::new(FeedReport::default()));
     let start = Instant::now() + Duration::from_millis(20);
     let wall_period = Duration::from_nanos((period_ns as f64 / speedup).round() as u64);
@@ -396,12 +398,7 @@ fn phase(loaded: &LoadedConfig, cycles: u64, speedup: f64) -> Result<PhaseReport
         limit: cycles,
         emitted: emitted.clone(),
         slips: 0,
-        lateness_us: {
-            let mut v = Vec::with_capacity(cycles as usize);
-            v.resize(cycles as usize, 0.0);
-            v.clear();
-            v
-        },
+        lateness_us: prefaulted(cycles as usize, 0.0),
         rss_warm_kb: None,
         rss_end_kb: None,
         report: feed_report.clone(),
