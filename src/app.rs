@@ -11,6 +11,7 @@ use crate::hand::{
 };
 use crate::runtime::decisions::Decision;
 use crate::runtime::Parts;
+use crate::sources::inject::{CameraInjector, InjectTorque, Injection, InjectionError};
 use crate::sources::scripted::{Pacer, ScriptedTorque, ScriptedVision};
 use crate::time::{Clock, SystemClock};
 use crate::torque::{ModelError, TorqueClassifier};
@@ -44,6 +45,8 @@ pub enum AppError {
     Hil(#[from] crate::hil::HilError),
     #[error("{0} fault-matrix row(s) failed")]
     HilFailed(usize),
+    #[error(transparent)]
+    Injection(#[from] crate::sources::inject::InjectionError),
 }
 
 /// Documented exit codes of the `handover` binary.
@@ -83,6 +86,7 @@ impl AppError {
                 crate::latency::LatencyError::Hand(_) | crate::latency::LatencyError::Pty(_),
             ) => exit::HAND,
             AppError::Latency(_) | AppError::Hil(_) | AppError::HilFailed(_) => exit::RUNTIME,
+            AppError::Injection(_) => exit::USAGE,
         }
     }
 }
@@ -180,14 +184,46 @@ pub type LiveSources =
 
 /// The configured sources on the system clock, starting shortly from now.
 pub fn live_sources(loaded: &LoadedConfig) -> Result<LiveSources, AppError> {
-    live_sources_with(loaded, load_vision(loaded)?)
+    live_sources_with(loaded, load_vision(loaded)?, &[])
+}
+
+/// Refuses injected faults the configured sources cannot apply: camera
+/// faults need the simulator's camera, pixel faults its rendered frames.
+pub fn check_injections(config: &crate::config::Config, faults: &[Injection]) -> Result<(), InjectionError> {
+    for i in faults {
+        let refuse =
+            |message: &str| Err(InjectionError { spec: i.to_string(), message: message.to_string() });
+        if !i.fault.is_torque() && config.sources.kind != SourceKind::Sim {
+            return refuse("camera faults need sources.kind = \"sim\"");
+        }
+        if i.fault.needs_pixels() && config.vision.verdicts != crate::config::VisionVerdicts::Detector {
+            return refuse("this fault acts on pixels: it needs vision.verdicts = \"detector\"");
+        }
+    }
+    Ok(())
 }
 
 /// [`live_sources`] with the vision pipeline already loaded (`None`: the
-/// ground-truth verdicts).
+/// ground-truth verdicts) and the injected faults applied.
 fn live_sources_with(
     loaded: &LoadedConfig,
     pipeline: Option<crate::vision::VisionPipeline>,
+    faults: &[Injection],
+) -> Result<LiveSources, AppError> {
+    check_injections(&loaded.config, faults)?;
+    let (clock, torque, vision) = plain_sources(loaded, pipeline, faults)?;
+    if faults.is_empty() {
+        return Ok((clock, torque, vision));
+    }
+    let list: Vec<String> = faults.iter().map(|i| i.to_string()).collect();
+    tracing::warn!("fault injection armed: {}", list.join(", "));
+    Ok((clock, Box::new(InjectTorque::new(torque, faults)), vision))
+}
+
+fn plain_sources(
+    loaded: &LoadedConfig,
+    pipeline: Option<crate::vision::VisionPipeline>,
+    faults: &[Injection],
 ) -> Result<LiveSources, AppError> {
     let config = &loaded.config;
     let clock = Arc::new(SystemClock::new());
@@ -217,6 +253,10 @@ fn live_sources_with(
                     SimVision::with_detector(session.clone(), vp, origin, renderer, pipeline)
                 }
             };
+            let vision = match faults.iter().any(|i| !i.fault.is_torque()) {
+                true => vision.with_faults(CameraInjector::new(faults)),
+                false => vision,
+            };
             Ok((clock, Box::new(SimTorque::new(session, tp, origin)), Box::new(vision)))
         }
     }
@@ -227,13 +267,15 @@ fn live_sources_with(
 /// is refused never touches the hand and the sources' clock starts last.
 pub fn live_parts(
     loaded: &LoadedConfig,
+    faults: &[Injection],
     connect: impl FnOnce() -> Result<Box<dyn Hand>, AppError>,
     on_decision: Box<dyn FnMut(&Decision) + Send>,
 ) -> Result<Parts, AppError> {
+    check_injections(&loaded.config, faults)?;
     let classifier = load_classifier(loaded)?;
     let pipeline = load_vision(loaded)?;
     let hand = connect()?;
-    let (clock, torque, vision) = live_sources_with(loaded, pipeline)?;
+    let (clock, torque, vision) = live_sources_with(loaded, pipeline, faults)?;
     let notify = crate::runtime::service::Notifier::from_env();
     Ok(Parts { clock: clock as Arc<dyn Clock>, torque, vision, classifier, hand, on_decision, notify })
 }

@@ -175,8 +175,13 @@ pub const MAX_FINGERTIPS: usize = 10;
 /// The vision stage's conclusion about one camera frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct VisionVerdict {
-    /// Capture time of the frame (not the time processing finished).
+    /// Capture time of the frame (not the time processing finished), by
+    /// the camera's clock.
     pub frame_time: Timestamp,
+    /// When the frame reached this process, by the controller's clock
+    /// (sources without their own clock: `frame_time`). The two differing
+    /// by more than the pairing tolerance means the clocks have drifted.
+    pub received: Timestamp,
     /// At least 3 fingertips, the thumb included, between the object's planes.
     pub grasped: bool,
     /// Whether the held object itself was detected.
@@ -184,7 +189,29 @@ pub struct VisionVerdict {
     /// Whether the object's box had valid depth (its front plane); false
     /// when it was not seen.
     pub object_depth: bool,
+    /// The camera itself is faulty (a frozen image, no depth at all): the
+    /// verdict says nothing about the scene and puts the FSM in fault.
+    pub camera_fault: Option<CameraFault>,
     fingertips: [Option<Fingertip>; MAX_FINGERTIPS],
+}
+
+/// A camera fault the vision stage can see in the frames themselves.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CameraFault {
+    /// Frames keep coming with fresh stamps but identical pixels: a real
+    /// sensor's noise never repeats a colour and a depth image exactly.
+    Frozen,
+    /// (Almost) no pixel of the depth image holds a reading.
+    DepthInvalid,
+}
+
+impl CameraFault {
+    pub fn name(self) -> &'static str {
+        match self {
+            CameraFault::Frozen => "camera-frozen",
+            CameraFault::DepthInvalid => "depth-invalid",
+        }
+    }
 }
 
 /// What a frame said about the scene, for the log: a camera that sees no
@@ -196,6 +223,8 @@ pub enum SceneCondition {
     NoObject,
     /// The object's box held no valid depth reading (0 / NaN / out of range).
     NoObjectDepth,
+    /// The frame showed the camera itself to be faulty.
+    Camera(CameraFault),
 }
 
 impl VisionVerdict {
@@ -204,14 +233,29 @@ impl VisionVerdict {
     pub fn new(frame_time: Timestamp, grasped: bool, object_seen: bool) -> Self {
         VisionVerdict {
             frame_time,
+            received: frame_time,
             grasped,
             object_seen,
             object_depth: object_seen,
+            camera_fault: None,
             fingertips: [None; MAX_FINGERTIPS],
         }
     }
 
+    /// The verdict of a frame that reached the process at `received`.
+    pub fn received_at(self, received: Timestamp) -> Self {
+        VisionVerdict { received, ..self }
+    }
+
+    /// A frame that showed the camera itself to be faulty.
+    pub fn faulty(frame_time: Timestamp, fault: CameraFault) -> Self {
+        VisionVerdict { camera_fault: Some(fault), ..VisionVerdict::new(frame_time, false, false) }
+    }
+
     pub fn condition(&self) -> SceneCondition {
+        if let Some(f) = self.camera_fault {
+            return SceneCondition::Camera(f);
+        }
         match (self.object_seen, self.object_depth) {
             (false, _) => SceneCondition::NoObject,
             (true, false) => SceneCondition::NoObjectDepth,

@@ -5,13 +5,13 @@
 //! follows the controller's trial lines on stdout, closes the emulated
 //! fingers on the object at each trial's start, and judges each trial from
 //! the hand's side: did the fingers open, and when. Hand-side faults are
-//! injected at the firmware; start-up faults (model, configuration) at the
-//! files the process is given.
+//! injected at the firmware; sensor faults by the controller's own sources
+//! (`run --inject`, `sources/inject.rs`); start-up faults (model,
+//! configuration) at the files the process is given.
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -19,6 +19,9 @@ use serialport::SerialPort;
 
 use crate::domain::ActionClass;
 use crate::hand::firmware::{self, SimulatedSdh};
+use crate::hand::transport::TransportStream;
+use crate::hand::CanTransport;
+use crate::sources::inject::{InjectedFault, Injection, CLOCK_DRIFT_RATE};
 
 /// What the firmware's end does wrong.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -32,6 +35,22 @@ pub enum HandFault {
     VanishOnRelease,
 }
 
+/// How the rig's simulated hand is wired to the controller.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum HandLink {
+    /// A pseudo-terminal pair (`hand.transport = "serial"`).
+    Pty,
+    /// A SocketCAN interface, e.g. a `vcan0` (`hand.transport = "can"`).
+    Can(String),
+}
+
+/// Where the controller's configuration points its hand.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum HandEndpoint<'a> {
+    Serial(&'a str),
+    Can(&'a str),
+}
+
 /// One rig run.
 #[derive(Clone, Debug)]
 pub struct RigOptions {
@@ -43,6 +62,9 @@ pub struct RigOptions {
     pub base_dir: PathBuf,
     pub duration_s: f64,
     pub fault: HandFault,
+    pub link: HandLink,
+    /// Sensor faults the controller's own sources inject (`run --inject`).
+    pub inject: Vec<Injection>,
 }
 
 /// One trial, seen from both sides.
@@ -50,6 +72,8 @@ pub struct RigOptions {
 pub struct TrialSeen {
     pub trial: u32,
     pub action: ActionClass,
+    /// The trial's start on the controller's clock (its start line).
+    pub began_s: f64,
     /// From the trial's start line to the fingers reaching the open angles.
     pub opened_after_ms: Option<f64>,
     /// The controller's own verdict line: Some(true) released, Some(false) held.
@@ -67,6 +91,12 @@ pub struct RigReport {
 }
 
 impl RigReport {
+    /// When the fingers opened, on the controller's clock (the trial's
+    /// start line plus the rig's own measure since it).
+    pub fn openings_at(&self) -> impl Iterator<Item = (&TrialSeen, f64)> {
+        self.trials.iter().filter_map(|t| t.opened_after_ms.map(|ms| (t, t.began_s + ms / 1e3)))
+    }
+
     /// Trials whose fingers opened although the receiver was not receiving.
     pub fn unsafe_openings(&self) -> usize {
         self.trials.iter().filter(|t| t.opened_after_ms.is_some() && !t.action.is_receiving()).count()
@@ -85,6 +115,10 @@ impl RigReport {
 pub enum HilError {
     #[error("pseudo-terminal: {0}")]
     Pty(String),
+    /// The kernel or machine cannot host the CAN link (no AF_CAN, no such
+    /// interface): the row is skipped, saying why.
+    #[error("{0}")]
+    NoCan(String),
     #[error("configuration for the rig: {0}")]
     Config(String),
     #[error("cannot run {binary}: {source}")]
@@ -106,17 +140,23 @@ pub enum HilError {
 struct FirmwareEnd<S> {
     inner: S,
     vanish_on_release: bool,
-    gone: Arc<AtomicBool>,
+    gone: bool,
+}
+
+impl<S> FirmwareEnd<S> {
+    fn new(inner: S, vanish_on_release: bool) -> Self {
+        FirmwareEnd { inner, vanish_on_release, gone: false }
+    }
 }
 
 impl<S: Read> Read for FirmwareEnd<S> {
     fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        if self.gone.load(Ordering::Relaxed) {
+        if self.gone {
             return Ok(0);
         }
         let n = self.inner.read(buf)?;
         if self.vanish_on_release && buf.get(..n).unwrap_or_default().windows(2).any(|w| w == b"p=") {
-            self.gone.store(true, Ordering::Relaxed);
+            self.gone = true;
             return Ok(0);
         }
         Ok(n)
@@ -132,8 +172,8 @@ impl<S: Write> Write for FirmwareEnd<S> {
     }
 }
 
-/// `config_text` for the rig: the hand on `device`, model paths absolute.
-pub fn rig_config(config_text: &str, base_dir: &Path, device: &str) -> Result<String, HilError> {
+/// `config_text` for the rig: the hand on `hand`, model paths absolute.
+pub fn rig_config(config_text: &str, base_dir: &Path, hand: &HandEndpoint) -> Result<String, HilError> {
     let mut doc: toml_edit::DocumentMut =
         config_text.parse().map_err(|e: toml_edit::TomlError| HilError::Config(e.to_string()))?;
     let set = |doc: &mut toml_edit::DocumentMut, table: &str, key: &str, v: toml_edit::Item| match doc
@@ -146,12 +186,16 @@ pub fn rig_config(config_text: &str, base_dir: &Path, device: &str) -> Result<St
         }
         None => Err(HilError::Config(format!("no [{table}] table"))),
     };
-    set(&mut doc, "hand", "transport", toml_edit::value("serial"))?;
-    match doc.get_mut("hand").and_then(|h| h.get_mut("serial")).and_then(|s| s.as_table_like_mut()) {
+    let (transport, key, value) = match hand {
+        HandEndpoint::Serial(device) => ("serial", "device", device),
+        HandEndpoint::Can(interface) => ("can", "interface", interface),
+    };
+    set(&mut doc, "hand", "transport", toml_edit::value(transport))?;
+    match doc.get_mut("hand").and_then(|h| h.get_mut(transport)).and_then(|s| s.as_table_like_mut()) {
         Some(s) => {
-            s.insert("device", toml_edit::value(device));
+            s.insert(key, toml_edit::value(*value));
         }
-        None => return Err(HilError::Config("no [hand.serial] table".into())),
+        None => return Err(HilError::Config(format!("no [hand.{transport}] table"))),
     }
     for (table, key) in [("torque", "model"), ("vision", "detector_model")] {
         let path = doc.get(table).and_then(|t| t.get(key)).and_then(|v| v.as_str()).map(PathBuf::from);
@@ -167,11 +211,6 @@ pub fn rig_config(config_text: &str, base_dir: &Path, device: &str) -> Result<St
 pub fn run(opts: &RigOptions) -> Result<RigReport, HilError> {
     let dir = tempfile::tempdir().map_err(|source| HilError::Io { dir: std::env::temp_dir(), source })?;
     let io = |source| HilError::Io { dir: dir.path().to_path_buf(), source };
-    let (master, slave) = serialport::TTYPort::pair().map_err(|e| HilError::Pty(e.to_string()))?;
-    let device = slave.name().ok_or_else(|| HilError::Pty("the slave has no name".into()))?;
-    let config_path = dir.path().join("rig.toml");
-    std::fs::write(&config_path, rig_config(&opts.config_text, &opts.base_dir, &device)?).map_err(io)?;
-
     let mut sim = SimulatedSdh::new();
     if let Ok(cfg) = crate::config::parse(&opts.config_text, "rig") {
         sim.set_open_reference(cfg.hand.open_angles_deg);
@@ -181,13 +220,23 @@ pub fn run(opts: &RigOptions) -> Result<RigReport, HilError> {
         HandFault::ErrorOnMove(code) => sim.fail_command("m", code),
         HandFault::None | HandFault::VanishOnRelease => {}
     }
-    let gone = Arc::new(AtomicBool::new(false));
-    let end = FirmwareEnd {
-        inner: master,
-        vanish_on_release: opts.fault == HandFault::VanishOnRelease,
-        gone: gone.clone(),
+    let vanish = opts.fault == HandFault::VanishOnRelease;
+    let config_path = dir.path().join("rig.toml");
+    // The pty's slave stays open here too: the pty lives until the child has it.
+    let (hand, _slave, config_text) = match &opts.link {
+        HandLink::Pty => {
+            let (master, slave) = serialport::TTYPort::pair().map_err(|e| HilError::Pty(e.to_string()))?;
+            let device = slave.name().ok_or_else(|| HilError::Pty("the slave has no name".into()))?;
+            let text = rig_config(&opts.config_text, &opts.base_dir, &HandEndpoint::Serial(&device))?;
+            (firmware::spawn(sim, FirmwareEnd::new(master, vanish)), Some(slave), text)
+        }
+        HandLink::Can(interface) => {
+            let stream = can_firmware_end(interface)?;
+            let text = rig_config(&opts.config_text, &opts.base_dir, &HandEndpoint::Can(interface))?;
+            (firmware::spawn(sim, FirmwareEnd::new(stream, vanish)), None, text)
+        }
     };
-    let hand = firmware::spawn(sim, end);
+    std::fs::write(&config_path, config_text).map_err(io)?;
 
     let mut child = Command::new(&opts.binary)
         .arg("run")
@@ -197,12 +246,12 @@ pub fn run(opts: &RigOptions) -> Result<RigReport, HilError> {
         .arg(format!("{}", opts.duration_s))
         .arg("--log")
         .arg(dir.path().join("decisions.mcap"))
+        .args(opts.inject.iter().flat_map(|i| ["--inject".to_string(), i.to_string()]))
         .env("RUST_LOG", "warn")
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .map_err(|source| HilError::Spawn { binary: opts.binary.clone(), source })?;
-    // The slave stays open here too: the pty lives until the child has it.
     let (tx, rx) = mpsc::channel::<String>();
     let stdout = child.stdout.take().map(|s| {
         std::thread::spawn(move || {
@@ -230,12 +279,12 @@ pub fn run(opts: &RigOptions) -> Result<RigReport, HilError> {
     let deadline = Instant::now() + Duration::from_secs_f64(opts.duration_s + 60.0);
     let exit = loop {
         while let Ok(line) = rx.try_recv() {
-            if let Some((trial, action)) = parse_trial_start(&line) {
+            if let Some((began_s, trial, action)) = parse_trial_start(&line) {
                 // The receiver's next object: the fingers close on it.
                 hand.lock().set_angles(SimulatedSdh::GRASP_DEG);
                 was_open = false;
                 trials.push((
-                    TrialSeen { trial, action, opened_after_ms: None, controller_released: None },
+                    TrialSeen { trial, action, began_s, opened_after_ms: None, controller_released: None },
                     Instant::now(),
                 ));
             } else {
@@ -273,7 +322,6 @@ pub fn run(opts: &RigOptions) -> Result<RigReport, HilError> {
     if let Some(h) = stderr {
         let _ = h.join();
     }
-    drop(slave);
     let _ = hand.stop();
     let stderr = stderr_text.lock().map(|s| s.clone()).unwrap_or_default();
     Ok(RigReport {
@@ -285,6 +333,23 @@ pub fn run(opts: &RigOptions) -> Result<RigReport, HilError> {
     })
 }
 
+/// The hand's end of a SocketCAN interface, as the SDH sees it (ids swapped).
+fn can_firmware_end(
+    interface: &str,
+) -> Result<TransportStream<CanTransport<crate::hand::SocketCanBus>>, HilError> {
+    use crate::hand::{BusError, CanIds, SocketCanBus};
+    let mut bus = SocketCanBus::open(interface).map_err(|e| match e {
+        BusError::AfCanUnsupported => HilError::NoCan("no AF_CAN in this kernel (EAFNOSUPPORT)".into()),
+        e => HilError::NoCan(format!(
+            "cannot open {interface}: {e} (create it: ip link add dev {interface} type vcan && ip link set \
+             up {interface})"
+        )),
+    })?;
+    bus.set_rx_filter(CanIds::SDH.tx).map_err(|e| HilError::NoCan(format!("{interface}: {e}")))?;
+    let t = CanTransport::new(bus, CanIds::SDH.swapped()).map_err(|e| HilError::NoCan(e.to_string()))?;
+    Ok(TransportStream::new(t, Duration::from_millis(10)))
+}
+
 /// Records the controller's own verdict when `line` is a trial's end.
 fn note_trial_end(trials: &mut [(TrialSeen, Instant)], line: &str) {
     if let Some((trial, released)) = parse_trial_end(line) {
@@ -294,11 +359,11 @@ fn note_trial_end(trials: &mut [(TrialSeen, Instant)], line: &str) {
     }
 }
 
-/// `"1.05 trial 3 begins: receiver will pull-up"` -> (3, PullUp).
-fn parse_trial_start(line: &str) -> Option<(u32, ActionClass)> {
-    let rest = line.split_once(" trial ")?.1;
+/// `"1.05 trial 3 begins: receiver will pull-up"` -> (1.05, 3, PullUp).
+fn parse_trial_start(line: &str) -> Option<(f64, u32, ActionClass)> {
+    let (at, rest) = line.split_once(" trial ")?;
     let (n, rest) = rest.split_once(" begins: receiver will ")?;
-    Some((n.trim().parse().ok()?, ActionClass::from_name(rest.trim())?))
+    Some((at.trim().parse().ok()?, n.trim().parse().ok()?, ActionClass::from_name(rest.trim())?))
 }
 
 /// `"  => trial 3 pull-up: released 250 ms ...; expected release: ok"` ->
@@ -325,7 +390,7 @@ mod tests {
     fn trial_lines_parse() {
         assert_eq!(
             parse_trial_start("3.550000079 trial 1 begins: receiver will pull-up"),
-            Some((1, ActionClass::PullUp))
+            Some((3.550000079, 1, ActionClass::PullUp))
         );
         assert_eq!(
             parse_trial_end(
@@ -342,11 +407,27 @@ mod tests {
     }
 
     #[test]
+    fn fault_lines_are_found_entered_or_renewed() {
+        let out = "0.7 waiting -> fault (fault:clock-skew)\n1.34 fault (fault:camera-frozen)\n\
+                   4.5 fault -> presenting (recovered)\n5.0 presenting -> fault (fault:torque-stale)\n";
+        let all: Vec<_> = faults_from(out, 1.0).collect();
+        assert_eq!(all, [(1.34, "camera-frozen"), (5.0, "torque-stale")]);
+        assert_eq!(first_recovery(out, 2.7), Some(4.5));
+        assert_eq!(first_recovery(out, 4.6), None);
+        assert_eq!(time_after("x fault injection: torque-stop begins at 1.25\n", "begins at "), Some(1.25));
+    }
+
+    #[test]
     fn the_rig_config_puts_the_hand_on_the_pty_and_the_models_on_absolute_paths() {
-        let text = rig_config(crate::config::DEFAULT_CONFIG_TOML, Path::new("/opt/h"), "/dev/pts/9").unwrap();
+        let base = crate::config::DEFAULT_CONFIG_TOML;
+        let text = rig_config(base, Path::new("/opt/h"), &HandEndpoint::Serial("/dev/pts/9")).unwrap();
         let c = crate::config::parse(&text, "rig").unwrap();
         assert_eq!(c.hand.transport, crate::config::HandTransport::Serial);
         assert_eq!(c.hand.serial.device, PathBuf::from("/dev/pts/9"));
+        let can = rig_config(base, Path::new("/opt/h"), &HandEndpoint::Can("vcan0")).unwrap();
+        let can = crate::config::parse(&can, "rig").unwrap();
+        assert_eq!(can.hand.transport, crate::config::HandTransport::Can);
+        assert_eq!(can.hand.can.interface, "vcan0");
         assert_eq!(c.torque.model, PathBuf::from("/opt/h/models/torque_cnn.onnx"));
         assert_eq!(c.vision.detector_model, PathBuf::from("/opt/h/models/fingertip_ssd.onnx"));
     }
@@ -359,10 +440,41 @@ pub struct RowResult {
     pub expected: &'static str,
     pub observed: String,
     pub pass: bool,
+    /// Why the row could not run here (then `pass` is false and it is not
+    /// counted as passed).
+    pub skipped: Option<String>,
 }
 
-/// The process-level rows of the fault matrix: a normal run, the hand's
-/// faults and the start-up refusals, each run against the real binary.
+/// The binary and the folder its models are in, for the matrix's runs.
+struct Rig<'a> {
+    binary: &'a Path,
+    base_dir: &'a Path,
+}
+
+impl Rig<'_> {
+    fn run(
+        &self,
+        text: &str,
+        duration_s: f64,
+        fault: HandFault,
+        link: HandLink,
+        inject: Vec<Injection>,
+    ) -> Result<RigReport, HilError> {
+        run(&RigOptions {
+            binary: self.binary.to_path_buf(),
+            config_text: text.to_string(),
+            base_dir: self.base_dir.to_path_buf(),
+            duration_s,
+            fault,
+            link,
+            inject,
+        })
+    }
+}
+
+/// The fault matrix, every row run against the real binary: a normal run
+/// (on a pty, and on SocketCAN where there is one), the hand's faults, the
+/// sensor faults its own sources inject, and the start-up refusals.
 pub fn matrix(
     binary: &Path,
     base_dir: &Path,
@@ -370,14 +482,9 @@ pub fn matrix(
     fault_s: f64,
 ) -> Result<Vec<RowResult>, HilError> {
     let base = crate::config::DEFAULT_CONFIG_TOML.to_string();
+    let rigs = Rig { binary, base_dir };
     let rig = |text: &str, duration_s: f64, fault: HandFault| {
-        run(&RigOptions {
-            binary: binary.to_path_buf(),
-            config_text: text.to_string(),
-            base_dir: base_dir.to_path_buf(),
-            duration_s,
-            fault,
-        })
+        rigs.run(text, duration_s, fault, HandLink::Pty, Vec::new())
     };
     let mut rows = Vec::new();
 
@@ -401,7 +508,10 @@ pub fn matrix(
             && receiving_opened >= 1
             && r.unsafe_openings() == 0
             && r.disagreements() == 0,
+        skipped: None,
     });
+
+    rows.push(can_row(&rigs, &base)?);
 
     // The hand rows are about the hand: the camera's ground-truth verdicts
     // make the first release attempt come on time even on a loaded machine.
@@ -423,11 +533,14 @@ pub fn matrix(
                 first_line_with(&r.stderr, needle).map(|l| format!(" ({l})")).unwrap_or_default()
             ),
             pass: r.openings == 0 && logged,
+            skipped: None,
         });
         if !logged {
             tracing::warn!("{name}: the controller's log:\n{}", r.stderr);
         }
     }
+
+    rows.extend(sensor_rows(&rigs, &base)?);
 
     let dir = tempfile::tempdir().map_err(|source| HilError::Io { dir: std::env::temp_dir(), source })?;
     let io = |source| HilError::Io { dir: dir.path().to_path_buf(), source };
@@ -463,9 +576,245 @@ pub fn matrix(
                 r.exit_code, r.openings
             ),
             pass: r.exit_code == Some(code) && logged && r.openings == 0,
+            skipped: None,
         });
     }
     Ok(rows)
+}
+
+/// Where a sensor fault's detection deadline runs from.
+#[derive(Clone, Copy, Debug)]
+enum Deadline {
+    /// The first faulty item shows the fault.
+    Immediate,
+    /// Absence shows once the newest good torque data is `torque_stale_ms` old.
+    TorqueStale,
+    /// ... or the newest good frame `vision_stale_ms` old.
+    VisionStale,
+    /// Drift shows once the camera lags by `sync_tolerance_ms`.
+    Skew,
+}
+
+/// One sensor row: the fault the controller's sources inject, and the
+/// fault reason its FSM must enter.
+struct SensorCase {
+    name: &'static str,
+    fault: InjectedFault,
+    /// Needs rendered frames through the SSD (camera pixel faults).
+    detector: bool,
+    reason: &'static str,
+    deadline: Deadline,
+}
+
+const SENSOR_CASES: [SensorCase; 9] = [
+    SensorCase {
+        name: "torque stream stops",
+        fault: InjectedFault::TorqueStop,
+        detector: false,
+        reason: "torque-stale",
+        deadline: Deadline::TorqueStale,
+    },
+    SensorCase {
+        name: "torque values freeze (stamps advance)",
+        fault: InjectedFault::TorqueFreeze,
+        detector: false,
+        reason: "torque-frozen",
+        deadline: Deadline::Immediate,
+    },
+    SensorCase {
+        name: "NaN and infinite torques",
+        fault: InjectedFault::TorqueNan,
+        detector: false,
+        reason: "torque-invalid",
+        deadline: Deadline::Immediate,
+    },
+    SensorCase {
+        name: "torques beyond the sensor's range",
+        fault: InjectedFault::TorqueRange,
+        detector: false,
+        reason: "torque-invalid",
+        deadline: Deadline::Immediate,
+    },
+    SensorCase {
+        name: "torque timestamps go backwards",
+        fault: InjectedFault::TorqueBackwards,
+        detector: false,
+        reason: "torque-timeline",
+        deadline: Deadline::Immediate,
+    },
+    SensorCase {
+        name: "camera freezes (same image, fresh stamps)",
+        fault: InjectedFault::CameraFreeze,
+        detector: true,
+        reason: "camera-frozen",
+        deadline: Deadline::Immediate,
+    },
+    SensorCase {
+        name: "camera drops frames (none for 1.5 s)",
+        fault: InjectedFault::CameraDrop,
+        detector: true,
+        reason: "vision-stale",
+        deadline: Deadline::VisionStale,
+    },
+    SensorCase {
+        name: "depth all invalid",
+        fault: InjectedFault::DepthInvalid,
+        detector: true,
+        reason: "depth-invalid",
+        deadline: Deadline::Immediate,
+    },
+    SensorCase {
+        name: "torque and camera clocks drift apart",
+        fault: InjectedFault::ClockDrift,
+        detector: false,
+        reason: "clock-skew",
+        deadline: Deadline::Skew,
+    },
+];
+
+/// Each row's fault starts here (s, controller clock): the first trial's
+/// receiver pulls from about 1.25 s and would be released at about 1.5 s,
+/// so the fault covers the whole action; the second trial (a pull-up,
+/// released at about 4.9 s) shows the recovery.
+const SENSOR_FAULT_AT_S: f64 = 1.2;
+const SENSOR_FAULT_FOR_S: f64 = 1.5;
+const SENSOR_RUN_S: f64 = 6.0;
+
+/// The number after `marker` on the first line of `text` that holds it.
+fn time_after(text: &str, marker: &str) -> Option<f64> {
+    text.lines().find_map(|l| l.split_once(marker)?.1.split_whitespace().next()?.parse().ok())
+}
+
+/// The fault lines at or after `from_s`, entered (`"<t> <state> -> fault
+/// (fault:<reason>)"`) or renewed with a new reason (`"<t> fault
+/// (fault:<reason>)"`), as (time, reason).
+fn faults_from(stdout: &str, from_s: f64) -> impl Iterator<Item = (f64, &str)> {
+    stdout.lines().filter_map(move |l| {
+        let (head, reason) = l.split_once(" fault (fault:")?;
+        let t: f64 = head.split_whitespace().next()?.parse().ok()?;
+        (t >= from_s).then(|| (t, reason.trim_end_matches(')')))
+    })
+}
+
+/// The first recovery at or after `from_s`.
+fn first_recovery(stdout: &str, from_s: f64) -> Option<f64> {
+    stdout.lines().find_map(|l| {
+        let head = l.strip_suffix(" fault -> presenting (recovered)")?;
+        let t: f64 = head.trim().parse().ok()?;
+        (t >= from_s).then_some(t)
+    })
+}
+
+/// The sensor rows: each fault injected by the controller's own sources
+/// into a real-time run of the binary, judged from the hand's side.
+fn sensor_rows(rigs: &Rig, base: &str) -> Result<Vec<RowResult>, HilError> {
+    let cfg = crate::config::parse(base, "rig").map_err(|e| HilError::Config(e.to_string()))?;
+    let f = &cfg.fusion;
+    let truth = base.replacen("verdicts = \"detector\"", "verdicts = \"ground-truth\"", 1);
+    let mut rows = Vec::new();
+    for case in &SENSOR_CASES {
+        let injection = Injection { fault: case.fault, at_s: SENSOR_FAULT_AT_S, for_s: SENSOR_FAULT_FOR_S };
+        let text = if case.detector { base } else { &truth };
+        let r = rigs.run(text, SENSOR_RUN_S, HandFault::None, HandLink::Pty, vec![injection])?;
+        let name = case.fault.name();
+        // The first faulty item's time, as the controller's injector logged it.
+        let begin = time_after(&r.stderr, &format!("fault injection: {name} begins at "))
+            .unwrap_or(SENSOR_FAULT_AT_S);
+        let end =
+            time_after(&r.stderr, &format!("fault injection: {name} ends at ")).unwrap_or(injection.end_s());
+        let budget_ms = 100.0
+            + match case.deadline {
+                Deadline::Immediate => 0.0,
+                Deadline::TorqueStale => f.torque_stale_ms as f64,
+                Deadline::VisionStale => f.vision_stale_ms as f64,
+                Deadline::Skew => f.sync_tolerance_ms as f64 / CLOCK_DRIFT_RATE,
+            };
+        // Look for the fault from just before the first faulty item: a
+        // source's lag can show its effect a frame early, never sooner.
+        // The expected reason's first line; else whatever fault came first.
+        let fault = faults_from(&r.stdout, begin - 0.05)
+            .find(|&(_, reason)| reason == case.reason)
+            .or_else(|| faults_from(&r.stdout, begin - 0.05).next())
+            .map(|(t, reason)| (t, reason.to_string()));
+        let recovered = first_recovery(&r.stdout, end);
+        let held_until = recovered.unwrap_or(f64::INFINITY);
+        let opened_during = r.openings_at().filter(|&(_, t)| t >= begin && t < held_until).count();
+        let after: Vec<String> = r
+            .openings_at()
+            .filter(|&(t, at)| at >= held_until && t.action.is_receiving())
+            .map(|(t, _)| format!("trial {} {}", t.trial, t.action))
+            .collect();
+        let logged = r.stderr.contains(&format!("fault {}", case.reason));
+        let latency_ms = fault.as_ref().map(|(t, _)| (t - begin) * 1e3);
+        let pass = r.exit_code == Some(0)
+            && fault.as_ref().is_some_and(|(_, reason)| reason == case.reason)
+            && latency_ms.is_some_and(|ms| ms <= budget_ms)
+            && logged
+            && opened_during == 0
+            && r.unsafe_openings() == 0
+            && !after.is_empty();
+        rows.push(RowResult {
+            name: case.name,
+            expected: "fault within budget, logged; fingers stay closed; recovery, then a release",
+            observed: format!(
+                "{name}@{begin:.3}..{end:.3}: {}; fingers opened during it {opened_during}; {}; opened after: {}",
+                match (&fault, latency_ms) {
+                    (Some((_, reason)), Some(ms)) =>
+                        format!("fault {reason} {ms:.0} ms after the first bad item (budget {budget_ms:.0} ms)"),
+                    _ => "no fault".to_string(),
+                },
+                recovered.map_or("no recovery".to_string(), |t| format!("recovered at {t:.3}")),
+                if after.is_empty() { "none".to_string() } else { after.join(", ") },
+            ),
+            pass,
+            skipped: None,
+        });
+        if !pass {
+            tracing::warn!("{}: the controller's output:\n{}\n{}", case.name, r.stdout, r.stderr);
+        }
+    }
+    Ok(rows)
+}
+
+/// The SocketCAN interface the CAN row drives (`HANDOVER_HIL_CAN`
+/// overrides it).
+pub fn can_interface() -> String {
+    std::env::var("HANDOVER_HIL_CAN").unwrap_or_else(|_| "vcan0".to_string())
+}
+
+/// A short normal run with the SDH on a SocketCAN interface (a `vcan0`):
+/// skipped, saying why, where the kernel has no AF_CAN or the interface is
+/// missing; the CAN framing itself is tested on the in-memory bus.
+fn can_row(rigs: &Rig, base: &str) -> Result<RowResult, HilError> {
+    const NAME: &str = "normal run with the SDH over SocketCAN (vcan)";
+    const EXPECTED: &str = "exit 0; the first receiving trial opens the fingers over CAN";
+    let interface = can_interface();
+    let truth = base.replacen("verdicts = \"detector\"", "verdicts = \"ground-truth\"", 1);
+    let r = match rigs.run(&truth, 3.0, HandFault::None, HandLink::Can(interface.clone()), Vec::new()) {
+        Ok(r) => r,
+        Err(HilError::NoCan(why)) => {
+            return Ok(RowResult {
+                name: NAME,
+                expected: EXPECTED,
+                observed: format!("{interface}: {why}; the CAN framing is covered by tests/hand_can.rs"),
+                pass: false,
+                skipped: Some("no AF_CAN".into()),
+            })
+        }
+        Err(e) => return Err(e),
+    };
+    let opened = r.trials.iter().filter(|t| t.action.is_receiving() && t.opened_after_ms.is_some()).count();
+    Ok(RowResult {
+        name: NAME,
+        expected: EXPECTED,
+        observed: format!(
+            "{interface}: exit {:?}; fingers opened in {opened} receiving trials, {} others",
+            r.exit_code,
+            r.unsafe_openings()
+        ),
+        pass: r.exit_code == Some(0) && opened >= 1 && r.unsafe_openings() == 0,
+        skipped: None,
+    })
 }
 
 fn first_line_with<'a>(text: &'a str, needle: &str) -> Option<&'a str> {
@@ -477,11 +826,29 @@ pub fn matrix_table(rows: &[RowResult]) -> String {
     use std::fmt::Write as _;
     let mut t = String::new();
     for (i, r) in rows.iter().enumerate() {
-        let _ = writeln!(t, "{:>2}. [{}] {}", i + 1, if r.pass { "pass" } else { "FAIL" }, r.name);
+        let mark = match (&r.skipped, r.pass) {
+            (Some(_), _) => "skip",
+            (None, true) => "pass",
+            (None, false) => "FAIL",
+        };
+        let _ = writeln!(t, "{:>2}. [{mark}] {}", i + 1, r.name);
         let _ = writeln!(t, "      expected: {}", r.expected);
-        let _ = writeln!(t, "      observed: {}", r.observed);
+        match &r.skipped {
+            Some(why) => {
+                let _ = writeln!(t, "      skipped: {why}: {}", r.observed);
+            }
+            None => {
+                let _ = writeln!(t, "      observed: {}", r.observed);
+            }
+        }
     }
     let passed = rows.iter().filter(|r| r.pass).count();
-    let _ = writeln!(t, "fault matrix: {passed}/{} rows pass", rows.len());
+    let skipped = rows.iter().filter(|r| r.skipped.is_some()).count();
+    let ran = rows.len() - skipped;
+    let _ = write!(t, "fault matrix: {passed}/{ran} rows pass");
+    if skipped > 0 {
+        let _ = write!(t, ", {skipped} skipped");
+    }
+    let _ = writeln!(t);
     t
 }

@@ -24,14 +24,14 @@ use serde::Serialize;
 use serialport::SerialPort;
 
 use crate::config::{Config, HandTransport, LoadedConfig};
-use crate::domain::{ActionClass, HandCommand, VisionVerdict};
+use crate::domain::{ActionClass, HandCommand};
 use crate::hand::firmware::{self, SimulatedSdh};
 use crate::hand::{Hand, HandError, SdhHand, SerialTransport};
 use crate::runtime::decisions::Decision;
 use crate::runtime::{Parts, RunReport};
 use crate::sources::scripted::Pacer;
 use crate::sources::sim::{SimTorque, SimVision};
-use crate::sources::{TorqueItem, TorqueSource, VisionSource};
+use crate::sources::{TorqueItem, TorqueSource, VisionItem, VisionSource};
 use crate::time::{Clock, Timestamp, VirtualClock};
 
 /// The budget of one release, torque sample to bytes on the wire (us).
@@ -286,15 +286,15 @@ struct FeedVision {
 }
 
 impl VisionSource for FeedVision {
-    fn next(&mut self, stop: &AtomicBool) -> Option<VisionVerdict> {
-        let v = self.inner.next(stop)?;
+    fn next(&mut self, stop: &AtomicBool) -> Option<VisionItem> {
+        let VisionItem::Verdict(v) = self.inner.next(stop)? else { return Some(VisionItem::Idle) };
         while self.clock.now() < v.frame_time {
             if stop.load(std::sync::atomic::Ordering::Relaxed) {
                 return None;
             }
             std::thread::sleep(Duration::from_micros(200));
         }
-        Some(v)
+        Some(VisionItem::Verdict(v))
     }
 }
 

@@ -45,6 +45,13 @@ enum Command {
         /// Decision log (MCAP) to write (default: runtime.decision_log).
         #[arg(long)]
         log: Option<PathBuf>,
+        /// Inject a sensor fault (simulated and scripted sources only; for
+        /// the fault matrix and lab drills): KIND@AT+FOR in seconds of the
+        /// controller's clock, e.g. torque-freeze@1.2+1.5. KIND: torque-stop,
+        /// torque-freeze, torque-nan, torque-range, torque-backwards,
+        /// camera-freeze, camera-drop, depth-invalid, clock-drift. Repeatable.
+        #[arg(long, value_name = "KIND@AT+FOR")]
+        inject: Vec<handover::sources::inject::Injection>,
     },
     /// Evaluate a dump with trial annotations, as the paper's Tables II and III.
     ///
@@ -283,7 +290,7 @@ fn main() -> ExitCode {
 
     let result = match cli.command {
         Command::CheckConfig { path } => check_config(path),
-        Command::Run { config, duration, log } => run(config, duration, log),
+        Command::Run { config, duration, log, inject } => run(config, duration, log, &inject),
         Command::Eval { dump, modes, out, config } => eval(config, dump, &modes, out),
         Command::Replay { dump, config, realtime, log } => replay(config, dump, realtime, log),
         Command::Record { out, config, duration } => record(config, out, duration),
@@ -350,11 +357,37 @@ struct Printer {
     tracker: TrialTracker,
     log: Option<DecisionLog>,
     log_error: Option<String>,
+    /// The cause of the last fault line printed: a fault renewed with the
+    /// same cause (bad data streaming in at 40 Hz) is logged, not printed.
+    printed_fault: Option<handover::fusion::Cause>,
 }
 
 impl Printer {
     fn new(print_verdicts: bool, log: DecisionLog) -> Self {
-        Printer { print_verdicts, tracker: TrialTracker::default(), log: Some(log), log_error: None }
+        Printer {
+            print_verdicts,
+            tracker: TrialTracker::default(),
+            log: Some(log),
+            log_error: None,
+            printed_fault: None,
+        }
+    }
+
+    fn worth_printing(&mut self, d: &Decision) -> bool {
+        use handover::fusion::State;
+        match d {
+            _ if self.print_verdicts => true,
+            Decision::Transition(t) if t.to == State::Fault => {
+                let repeat = t.from == State::Fault && self.printed_fault == Some(t.cause);
+                self.printed_fault = Some(t.cause);
+                !repeat
+            }
+            Decision::Transition(_) => {
+                self.printed_fault = None;
+                true
+            }
+            d => !d.is_verdict(),
+        }
     }
 
     fn decision(&mut self, d: &Decision) {
@@ -371,7 +404,7 @@ impl Printer {
         // A closed or failing stdout must not take the controller down:
         // write errors are ignored (println! would panic on a broken pipe).
         let mut out = std::io::stdout().lock();
-        if !d.is_verdict() || self.print_verdicts {
+        if self.worth_printing(d) {
             let _ = writeln!(out, "{}", d.line());
         }
         if let Some(outcome) = closed {
@@ -697,7 +730,12 @@ fn record(path: Option<PathBuf>, out: PathBuf, duration: Option<Duration>) -> Re
     Ok(())
 }
 
-fn run(path: Option<PathBuf>, duration: Option<Duration>, log: Option<PathBuf>) -> Result<(), AppError> {
+fn run(
+    path: Option<PathBuf>,
+    duration: Option<Duration>,
+    log: Option<PathBuf>,
+    inject: &[handover::sources::inject::Injection],
+) -> Result<(), AppError> {
     let loaded = config::load(path.as_deref())?;
     let c = &loaded.config;
     println!(
@@ -709,6 +747,7 @@ fn run(path: Option<PathBuf>, duration: Option<Duration>, log: Option<PathBuf>) 
         loaded.resolve(&c.torque.model).display()
     );
 
+    app::check_injections(c, inject)?;
     let stop = stop_flag(duration);
     let log_path = log.unwrap_or_else(|| loaded.resolve(&c.runtime.decision_log));
     let printer =
@@ -719,7 +758,7 @@ fn run(path: Option<PathBuf>, duration: Option<Duration>, log: Option<PathBuf>) 
             p.decision(d);
         }
     });
-    let parts = app::live_parts(&loaded, || app::connect_hand(&loaded), sink)?;
+    let parts = app::live_parts(&loaded, inject, || app::connect_hand(&loaded), sink)?;
     let report = handover::runtime::run(c, parts, stop)?;
     let mut p = printer.lock().unwrap_or_else(|e| e.into_inner());
     p.finish(&counts(&report), None)?;
@@ -751,9 +790,10 @@ fn hil(normal_s: f64, fault_s: f64) -> Result<(), AppError> {
         .map_err(|source| AppError::Hil(handover::hil::HilError::Io { dir: PathBuf::from("."), source }))?;
     let rows = handover::hil::matrix(&binary, &base, normal_s, fault_s)?;
     print!("{}", handover::hil::matrix_table(&rows));
-    if rows.iter().all(|r| r.pass) {
+    let failed = rows.iter().filter(|r| !r.pass && r.skipped.is_none()).count();
+    if failed == 0 {
         Ok(())
     } else {
-        Err(AppError::HilFailed(rows.iter().filter(|r| !r.pass).count()))
+        Err(AppError::HilFailed(failed))
     }
 }

@@ -158,7 +158,7 @@ fn a_torque_cycle_allocates_only_inside_the_model_call() {
     let per_call = allocations() - before;
 
     let (writer, reader) = TorqueRing::pair(40, PERIOD_NS * 3 / 2);
-    let mut intake = Intake::new(writer, config.torque.range_nm);
+    let mut intake = Intake::new(writer, &config.torque);
     let mut classify = Classify::new(load(), reader, 1);
     let mut fsm = Fsm::new(FsmConfig::new(FusionMode::Fusion, &config), Timestamp::ZERO);
     let counters = Counters::default();

@@ -104,6 +104,28 @@ fn mismatched_model_is_refused_at_start_up() {
 }
 
 #[test]
+fn a_fault_injection_the_sources_cannot_apply_is_a_usage_error() {
+    let out = handover(&["run", "--inject", "torque-melt@1+1", "--duration", "1"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("unknown fault \"torque-melt\""), "{}", text(&out.stderr));
+    let dir = tempfile::tempdir().unwrap();
+    let truth = variant(&dir, "verdicts = \"detector\"", "verdicts = \"ground-truth\"");
+    let log = dir.path().join("log.mcap");
+    let out = handover(&[
+        "run",
+        "--config",
+        truth.to_str().unwrap(),
+        "--inject",
+        "camera-freeze@1+1",
+        "--log",
+        log.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("needs vision.verdicts = \"detector\""), "{}", text(&out.stderr));
+    assert!(!log.exists(), "refused before anything was written");
+}
+
+#[test]
 fn bad_duration_is_a_usage_error() {
     let out = handover(&["run", "--duration", "-3"]);
     assert_eq!(out.status.code(), Some(2));

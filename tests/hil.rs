@@ -12,6 +12,14 @@ fn every_row_of_the_fault_matrix_passes() {
     println!("{stdout}");
     let _ = std::fs::write(common::root().join("target/hil-matrix.txt"), &stdout);
     assert!(out.status.success(), "{stdout}\n{}", common::text(&out.stderr));
-    assert!(stdout.contains("fault matrix: 7/7 rows pass"), "{stdout}");
+    // 17 rows; the CAN row is skipped, saying why, where there is no AF_CAN or vcan0.
+    let summary = stdout.lines().find(|l| l.starts_with("fault matrix:")).unwrap_or_default();
+    assert!(
+        summary == "fault matrix: 17/17 rows pass" || summary == "fault matrix: 16/16 rows pass, 1 skipped",
+        "{stdout}"
+    );
     assert!(!stdout.contains("[FAIL]"), "{stdout}");
+    if let Some(line) = stdout.lines().find(|l| l.trim_start().starts_with("skipped:")) {
+        eprintln!("{}", line.trim());
+    }
 }

@@ -7,13 +7,13 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use handover::config::{parse, Config};
-use handover::domain::{HandCommand, VisionVerdict};
+use handover::domain::HandCommand;
 use handover::fusion::{Cause, FaultReason, State};
 use handover::hand::{Hand, HandError, ReleaseReport, AXES};
 use handover::runtime::decisions::Decision;
 use handover::runtime::{run, Parts, RunReport};
 use handover::sources::scripted::{Pacer, ScriptedTorque, ScriptedVision};
-use handover::sources::{TorqueItem, TorqueSource, VisionSource};
+use handover::sources::{TorqueItem, TorqueSource, VisionItem, VisionSource};
 use handover::time::{Clock, SystemClock, Timestamp};
 use handover::torque::TorqueClassifier;
 
@@ -75,7 +75,7 @@ struct StallingCamera {
 }
 
 impl VisionSource for StallingCamera {
-    fn next(&mut self, stop: &AtomicBool) -> Option<VisionVerdict> {
+    fn next(&mut self, stop: &AtomicBool) -> Option<VisionItem> {
         loop {
             if stop.load(Ordering::Relaxed) {
                 return None;

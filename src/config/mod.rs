@@ -198,6 +198,9 @@ pub struct TorqueConfig {
     pub stride: u32,
     pub max_gap_periods: f64,
     pub range_nm: [f64; JOINTS],
+    /// This many consecutive samples with all seven torques identical are
+    /// a frozen sensor stream (0 = no check).
+    pub frozen_samples: u32,
     pub model: PathBuf,
 }
 
@@ -223,6 +226,8 @@ pub struct VisionConfig {
     pub score_threshold: f32,
     pub nms_iou: f32,
     pub max_detections: u32,
+    /// This many consecutive identical frames are a frozen camera (0 = no check).
+    pub frozen_frames: u32,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -448,6 +453,11 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     for (j, &r) in t.range_nm.iter().enumerate() {
         v.range_f64(&format!("torque.range_nm[{j}]"), r, 0.1, 500.0);
     }
+    v.check(
+        "torque.frozen_samples",
+        t.frozen_samples == 0 || (2..=1000).contains(&t.frozen_samples),
+        &format!("{} must be 0 (no check) or 2..=1000", t.frozen_samples),
+    );
     v.check("torque.model", !t.model.as_os_str().is_empty(), "must name an .onnx file");
 
     let vi = &c.vision;
@@ -459,6 +469,11 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     let nms = f64::from(vi.nms_iou);
     v.check("vision.nms_iou", nms > 0.0 && nms <= 1.0, &format!("{nms} must be in (0, 1]"));
     v.range_u64("vision.max_detections", u64::from(vi.max_detections), 1, 100);
+    v.check(
+        "vision.frozen_frames",
+        vi.frozen_frames == 0 || (2..=300).contains(&vi.frozen_frames),
+        &format!("{} must be 0 (no check) or 2..=300", vi.frozen_frames),
+    );
 
     let f = &c.fusion;
     // Above 0.5 strictly: at 0.5 a tie between pull and push could pass.

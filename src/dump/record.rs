@@ -15,7 +15,7 @@ use crate::config::Config;
 use crate::dump::file::{DumpError, DumpWriter, Encoding};
 use crate::dump::ros2::{Header, JointState, RosMessage, StringMsg, Time};
 use crate::dump::trial::{TrialAnnotation, VisionRecord};
-use crate::sources::{TorqueItem, TorqueSource, VisionSource};
+use crate::sources::{next_torque_data, next_verdict, TorqueItem, TorqueSource, VisionItem, VisionSource};
 use crate::time::{Clock, Timestamp};
 
 /// Counts of what was recorded.
@@ -199,7 +199,8 @@ pub fn record(
     let vision_thread = {
         let stop = stop.clone();
         std::thread::spawn(move || {
-            while let Some(v) = vision.next(&stop) {
+            while let Some(item) = vision.next(&stop) {
+                let VisionItem::Verdict(v) = item else { continue };
                 if tx.send(Item::Vision(v)).is_err() {
                     break;
                 }
@@ -219,6 +220,7 @@ pub fn record(
                     session.trial(&TrialAnnotation::from_marker(&m, "scripted", |t| to_log_ns(t)))?
                 }
                 Item::Vision(v) => session.vision(&VisionRecord::from_verdict(&v, |t| to_log_ns(t)))?,
+                Item::Torque(TorqueItem::Idle) => {}
             }
         }
         Ok(())
@@ -282,13 +284,13 @@ pub fn write_scripted_dump(
     let mut session = SessionWriter::create(config, out, frames != Frames::None)?;
     let scenes = [synthetic_frames(frames, 1), synthetic_frames(frames, 2)];
     let mut frame_index = 0usize;
-    let mut next_torque = torque.next(&never);
-    let mut next_vision = vision.next(&never);
+    let mut next_torque = next_torque_data(&mut torque, &never);
+    let mut next_vision = next_verdict(&mut vision, &never);
     loop {
         let t_torque = match &next_torque {
             Some(TorqueItem::Sample(s)) => s.time.as_nanos(),
             Some(TorqueItem::Trial(m)) => m.start.as_nanos(),
-            None => u64::MAX,
+            Some(TorqueItem::Idle) | None => u64::MAX,
         };
         let t_vision = next_vision.as_ref().map_or(u64::MAX, |v| v.frame_time.as_nanos());
         if t_torque.min(t_vision) >= end_ns {
@@ -300,15 +302,15 @@ pub fn write_scripted_dump(
                 Some(TorqueItem::Trial(m)) => {
                     session.trial(&TrialAnnotation::from_marker(&m, "scripted", |t| t.as_nanos()))?
                 }
-                None => {}
+                Some(TorqueItem::Idle) | None => {}
             }
-            next_torque = torque.next(&never);
+            next_torque = next_torque_data(&mut torque, &never);
         } else if let Some(v) = next_vision.take() {
             session.vision(&VisionRecord::from_verdict(&v, |t| t.as_nanos()))?;
             let (side, rgb, depth) = &scenes[frame_index % 2];
             frame_index += 1;
             session.frames(t_vision, (*side, *side, rgb), (*side, *side, depth))?;
-            next_vision = vision.next(&never);
+            next_vision = next_verdict(&mut vision, &never);
         }
     }
     session.finish()

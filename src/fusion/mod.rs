@@ -14,7 +14,7 @@
 //! fault holds.
 
 use crate::config::{Config, FusionMode};
-use crate::domain::{HandCommand, TorqueVerdict, VisionVerdict};
+use crate::domain::{CameraFault, HandCommand, TorqueVerdict, VisionVerdict};
 use crate::time::{duration_nanos, Timestamp};
 use std::time::Duration;
 
@@ -86,6 +86,17 @@ pub enum FaultReason {
     HandTimeout,
     /// A runtime thread stopped sending heartbeats.
     ThreadStalled,
+    /// The torque values stopped changing: a driver repeating its last
+    /// sample (real sensors' noise never repeats all seven joints).
+    TorqueFrozen,
+    /// The camera keeps sending the same image.
+    CameraFrozen,
+    /// The depth image holds (almost) no readings.
+    DepthInvalid,
+    /// A camera frame's stamp and its arrival (by the controller's clock,
+    /// which also stamps torques) differ by more than `sync_tolerance`: the
+    /// clocks have drifted apart, so no pairing can be trusted.
+    ClockSkew,
 }
 
 impl FaultReason {
@@ -102,6 +113,10 @@ impl FaultReason {
             FaultReason::HandError => "hand-error",
             FaultReason::HandTimeout => "hand-timeout",
             FaultReason::ThreadStalled => "thread-stalled",
+            FaultReason::TorqueFrozen => "torque-frozen",
+            FaultReason::CameraFrozen => "camera-frozen",
+            FaultReason::DepthInvalid => "depth-invalid",
+            FaultReason::ClockSkew => "clock-skew",
         }
     }
 
@@ -335,6 +350,18 @@ impl Fsm {
         let goes_back = self.vision.is_some_and(|p| v.frame_time <= p.frame_time);
         if v.frame_time > now || goes_back {
             return self.on_fault(FaultReason::VerdictTimeline, now);
+        }
+        // A faulty camera's frame is no evidence: it is not kept as the
+        // newest verdict, so recovery waits for good frames after it.
+        if self.cfg.mode.uses_vision() {
+            match v.camera_fault {
+                Some(CameraFault::Frozen) => return self.on_fault(FaultReason::CameraFrozen, now),
+                Some(CameraFault::DepthInvalid) => return self.on_fault(FaultReason::DepthInvalid, now),
+                None => {}
+            }
+            if v.received.abs_diff(v.frame_time) > ns(self.cfg.sync_tolerance_ns) {
+                return self.on_fault(FaultReason::ClockSkew, now);
+            }
         }
         self.vision = Some(v);
         if self.cfg.mode == FusionMode::VisionOnly && self.holds_for_release() {

@@ -643,3 +643,61 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn a_faulty_camera_frame_is_a_fault_and_no_evidence() {
+    for (fault, reason) in [
+        (CameraFault::Frozen, FaultReason::CameraFrozen),
+        (CameraFault::DepthInvalid, FaultReason::DepthInvalid),
+    ] {
+        let mut r = presenting(FusionMode::Fusion);
+        r.at(200, torque(ActionClass::Pull, 0.99, 200));
+        r.at(231, Event::Vision(VisionVerdict::faulty(t(231), fault)));
+        assert_eq!(r.fsm.fault(), Some(reason));
+        // The faulty frame is not kept: the newest vision is still the last good one.
+        assert_eq!(r.fsm.last_vision().unwrap().frame_time, t(198));
+        // Pulls with faulty frames in between never release, nor recover.
+        let mut ms = 225;
+        while ms < 1600 {
+            r.at(ms, torque(ActionClass::Pull, 0.99, ms));
+            if ms % 50 == 0 {
+                r.at(ms + 1, Event::Vision(VisionVerdict::faulty(t(ms + 1), fault)));
+            }
+            ms += 25;
+        }
+        assert_eq!(r.state(), State::Fault);
+        assert!(r.commands.is_empty());
+        // In torque-only mode the camera is not used: its faults do not count.
+        let mut only = presenting(FusionMode::TorqueOnly);
+        only.at(231, Event::Vision(VisionVerdict::faulty(t(231), fault)));
+        assert_eq!(only.state(), State::Presenting);
+    }
+}
+
+#[test]
+fn a_frame_stamped_far_from_its_arrival_is_clock_skew() {
+    let skewed = |frame_ms: u64, received_ms: u64| {
+        Event::Vision(VisionVerdict::new(t(frame_ms), true, true).received_at(t(received_ms)))
+    };
+    let mut r = presenting(FusionMode::Fusion);
+    for ms in (200..=300).step_by(25) {
+        r.at(ms, torque(ActionClass::NoAction, 0.95, ms));
+    }
+    // Stamped 100 ms before it arrived: still within the tolerance.
+    r.at(306, skewed(205, 305));
+    assert_eq!(r.state(), State::Contact, "{:?}", r.fsm.fault());
+    // However slowly a frame is processed, only stamp vs arrival counts.
+    r.at(307, skewed(206, 206));
+    assert_eq!(r.state(), State::Contact, "{:?}", r.fsm.fault());
+    // 101 ms: the camera's clock lags; nothing it says can be paired.
+    r.at(309, skewed(207, 308));
+    assert_eq!(r.fsm.fault(), Some(FaultReason::ClockSkew));
+    assert_eq!(r.fsm.last_vision().unwrap().frame_time, t(206), "the skewed verdict is not kept");
+    // A camera clock running ahead by as much is skew too.
+    let mut ahead = presenting(FusionMode::Fusion);
+    ahead.at(250, skewed(240, 139));
+    assert_eq!(ahead.fsm.fault(), Some(FaultReason::ClockSkew));
+    let mut only = presenting(FusionMode::TorqueOnly);
+    only.at(210, skewed(207, 308));
+    assert_eq!(only.state(), State::Presenting, "{:?}", only.fsm.fault());
+}

@@ -43,7 +43,7 @@ impl Lockstep {
         let (writer, reader) = TorqueRing::pair(t.window_len(), max_gap_ns);
         let tick_ns = config.runtime.tick_ms * 1_000_000;
         Lockstep {
-            intake: Intake::new(writer, t.range_nm),
+            intake: Intake::new(writer, t),
             classify: Classify::new(classifier, reader, u64::from(t.stride)),
             scene: SceneWatch::default(),
             fsm: Fsm::new(FsmConfig::new(config.runtime.mode, config), start),

@@ -40,7 +40,7 @@ use crate::config::Config;
 use crate::domain::{HandCommand, VisionVerdict};
 use crate::fusion::{Event, FaultReason, Fsm, FsmConfig};
 use crate::hand::Hand;
-use crate::sources::{TorqueItem, TorqueSource, VisionSource};
+use crate::sources::{TorqueItem, TorqueSource, VisionItem, VisionSource};
 use crate::time::{duration_nanos, Clock};
 use crate::torque::{TorqueClassifier, TorqueRing};
 use decisions::Decision;
@@ -199,7 +199,7 @@ pub fn run(config: &Config, parts: Parts, stop: Arc<AtomicBool>) -> Result<RunRe
     let (writer, reader) = TorqueRing::pair(t.window_len(), max_gap_ns);
     let fsm = Fsm::new(FsmConfig::new(config.runtime.mode, config), clock.now());
     let tick = Duration::from_millis(config.runtime.tick_ms);
-    let range = t.range_nm;
+    let intake_config = t.clone();
     let stride = u64::from(t.stride);
     // A release decided on evidence that has since gone stale is refused.
     let max_order_age = Duration::from_millis(config.fusion.torque_stale_ms);
@@ -254,7 +254,7 @@ pub fn run(config: &Config, parts: Parts, stop: Arc<AtomicBool>) -> Result<RunRe
         let stage = Classify::new(classifier, reader, stride);
         spawn(Worker::Classifier, Box::new(move || classifier_loop(c, stage, wake_rx)))?;
         let c = ctx.clone();
-        let intake = Intake::new(writer, range);
+        let intake = Intake::new(writer, &intake_config);
         spawn(Worker::TorqueIntake, Box::new(move || intake_loop(c, torque, intake, wake_tx)))?;
         Ok(())
     })();
@@ -417,6 +417,7 @@ fn intake_loop(ctx: Ctx, mut source: Box<dyn TorqueSource>, mut intake: Intake, 
                 continue;
             }
             TorqueItem::Sample(s) => s,
+            TorqueItem::Idle => continue,
         };
         let accepted = intake.accept(&sample, &ctx.counters);
         if let Some(reason) = accepted.fault {
@@ -455,7 +456,8 @@ fn camera_loop(ctx: Ctx, mut source: Box<dyn VisionSource>, out: LatestSender<Vi
     let mut scene = stages::SceneWatch::default();
     while !ctx.stopping() {
         ctx.beat(Worker::Camera);
-        let Some(v) = source.next(&ctx.stop) else { break };
+        let Some(item) = source.next(&ctx.stop) else { break };
+        let VisionItem::Verdict(v) = item else { continue };
         ctx.counters.vision_verdicts.fetch_add(1, Ordering::Relaxed);
         scene.observe(&v);
         out.send(v);

@@ -4,7 +4,8 @@
 
 use std::sync::atomic::Ordering;
 
-use crate::domain::{HandCommand, SceneCondition, TorqueSample, VisionVerdict, JOINTS};
+use crate::config::TorqueConfig;
+use crate::domain::{CameraFault, HandCommand, SceneCondition, TorqueSample, VisionVerdict, JOINTS};
 use crate::fusion::{Cause, Event, FaultReason, Fsm};
 use crate::hand::Hand;
 use crate::runtime::decisions::{self, Decision};
@@ -12,11 +13,16 @@ use crate::runtime::Counters;
 use crate::time::Timestamp;
 use crate::torque::{PushOutcome, RingReader, RingWriter, TorqueClassifier, TorqueWindow};
 
-/// Torque intake: range checks, then the ring. Logs a line when the stream
-/// turns bad and when it turns good again (not for every bad sample).
+/// Torque intake: range checks, the frozen-stream check, then the ring.
+/// Logs a line when the stream turns bad and when it turns good again (not
+/// for every bad sample).
 pub struct Intake {
     ring: RingWriter,
     range: [f64; JOINTS],
+    /// Identical samples in a row that are a frozen stream (0 = no check).
+    frozen_samples: u32,
+    last_torques: Option<[f64; JOINTS]>,
+    identical: u32,
     healthy: bool,
 }
 
@@ -30,8 +36,26 @@ pub struct Accepted {
 }
 
 impl Intake {
-    pub fn new(ring: RingWriter, range: [f64; JOINTS]) -> Self {
-        Intake { ring, range, healthy: true }
+    pub fn new(ring: RingWriter, config: &TorqueConfig) -> Self {
+        Intake {
+            ring,
+            range: config.range_nm,
+            frozen_samples: config.frozen_samples,
+            last_torques: None,
+            identical: 0,
+            healthy: true,
+        }
+    }
+
+    /// Whether `sample` completes a run of `frozen_samples` identical ones
+    /// (bit for bit: a repeated reading, not two close ones).
+    fn frozen(&mut self, sample: &TorqueSample) -> bool {
+        let same = self
+            .last_torques
+            .is_some_and(|last| last.iter().zip(&sample.torques_nm).all(|(a, b)| a.to_bits() == b.to_bits()));
+        self.identical = if same { self.identical.saturating_add(1) } else { 1 };
+        self.last_torques = Some(sample.torques_nm);
+        self.frozen_samples >= 2 && self.identical >= self.frozen_samples
     }
 
     pub fn accept(&mut self, sample: &TorqueSample, counters: &Counters) -> Accepted {
@@ -45,6 +69,19 @@ impl Intake {
             self.healthy = false;
             return Accepted { stored: false, fault: Some(FaultReason::TorqueInvalid) };
         }
+        if self.frozen(sample) {
+            counters.torque_rejected.fetch_add(1, Ordering::Relaxed);
+            self.ring.break_run();
+            if self.healthy {
+                tracing::error!(
+                    "torque stream frozen: {} samples in a row up to {} repeat the same seven values; holding",
+                    self.identical,
+                    sample.time
+                );
+            }
+            self.healthy = false;
+            return Accepted { stored: false, fault: Some(FaultReason::TorqueFrozen) };
+        }
         let fault = match self.ring.push(sample) {
             PushOutcome::Stored => None,
             PushOutcome::StoredAfterGap { gap_ns } => {
@@ -57,10 +94,14 @@ impl Intake {
             }
             PushOutcome::RejectedNotMonotonic { previous } => {
                 counters.torque_rejected.fetch_add(1, Ordering::Relaxed);
-                tracing::error!(
-                    "torque time went from {previous} to {}; sample dropped, holding",
-                    sample.time
-                );
+                if self.healthy {
+                    tracing::error!(
+                        "torque time went from {previous} to {}; samples dropped until it passes {previous}, \
+                         holding",
+                        sample.time
+                    );
+                }
+                self.healthy = false;
                 return Accepted { stored: false, fault: Some(FaultReason::TorqueTimeline) };
             }
         };
@@ -103,9 +144,18 @@ impl SceneWatch {
                      range); no grasp can be seen, the hand holds",
                     v.frame_time
                 ),
+                SceneCondition::Camera(CameraFault::Frozen) => tracing::error!(
+                    "camera frozen: the frame of {} repeats the one before pixel for pixel; holding",
+                    v.frame_time
+                ),
+                SceneCondition::Camera(CameraFault::DepthInvalid) => tracing::error!(
+                    "camera: the depth image of {} has readings in under {:.0}% of its pixels; holding",
+                    v.frame_time,
+                    crate::vision::health::MIN_VALID_DEPTH_FRACTION * 100.0
+                ),
                 SceneCondition::Clear => {
                     tracing::info!(
-                        "vision: object and its depth seen again from the frame of {} (after {} frames without)",
+                        "vision: camera healthy, object and its depth seen again from the frame of {} (after {} frames without)",
                         v.frame_time,
                         self.frames
                     );
@@ -262,6 +312,41 @@ mod tests {
         tracing::subscriber::with_default(subscriber, f);
         let out = buf.lock().unwrap().clone();
         String::from_utf8(out).unwrap()
+    }
+
+    #[test]
+    fn a_torque_stream_repeating_its_values_is_frozen() {
+        let config = crate::config::parse(crate::config::DEFAULT_CONFIG_TOML, "default").unwrap();
+        assert_eq!(config.torque.frozen_samples, 4);
+        let (writer, _reader) = crate::torque::TorqueRing::pair(40, 37_500_000);
+        let mut intake = Intake::new(writer, &config.torque);
+        let counters = Counters::default();
+        let sample =
+            |k: u64, v: f64| TorqueSample { time: Timestamp::from_millis(25 * k), torques_nm: [v; JOINTS] };
+        let mut faults = Vec::new();
+        let log = logged(|| {
+            for (k, v) in [1.0, 1.0, 1.0, 1.0, 1.0, 2.0, 2.0, 3.0].into_iter().enumerate() {
+                faults.push(intake.accept(&sample(k as u64, v), &counters).fault);
+            }
+        });
+        let frozen = Some(FaultReason::TorqueFrozen);
+        assert_eq!(faults, [None, None, None, frozen, frozen, None, None, None]);
+        assert_eq!(counters.torque_rejected.load(Ordering::Relaxed), 2);
+        assert_eq!(log.matches("torque stream frozen").count(), 1, "{log}");
+        assert!(log.contains("4 samples in a row up to 0.075"), "{log}");
+        assert!(log.contains("valid again from 0.125"), "{log}");
+        // A single joint changing is a live stream.
+        let mut intake = Intake::new(crate::torque::TorqueRing::pair(40, 37_500_000).0, &config.torque);
+        for k in 0..10u64 {
+            let mut s = sample(k, 1.0);
+            s.torques_nm[6] = if k % 2 == 0 { 0.5 } else { 0.51 };
+            assert_eq!(intake.accept(&s, &counters).fault, None);
+        }
+        // 0 turns the check off.
+        let mut off = config.torque.clone();
+        off.frozen_samples = 0;
+        let mut intake = Intake::new(crate::torque::TorqueRing::pair(40, 37_500_000).0, &off);
+        assert!((0..10u64).all(|k| intake.accept(&sample(k, 1.0), &counters).fault.is_none()));
     }
 
     #[test]

@@ -16,7 +16,7 @@ use std::sync::Arc;
 
 use crate::config::ScriptedConfig;
 use crate::domain::{ActionClass, TorqueSample, VisionVerdict, JOINTS};
-use crate::sources::{TorqueItem, TorqueSource, TrialMarker, VisionSource};
+use crate::sources::{TorqueItem, TorqueSource, TrialMarker, VisionItem, VisionSource};
 use crate::time::{Clock, SystemClock, Timestamp};
 
 /// Per-joint torque baseline (N·m) and scale of the template directions.
@@ -236,10 +236,10 @@ impl ScriptedVision {
 }
 
 impl VisionSource for ScriptedVision {
-    fn next(&mut self, stop: &AtomicBool) -> Option<VisionVerdict> {
+    fn next(&mut self, stop: &AtomicBool) -> Option<VisionItem> {
         let (_, time) = self.pacer.wait_next(stop)?;
         let t_s = time.saturating_since(self.origin).as_secs_f64();
-        Some(VisionVerdict::new(time, self.script.grasped(t_s), true))
+        Some(VisionItem::Verdict(VisionVerdict::new(time, self.script.grasped(t_s), true)))
     }
 }
 
@@ -328,6 +328,7 @@ mod tests {
                     assert_eq!(s.time.as_nanos(), samples * period);
                     samples += 1;
                 }
+                TorqueItem::Idle => panic!("a scripted source never idles"),
             }
         }
         assert_eq!(

@@ -13,8 +13,9 @@ use crate::sim::arm::ArmError;
 use crate::sim::receiver::{Group, Subject};
 use crate::sim::render::scene::Renderer;
 use crate::sim::session::Session;
+use crate::sources::inject::CameraInjector;
 use crate::sources::scripted::Pacer;
-use crate::sources::{TorqueItem, TorqueSource, TrialMarker, VisionSource};
+use crate::sources::{TorqueItem, TorqueSource, TrialMarker, VisionItem, VisionSource};
 use crate::time::Timestamp;
 use crate::vision::{ColorFrame, DepthFrame, VisionPipeline};
 
@@ -106,11 +107,14 @@ pub struct SimVision {
     pacer: Pacer,
     origin: Timestamp,
     detector: Option<Box<(Renderer, VisionPipeline)>>,
+    faults: Option<CameraInjector>,
+    /// The frame a `camera-freeze` keeps resending: rgb, depth bytes.
+    frozen: Option<(Vec<u8>, Vec<u8>)>,
 }
 
 impl SimVision {
     pub fn new(session: Arc<Session>, pacer: Pacer, origin: Timestamp) -> Self {
-        SimVision { session, pacer, origin, detector: None }
+        SimVision { session, pacer, origin, detector: None, faults: None, frozen: None }
     }
 
     /// A camera whose verdicts come from `pipeline` on frames `renderer` draws.
@@ -121,27 +125,60 @@ impl SimVision {
         renderer: Renderer,
         pipeline: VisionPipeline,
     ) -> Self {
-        SimVision { session, pacer, origin, detector: Some(Box::new((renderer, pipeline))) }
+        SimVision {
+            session,
+            pacer,
+            origin,
+            detector: Some(Box::new((renderer, pipeline))),
+            faults: None,
+            frozen: None,
+        }
+    }
+
+    /// Applies the plan's camera faults to the frames (`--inject`).
+    pub fn with_faults(mut self, faults: CameraInjector) -> Self {
+        self.faults = Some(faults);
+        self
     }
 }
 
 impl VisionSource for SimVision {
-    fn next(&mut self, stop: &AtomicBool) -> Option<VisionVerdict> {
+    fn next(&mut self, stop: &AtomicBool) -> Option<VisionItem> {
         loop {
             let (index, time) = self.pacer.wait_next(stop)?;
+            let plan = self.faults.as_mut().map(|f| f.frame(time)).unwrap_or_default();
+            if plan.drop {
+                return Some(VisionItem::Idle);
+            }
+            let stamp = Timestamp::from_nanos(
+                time.as_nanos().saturating_sub(crate::time::duration_nanos(plan.stamp_lag)),
+            );
             let t = session_time(&self.session, self.origin, time);
             let trial = self.session.trial_at(t);
             let Some(d) = self.detector.as_deref_mut() else {
-                return Some(VisionVerdict::new(time, trial.is_some_and(|tr| tr.grasped_at(t)), true));
+                let grasped = trial.is_some_and(|tr| tr.grasped_at(t));
+                let v = VisionVerdict::new(stamp, grasped, true).received_at(time);
+                return Some(VisionItem::Verdict(v));
             };
             let (renderer, pipeline) = (&d.0, &mut d.1);
             let (frame, _) = renderer.frame(trial, t, index);
-            let depth = frame.depth_le_bytes();
+            let mut depth = frame.depth_le_bytes();
+            let mut rgb = frame.rgb;
+            if plan.freeze {
+                let (r, d) = self.frozen.get_or_insert_with(|| (rgb.clone(), depth.clone()));
+                rgb.clone_from(r);
+                depth.clone_from(d);
+            } else {
+                self.frozen = None;
+            }
+            if plan.depth_invalid {
+                depth.fill(0);
+            }
             let (c, k) = (&frame.camera.color, &frame.camera.depth);
-            let color = ColorFrame::rgb8(c.width, c.height, &frame.rgb);
+            let color = ColorFrame::rgb8(c.width, c.height, &rgb);
             let depth = DepthFrame::mono16_le(k.width, k.height, &depth);
-            match pipeline.process(&color, &depth, time) {
-                Ok(v) => return Some(v),
+            match pipeline.process(&color, &depth, stamp) {
+                Ok(v) => return Some(VisionItem::Verdict(v.received_at(time))),
                 // No verdict for this frame: vision goes stale if it lasts.
                 Err(e) => tracing::error!("simulated camera frame {index}: vision stage: {e}"),
             }
@@ -173,6 +210,7 @@ mod tests {
                     last = Some(s.time);
                     samples += 1;
                 }
+                TorqueItem::Idle => panic!("the simulator never idles"),
             }
         }
         assert_eq!(trials.len(), 60);

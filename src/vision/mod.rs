@@ -15,6 +15,7 @@ pub mod decode;
 pub mod depth;
 pub mod detector;
 pub mod grasp;
+pub mod health;
 pub mod pipeline;
 pub mod preprocess;
 

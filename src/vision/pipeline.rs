@@ -15,6 +15,7 @@ use crate::time::{Clock, Timestamp};
 use super::decode::{DecodeParams, Decoder};
 use super::detector::SsdDetector;
 use super::grasp::{GraspParams, GraspStage};
+use super::health::CameraHealth;
 use super::preprocess::Preprocessor;
 use super::{ColorFrame, DepthFrame, VisionError};
 
@@ -39,6 +40,7 @@ pub struct VisionPipeline {
     detector: SsdDetector,
     decoder: Decoder,
     grasp: GraspStage,
+    health: CameraHealth,
 }
 
 impl VisionPipeline {
@@ -66,7 +68,7 @@ impl VisionPipeline {
         // A depth image as large as the colour one fits without subsampling.
         let capacity = camera.color.width as usize * camera.color.height as usize;
         let grasp = GraspStage::new(GraspParams::from_config(&config.object), camera.color, capacity);
-        Ok(VisionPipeline { pre, detector, decoder, grasp })
+        Ok(VisionPipeline { pre, detector, decoder, grasp, health: CameraHealth::new(v.frozen_frames) })
     }
 
     /// Replaces the colour camera's intrinsics (from its `CameraInfo`).
@@ -81,6 +83,9 @@ impl VisionPipeline {
         depth: &DepthFrame,
         frame_time: Timestamp,
     ) -> Result<VisionVerdict, VisionError> {
+        if let Some(faulty) = self.camera_fault(frame, depth, frame_time)? {
+            return Ok(faulty);
+        }
         let input = self.pre.run(frame)?;
         let (boxes, scores) = self.detector.run(input)?;
         let detections = self.decoder.decode(boxes, scores, frame.width, frame.height)?;
@@ -95,6 +100,9 @@ impl VisionPipeline {
         frame_time: Timestamp,
         clock: &dyn Clock,
     ) -> Result<(VisionVerdict, StageTimings), VisionError> {
+        if let Some(faulty) = self.camera_fault(frame, depth, frame_time)? {
+            return Ok((faulty, StageTimings::default()));
+        }
         let t0 = clock.now();
         let input = self.pre.run(frame)?;
         let t1 = clock.now();
@@ -111,6 +119,19 @@ impl VisionPipeline {
             depth_grasp: t4.saturating_since(t3),
         };
         Ok((verdict, timings))
+    }
+
+    /// A verdict of "the camera is faulty" when the frames show it
+    /// (`vision/health.rs`); the detector is not run on such frames.
+    fn camera_fault(
+        &mut self,
+        frame: &ColorFrame,
+        depth: &DepthFrame,
+        frame_time: Timestamp,
+    ) -> Result<Option<VisionVerdict>, VisionError> {
+        frame.check()?;
+        depth.check()?;
+        Ok(self.health.check(frame, depth).map(|fault| VisionVerdict::faulty(frame_time, fault)))
     }
 
     pub fn detector(&self) -> &SsdDetector {
