@@ -117,6 +117,13 @@ fn stages(c: &mut Criterion) {
         })
     });
 
+    // The frozen-camera and dead-depth checks every frame passes first.
+    // (0: the freeze verdict never cuts the depth count short here.)
+    let mut health = handover::vision::health::CameraHealth::new(0);
+    c.bench_function("vision_camera_health_320x180", |b| {
+        b.iter(|| health.check(black_box(&rgb), black_box(&depth)))
+    });
+
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     if !root.join(&config.vision.detector_model).is_file() {
         println!(

@@ -102,6 +102,9 @@ pub struct PhaseReport {
     pub schedule_slips: u64,
     /// Releases slower than [`RELEASE_DEADLINE_US`].
     pub deadline_misses: u64,
+    /// The same as a share of the releases measured (%): the soak's budget
+    /// (benches/budgets.toml) is the p99 target restated, at most 1%.
+    pub deadline_miss_percent: f64,
     /// Resident memory after warm-up (a tenth of the cycles) and at the end,
     /// and the growth between (KiB): a soak's leak check.
     pub rss_warm_kb: Option<u64>,
@@ -470,6 +473,7 @@ fn phase(loaded: &LoadedConfig, cycles: u64, speedup: f64) -> Result<PhaseReport
         _ => None,
     };
     let deadline_misses = latencies.iter().filter(|&&us| us > RELEASE_DEADLINE_US).count() as u64;
+    let deadline_miss_percent = 100.0 * deadline_misses as f64 / latencies.len().max(1) as f64;
     let jitter: Vec<f64> = emitted
         .windows(2)
         .map(|w| ((w[1] - w[0]).as_secs_f64() - wall_period.as_secs_f64()).abs() * 1e6)
@@ -483,6 +487,7 @@ fn phase(loaded: &LoadedConfig, cycles: u64, speedup: f64) -> Result<PhaseReport
         cycle_lateness: Stats::of(lateness),
         schedule_slips,
         deadline_misses,
+        deadline_miss_percent,
         rss_warm_kb: feed.rss_warm_kb,
         rss_end_kb,
         rss_growth_kb,
@@ -530,9 +535,10 @@ pub fn table(r: &LatencyReport) -> String {
         );
         let _ = writeln!(
             t,
-            "   {} releases past the {:.0} us deadline; resident memory {} KiB after warm-up, {} KiB at the end \
+            "   {} releases ({:.2}%) past the {:.0} us deadline; resident memory {} KiB after warm-up, {} KiB at the end \
              ({} KiB growth)",
             p.deadline_misses,
+            p.deadline_miss_percent,
             RELEASE_DEADLINE_US,
             p.rss_warm_kb.map_or("?".into(), |v| v.to_string()),
             p.rss_end_kb.map_or("?".into(), |v| v.to_string()),
