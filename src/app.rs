@@ -13,6 +13,7 @@ use crate::runtime::decisions::Decision;
 use crate::runtime::Parts;
 use crate::sources::inject::{CameraInjector, InjectTorque, Injection, InjectionError};
 use crate::sources::scripted::{Pacer, ScriptedTorque, ScriptedVision};
+use crate::sources::stamps::EpochMap;
 use crate::time::{Clock, SystemClock};
 use crate::torque::{ModelError, TorqueClassifier};
 
@@ -47,6 +48,8 @@ pub enum AppError {
     HilFailed(usize),
     #[error(transparent)]
     Injection(#[from] crate::sources::inject::InjectionError),
+    #[error(transparent)]
+    Ros2(#[from] crate::sources::ros2::Ros2Error),
 }
 
 /// Documented exit codes of the `handover` binary.
@@ -87,6 +90,7 @@ impl AppError {
             ) => exit::HAND,
             AppError::Latency(_) | AppError::Hil(_) | AppError::HilFailed(_) => exit::RUNTIME,
             AppError::Injection(_) => exit::USAGE,
+            AppError::Ros2(_) => exit::RUNTIME,
         }
     }
 }
@@ -258,6 +262,26 @@ fn plain_sources(
                 false => vision,
             };
             Ok((clock, Box::new(SimTorque::new(session, tp, origin)), Box::new(vision)))
+        }
+        SourceKind::Ros2 => {
+            let pipeline = pipeline.ok_or_else(|| {
+                // validate() refuses this combination; kept as an error, not a panic.
+                crate::config::ConfigError::Invalid {
+                    file: loaded.source_name.clone(),
+                    key: "vision.verdicts".into(),
+                    line: 0,
+                    column: 0,
+                    message: "sources.kind = \"ros2\" needs \"detector\"".into(),
+                }
+            })?;
+            // ROS time is the Unix epoch; the controller's clock starts at zero.
+            let epoch_now = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos() as i128);
+            let epoch = EpochMap::new(epoch_now - clock.now().as_nanos() as i128);
+            let (torque, vision) =
+                crate::sources::ros2::sources(config, clock.clone() as Arc<dyn Clock>, epoch, pipeline)?;
+            Ok((clock, Box::new(torque), Box::new(vision)))
         }
     }
 }

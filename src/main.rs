@@ -185,6 +185,10 @@ enum SimCommand {
         /// CameraInfo on topics.camera_info (size from [camera]).
         #[arg(long)]
         frames: bool,
+        /// Only the session's first N trials (a short dump for tests and
+        /// demos; 3.5 s a trial).
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+        trials: Option<u32>,
     },
     /// Render image training sets: images/NAME.png (RGB), images/NAME.xml
     /// (Pascal VOC as labelImg writes it: thumb_tip, finger_tip, object),
@@ -294,8 +298,8 @@ fn main() -> ExitCode {
         Command::Eval { dump, modes, out, config } => eval(config, dump, &modes, out),
         Command::Replay { dump, config, realtime, log } => replay(config, dump, realtime, log),
         Command::Record { out, config, duration } => record(config, out, duration),
-        Command::Sim(SimCommand::Session { subjects, repeats, seed, out, config, frames }) => {
-            sim_session(config, &subjects, repeats, seed, out, frames)
+        Command::Sim(SimCommand::Session { subjects, repeats, seed, out, config, frames, trials }) => {
+            sim_session(config, &subjects, repeats, seed, out, frames, trials)
         }
         Command::Sim(SimCommand::Images { subjects, repeats, every, seed, sample, force, out, config }) => {
             sim_images(config, &subjects, ImageArgs { repeats, every, seed, sample, force }, out)
@@ -596,6 +600,7 @@ fn sim_session(
     seed: u64,
     out: PathBuf,
     frames: bool,
+    trials: Option<u32>,
 ) -> Result<(), AppError> {
     use handover::sim::receiver::Subject;
     use handover::sim::render::scene::{ObjectChoice, Renderer};
@@ -603,8 +608,11 @@ fn sim_session(
     let c = &loaded.config;
     let t0 = Instant::now();
     let subjects = Subject::group(group(name));
-    let session = handover::sim::session::Session::new(&subjects, repeats, c.object.mass_kg, seed)
+    let mut session = handover::sim::session::Session::new(&subjects, repeats, c.object.mass_kg, seed)
         .map_err(handover::sim::SimError::from)?;
+    if let Some(n) = trials {
+        session.trials.truncate(n as usize);
+    }
     let camera = handover::sim::render::Camera::from_config(&c.camera);
     let renderer = Renderer::new(camera, seed, ObjectChoice::PerTrial, c.object.mass_kg);
     let dump_frames =

@@ -115,6 +115,40 @@ pub struct RuntimeConfig {
 pub enum SourceKind {
     Scripted,
     Sim,
+    /// The arm's and camera's ROS 2 topics over DDS (`[sources.ros2]`).
+    Ros2,
+}
+
+/// Which peers DDS discovery reaches.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Discovery {
+    /// Loopback only (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST): the drivers
+    /// run on this box; nothing is sent or advertised off it.
+    Localhost,
+    /// Every interface, multicast discovery (ROS 2's default SUBNET range).
+    Network,
+}
+
+/// The ROS 2 distribution the drivers run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RosDistro {
+    Humble,
+    Jazzy,
+}
+
+/// The `ros2` source: DDS participant settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Ros2SourceConfig {
+    /// ROS_DOMAIN_ID of the drivers (0..=232).
+    pub domain_id: u16,
+    pub discovery: Discovery,
+    pub distro: RosDistro,
+    /// Colour and depth frames pair when their stamps differ by at most
+    /// this (ms).
+    pub pair_tolerance_ms: u64,
 }
 
 /// Where vision verdicts come from.
@@ -150,6 +184,7 @@ pub struct SourcesConfig {
     pub kind: SourceKind,
     pub scripted: ScriptedConfig,
     pub sim: SimSourceConfig,
+    pub ros2: Ros2SourceConfig,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -416,6 +451,18 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     v.range_f64("sources.scripted.rest_s", s.rest_s, 0.0, 60.0);
     v.range_f64("sources.scripted.noise_nm", s.noise_nm, 0.0, 5.0);
     v.range_u64("sources.sim.repeats", u64::from(c.sources.sim.repeats), 1, 100);
+    let r = &c.sources.ros2;
+    // ROS 2's own limit: ports for higher domains overflow 65535.
+    v.range_u64("sources.ros2.domain_id", u64::from(r.domain_id), 0, 232);
+    v.range_u64("sources.ros2.pair_tolerance_ms", r.pair_tolerance_ms, 0, 100);
+    if c.sources.kind == SourceKind::Ros2 {
+        // Live frames have no ground truth: the detector must look at them.
+        v.check(
+            "vision.verdicts",
+            c.vision.verdicts == VisionVerdicts::Detector,
+            "sources.kind = \"ros2\" needs \"detector\": live camera frames have no ground truth",
+        );
+    }
 
     let topics = c.topics.all();
     for (i, (key, topic)) in topics.iter().enumerate() {

@@ -223,3 +223,17 @@ fn realtime_section_is_optional_checked_and_located() {
         replace_once(DEFAULT_CONFIG_TOML, "fsm = { priority = 85, cpus = [] }", "fsm = { priorty = 85 }");
     assert!(parse(&text, "typo.toml").unwrap_err().to_string().contains("priorty"));
 }
+
+#[test]
+fn the_ros2_source_needs_the_detector_and_a_ros_domain() {
+    let ros2 = replace_once(DEFAULT_CONFIG_TOML, "\nkind = \"sim\"", "\nkind = \"ros2\"");
+    let c = parse(&ros2, "test.toml").expect("ros2 with the detector parses");
+    assert_eq!(c.sources.kind, SourceKind::Ros2);
+    assert_eq!(c.sources.ros2.discovery, Discovery::Localhost);
+    let truth = replace_once(&ros2, "verdicts = \"detector\"", "verdicts = \"ground-truth\"");
+    assert_eq!(invalid(&truth).key(), "vision.verdicts");
+    let far = replace_once(&ros2, "domain_id = 0", "domain_id = 233");
+    assert_eq!(invalid(&far).key(), "sources.ros2.domain_id");
+    let typo = replace_once(&ros2, "discovery = \"localhost\"", "discovery = \"subnet\"");
+    assert_eq!(invalid(&typo).key(), "sources.ros2.discovery");
+}

@@ -63,10 +63,10 @@ impl Run {
     fn stream(&mut self, from: u64, to: u64, class: ActionClass, p: f32, grasped: bool) {
         let mut ms = from;
         while ms < to {
-            if ms % 25 == 0 {
+            if ms.is_multiple_of(25) {
                 self.at(ms, torque(class, p, ms));
             }
-            if ms % 33 == 0 {
+            if ms.is_multiple_of(33) {
                 self.at(ms, vision(grasped, ms));
             }
             ms += 1;

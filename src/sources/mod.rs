@@ -6,8 +6,10 @@
 //! receiver actions (the physics simulator, dumps and ROS 2 come later).
 
 pub mod inject;
+pub mod ros2;
 pub mod scripted;
 pub mod sim;
+pub mod stamps;
 
 use std::sync::atomic::AtomicBool;
 

@@ -1,0 +1,642 @@
+//! The `ros2` source: the arm's and camera's ROS 2 topics (Kinova's
+//! ros2_kortex and its vision driver) read over DDS inside the process,
+//! with no ROS installation, through RustDDS (the `ros2-client` crate's
+//! participant). Samples arrive as raw CDR and are decoded by the same
+//! message definitions the dumps use (`dump::ros2`), so live data and a
+//! recording of it can never disagree on a field.
+//!
+//! Every subscription is best-effort: it matches reliable and best-effort
+//! writers alike (a reliable reader would silently receive nothing from a
+//! best-effort writer). Header stamps (ROS time) are mapped onto the
+//! controller's clock; JointState is reduced to the model's rate by stamp.
+//! A silent topic makes the source return `Idle`, so the FSM sees the
+//! silence as staleness; stamps that stall, go back or lag their arrival
+//! become the same faults as from any other source.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use ros2_client::dds::rustdds::{
+    self, mio1,
+    no_key::{Decode, DefaultDecoder, DeserializerAdapter, SimpleDataReader},
+    DomainParticipantBuilder, QosPolicies, RepresentationIdentifier,
+};
+use ros2_client::qos::{Durability, History, Reliability};
+use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, QosProfile};
+
+use crate::config::{Config, Discovery};
+use crate::domain::{TorqueSample, JOINTS};
+use crate::dump::replay::torques_by_name;
+use crate::dump::ros2::{CameraInfo, Image, JointState, RosMessage, StringMsg};
+use crate::dump::trial::TrialAnnotation;
+use crate::sim::render::Intrinsics;
+use crate::sources::stamps::{EpochMap, Keep, StampDecimator};
+use crate::sources::{TorqueItem, TorqueSource, TrialMarker, VisionItem, VisionSource};
+use crate::time::{Clock, Timestamp};
+use crate::vision::{ColorEncoding, ColorFrame, DepthEncoding, DepthFrame, VisionPipeline};
+
+/// A source that has heard nothing this long returns `Idle` (its thread
+/// beats; the FSM's stale limits decide what the silence means).
+const IDLE_AFTER: Duration = Duration::from_millis(50);
+
+#[derive(Debug, thiserror::Error)]
+#[error("ROS 2 source (DDS domain {domain}): {what}: {message}")]
+pub struct Ros2Error {
+    pub domain: u16,
+    pub what: String,
+    pub message: String,
+}
+
+/// One sample as it came off the wire: the 4-byte encapsulation header
+/// (rebuilt from the representation RustDDS reports) and the CDR body.
+#[derive(Clone, Debug)]
+pub struct RawSample {
+    pub bytes: Vec<u8>,
+}
+
+/// RustDDS hands the body without the encapsulation header; the dump
+/// decoders want a whole serialized message, header first.
+pub struct RawCdrAdapter;
+
+#[derive(Clone)]
+pub struct RawDecoder;
+
+impl DeserializerAdapter<RawSample> for RawCdrAdapter {
+    type Error = std::convert::Infallible;
+    type Decoded = RawSample;
+    fn supported_encodings() -> &'static [RepresentationIdentifier] {
+        &[RepresentationIdentifier::CDR_LE, RepresentationIdentifier::CDR_BE]
+    }
+    fn transform_decoded(d: RawSample) -> RawSample {
+        d
+    }
+}
+
+impl<'de> Decode<'de, RawSample> for RawDecoder {
+    type Error = std::convert::Infallible;
+    fn decode_bytes(
+        self,
+        input: &'de [u8],
+        encoding: RepresentationIdentifier,
+    ) -> Result<RawSample, Self::Error> {
+        let rep = encoding.to_bytes();
+        let mut bytes = Vec::with_capacity(input.len() + 4);
+        bytes.extend_from_slice(&[rep[0], rep[1], 0, 0]);
+        bytes.extend_from_slice(input);
+        Ok(RawSample { bytes })
+    }
+}
+
+impl DefaultDecoder<RawSample> for RawCdrAdapter {
+    type Decoder = RawDecoder;
+    const DECODER: Self::Decoder = RawDecoder;
+}
+
+/// The DDS participant and the ROS node the subscriptions belong to.
+pub struct Ros2Link {
+    context: Context,
+    _node: Node,
+    domain: u16,
+}
+
+impl Ros2Link {
+    pub fn open(config: &Config) -> Result<Arc<Self>, Ros2Error> {
+        let r = &config.sources.ros2;
+        let err = |what: &str, e: &dyn std::fmt::Display| Ros2Error {
+            domain: r.domain_id,
+            what: what.to_string(),
+            message: e.to_string(),
+        };
+        let mut builder = DomainParticipantBuilder::new(r.domain_id);
+        if r.discovery == Discovery::Localhost {
+            // Advertise and listen on loopback only; discovery goes to the
+            // well-known unicast ports of 127.0.0.1 (no multicast on lo).
+            builder = builder.with_only_networks([std::net::Ipv4Addr::LOCALHOST]);
+        }
+        let participant = builder.build().map_err(|e| err("creating the DDS participant", &e))?;
+        let context = Context::from_domain_participant(participant).map_err(|e| err("ROS context", &e))?;
+        let name = NodeName::new("/", "handover").map_err(|e| err("node name", &e))?;
+        let options = NodeOptions::new().enable_rosout(false).start_parameter_services(false);
+        let node = context.new_node(name, options).map_err(|e| err("ROS node", &e))?;
+        tracing::info!(
+            "ROS 2: DDS domain {}, discovery {:?}, distro {:?}: subscribing best-effort",
+            r.domain_id,
+            r.discovery,
+            r.distro
+        );
+        Ok(Arc::new(Ros2Link { context, _node: node, domain: r.domain_id }))
+    }
+
+    fn err(&self, what: String, e: &dyn std::fmt::Display) -> Ros2Error {
+        Ros2Error { domain: self.domain, what, message: e.to_string() }
+    }
+
+    /// A best-effort, volatile subscription keeping the newest `depth` samples.
+    fn reader(
+        self: &Arc<Self>,
+        node: &mut Node,
+        topic: &str,
+        ros_type: (&str, &str),
+        depth: usize,
+    ) -> Result<Reader, Ros2Error> {
+        let what = || format!("subscribing to {topic} ({}/msg/{})", ros_type.0, ros_type.1);
+        let qos = QosProfile::subscription_default()
+            .reliability(Reliability::BestEffort)
+            .durability(Durability::Volatile)
+            .history(History::KeepLast { depth });
+        let name = Name::parse(topic).map_err(|e| self.err(what(), &e))?;
+        let t = node
+            .create_topic(&name, MessageTypeName::new(ros_type.0, ros_type.1), &qos)
+            .map_err(|e| self.err(what(), &e))?;
+        let dds_qos = QosPolicies::from(&qos);
+        let subscriber = self
+            .context
+            .domain_participant()
+            .create_subscriber(&dds_qos)
+            .map_err(|e| self.err(what(), &e))?;
+        let reader = subscriber
+            .create_simple_datareader_no_key::<RawSample, RawCdrAdapter>(&t, Some(dds_qos))
+            .map_err(|e| self.err(what(), &e))?;
+        Ok(Reader { topic: topic.to_string(), reader, stats: TopicStats::default() })
+    }
+}
+
+/// What one topic delivered, for the closing log line.
+#[derive(Clone, Debug, Default)]
+pub struct TopicStats {
+    pub received: u64,
+    /// Gaps in a writer's sequence numbers after its first sample.
+    pub lost: u64,
+    writers: Vec<(rustdds::GUID, i64)>,
+}
+
+impl TopicStats {
+    fn observe(&mut self, writer: rustdds::GUID, seq: i64) {
+        self.received += 1;
+        match self.writers.iter_mut().find(|(w, _)| *w == writer) {
+            Some((_, last)) => {
+                self.lost += (seq - *last - 1).max(0) as u64;
+                *last = (*last).max(seq);
+            }
+            None => self.writers.push((writer, seq)),
+        }
+    }
+}
+
+struct Reader {
+    topic: String,
+    reader: SimpleDataReader<RawSample, RawCdrAdapter>,
+    stats: TopicStats,
+}
+
+impl Reader {
+    fn take(&mut self) -> Option<RawSample> {
+        self.reader.drain_read_notifications();
+        match self.reader.try_take_one() {
+            Ok(Some(dcc)) => {
+                self.stats.observe(dcc.writer_guid, i64::from(dcc.sequence_number));
+                Some(dcc.into_value())
+            }
+            Ok(None) => None,
+            Err(e) => {
+                tracing::warn!("ROS 2 {}: {e}", self.topic);
+                None
+            }
+        }
+    }
+}
+
+/// Readers waited on together.
+struct Waiter {
+    poll: mio1::Poll,
+    events: mio1::Events,
+}
+
+impl Waiter {
+    fn new(readers: &mut [&mut Reader], link: &Ros2Link) -> Result<Self, Ros2Error> {
+        let poll = mio1::Poll::new().map_err(|e| link.err("creating a poller".into(), &e))?;
+        for (i, r) in readers.iter_mut().enumerate() {
+            poll.registry()
+                .register(&mut r.reader, mio1::Token(i), mio1::Interest::READABLE)
+                .map_err(|e| link.err(format!("waiting on {}", r.topic), &e))?;
+        }
+        Ok(Waiter { poll, events: mio1::Events::with_capacity(8) })
+    }
+
+    fn wait(&mut self, timeout: Duration) {
+        // A failed poll only costs the wait: the readers are tried anyway.
+        if self.poll.poll(&mut self.events, Some(timeout)).is_err() {
+            std::thread::sleep(timeout.min(Duration::from_millis(1)));
+        }
+    }
+}
+
+/// The configured torque and camera sources on one participant.
+pub fn sources(
+    config: &Config,
+    clock: Arc<dyn Clock>,
+    epoch: EpochMap,
+    pipeline: VisionPipeline,
+) -> Result<(Ros2Torque, Ros2Vision), Ros2Error> {
+    let link = Ros2Link::open(config)?;
+    let name = NodeName::new("/", "handover_readers").map_err(|e| link.err("node name".into(), &e))?;
+    let mut node = link
+        .context
+        .new_node(name, NodeOptions::new().enable_rosout(false).start_parameter_services(false))
+        .map_err(|e| link.err("ROS node".into(), &e))?;
+    let t = &config.topics;
+    // Depth: a 1 kHz stream read at 40 Hz polls often; 64 covers a pause.
+    let mut joints = link.reader(&mut node, &t.joint_states, ("sensor_msgs", "JointState"), 64)?;
+    let mut color = link.reader(&mut node, &t.color, ("sensor_msgs", "Image"), 2)?;
+    let mut depth = link.reader(&mut node, &t.depth, ("sensor_msgs", "Image"), 2)?;
+    let mut info = link.reader(&mut node, &t.camera_info, ("sensor_msgs", "CameraInfo"), 1)?;
+    // Trial annotations, as a data-collection interface publishes them: the
+    // next object presented rearms the FSM, and runs are scored.
+    let mut trials = link.reader(&mut node, &t.trial, ("std_msgs", "String"), 8)?;
+    let joint_wait = Waiter::new(&mut [&mut joints, &mut trials], &link)?;
+    let camera_wait = Waiter::new(&mut [&mut color, &mut depth, &mut info], &link)?;
+    let torque = Ros2Torque {
+        joints,
+        trials,
+        wait: joint_wait,
+        names: config.torque.joint_names.clone(),
+        epoch,
+        decimator: StampDecimator::new(config.torque.period_ns()),
+        clock: clock.clone(),
+        last_sent: None,
+        trouble: None,
+        latency_us: Vec::with_capacity(LATENCY_SAMPLES),
+        _link: link.clone(),
+    };
+    let vision = Ros2Vision {
+        color,
+        depth,
+        info,
+        wait: camera_wait,
+        pipeline,
+        epoch,
+        clock,
+        tolerance_ns: config.sources.ros2.pair_tolerance_ms * 1_000_000,
+        pending_color: None,
+        pending_depth: None,
+        intrinsics: None,
+        processed: 0,
+        span: None,
+        trouble: None,
+        _node: node,
+        _link: link,
+    };
+    Ok((torque, vision))
+}
+
+/// Latencies kept for the closing figures (about an hour at 40 Hz).
+const LATENCY_SAMPLES: usize = 1 << 17;
+
+/// Logs a problem once when it starts and once when it clears.
+fn note_trouble(state: &mut Option<String>, now: Option<String>, topic: &str) {
+    match (&*state, &now) {
+        (None, Some(m)) => tracing::error!("ROS 2 {topic}: {m}; holding"),
+        (Some(_), None) => tracing::info!("ROS 2 {topic}: messages usable again"),
+        _ => {}
+    }
+    *state = now;
+}
+
+/// `/joint_states` as torque samples at the model's rate.
+pub struct Ros2Torque {
+    joints: Reader,
+    trials: Reader,
+    wait: Waiter,
+    names: [String; JOINTS],
+    epoch: EpochMap,
+    decimator: StampDecimator,
+    clock: Arc<dyn Clock>,
+    last_sent: Option<Timestamp>,
+    trouble: Option<String>,
+    latency_us: Vec<f32>,
+    _link: Arc<Ros2Link>,
+}
+
+impl Ros2Torque {
+    /// A trial annotation (JSON in a std_msgs/String, times in ROS time).
+    fn trial(&self, raw: &RawSample) -> Result<TrialMarker, String> {
+        let s = StringMsg::decode(&raw.bytes).map_err(|e| format!("undecodable String: {e}"))?;
+        let a: TrialAnnotation = serde_json::from_str(&s.data).map_err(|e| format!("trial JSON: {e}"))?;
+        let local = |ns: u64| {
+            i64::try_from(ns)
+                .ok()
+                .and_then(|ns| self.epoch.local(ns))
+                .ok_or_else(|| format!("trial {}: time {ns} ns", a.trial))
+        };
+        let m = a.to_marker()?;
+        Ok(TrialMarker {
+            start: local(a.start_ns)?,
+            action_start: local(a.action_start_ns)?,
+            end: local(a.end_ns)?,
+            ..m
+        })
+    }
+
+    /// The sample to send for one message, if any.
+    fn sample(&mut self, raw: &RawSample, arrival: Timestamp) -> Option<TorqueSample> {
+        let js = match JointState::decode(&raw.bytes) {
+            Ok(js) => js,
+            Err(e) => {
+                note_trouble(
+                    &mut self.trouble,
+                    Some(format!("undecodable JointState: {e}")),
+                    &self.joints.topic,
+                );
+                // Bad data is a fault, never a gap to wait out.
+                return Some(TorqueSample {
+                    time: self.last_sent.unwrap_or(arrival),
+                    torques_nm: [f64::NAN; JOINTS],
+                });
+            }
+        };
+        let Some(stamp) = self.epoch.local(js.header.stamp.as_nanos()) else {
+            let m = format!(
+                "stamp {} s lies before the controller started",
+                js.header.stamp.as_nanos() as f64 * 1e-9
+            );
+            note_trouble(&mut self.trouble, Some(m), &self.joints.topic);
+            return None;
+        };
+        let time = match self.decimator.offer(stamp.as_nanos()) {
+            Keep::No => return None,
+            Keep::Yes => stamp,
+            // Sent no later than the last sample, so the ring refuses it.
+            Keep::Backwards => self.last_sent.map_or(stamp, |l| l.min(stamp)),
+        };
+        let torques_nm = match torques_by_name(&js, &self.names) {
+            Ok(t) => t,
+            Err(e) => {
+                note_trouble(&mut self.trouble, Some(e), &self.joints.topic);
+                [f64::NAN; JOINTS]
+            }
+        };
+        if torques_nm.iter().all(|v| !v.is_nan()) {
+            note_trouble(&mut self.trouble, None, &self.joints.topic);
+        }
+        if self.latency_us.len() < LATENCY_SAMPLES {
+            let ns = arrival.as_nanos() as i128 - stamp.as_nanos() as i128;
+            self.latency_us.push(ns as f32 / 1e3);
+        }
+        self.last_sent = Some(time);
+        Some(TorqueSample { time, torques_nm })
+    }
+}
+
+impl TorqueSource for Ros2Torque {
+    fn next(&mut self, stop: &std::sync::atomic::AtomicBool) -> Option<TorqueItem> {
+        let idle_at = Instant::now() + IDLE_AFTER;
+        loop {
+            if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                return None;
+            }
+            if let Some(raw) = self.trials.take() {
+                match self.trial(&raw) {
+                    Ok(m) => return Some(TorqueItem::Trial(m)),
+                    Err(e) => tracing::warn!("ROS 2 {}: {e}; ignored", self.trials.topic),
+                }
+                continue;
+            }
+            if let Some(raw) = self.joints.take() {
+                let arrival = self.clock.now();
+                if let Some(s) = self.sample(&raw, arrival) {
+                    return Some(TorqueItem::Sample(s));
+                }
+                continue;
+            }
+            let left = idle_at.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Some(TorqueItem::Idle);
+            }
+            self.wait.wait(left);
+        }
+    }
+}
+
+impl Drop for Ros2Torque {
+    fn drop(&mut self) {
+        let s = &self.joints.stats;
+        let mut l = std::mem::take(&mut self.latency_us);
+        l.sort_by(f32::total_cmp);
+        let q = |p: f64| l.get(((l.len() as f64 - 1.0) * p).round() as usize).copied().unwrap_or(f32::NAN);
+        tracing::info!(
+            "ROS 2 {}: {} messages from {} writer(s), {} lost; {} samples to the ring; publish-to-intake latency \
+             p50 {:.0} us, p99 {:.0} us",
+            self.joints.topic,
+            s.received,
+            s.writers.len(),
+            s.lost,
+            l.len(),
+            q(0.5),
+            q(0.99)
+        );
+    }
+}
+
+/// One image waiting for its partner.
+struct Pending {
+    raw: RawSample,
+    stamp: Timestamp,
+    arrival: Timestamp,
+}
+
+/// Colour and depth images, paired by stamp, through the vision pipeline.
+pub struct Ros2Vision {
+    color: Reader,
+    depth: Reader,
+    info: Reader,
+    wait: Waiter,
+    pipeline: VisionPipeline,
+    epoch: EpochMap,
+    clock: Arc<dyn Clock>,
+    tolerance_ns: u64,
+    pending_color: Option<Pending>,
+    pending_depth: Option<Pending>,
+    intrinsics: Option<Intrinsics>,
+    processed: u64,
+    /// First and last processed frame times (the frame rate seen).
+    span: Option<(Timestamp, Timestamp)>,
+    trouble: Option<String>,
+    _node: Node,
+    _link: Arc<Ros2Link>,
+}
+
+/// The stamp of an Image, without keeping the decoded borrow.
+fn image_stamp(raw: &RawSample) -> Result<i64, String> {
+    Image::decode(&raw.bytes)
+        .map(|i| i.header.stamp.as_nanos())
+        .map_err(|e| format!("undecodable Image: {e}"))
+}
+
+impl Ros2Vision {
+    /// Takes everything waiting; the newest image of each stream is kept.
+    fn drain(&mut self) {
+        while let Some(raw) = self.info.take() {
+            match CameraInfo::decode(&raw.bytes) {
+                Ok(ci) if ci.width > 0 && ci.k[0] > 0.0 => {
+                    let k = Intrinsics {
+                        width: ci.width,
+                        height: ci.height,
+                        fx: ci.k[0],
+                        fy: ci.k[4],
+                        cx: ci.k[2],
+                        cy: ci.k[5],
+                    };
+                    if self.intrinsics != Some(k) {
+                        tracing::info!("ROS 2 {}: camera intrinsics {k:?}", self.info.topic);
+                        self.pipeline.set_intrinsics(k);
+                        self.intrinsics = Some(k);
+                    }
+                }
+                Ok(_) => {}
+                Err(e) => tracing::warn!("ROS 2 {}: undecodable CameraInfo: {e}", self.info.topic),
+            }
+        }
+        for is_color in [true, false] {
+            loop {
+                let reader = if is_color { &mut self.color } else { &mut self.depth };
+                let Some(raw) = reader.take() else { break };
+                let arrival = self.clock.now();
+                let topic = reader.topic.clone();
+                let stamp = match image_stamp(&raw) {
+                    Ok(ns) => self.epoch.local(ns),
+                    Err(e) => {
+                        note_trouble(&mut self.trouble, Some(e), &topic);
+                        continue;
+                    }
+                };
+                let Some(stamp) = stamp else { continue };
+                let slot = if is_color { &mut self.pending_color } else { &mut self.pending_depth };
+                *slot = Some(Pending { raw, stamp, arrival });
+            }
+        }
+    }
+
+    /// The verdict of the pending pair, if their stamps match.
+    fn process_pair(&mut self) -> Option<crate::domain::VisionVerdict> {
+        let (c, d) = (self.pending_color.as_ref()?, self.pending_depth.as_ref()?);
+        if c.stamp.abs_diff(d.stamp) > Duration::from_nanos(self.tolerance_ns) {
+            // Wait for the partner of the newer one; the older is stale.
+            if c.stamp < d.stamp {
+                self.pending_color = None;
+            } else {
+                self.pending_depth = None;
+            }
+            return None;
+        }
+        let (c, d) = (self.pending_color.take()?, self.pending_depth.take()?);
+        let topic = self.color.topic.clone();
+        let result = (|| {
+            let ci = Image::decode(&c.raw.bytes).map_err(|e| format!("undecodable Image: {e}"))?;
+            let di = Image::decode(&d.raw.bytes).map_err(|e| format!("undecodable Image: {e}"))?;
+            let ce = ColorEncoding::from_ros(ci.encoding)
+                .ok_or_else(|| format!("colour encoding {:?} (rgb8 or bgr8)", ci.encoding))?;
+            let de = DepthEncoding::from_ros(di.encoding)
+                .ok_or_else(|| format!("depth encoding {:?} (16UC1 or 32FC1)", di.encoding))?;
+            if ci.is_bigendian != 0 || di.is_bigendian != 0 {
+                return Err("big-endian images are not supported".to_string());
+            }
+            let color = ColorFrame {
+                width: ci.width,
+                height: ci.height,
+                step: ci.step as usize,
+                encoding: ce,
+                data: ci.data,
+            };
+            let depth = DepthFrame {
+                width: di.width,
+                height: di.height,
+                step: di.step as usize,
+                encoding: de,
+                data: di.data,
+            };
+            self.pipeline.process(&color, &depth, c.stamp).map_err(|e| format!("vision stage: {e}"))
+        })();
+        match result {
+            Ok(v) => {
+                note_trouble(&mut self.trouble, None, &topic);
+                self.processed += 1;
+                self.span = Some((self.span.map_or(c.stamp, |s| s.0), c.stamp));
+                Some(v.received_at(c.arrival.max(d.arrival)))
+            }
+            Err(m) => {
+                // No verdict: vision goes stale and the FSM holds.
+                note_trouble(&mut self.trouble, Some(m), &topic);
+                None
+            }
+        }
+    }
+}
+
+impl VisionSource for Ros2Vision {
+    fn next(&mut self, stop: &std::sync::atomic::AtomicBool) -> Option<VisionItem> {
+        let idle_at = Instant::now() + IDLE_AFTER;
+        loop {
+            if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                return None;
+            }
+            self.drain();
+            if let Some(v) = self.process_pair() {
+                return Some(VisionItem::Verdict(v));
+            }
+            let left = idle_at.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Some(VisionItem::Idle);
+            }
+            self.wait.wait(left);
+        }
+    }
+}
+
+impl Drop for Ros2Vision {
+    fn drop(&mut self) {
+        let fps = match self.span {
+            Some((a, b)) if b > a => {
+                (self.processed.saturating_sub(1)) as f64 / b.saturating_since(a).as_secs_f64()
+            }
+            _ => 0.0,
+        };
+        tracing::info!(
+            "ROS 2 {}: {} images, {} lost; {}: {} images, {} lost; {} pairs through the detector ({fps:.1} frames/s)",
+            self.color.topic,
+            self.color.stats.received,
+            self.color.stats.lost,
+            self.depth.topic,
+            self.depth.stats.received,
+            self.depth.stats.lost,
+            self.processed
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sequence_gaps_per_writer_count_as_lost() {
+        let mut s = TopicStats::default();
+        let a = rustdds::GUID::from_bytes([7; 16]);
+        for seq in [5, 6, 7, 9, 10, 14] {
+            s.observe(a, seq);
+        }
+        assert_eq!((s.received, s.lost), (6, 1 + 3));
+        // A late (reordered) sample is not a loss twice.
+        s.observe(a, 8);
+        assert_eq!(s.lost, 4);
+    }
+
+    #[test]
+    fn the_adapter_puts_the_encapsulation_header_back() {
+        let raw = RawDecoder.decode_bytes(&[1, 2, 3], RepresentationIdentifier::CDR_LE).unwrap();
+        assert_eq!(raw.bytes, [0, 1, 0, 0, 1, 2, 3]);
+        let js = JointState { name: vec!["joint_1".into()], effort: vec![1.5], ..JointState::default() };
+        let bytes = js.encode().unwrap();
+        let raw = RawDecoder.decode_bytes(&bytes[4..], RepresentationIdentifier::CDR_LE).unwrap();
+        assert_eq!(JointState::decode(&raw.bytes).unwrap(), js);
+    }
+}
