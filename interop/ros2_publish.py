@@ -4,8 +4,8 @@ A DDS implementation no one here wrote stands in for Kinova's drivers: the
 joint states and camera images of a `handover sim session --frames` dump go
 out at their recorded pace on ROS 2's DDS names (rt/joint_states,
 sensor_msgs::msg::dds_::JointState_, ...) with reliable writers (Cyclone's
-default, as ros2_kortex's), each header stamped with the publish time
-(ROS time: the Unix epoch), as a live driver stamps them.
+default, as ros2_kortex's), each header stamped with the time the sample
+was due (ROS time: the Unix epoch), as a driver stamps its acquisition.
 
     python ros2_publish.py DUMP --domain 7 [--seconds S] [--skip S] [--only joints|images]
 
@@ -79,8 +79,7 @@ class String(IdlStruct, typename="std_msgs::msg::dds_::String_"):
     data: str
 
 
-def now_header(frame_id):
-    ns = time.time_ns()
+def header_at(ns, frame_id):
     return Header(stamp=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), frame_id=frame_id)
 
 
@@ -94,6 +93,8 @@ def main():
     ap.add_argument("--color", default="/camera/color/image_raw")
     ap.add_argument("--depth", default="/camera/depth/image_raw")
     ap.add_argument("--trial", default="/handover/trial")
+    ap.add_argument("--repeat", type=int, default=1, help="publish the dump this many times in a row")
+    ap.add_argument("--wait", type=float, default=10.0, help="longest wait for the readers to match (s)")
     ap.add_argument("--only", choices=["joints", "images"], help="publish one kind of stream")
     args = ap.parse_args()
 
@@ -107,46 +108,55 @@ def main():
         writers[args.color] = DataWriter(dp, Topic(dp, ros(args.color), Image))
         writers[args.depth] = DataWriter(dp, Topic(dp, ros(args.depth), Image))
     counts = {k: 0 for k in writers}
-    # Give discovery a moment: best-effort readers drop what precedes the match.
-    time.sleep(1.5)
+    # Best-effort readers drop what precedes the match: wait until every
+    # writer has its reader (at most --wait s), then a little for the other
+    # side to have matched too.
+    deadline = time.monotonic() + args.wait
+    while time.monotonic() < deadline and not all(w.get_matched_subscriptions() for w in writers.values()):
+        time.sleep(0.05)
+    time.sleep(0.3)
+    print("streaming", flush=True)
 
-    with open(args.dump, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        start_wall = None
-        first_log = None
-        # The dump's first message sets time zero for every process alike.
-        first_log = next(reader.iter_messages())[2].log_time if args.skip or args.only else None
-        for schema, channel, message, msg in reader.iter_decoded_messages(topics=list(writers)):
-            if first_log is None:
-                first_log = message.log_time
-            offset = (message.log_time - first_log) / 1e9 - args.skip
-            if offset < 0:
-                continue
-            if offset > args.seconds:
-                break
-            if start_wall is None:
-                start_wall = time.monotonic() - offset
-            delay = start_wall + offset - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            if channel.topic == args.trial:
-                # Trial times move with the stream: dump log time -> now.
-                a = json.loads(msg.data)
-                shift = time.time_ns() - message.log_time
-                for k in ("start_ns", "action_start_ns", "end_ns"):
-                    a[k] += shift
-                writers[channel.topic].write(String(data=json.dumps(a)))
+    for _ in range(args.repeat):
+        with open(args.dump, "rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            start_wall = None
+            # The dump's first message sets time zero for every process alike.
+            first_log = next(reader.iter_messages())[2].log_time if args.skip or args.only else None
+            for schema, channel, message, msg in reader.iter_decoded_messages(topics=list(writers)):
+                if first_log is None:
+                    first_log = message.log_time
+                offset = (message.log_time - first_log) / 1e9 - args.skip
+                if offset < 0:
+                    continue
+                if offset > args.seconds:
+                    break
+                if start_wall is None:
+                    start_wall = time.monotonic() - offset
+                    start_epoch_ns = time.time_ns() - int(offset * 1e9)
+                delay = start_wall + offset - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                if channel.topic == args.trial:
+                    # Trial times move with the stream: dump log time -> now.
+                    a = json.loads(msg.data)
+                    shift = start_epoch_ns + int(offset * 1e9) - message.log_time
+                    for k in ("start_ns", "action_start_ns", "end_ns"):
+                        a[k] += shift
+                    writers[channel.topic].write(String(data=json.dumps(a)))
+                    counts[channel.topic] += 1
+                    continue
+                # Stamped when the sample was due, as a driver stamps its
+                # acquisition: a late write shows as latency, not as jitter.
+                header = header_at(start_epoch_ns + int(offset * 1e9), msg.header.frame_id)
+                if channel.topic == args.joints:
+                    out = JointState(header=header, name=list(msg.name), position=list(msg.position),
+                                     velocity=list(msg.velocity), effort=list(msg.effort))
+                else:
+                    out = Image(header=header, height=msg.height, width=msg.width, encoding=msg.encoding,
+                                is_bigendian=msg.is_bigendian, step=msg.step, data=bytes(msg.data))
+                writers[channel.topic].write(out)
                 counts[channel.topic] += 1
-                continue
-            header = now_header(msg.header.frame_id)
-            if channel.topic == args.joints:
-                out = JointState(header=header, name=list(msg.name), position=list(msg.position),
-                                 velocity=list(msg.velocity), effort=list(msg.effort))
-            else:
-                out = Image(header=header, height=msg.height, width=msg.width, encoding=msg.encoding,
-                            is_bigendian=msg.is_bigendian, step=msg.step, data=bytes(msg.data))
-            writers[channel.topic].write(out)
-            counts[channel.topic] += 1
     print("published " + ", ".join(f"{k}: {v}" for k, v in counts.items()), flush=True)
     return 0
 

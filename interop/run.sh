@@ -9,6 +9,10 @@
 #   5. tract (the controller's engine) and ONNX Runtime time the same models
 #      on the same inputs in the same run: the ratio per model (builds the
 #      engines bench in the release profile).
+#   6. Eclipse Cyclone DDS publishes a simulated session as ROS 2 topics in a
+#      private network namespace (loopback only); `handover run` with the
+#      ros2 source decides on it, then survives its publisher being killed
+#      (ros2_live.py; the release binary, as deployed).
 # Needs: python3 (with venv) and the handover binary ($HANDOVER or target/debug).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
@@ -68,4 +72,18 @@ echo "-- ONNX Runtime agrees with the golden fixtures of the shipped models"
 "$py" "$here/check_models.py" "$root"
 echo "-- tract vs ONNX Runtime, one thread, same models and inputs, same run"
 "$py" "$here/engine_ratio.py" --runs 200 --rounds 2
+echo "-- Cyclone DDS publishes ROS 2 topics; the ros2 source decides on them"
+if unshare -n true 2> /dev/null; then
+  cargo build --release --locked --quiet --manifest-path "$root/Cargo.toml"
+  release="$root/target/release/handover"
+  "$release" sim session --config "$root/config.toml" --frames --trials 3 --out "$work/live.mcap" > /dev/null
+  sed -e 's/^kind = "sim"$/kind = "ros2"/' -e 's/^domain_id = 0$/domain_id = 7/' \
+      -e "s|\"models/|\"$root/models/|" "$root/config.toml" > "$work/ros2.toml"
+  grep -q '^kind = "ros2"$' "$work/ros2.toml" || { echo "interop: could not derive the ros2 config"; exit 1; }
+  stale_ms="$(sed -n 's/^torque_stale_ms = \([0-9]*\)$/\1/p' "$work/ros2.toml")"
+  unshare -n "$py" "$here/ros2_live.py" --handover "$release" --config "$work/ros2.toml" \
+    --dump "$work/live.mcap" --out "$work/live" --stale-ms "$stale_ms"
+else
+  echo "skipped: no private network namespace here (unshare -n needs root or user namespaces)"
+fi
 echo "interop: all scenarios ok"

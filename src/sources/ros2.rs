@@ -97,10 +97,11 @@ pub struct Ros2Link {
     context: Context,
     _node: Node,
     domain: u16,
+    clock: Arc<dyn Clock>,
 }
 
 impl Ros2Link {
-    pub fn open(config: &Config) -> Result<Arc<Self>, Ros2Error> {
+    pub fn open(config: &Config, clock: Arc<dyn Clock>) -> Result<Arc<Self>, Ros2Error> {
         let r = &config.sources.ros2;
         let err = |what: &str, e: &dyn std::fmt::Display| Ros2Error {
             domain: r.domain_id,
@@ -124,7 +125,7 @@ impl Ros2Link {
             r.discovery,
             r.distro
         );
-        Ok(Arc::new(Ros2Link { context, _node: node, domain: r.domain_id }))
+        Ok(Arc::new(Ros2Link { context, _node: node, domain: r.domain_id, clock }))
     }
 
     fn err(&self, what: String, e: &dyn std::fmt::Display) -> Ros2Error {
@@ -157,7 +158,12 @@ impl Ros2Link {
         let reader = subscriber
             .create_simple_datareader_no_key::<RawSample, RawCdrAdapter>(&t, Some(dds_qos))
             .map_err(|e| self.err(what(), &e))?;
-        Ok(Reader { topic: topic.to_string(), reader, stats: TopicStats::default() })
+        Ok(Reader {
+            topic: topic.to_string(),
+            reader,
+            stats: TopicStats::default(),
+            clock: self.clock.clone(),
+        })
     }
 }
 
@@ -165,14 +171,25 @@ impl Ros2Link {
 #[derive(Clone, Debug, Default)]
 pub struct TopicStats {
     pub received: u64,
+    /// First and last arrival (the rate the topic came in at).
+    pub span: Option<(Timestamp, Timestamp)>,
     /// Gaps in a writer's sequence numbers after its first sample.
     pub lost: u64,
     writers: Vec<(rustdds::GUID, i64)>,
 }
 
 impl TopicStats {
-    fn observe(&mut self, writer: rustdds::GUID, seq: i64) {
+    /// Messages a second between the first and the last arrival.
+    pub fn rate_hz(&self) -> f64 {
+        match self.span {
+            Some((a, b)) if b > a => (self.received - 1) as f64 / b.saturating_since(a).as_secs_f64(),
+            _ => 0.0,
+        }
+    }
+
+    fn observe(&mut self, writer: rustdds::GUID, seq: i64, arrival: Timestamp) {
         self.received += 1;
+        self.span = Some((self.span.map_or(arrival, |s| s.0), arrival));
         match self.writers.iter_mut().find(|(w, _)| *w == writer) {
             Some((_, last)) => {
                 self.lost += (seq - *last - 1).max(0) as u64;
@@ -187,6 +204,7 @@ struct Reader {
     topic: String,
     reader: SimpleDataReader<RawSample, RawCdrAdapter>,
     stats: TopicStats,
+    clock: Arc<dyn Clock>,
 }
 
 impl Reader {
@@ -194,7 +212,7 @@ impl Reader {
         self.reader.drain_read_notifications();
         match self.reader.try_take_one() {
             Ok(Some(dcc)) => {
-                self.stats.observe(dcc.writer_guid, i64::from(dcc.sequence_number));
+                self.stats.observe(dcc.writer_guid, i64::from(dcc.sequence_number), self.clock.now());
                 Some(dcc.into_value())
             }
             Ok(None) => None,
@@ -238,7 +256,7 @@ pub fn sources(
     epoch: EpochMap,
     pipeline: VisionPipeline,
 ) -> Result<(Ros2Torque, Ros2Vision), Ros2Error> {
-    let link = Ros2Link::open(config)?;
+    let link = Ros2Link::open(config, clock.clone())?;
     let name = NodeName::new("/", "handover_readers").map_err(|e| link.err("node name".into(), &e))?;
     let mut node = link
         .context
@@ -424,7 +442,7 @@ impl Drop for Ros2Torque {
         l.sort_by(f32::total_cmp);
         let q = |p: f64| l.get(((l.len() as f64 - 1.0) * p).round() as usize).copied().unwrap_or(f32::NAN);
         tracing::info!(
-            "ROS 2 {}: {} messages from {} writer(s), {} lost; {} samples to the ring; publish-to-intake latency \
+            "ROS 2 {}: {} messages from {} writer(s), {} lost; {} samples to the ring; stamp-to-intake latency \
              p50 {:.0} us, p99 {:.0} us",
             self.joints.topic,
             s.received,
@@ -600,14 +618,18 @@ impl Drop for Ros2Vision {
             }
             _ => 0.0,
         };
+        let (c, d) = (&self.color.stats, &self.depth.stats);
         tracing::info!(
-            "ROS 2 {}: {} images, {} lost; {}: {} images, {} lost; {} pairs through the detector ({fps:.1} frames/s)",
+            "ROS 2 {}: {} images at {:.1} frames/s, {} lost; {}: {} images at {:.1} frames/s, {} lost; {} pairs \
+             through the detector ({fps:.1} frames/s)",
             self.color.topic,
-            self.color.stats.received,
-            self.color.stats.lost,
+            c.received,
+            c.rate_hz(),
+            c.lost,
             self.depth.topic,
-            self.depth.stats.received,
-            self.depth.stats.lost,
+            d.received,
+            d.rate_hz(),
+            d.lost,
             self.processed
         );
     }
@@ -621,12 +643,13 @@ mod tests {
     fn sequence_gaps_per_writer_count_as_lost() {
         let mut s = TopicStats::default();
         let a = rustdds::GUID::from_bytes([7; 16]);
-        for seq in [5, 6, 7, 9, 10, 14] {
-            s.observe(a, seq);
+        for (i, seq) in [5, 6, 7, 9, 10, 14].into_iter().enumerate() {
+            s.observe(a, seq, Timestamp::from_millis(100 * i as u64));
         }
         assert_eq!((s.received, s.lost), (6, 1 + 3));
+        assert!((s.rate_hz() - 10.0).abs() < 1e-9);
         // A late (reordered) sample is not a loss twice.
-        s.observe(a, 8);
+        s.observe(a, 8, Timestamp::from_millis(500));
         assert_eq!(s.lost, 4);
     }
 
