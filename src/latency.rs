@@ -161,6 +161,12 @@ pub enum LatencyError {
     Unmatched { releases: usize, taps: usize },
     #[error("{0}")]
     Options(String),
+    /// The phase ran far past its expected wall time and was stopped.
+    #[error(
+        "the {speedup}x phase was stopped after {waited_s:.0} s (expected {expected_s:.0} s): {samples} of \
+         {cycles} samples fed, controller clock at {clock}"
+    )]
+    Overran { speedup: f64, waited_s: f64, expected_s: f64, samples: usize, cycles: u64, clock: Timestamp },
 }
 
 /// Runs both phases on `loaded`'s torque model, FSM and hand settings.
@@ -440,7 +446,40 @@ fn phase(loaded: &LoadedConfig, cycles: u64, speedup: f64) -> Result<PhaseReport
     let mut run_config = config.clone();
     run_config.hand = hand_cfg;
     let t0 = Instant::now();
-    let report = crate::runtime::run(&run_config, parts, Arc::new(AtomicBool::new(false)))?;
+    // A phase that hangs must fail with what it was doing, not stall CI:
+    // stopped after three times its expected wall time and half a minute.
+    let expected = wall_period.mul_f64(cycles as f64);
+    let limit = expected * 3 + Duration::from_secs(30);
+    let stop = Arc::new(AtomicBool::new(false));
+    let done = Arc::new(AtomicBool::new(false));
+    let overran = Arc::new(AtomicBool::new(false));
+    let watchdog = {
+        let (stop, done, overran) = (stop.clone(), done.clone(), overran.clone());
+        std::thread::spawn(move || {
+            while !done.load(std::sync::atomic::Ordering::Relaxed) {
+                if t0.elapsed() > limit {
+                    overran.store(true, std::sync::atomic::Ordering::Relaxed);
+                    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        })
+    };
+    let report = crate::runtime::run(&run_config, parts, stop);
+    done.store(true, std::sync::atomic::Ordering::Relaxed);
+    let _ = watchdog.join();
+    if overran.load(std::sync::atomic::Ordering::Relaxed) {
+        return Err(LatencyError::Overran {
+            speedup,
+            waited_s: t0.elapsed().as_secs_f64(),
+            expected_s: expected.as_secs_f64(),
+            samples: emitted.lock().map(|e| e.len()).unwrap_or(0),
+            cycles,
+            clock: clock.now(),
+        });
+    }
+    let report = report?;
     let wall_s = t0.elapsed().as_secs_f64();
     // The last release's bytes may still be on their way.
     std::thread::sleep(Duration::from_millis(50));
