@@ -95,7 +95,7 @@ impl DefaultDecoder<RawSample> for RawCdrAdapter {
 /// The DDS participant and the ROS node the subscriptions belong to.
 pub struct Ros2Link {
     context: Context,
-    _node: Node,
+    node: Node,
     domain: u16,
     clock: Arc<dyn Clock>,
 }
@@ -125,7 +125,7 @@ impl Ros2Link {
             r.discovery,
             r.distro
         );
-        Ok(Arc::new(Ros2Link { context, _node: node, domain: r.domain_id, clock }))
+        Ok(Arc::new(Ros2Link { context, node, domain: r.domain_id, clock }))
     }
 
     fn err(&self, what: String, e: &dyn std::fmt::Display) -> Ros2Error {
@@ -133,20 +133,15 @@ impl Ros2Link {
     }
 
     /// A best-effort, volatile subscription keeping the newest `depth` samples.
-    fn reader(
-        self: &Arc<Self>,
-        node: &mut Node,
-        topic: &str,
-        ros_type: (&str, &str),
-        depth: usize,
-    ) -> Result<Reader, Ros2Error> {
+    fn reader(&self, topic: &str, ros_type: (&str, &str), depth: usize) -> Result<Reader, Ros2Error> {
         let what = || format!("subscribing to {topic} ({}/msg/{})", ros_type.0, ros_type.1);
         let qos = QosProfile::subscription_default()
             .reliability(Reliability::BestEffort)
             .durability(Durability::Volatile)
             .history(History::KeepLast { depth });
         let name = Name::parse(topic).map_err(|e| self.err(what(), &e))?;
-        let t = node
+        let t = self
+            .node
             .create_topic(&name, MessageTypeName::new(ros_type.0, ros_type.1), &qos)
             .map_err(|e| self.err(what(), &e))?;
         let dds_qos = QosPolicies::from(&qos);
@@ -257,20 +252,15 @@ pub fn sources(
     pipeline: VisionPipeline,
 ) -> Result<(Ros2Torque, Ros2Vision), Ros2Error> {
     let link = Ros2Link::open(config, clock.clone())?;
-    let name = NodeName::new("/", "handover_readers").map_err(|e| link.err("node name".into(), &e))?;
-    let mut node = link
-        .context
-        .new_node(name, NodeOptions::new().enable_rosout(false).start_parameter_services(false))
-        .map_err(|e| link.err("ROS node".into(), &e))?;
     let t = &config.topics;
     // Depth: a 1 kHz stream read at 40 Hz polls often; 64 covers a pause.
-    let mut joints = link.reader(&mut node, &t.joint_states, ("sensor_msgs", "JointState"), 64)?;
-    let mut color = link.reader(&mut node, &t.color, ("sensor_msgs", "Image"), 2)?;
-    let mut depth = link.reader(&mut node, &t.depth, ("sensor_msgs", "Image"), 2)?;
-    let mut info = link.reader(&mut node, &t.camera_info, ("sensor_msgs", "CameraInfo"), 1)?;
+    let mut joints = link.reader(&t.joint_states, ("sensor_msgs", "JointState"), 64)?;
+    let mut color = link.reader(&t.color, ("sensor_msgs", "Image"), 2)?;
+    let mut depth = link.reader(&t.depth, ("sensor_msgs", "Image"), 2)?;
+    let mut info = link.reader(&t.camera_info, ("sensor_msgs", "CameraInfo"), 1)?;
     // Trial annotations, as a data-collection interface publishes them: the
     // next object presented rearms the FSM, and runs are scored.
-    let mut trials = link.reader(&mut node, &t.trial, ("std_msgs", "String"), 8)?;
+    let mut trials = link.reader(&t.trial, ("std_msgs", "String"), 8)?;
     let joint_wait = Waiter::new(&mut [&mut joints, &mut trials], &link)?;
     let camera_wait = Waiter::new(&mut [&mut color, &mut depth, &mut info], &link)?;
     let torque = Ros2Torque {
@@ -301,7 +291,6 @@ pub fn sources(
         processed: 0,
         span: None,
         trouble: None,
-        _node: node,
         _link: link,
     };
     Ok((torque, vision))
@@ -479,7 +468,6 @@ pub struct Ros2Vision {
     /// First and last processed frame times (the frame rate seen).
     span: Option<(Timestamp, Timestamp)>,
     trouble: Option<String>,
-    _node: Node,
     _link: Arc<Ros2Link>,
 }
 
