@@ -9,6 +9,8 @@ this script brings `lo` up, then
    sources.kind = "ros2" decides on it. Checks: decisions printed, every
    trial as expected, the decision log written, no message lost; prints the
    figures (messages, losses, stamp-to-intake latency p50/p99, frames/s).
+   Then the same with the joint states at 1 kHz (interpolated), which the
+   source must reduce to the model's 40 Hz by stamp.
 2. publisher killed: the joint-state publisher is killed (SIGKILL) mid-
    stream and started again two seconds later. Checks: the controller
    enters fault within the configured staleness bound (+100 ms for the FSM
@@ -60,10 +62,11 @@ def figures(err):
     return [line.split("INFO ", 1)[-1] for line in err.splitlines() if "INFO ROS 2 /" in line]
 
 
-def stream(args):
+def stream(args, joint_rate=0.0):
     ctl, log = controller(args, "stream", args.seconds)
     time.sleep(0.5)
-    joints, images = publisher(args, "joints"), publisher(args, "images")
+    extra = ["--joint-rate", str(joint_rate)] if joint_rate else []
+    joints, images = publisher(args, "joints", *extra), publisher(args, "images")
     rc, out, err = finish(ctl)
     pub = [finish(p)[1].strip().splitlines()[-1] for p in (joints, images)]
     print("\n".join("  cyclone: " + p for p in pub))
@@ -92,6 +95,13 @@ def stream(args):
         problems.append(f"fewer than 15 frames/s through the detector: {processed}")
     if not re.search(r"/joint_states: \d+ messages.*latency p50 \d+ us, p99 \d+ us", err):
         problems.append("no joint-state latency figures")
+    m = re.search(r"/joint_states: (\d+) messages.* (\d+) samples to the ring", err)
+    if joint_rate and m:
+        # By stamp: one sample per 25 ms of stream, whatever the message rate.
+        messages, kept = int(m.group(1)), int(m.group(2))
+        want = messages * 40.0 / joint_rate
+        if abs(kept - want) > 0.05 * want:
+            problems.append(f"{messages} messages at {joint_rate:.0f} Hz gave {kept} samples, not ~{want:.0f}")
     return problems, out
 
 
@@ -165,9 +175,12 @@ def main():
     args = ap.parse_args()
     subprocess.run(["ip", "link", "set", "lo", "up"], check=True)
     os.makedirs(args.out, exist_ok=True)
-    print("ros2 live 1/2: Cyclone DDS -> handover run (sources.kind = \"ros2\")")
+    print("ros2 live 1/3: Cyclone DDS -> handover run (sources.kind = \"ros2\")")
     problems, _ = stream(args)
-    print("ros2 live 2/2: the joint-state publisher killed mid-stream, then back")
+    print("ros2 live 2/3: joint states at 1 kHz (ros2_control's rate), reduced to 40 Hz by stamp")
+    fast, _ = stream(args, joint_rate=1000.0)
+    problems += fast
+    print("ros2 live 3/3: the joint-state publisher killed mid-stream, then back")
     problems += killed(args)
     for p in problems:
         print("FAIL: " + p)

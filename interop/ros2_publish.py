@@ -95,6 +95,9 @@ def main():
     ap.add_argument("--trial", default="/handover/trial")
     ap.add_argument("--repeat", type=int, default=1, help="publish the dump this many times in a row")
     ap.add_argument("--wait", type=float, default=10.0, help="longest wait for the readers to match (s)")
+    ap.add_argument("--joint-rate", type=float, default=0.0,
+                    help="publish joint states at this rate (Hz), interpolating between the dump's, "
+                         "as ros2_control does at up to 1 kHz (0: the dump's own rate)")
     ap.add_argument("--only", choices=["joints", "images"], help="publish one kind of stream")
     args = ap.parse_args()
 
@@ -121,6 +124,7 @@ def main():
         with open(args.dump, "rb") as f:
             reader = make_reader(f, decoder_factories=[DecoderFactory()])
             start_wall = None
+            previous = None
             # The dump's first message sets time zero for every process alike.
             first_log = next(reader.iter_messages())[2].log_time if args.skip or args.only else None
             for schema, channel, message, msg in reader.iter_decoded_messages(topics=list(writers)):
@@ -134,6 +138,24 @@ def main():
                 if start_wall is None:
                     start_wall = time.monotonic() - offset
                     start_epoch_ns = time.time_ns() - int(offset * 1e9)
+                if channel.topic == args.joints and args.joint_rate > 0 and previous is not None:
+                    # The samples between the dump's two, at the faster rate.
+                    p_off, p_msg = previous
+                    n = int(round((offset - p_off) * args.joint_rate))
+                    for k in range(1, n):
+                        t_k = p_off + k / args.joint_rate
+                        w = (t_k - p_off) / (offset - p_off)
+                        effort = [a + (b - a) * w for a, b in zip(p_msg.effort, msg.effort)]
+                        delay = start_wall + t_k - time.monotonic()
+                        if delay > 0:
+                            time.sleep(delay)
+                        writers[args.joints].write(JointState(
+                            header=header_at(start_epoch_ns + int(t_k * 1e9), msg.header.frame_id),
+                            name=list(msg.name), position=list(msg.position), velocity=list(msg.velocity),
+                            effort=effort))
+                        counts[args.joints] += 1
+                if channel.topic == args.joints:
+                    previous = (offset, msg)
                 delay = start_wall + offset - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)

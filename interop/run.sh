@@ -11,8 +11,9 @@
 #      engines bench in the release profile).
 #   6. Eclipse Cyclone DDS publishes a simulated session as ROS 2 topics in a
 #      private network namespace (loopback only); `handover run` with the
-#      ros2 source decides on it, then survives its publisher being killed
-#      (ros2_live.py; the release binary, as deployed).
+#      ros2 source decides on it (joint states at 40 Hz, then 1 kHz), then
+#      survives its publisher being killed (ros2_live.py; the release
+#      binary, as deployed).
 # Needs: python3 (with venv) and the handover binary ($HANDOVER or target/debug).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
