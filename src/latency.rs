@@ -102,8 +102,8 @@ pub struct PhaseReport {
     pub schedule_slips: u64,
     /// Releases slower than [`RELEASE_DEADLINE_US`].
     pub deadline_misses: u64,
-    /// The same as a share of the releases measured (%): the soak's budget
-    /// (benches/budgets.toml) is the p99 target restated, at most 1%.
+    /// The same as a share of the releases measured (%): the target is the
+    /// p99 target restated, at most 1% (benches/budgets.toml has CI's row).
     pub deadline_miss_percent: f64,
     /// Resident memory after warm-up (a tenth of the cycles) and at the end,
     /// and the growth between (KiB): a soak's leak check.
