@@ -16,6 +16,10 @@ this script brings `lo` up, then
    enters fault within the configured staleness bound (+100 ms for the FSM
    tick and the log), releases nothing while the publisher is gone, and
    recovers after it returns.
+3. recorded: `handover record` (the ros2 source's raw topics) records the
+   same stream into MCAP. Checks: every published message written (none
+   lost or rejected), and `handover replay` of the recording decides every
+   trial as expected.
 
     python ros2_live.py --handover BIN --config CFG --dump DUMP --out DIR
 """
@@ -162,6 +166,43 @@ def killed(args):
     return problems
 
 
+def recorded(args):
+    dump = os.path.join(args.out, "recorded.mcap")
+    cmd = [args.handover, "record", "--config", args.config, "--out", dump, "--duration", str(args.seconds)]
+    env = dict(os.environ, RUST_LOG="warn")
+    rec = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    time.sleep(0.5)
+    joints, images = publisher(args, "joints"), publisher(args, "images")
+    rc, out, err = finish(rec)
+    published = {}
+    for p in (joints, images):
+        last = finish(p)[1].strip().splitlines()[-1]
+        published.update({t: int(n) for t, n in re.findall(r"(/[\w/]+): (\d+)", last)})
+    problems = []
+    if rc != 0:
+        return [f"handover record exited {rc}:\n{err[-2000:]}"]
+    for topic, n in sorted(published.items()):
+        m = re.search(re.escape(topic) + r": (\d+) received from (\d+) writer\(s\) at ([\d.]+)/s, (\d+) written, "
+                      r"(\d+) rejected, (\d+) lost", out)
+        if not m:
+            problems.append(f"no recording line for {topic}:\n{out}")
+            continue
+        written, rejected, lost = int(m.group(4)), int(m.group(5)), int(m.group(6))
+        print(f"  recorded {topic}: {written} of {n} published, {rejected} rejected, {lost} lost, at {m.group(3)}/s")
+        if (written, rejected, lost) != (n, 0, 0):
+            problems.append(f"{topic}: {written} written of {n} published ({rejected} rejected, {lost} lost)")
+    log = os.path.join(args.out, "recorded.decisions.mcap")
+    replay = subprocess.run([args.handover, "replay", dump, "--config", args.config, "--log", log],
+                            capture_output=True, text=True, env=env)
+    summary = next((line for line in replay.stdout.splitlines() if "scored" in line), "")
+    print("  replayed: " + summary)
+    m = re.search(r"(\d+) trials scored, (\d+) as expected", summary)
+    if replay.returncode != 0 or not m or m.group(1) != m.group(2) or int(m.group(1)) < 2:
+        problems.append(f"replay of the recording: {summary!r} (exit {replay.returncode}):\n"
+                        f"{replay.stdout[-2000:]}{replay.stderr[-2000:]}")
+    return problems
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--handover", required=True)
@@ -172,16 +213,24 @@ def main():
     ap.add_argument("--seconds", type=float, default=15.0)
     ap.add_argument("--kill-after", type=float, default=4.0, help="seconds into the dump")
     ap.add_argument("--stale-ms", type=float, default=100.0, help="fusion.torque_stale_ms of --config")
+    ap.add_argument("--phases", default="1,2,3,4", help="which of the four to run (comma-separated)")
     args = ap.parse_args()
     subprocess.run(["ip", "link", "set", "lo", "up"], check=True)
     os.makedirs(args.out, exist_ok=True)
-    print("ros2 live 1/3: Cyclone DDS -> handover run (sources.kind = \"ros2\")")
-    problems, _ = stream(args)
-    print("ros2 live 2/3: joint states at 1 kHz (ros2_control's rate), reduced to 40 Hz by stamp")
-    fast, _ = stream(args, joint_rate=1000.0)
-    problems += fast
-    print("ros2 live 3/3: the joint-state publisher killed mid-stream, then back")
-    problems += killed(args)
+    phases = {int(p) for p in args.phases.split(",")}
+    problems = []
+    if 1 in phases:
+        print("ros2 live 1/4: Cyclone DDS -> handover run (sources.kind = \"ros2\")")
+        problems += stream(args)[0]
+    if 2 in phases:
+        print("ros2 live 2/4: joint states at 1 kHz (ros2_control's rate), reduced to 40 Hz by stamp")
+        problems += stream(args, joint_rate=1000.0)[0]
+    if 3 in phases:
+        print("ros2 live 3/4: the joint-state publisher killed mid-stream, then back")
+        problems += killed(args)
+    if 4 in phases:
+        print("ros2 live 4/4: handover record of the live topics; the recording replays")
+        problems += recorded(args)
     for p in problems:
         print("FAIL: " + p)
     print("ros2 live: " + ("ok" if not problems else f"{len(problems)} problem(s)"))

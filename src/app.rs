@@ -50,6 +50,9 @@ pub enum AppError {
     Injection(#[from] crate::sources::inject::InjectionError),
     #[error(transparent)]
     Ros2(#[from] crate::sources::ros2::Ros2Error),
+    /// Options that contradict each other or the configuration.
+    #[error("{0}")]
+    Usage(String),
 }
 
 /// Documented exit codes of the `handover` binary.
@@ -89,7 +92,7 @@ impl AppError {
                 crate::latency::LatencyError::Hand(_) | crate::latency::LatencyError::Pty(_),
             ) => exit::HAND,
             AppError::Latency(_) | AppError::Hil(_) | AppError::HilFailed(_) => exit::RUNTIME,
-            AppError::Injection(_) => exit::USAGE,
+            AppError::Injection(_) | AppError::Usage(_) => exit::USAGE,
             AppError::Ros2(_) => exit::RUNTIME,
         }
     }

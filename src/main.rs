@@ -94,7 +94,12 @@ enum Command {
     /// Record the configured sources into a dump (MCAP, ROS 2 messages).
     ///
     /// lz4 chunks, flushed at least once a second: a recorder that is killed
-    /// leaves a file readable up to its last flush.
+    /// leaves a file readable up to its last flush. With sources.kind =
+    /// "ros2" the arm's and camera's topics are recorded as received (every
+    /// message, its CDR bytes), and --prompt runs a data-collection session:
+    /// the receiver is told which action to perform next and when, and each
+    /// trial's annotation is written as it starts. The session ends after its
+    /// last trial (or q, Ctrl-C, --duration).
     Record {
         /// The dump to write.
         #[arg(long, short)]
@@ -105,6 +110,29 @@ enum Command {
         /// Stop after this many seconds (default: until Ctrl-C / SIGTERM).
         #[arg(long, short, value_parser = parse_seconds)]
         duration: Option<Duration>,
+        /// Prompt the receiver through these actions (comma-separated, or
+        /// "all" for the paper's six), one trial each per repeat. ros2 source only.
+        #[arg(long, value_parser = parse_actions)]
+        prompt: Option<ActionList>,
+        /// Blocks of the prompted actions.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=1000), requires = "prompt")]
+        repeats: u32,
+        /// Shuffle each block of actions with this seed (default: the given order).
+        #[arg(long, requires = "prompt")]
+        shuffle: Option<u64>,
+        /// Who receives (written into every trial annotation).
+        #[arg(long, default_value = "subject", requires = "prompt")]
+        subject: String,
+        /// Seconds from the object being presented to the go prompt.
+        #[arg(long, default_value = "1", value_parser = parse_span, requires = "prompt")]
+        approach_s: Duration,
+        /// Seconds the receiver acts.
+        #[arg(long, default_value = "3", value_parser = parse_span, requires = "prompt")]
+        action_s: Duration,
+        /// Start each trial by itself this many seconds after the last one
+        /// (default: when the operator presses Enter).
+        #[arg(long, value_parser = parse_span, requires = "prompt")]
+        auto: Option<Duration>,
     },
     /// The physics simulator (Gen3 statics, human receivers).
     #[command(subcommand)]
@@ -262,10 +290,15 @@ impl From<EvalMode> for handover::config::FusionMode {
 
 /// `eval` replays each trial three times: its per-command dry-run hand
 /// lines would drown the tables, so it logs warnings only unless RUST_LOG says.
+/// The log filter without RUST_LOG. RustDDS logs its discovery chatter at
+/// info and warn, many lines a second; the ros2 source reports what matters
+/// itself (its errors come back as errors), so the DDS crates are quiet.
 fn default_log_level(command: &Command) -> &'static str {
     match command {
-        Command::Eval { .. } | Command::Bench(_) | Command::Hil { .. } => "warn",
-        _ => "info",
+        Command::Eval { .. } | Command::Bench(_) | Command::Hil { .. } => {
+            "warn,rustdds=off,ros2_client=error"
+        }
+        _ => "info,rustdds=off,ros2_client=error",
     }
 }
 
@@ -275,6 +308,36 @@ fn parse_seconds(s: &str) -> Result<Duration, String> {
         return Err(format!("{v} s is outside (0, 604800]"));
     }
     Ok(Duration::from_secs_f64(v))
+}
+
+/// Seconds in [0, 600], zero allowed (a pause, not a run time).
+fn parse_span(s: &str) -> Result<Duration, String> {
+    let v: f64 = s.parse().map_err(|e| format!("{s:?} is not a number of seconds: {e}"))?;
+    if !(0.0..=600.0).contains(&v) {
+        return Err(format!("{v} s is outside [0, 600]"));
+    }
+    Ok(Duration::from_secs_f64(v))
+}
+
+/// Receiver actions from the command line.
+#[derive(Clone, Debug)]
+struct ActionList(Vec<handover::domain::ActionClass>);
+
+fn parse_actions(s: &str) -> Result<ActionList, String> {
+    use handover::domain::ActionClass;
+    if s == "all" {
+        return Ok(ActionList(ActionClass::ALL.to_vec()));
+    }
+    let actions = s
+        .split(',')
+        .map(|a| {
+            ActionClass::from_name(a.trim()).ok_or_else(|| {
+                let names: Vec<_> = ActionClass::ALL.iter().map(|c| c.name()).collect();
+                format!("{a:?} is not an action ({} or all)", names.join(", "))
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(ActionList(actions))
 }
 
 fn main() -> ExitCode {
@@ -297,7 +360,29 @@ fn main() -> ExitCode {
         Command::Run { config, duration, log, inject } => run(config, duration, log, &inject),
         Command::Eval { dump, modes, out, config } => eval(config, dump, &modes, out),
         Command::Replay { dump, config, realtime, log } => replay(config, dump, realtime, log),
-        Command::Record { out, config, duration } => record(config, out, duration),
+        Command::Record {
+            out,
+            config,
+            duration,
+            prompt,
+            repeats,
+            shuffle,
+            subject,
+            approach_s,
+            action_s,
+            auto,
+        } => {
+            let protocol = prompt.map(|ActionList(actions)| handover::dump::prompts::Protocol {
+                actions,
+                repeats,
+                shuffle_seed: shuffle,
+                subject,
+                approach: approach_s,
+                action: action_s,
+                auto_gap: auto,
+            });
+            record(config, out, duration, protocol)
+        }
         Command::Sim(SimCommand::Session { subjects, repeats, seed, out, config, frames, trials }) => {
             sim_session(config, &subjects, repeats, seed, out, frames, trials)
         }
@@ -524,10 +609,13 @@ fn replay(
         Ok(summary) => {
             let span = (summary.last_ns.saturating_sub(summary.first_ns)) as f64 * 1e-9;
             println!(
-                "handover: replayed {} messages ({} joint states, {} images, {} ignored) spanning {span:.1} s{}",
+                "handover: replayed {} messages ({} joint states, {} to the ring, {} images, {} frame pairs \
+                 through the detector, {} ignored) spanning {span:.1} s{}",
                 summary.messages,
                 summary.torque_messages,
+                summary.torque_samples,
                 summary.images,
+                summary.frames_processed,
                 summary.ignored,
                 if summary.truncated.is_some() { "; the dump was truncated" } else { "" }
             );
@@ -724,8 +812,22 @@ fn sim_images(path: Option<PathBuf>, name: &str, a: ImageArgs, out: PathBuf) -> 
     Ok(())
 }
 
-fn record(path: Option<PathBuf>, out: PathBuf, duration: Option<Duration>) -> Result<(), AppError> {
+fn record(
+    path: Option<PathBuf>,
+    out: PathBuf,
+    duration: Option<Duration>,
+    protocol: Option<handover::dump::prompts::Protocol>,
+) -> Result<(), AppError> {
     let loaded = config::load(path.as_deref())?;
+    if loaded.config.sources.kind == config::SourceKind::Ros2 {
+        return record_ros2(&loaded, out, duration, protocol);
+    }
+    if protocol.is_some() {
+        return Err(AppError::Usage(format!(
+            "--prompt is for a live receiver: it needs sources.kind = \"ros2\" ({} has {:?})",
+            loaded.source_name, loaded.config.sources.kind
+        )));
+    }
     println!("handover: recording {:?} sources into {}", loaded.config.sources.kind, out.display());
     let stop = stop_flag(duration);
     let (clock, torque, vision) = app::live_sources(&loaded)?;
@@ -734,6 +836,80 @@ fn record(path: Option<PathBuf>, out: PathBuf, duration: Option<Duration>) -> Re
     println!(
         "handover: recorded {} joint states, {} trial annotations, {} vision verdicts",
         s.joint_states, s.trials, s.vision
+    );
+    Ok(())
+}
+
+/// The arm's and camera's topics as received, with the receiver's prompts.
+fn record_ros2(
+    loaded: &config::LoadedConfig,
+    out: PathBuf,
+    duration: Option<Duration>,
+    protocol: Option<handover::dump::prompts::Protocol>,
+) -> Result<(), AppError> {
+    use handover::dump::prompts::{Key, PromptSession};
+    use handover::time::Clock;
+    let c = &loaded.config;
+    let clock: Arc<dyn Clock> = Arc::new(handover::time::SystemClock::new());
+    let mut taps = handover::sources::ros2::Ros2Taps::open(c, clock.clone())?;
+    let to_log = handover::dump::record::unix_log_time(clock.as_ref());
+    let stop = stop_flag(duration);
+    println!(
+        "handover: recording ROS 2 topics (DDS domain {}) into {}",
+        c.sources.ros2.domain_id,
+        out.display()
+    );
+    let mut show = |e: &handover::dump::prompts::Event| {
+        let mut o = std::io::stdout().lock();
+        let _ = writeln!(o, "{e}");
+        let _ = o.flush();
+    };
+    let prompting = protocol.map(|p| {
+        let auto = p.auto_gap.is_some();
+        let (session, first) = PromptSession::new(p, to_log(clock.now()));
+        first.iter().for_each(&mut show);
+        let (tx, keys) = crossbeam_channel::unbounded();
+        // The operator's lines; the end of input stops a session run by
+        // hand after its trial (not one that runs by itself).
+        std::thread::spawn(move || {
+            for line in std::io::stdin().lines() {
+                let Ok(line) = line else { break };
+                match Key::parse(&line) {
+                    Some(k) if tx.send(k).is_err() => return,
+                    Some(_) => {}
+                    None => eprintln!("keys: Enter (start), s (skip), q (quit)"),
+                }
+            }
+            if !auto {
+                let _ = tx.send(Key::Quit);
+            }
+        });
+        (session, keys)
+    });
+    let mut show_later = show;
+    let prompting = prompting.map(|(session, keys)| handover::dump::live::Prompting {
+        session,
+        keys,
+        show: &mut show_later,
+    });
+    let s = handover::dump::live::record_live(
+        c,
+        &out,
+        &mut taps,
+        clock.as_ref(),
+        to_log.as_ref(),
+        prompting,
+        &stop,
+    )?;
+    for t in &s.topics {
+        println!(
+            "handover: {}: {} received from {} writer(s) at {:.1}/s, {} written, {} rejected, {} lost",
+            t.topic, t.received, t.writers, t.rate_hz, t.written, t.rejected, t.lost
+        );
+    }
+    println!(
+        "handover: {} prompted trial annotations, {} foreign ones ignored",
+        s.prompted_trials, s.foreign_trials_ignored
     );
     Ok(())
 }

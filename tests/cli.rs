@@ -280,3 +280,117 @@ fn eval_prints_the_tables_and_writes_the_same_summary_twice() {
     assert_eq!(out.status.code(), Some(6), "{}", text(&out.stderr));
     assert!(text(&out.stderr).contains("no trial annotations"), "{}", text(&out.stderr));
 }
+
+/// `handover record` on the ros2 source with STDIN as the operator's keys.
+/// No publisher: the prompts and their annotations are what is checked.
+fn record_prompted(
+    dir: &tempfile::TempDir,
+    domain: &str,
+    args: &[&str],
+    keys: &str,
+) -> (std::process::Output, PathBuf) {
+    use std::io::Write;
+    let config = variants(dir, &[("\nkind = \"sim\"\n", "\nkind = \"ros2\"\n"), ("domain_id = 0\n", domain)]);
+    let out = dir.path().join("session.mcap");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_handover"))
+        .args([
+            "record",
+            "--config",
+            config.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--duration",
+            "30",
+        ])
+        .args(args)
+        .current_dir(root())
+        .env("RUST_LOG", "warn")
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    for line in keys.lines() {
+        writeln!(stdin, "{line}").unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(400));
+    }
+    drop(stdin);
+    (child.wait_with_output().unwrap(), out)
+}
+
+fn annotations(dump: &Path) -> Vec<handover::dump::trial::TrialAnnotation> {
+    use handover::dump::ros2::{RosMessage, StringMsg};
+    let reader = handover::dump::file::DumpReader::open(dump).unwrap();
+    reader
+        .messages()
+        .unwrap()
+        .map(Result::unwrap)
+        .filter(|m| m.topic() == "/handover/trial")
+        .map(|m| serde_json::from_str(&StringMsg::decode(&m.data).unwrap().data).unwrap())
+        .collect()
+}
+
+#[test]
+fn record_prompts_the_receiver_and_writes_each_trials_annotation() {
+    let dir = tempfile::tempdir().unwrap();
+    let args = [
+        "--prompt",
+        "pull,push,hold",
+        "--subject",
+        "s07",
+        "--auto",
+        "0.2",
+        "--approach-s",
+        "0.2",
+        "--action-s",
+        "0.4",
+    ];
+    let (out, dump) = record_prompted(&dir, "domain_id = 93\n", &args, "");
+    let stdout = text(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "{stdout}\n{}", text(&out.stderr));
+    // The prompts, in order, and the session ends by itself.
+    let order =
+        ["next action PULL", "PULL NOW", "next action PUSH", "PUSH NOW", "next action HOLD", "HOLD NOW"];
+    let mut at = 0;
+    for p in order {
+        at += stdout[at..].find(p).unwrap_or_else(|| panic!("no {p:?} after byte {at}:\n{stdout}"));
+    }
+    assert!(stdout.contains("session over: 3 trials recorded, 0 skipped, 0 not reached"), "{stdout}");
+    let a = annotations(&dump);
+    let actions: Vec<_> = a.iter().map(|a| (a.trial, a.action.name(), a.subject.as_str())).collect();
+    assert_eq!(actions, [(0, "pull", "s07"), (1, "push", "s07"), (2, "hold", "s07")]);
+    for t in &a {
+        assert!(t.to_marker().is_ok(), "{t:?}");
+        assert_eq!(t.action_start_ns - t.start_ns, 200_000_000);
+        assert_eq!(t.end_ns - t.action_start_ns, 400_000_000);
+    }
+    assert!(a[1].start_ns >= a[0].end_ns + 200_000_000, "the gap between trials");
+}
+
+#[test]
+fn record_by_hand_takes_enter_skip_and_quit() {
+    let dir = tempfile::tempdir().unwrap();
+    let args = ["--prompt", "bump,no-action,pull-up", "--approach-s", "0", "--action-s", "0.2"];
+    // Skip the bump, present for the no-action, quit before the pull-up.
+    let (out, dump) = record_prompted(&dir, "domain_id = 94\n", &args, "s\n\nq");
+    let stdout = text(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "{stdout}\n{}", text(&out.stderr));
+    assert!(stdout.contains("trial 0 (bump): skipped"), "{stdout}");
+    assert!(stdout.contains("session over: 1 trials recorded, 1 skipped, 1 not reached"), "{stdout}");
+    let a = annotations(&dump);
+    assert_eq!(a.len(), 1);
+    assert_eq!((a[0].trial, a[0].action.name()), (1, "no-action"));
+    assert_eq!(a[0].expected, handover::dump::trial::Expected::Hold);
+}
+
+#[test]
+fn prompts_need_a_live_source() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = handover(&["record", "--out", dir.path().join("x.mcap").to_str().unwrap(), "--prompt", "pull"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("--prompt is for a live receiver: it needs sources.kind = \"ros2\""));
+    let out = handover(&["record", "--out", "x.mcap", "--prompt", "pull,wave"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("\"wave\" is not an action"), "{}", text(&out.stderr));
+}

@@ -114,6 +114,110 @@ fn a_recorder_killed_with_sigkill_leaves_a_readable_dump() {
     assert!(text(&out.stdout).contains("the dump was truncated"), "{}", text(&out.stdout));
 }
 
+#[test]
+fn a_1_khz_recording_replays_at_the_models_rate_by_stamp() {
+    // The scripted session re-written as ros2_control at 1 kHz would give
+    // it: 25 joint states per 40 Hz sample, stamped 1 ms apart.
+    let dir = tempfile::tempdir().unwrap();
+    let slow = dir.path().join("slow.mcap");
+    write_scripted_dump(&config(), &slow, 7.5, START_NS, Frames::None).unwrap();
+    let fast = dir.path().join("fast.mcap");
+    let mut w = DumpWriter::create(&fast, Duration::from_secs(1)).unwrap();
+    let mut written = 0u64;
+    for m in DumpReader::open(&slow).unwrap().messages().unwrap() {
+        let m = m.unwrap();
+        let schema = m.channel.schema.as_ref().unwrap();
+        let ch = w
+            .channel(m.topic(), &schema.name, std::str::from_utf8(&schema.data).unwrap(), Encoding::Ros2)
+            .unwrap();
+        if m.topic() != "/joint_states" {
+            w.write(ch, m.log_time_ns, &m.data).unwrap();
+            continue;
+        }
+        let js = JointState::decode(&m.data).unwrap();
+        for k in 0..25u64 {
+            let ns = m.log_time_ns + k * 1_000_000;
+            let stamped = JointState {
+                header: Header {
+                    stamp: handover::dump::ros2::Time::from_nanos(ns as i64).unwrap(),
+                    ..js.header.clone()
+                },
+                ..js.clone()
+            };
+            w.write(ch, ns, &stamped.encode().unwrap()).unwrap();
+            written += 1;
+        }
+    }
+    w.finish().unwrap();
+    assert_eq!(written, 300 * 25);
+    let out = replay(&fast, &dir.path().join("fast.log.mcap"));
+    let stdout = text(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    assert!(stdout.contains("(7500 joint states, 300 to the ring,"), "{stdout}");
+    // The same decisions as at 40 Hz: the window spans 1 s, not 40 ms.
+    let slow_out = text(&replay(&slow, &dir.path().join("slow.log.mcap")).stdout);
+    let outcomes = |s: &str| {
+        s.lines().filter(|l| l.trim_start().starts_with("=> trial")).map(str::to_string).collect::<Vec<_>>()
+    };
+    assert_eq!(outcomes(&stdout).len(), 3, "{stdout}");
+    assert_eq!(outcomes(&stdout), outcomes(&slow_out));
+}
+
+#[test]
+fn colour_and_depth_stamped_apart_pair_within_the_tolerance() {
+    // A camera may stamp its two streams a few ms apart; the replay pairs
+    // them as the live source does (sources.ros2.pair_tolerance_ms = 20).
+    let dir = tempfile::tempdir().unwrap();
+    let dump = dir.path().join("frames.mcap");
+    write_scripted_dump(&config(), &dump, 2.0, START_NS, Frames::Gradient).unwrap();
+    let strict = dir.path().join("strict.toml");
+    let text_config = DEFAULT_CONFIG_TOML.replace("pair_tolerance_ms = 20", "pair_tolerance_ms = 2");
+    assert_ne!(text_config, DEFAULT_CONFIG_TOML);
+    std::fs::write(&strict, text_config.replace("\"models/", &format!("\"{}/models/", root().display())))
+        .unwrap();
+    let pairs = |shift_ms: u64, config: Option<&Path>| {
+        let shifted = dir.path().join(format!("shift{shift_ms}.mcap"));
+        let mut w = DumpWriter::create(&shifted, Duration::from_secs(1)).unwrap();
+        for m in DumpReader::open(&dump).unwrap().messages().unwrap() {
+            let m = m.unwrap();
+            let schema = m.channel.schema.as_ref().unwrap();
+            let schema_text = std::str::from_utf8(&schema.data).unwrap();
+            let ch = w.channel(m.topic(), &schema.name, schema_text, Encoding::Ros2).unwrap();
+            if m.topic() != "/camera/depth/image_raw" {
+                w.write(ch, m.log_time_ns, &m.data).unwrap();
+                continue;
+            }
+            let img = Image::decode(&m.data).unwrap();
+            let ns = img.header.stamp.as_nanos() + (shift_ms * 1_000_000) as i64;
+            let moved = Image {
+                header: Header {
+                    stamp: handover::dump::ros2::Time::from_nanos(ns).unwrap(),
+                    ..img.header.clone()
+                },
+                ..img
+            };
+            w.write(ch, m.log_time_ns + shift_ms * 1_000_000, &moved.encode().unwrap()).unwrap();
+        }
+        w.finish().unwrap();
+        // The default config: the SSD looks at every pair.
+        let log = dir.path().join("log.mcap");
+        let mut args = vec!["replay", shifted.to_str().unwrap(), "--log", log.to_str().unwrap()];
+        if let Some(c) = config {
+            args.extend(["--config", c.to_str().unwrap()]);
+        }
+        let out = handover(&args);
+        assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+        let stdout = text(&out.stdout);
+        let n = stdout.split(" frame pairs through the detector").next().and_then(|s| s.rsplit(' ').next());
+        n.and_then(|n| n.parse::<u64>().ok()).unwrap_or_else(|| panic!("no pair count in {stdout}"))
+    };
+    let frames = 2 * 30;
+    assert!(pairs(0, None) >= frames - 1, "same stamps pair");
+    assert!(pairs(5, None) >= frames - 1, "5 ms apart pair");
+    // Beyond the tolerance, from the capture before and the one after.
+    assert_eq!(pairs(5, Some(&strict)), 0, "5 ms apart at a 2 ms tolerance are two captures");
+}
+
 /// A dump with one hand-made channel and message, for bad-input tests.
 fn one_message_dump(path: &Path, topic: &str, schema_name: &str, encoding: Encoding, data: &[u8]) {
     let mut w = DumpWriter::create(path, Duration::from_secs(1)).unwrap();
@@ -135,7 +239,7 @@ fn a_dump_without_joint_states_is_refused() {
     let msg = StringMsg { data: "hello".into() }.encode().unwrap();
     one_message_dump(&dump, "/chatter", StringMsg::NAME, Encoding::Ros2, &msg);
     let err = replay_error(&dump);
-    assert!(err.contains("nojs.mcap") && err.contains("no channel for topic /joint_states"), "{err}");
+    assert!(err.contains("nojs.mcap") && err.contains("no messages on topic /joint_states"), "{err}");
 }
 
 #[test]

@@ -36,7 +36,7 @@ pub enum DumpError {
     Channel { file: PathBuf, topic: String, message: String },
     #[error("{file}: topic {topic}, message {index}: {message}")]
     Message { file: PathBuf, topic: String, index: u64, message: String },
-    #[error("{file}: no channel for topic {topic}")]
+    #[error("{file}: no messages on topic {topic}")]
     MissingTopic { file: PathBuf, topic: String },
 }
 

@@ -16,6 +16,7 @@ use crate::dump::trial::{TrialAnnotation, VisionRecord};
 use crate::fusion::FaultReason;
 use crate::runtime::lockstep::Lockstep;
 use crate::runtime::RunReport;
+use crate::sources::stamps::{Keep, StampDecimator};
 use crate::time::Timestamp;
 use crate::vision::{ColorEncoding, ColorFrame, DepthEncoding, DepthFrame, VisionPipeline};
 
@@ -25,6 +26,9 @@ pub struct ReplaySummary {
     pub report: RunReport,
     pub messages: u64,
     pub torque_messages: u64,
+    /// Joint states kept for the ring: one per sample period of header
+    /// stamps, as live (a 1 kHz recording replays at the model's rate).
+    pub torque_samples: u64,
     pub images: u64,
     pub ignored: u64,
     /// Colour + depth pairs the detector turned into verdicts.
@@ -146,7 +150,9 @@ pub fn replay(
     let mut make = Some(make);
     let wall_start = Instant::now();
     let mut images_noted = false;
-    let mut frames = FramePair::default();
+    let mut frames = FramePair::new(config.sources.ros2.pair_tolerance_ms * 1_000_000);
+    let mut decimator = StampDecimator::new(config.torque.period_ns());
+    let mut last_sent: Option<Timestamp> = None;
     let result = (|| -> Result<(), DumpError> {
         for m in messages.by_ref() {
             let m = match m {
@@ -179,8 +185,21 @@ pub fn replay(
                 Role::Torque => {
                     summary.torque_messages += 1;
                     let js: JointState = decode(dump, &m)?;
+                    // A dump without stamps (all zero) is reduced by log time.
+                    let stamp = match u64::try_from(js.header.stamp.as_nanos()) {
+                        Ok(0) | Err(_) => m.log_time_ns,
+                        Ok(ns) => ns,
+                    };
+                    let time = match decimator.offer(stamp) {
+                        Keep::No => continue,
+                        Keep::Yes => at,
+                        // As live: sent no later than the last sample, so the ring refuses it.
+                        Keep::Backwards => last_sent.map_or(at, |l| l.min(at)),
+                    };
+                    summary.torque_samples += 1;
+                    last_sent = Some(time);
                     match torques_by_name(&js, &config.torque.joint_names) {
-                        Ok(torques_nm) => c.torque(&TorqueSample { time: at, torques_nm }, at),
+                        Ok(torques_nm) => c.torque(&TorqueSample { time, torques_nm }, at),
                         Err(why) => {
                             // As live: a message without our joints is bad data.
                             tracing::error!("{}", message_err(dump, &m, why));
@@ -254,13 +273,14 @@ pub fn replay(
     result.map(|()| summary)
 }
 
-/// The newest colour and depth image, paired by header stamp: a verdict is
-/// made once both halves of one capture are in (their order in a dump is
-/// free). The verdict is stamped with the colour image's log time, the
+/// The newest colour and depth image, paired by header stamp within the
+/// live source's tolerance (a camera may stamp its two streams apart): a
+/// verdict is made once both halves of one capture are in (their order in
+/// a dump is free). The verdict is stamped with the colour image's log time, the
 /// clock the replayed torque samples are on. Buffers are kept and refilled,
 /// so a long replay does not allocate per frame.
-#[derive(Default)]
 struct FramePair {
+    tolerance_ns: u64,
     color: Vec<u8>,
     color_meta: Option<(Time, u32, u32, usize, ColorEncoding, u64)>,
     depth: Vec<u8>,
@@ -268,6 +288,10 @@ struct FramePair {
 }
 
 impl FramePair {
+    fn new(tolerance_ns: u64) -> Self {
+        FramePair { tolerance_ns, color: Vec::new(), color_meta: None, depth: Vec::new(), depth_meta: None }
+    }
+
     fn offer(
         &mut self,
         pipeline: &mut VisionPipeline,
@@ -293,7 +317,7 @@ impl FramePair {
             self.depth_meta = Some((stamp, img.width, img.height, step, enc));
         }
         let (Some(c), Some(d)) = (self.color_meta, self.depth_meta) else { return Ok(None) };
-        if c.0 != d.0 {
+        if c.0.as_nanos().abs_diff(d.0.as_nanos()) > self.tolerance_ns {
             return Ok(None);
         }
         // Each capture is used once.

@@ -162,29 +162,46 @@ impl Ros2Link {
     }
 }
 
+/// Events counted between the first and the last one: a rate.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Span {
+    pub count: u64,
+    /// First and last event.
+    pub times: Option<(Timestamp, Timestamp)>,
+}
+
+impl Span {
+    pub fn observe(&mut self, at: Timestamp) {
+        self.count += 1;
+        self.times = Some((self.times.map_or(at, |s| s.0), at));
+    }
+
+    /// Events a second between the first and the last.
+    pub fn rate_hz(&self) -> f64 {
+        match self.times {
+            Some((a, b)) if b > a => (self.count - 1) as f64 / b.saturating_since(a).as_secs_f64(),
+            _ => 0.0,
+        }
+    }
+}
+
 /// What one topic delivered, for the closing log line.
 #[derive(Clone, Debug, Default)]
 pub struct TopicStats {
-    pub received: u64,
-    /// First and last arrival (the rate the topic came in at).
-    pub span: Option<(Timestamp, Timestamp)>,
+    /// Arrivals (the rate the topic came in at).
+    pub received: Span,
     /// Gaps in a writer's sequence numbers after its first sample.
     pub lost: u64,
     writers: Vec<(rustdds::GUID, i64)>,
 }
 
 impl TopicStats {
-    /// Messages a second between the first and the last arrival.
-    pub fn rate_hz(&self) -> f64 {
-        match self.span {
-            Some((a, b)) if b > a => (self.received - 1) as f64 / b.saturating_since(a).as_secs_f64(),
-            _ => 0.0,
-        }
+    pub fn writers(&self) -> usize {
+        self.writers.len()
     }
 
     fn observe(&mut self, writer: rustdds::GUID, seq: i64, arrival: Timestamp) {
-        self.received += 1;
-        self.span = Some((self.span.map_or(arrival, |s| s.0), arrival));
+        self.received.observe(arrival);
         match self.writers.iter_mut().find(|(w, _)| *w == writer) {
             Some((_, last)) => {
                 self.lost += (seq - *last - 1).max(0) as u64;
@@ -242,6 +259,17 @@ impl Waiter {
             std::thread::sleep(timeout.min(Duration::from_millis(1)));
         }
     }
+
+    /// Waits for a reader until `idle_at` at the latest; false once that
+    /// has passed (the source then reports `Idle`).
+    fn wait_until(&mut self, idle_at: Instant) -> bool {
+        let left = idle_at.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return false;
+        }
+        self.wait(left);
+        true
+    }
 }
 
 /// The configured torque and camera sources on one participant.
@@ -288,12 +316,84 @@ pub fn sources(
         pending_color: None,
         pending_depth: None,
         intrinsics: None,
-        processed: 0,
-        span: None,
+        processed: Span::default(),
         trouble: None,
         _link: link,
     };
     Ok((torque, vision))
+}
+
+/// Which configured topic a raw message came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RawTopic {
+    JointStates,
+    Color,
+    Depth,
+    CameraInfo,
+    Trial,
+}
+
+impl RawTopic {
+    pub const ALL: [RawTopic; 5] =
+        [RawTopic::JointStates, RawTopic::Color, RawTopic::Depth, RawTopic::CameraInfo, RawTopic::Trial];
+
+    pub fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// The configured topics exactly as they come off the wire, for
+/// `handover record`: nothing decimated, paired or decoded here.
+pub struct Ros2Taps {
+    readers: Vec<(RawTopic, Reader)>,
+    wait: Waiter,
+    /// The reader tried first next time, so a busy topic cannot starve the rest.
+    turn: usize,
+    _link: Arc<Ros2Link>,
+}
+
+impl Ros2Taps {
+    pub fn open(config: &Config, clock: Arc<dyn Clock>) -> Result<Self, Ros2Error> {
+        let link = Ros2Link::open(config, clock)?;
+        let t = &config.topics;
+        // Deep enough for a second of 1 kHz joint states while the disk stalls.
+        let mut readers = vec![
+            (RawTopic::JointStates, link.reader(&t.joint_states, ("sensor_msgs", "JointState"), 1024)?),
+            (RawTopic::Color, link.reader(&t.color, ("sensor_msgs", "Image"), 8)?),
+            (RawTopic::Depth, link.reader(&t.depth, ("sensor_msgs", "Image"), 8)?),
+            (RawTopic::CameraInfo, link.reader(&t.camera_info, ("sensor_msgs", "CameraInfo"), 8)?),
+            (RawTopic::Trial, link.reader(&t.trial, ("std_msgs", "String"), 16)?),
+        ];
+        let wait = Waiter::new(&mut readers.iter_mut().map(|(_, r)| r).collect::<Vec<_>>(), &link)?;
+        Ok(Ros2Taps { readers, wait, turn: 0, _link: link })
+    }
+
+    /// The next message of any topic, waiting at most `timeout` for one.
+    pub fn next(&mut self, timeout: Duration) -> Option<(RawTopic, RawSample)> {
+        if let Some(m) = self.take_any() {
+            return Some(m);
+        }
+        self.wait.wait(timeout);
+        self.take_any()
+    }
+
+    fn take_any(&mut self) -> Option<(RawTopic, RawSample)> {
+        let n = self.readers.len();
+        for k in 0..n {
+            let i = (self.turn + k) % n;
+            let (topic, reader) = &mut self.readers[i];
+            if let Some(raw) = reader.take() {
+                self.turn = (i + 1) % n;
+                return Some((*topic, raw));
+            }
+        }
+        None
+    }
+
+    /// Each topic's name and what it delivered so far.
+    pub fn stats(&self) -> impl Iterator<Item = (RawTopic, &str, &TopicStats)> {
+        self.readers.iter().map(|(t, r)| (*t, r.topic.as_str(), &r.stats))
+    }
 }
 
 /// Latencies kept for the closing figures (about an hour at 40 Hz).
@@ -415,11 +515,9 @@ impl TorqueSource for Ros2Torque {
                 }
                 continue;
             }
-            let left = idle_at.saturating_duration_since(Instant::now());
-            if left.is_zero() {
+            if !self.wait.wait_until(idle_at) {
                 return Some(TorqueItem::Idle);
             }
-            self.wait.wait(left);
         }
     }
 }
@@ -434,8 +532,8 @@ impl Drop for Ros2Torque {
             "ROS 2 {}: {} messages from {} writer(s), {} lost; {} samples to the ring; stamp-to-intake latency \
              p50 {:.0} us, p99 {:.0} us",
             self.joints.topic,
-            s.received,
-            s.writers.len(),
+            s.received.count,
+            s.writers(),
             s.lost,
             l.len(),
             q(0.5),
@@ -464,9 +562,8 @@ pub struct Ros2Vision {
     pending_color: Option<Pending>,
     pending_depth: Option<Pending>,
     intrinsics: Option<Intrinsics>,
-    processed: u64,
-    /// First and last processed frame times (the frame rate seen).
-    span: Option<(Timestamp, Timestamp)>,
+    /// Frames through the detector, by frame time.
+    processed: Span,
     trouble: Option<String>,
     _link: Arc<Ros2Link>,
 }
@@ -565,8 +662,7 @@ impl Ros2Vision {
         match result {
             Ok(v) => {
                 note_trouble(&mut self.trouble, None, &topic);
-                self.processed += 1;
-                self.span = Some((self.span.map_or(c.stamp, |s| s.0), c.stamp));
+                self.processed.observe(c.stamp);
                 Some(v.received_at(c.arrival.max(d.arrival)))
             }
             Err(m) => {
@@ -589,36 +685,29 @@ impl VisionSource for Ros2Vision {
             if let Some(v) = self.process_pair() {
                 return Some(VisionItem::Verdict(v));
             }
-            let left = idle_at.saturating_duration_since(Instant::now());
-            if left.is_zero() {
+            if !self.wait.wait_until(idle_at) {
                 return Some(VisionItem::Idle);
             }
-            self.wait.wait(left);
         }
     }
 }
 
 impl Drop for Ros2Vision {
     fn drop(&mut self) {
-        let fps = match self.span {
-            Some((a, b)) if b > a => {
-                (self.processed.saturating_sub(1)) as f64 / b.saturating_since(a).as_secs_f64()
-            }
-            _ => 0.0,
-        };
         let (c, d) = (&self.color.stats, &self.depth.stats);
         tracing::info!(
             "ROS 2 {}: {} images at {:.1} frames/s, {} lost; {}: {} images at {:.1} frames/s, {} lost; {} pairs \
-             through the detector ({fps:.1} frames/s)",
+             through the detector ({:.1} frames/s)",
             self.color.topic,
-            c.received,
-            c.rate_hz(),
+            c.received.count,
+            c.received.rate_hz(),
             c.lost,
             self.depth.topic,
-            d.received,
-            d.rate_hz(),
+            d.received.count,
+            d.received.rate_hz(),
             d.lost,
-            self.processed
+            self.processed.count,
+            self.processed.rate_hz()
         );
     }
 }
@@ -634,8 +723,8 @@ mod tests {
         for (i, seq) in [5, 6, 7, 9, 10, 14].into_iter().enumerate() {
             s.observe(a, seq, Timestamp::from_millis(100 * i as u64));
         }
-        assert_eq!((s.received, s.lost), (6, 1 + 3));
-        assert!((s.rate_hz() - 10.0).abs() < 1e-9);
+        assert_eq!((s.received.count, s.lost), (6, 1 + 3));
+        assert!((s.received.rate_hz() - 10.0).abs() < 1e-9);
         // A late (reordered) sample is not a loss twice.
         s.observe(a, 8, Timestamp::from_millis(500));
         assert_eq!(s.lost, 4);
