@@ -736,10 +736,13 @@ fn sim_session(
     } else {
         String::new()
     };
+    let plan = format!("{} subjects x 6 actions x {repeats}", subjects.len());
+    let plan = match trials {
+        Some(n) => format!("the first {n} of {plan}"),
+        None => plan,
+    };
     println!(
-        "handover: simulated {} subjects x 6 actions x {repeats} = {} trials ({:.0} s of data, {} joint states{rendered}) \
-         into {} in {secs:.2} s",
-        subjects.len(),
+        "handover: simulated {plan} = {} trials ({:.0} s of data, {} joint states{rendered}) into {} in {secs:.2} s",
         s.trials,
         session.duration_s(),
         s.joint_states,
