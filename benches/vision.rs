@@ -134,29 +134,45 @@ fn stages(c: &mut Criterion) {
     }
     let mut p = VisionPipeline::load(&config, root).expect("trained detector loads");
     let input = {
-        let (pre, ..) = p.stages();
+        let (pre, ..) = p.stages().expect("the SSD backend");
         pre.run(&rgb).expect("preprocess").to_vec()
     };
     c.bench_function("vision_inference", |b| {
         b.iter(|| {
-            let (_, det, ..) = p.stages();
+            let (_, det, ..) = p.stages().expect("the SSD backend");
             det.run(black_box(&input)).map(|(bx, _)| bx[0])
         })
     });
     // Decoding the trained model's own outputs on this frame.
     let (boxes, scores) = {
-        let (_, det, ..) = p.stages();
+        let (_, det, ..) = p.stages().expect("the SSD backend");
         let (b, s) = det.run(&input).expect("inference");
         (b.to_vec(), s.to_vec())
     };
     c.bench_function("vision_decode_nms_model", |b| {
         b.iter(|| {
-            let (_, _, dec, _) = p.stages();
+            let (_, _, dec, _) = p.stages().expect("the SSD backend");
             dec.decode(black_box(&boxes), black_box(&scores), 320, 180).map(|d| d.len())
         })
     });
     c.bench_function("vision_whole_path_320x180", |b| {
         b.iter(|| p.process(black_box(&rgb), black_box(&depth), Timestamp::ZERO).map(|v| v.grasped))
+    });
+
+    // The landmarks backend on the same frame: crop + hand-landmark model
+    // + the same grasp test. Its weights are made by a setup script.
+    let mut lm_config = config.clone();
+    lm_config.vision.detector = handover::config::FingertipBackend::Landmarks;
+    if !root.join(&lm_config.vision.landmarks.model).is_file() {
+        println!(
+            "skipped: {} absent (training/landmarks/setup.sh makes it)",
+            lm_config.vision.landmarks.model.display()
+        );
+        return;
+    }
+    let mut lm = VisionPipeline::load(&lm_config, root).expect("hand-landmark model loads");
+    c.bench_function("vision_landmarks_whole_path_320x180", |b| {
+        b.iter(|| lm.process(black_box(&rgb), black_box(&depth), Timestamp::ZERO).map(|v| v.grasped))
     });
 }
 

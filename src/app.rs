@@ -50,6 +50,8 @@ pub enum AppError {
     Injection(#[from] crate::sources::inject::InjectionError),
     #[error(transparent)]
     Ros2(#[from] crate::sources::ros2::Ros2Error),
+    #[error(transparent)]
+    Label(#[from] crate::vision::label::LabelError),
     /// Options that contradict each other or the configuration.
     #[error("{0}")]
     Usage(String),
@@ -93,6 +95,8 @@ impl AppError {
             ) => exit::HAND,
             AppError::Latency(_) | AppError::Hil(_) | AppError::HilFailed(_) => exit::RUNTIME,
             AppError::Injection(_) | AppError::Usage(_) => exit::USAGE,
+            AppError::Label(crate::vision::label::LabelError::Model(_)) => exit::MODEL,
+            AppError::Label(_) => exit::DUMP,
             AppError::Ros2(_) => exit::RUNTIME,
         }
     }

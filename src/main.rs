@@ -134,6 +134,25 @@ enum Command {
         #[arg(long, value_parser = parse_span, requires = "prompt")]
         auto: Option<Duration>,
     },
+    /// Pre-label a folder of images for labelImg: Pascal VOC XML beside each
+    /// (thumb_tip, finger_tip, object), fingertips from the hand-landmark
+    /// model ([vision.landmarks]; training/landmarks/setup.sh makes it).
+    ///
+    /// An existing XML is kept unless --force. Exit 4 without the model.
+    Label {
+        /// Folder of PNG or JPEG images.
+        images: PathBuf,
+        /// Replace XML files that exist (a person's corrections are lost).
+        #[arg(long)]
+        force: bool,
+        /// Look at the whole image, not the crop around
+        /// vision.landmarks.object_box (no object label then).
+        #[arg(long)]
+        whole: bool,
+        /// Configuration file (default: the embedded config.toml).
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+    },
     /// The physics simulator (Gen3 statics, human receivers).
     #[command(subcommand)]
     Sim(SimCommand),
@@ -393,6 +412,7 @@ fn main() -> ExitCode {
             sim_windows(config, &subjects, repeats, seed, out)
         }
         Command::Hil { normal_s, fault_s } => hil(normal_s, fault_s),
+        Command::Label { images, force, whole, config } => label(config, images, force, whole),
         Command::Bench(BenchCommand::Latency { cycles, speedup, realtime_cycles, json, config }) => {
             let opts = handover::latency::LatencyOptions { cycles, speedup, realtime_cycles };
             bench_latency(config, &opts, json)
@@ -913,6 +933,28 @@ fn record_ros2(
     println!(
         "handover: {} prompted trial annotations, {} foreign ones ignored",
         s.prompted_trials, s.foreign_trials_ignored
+    );
+    Ok(())
+}
+
+fn label(path: Option<PathBuf>, dir: PathBuf, force: bool, whole: bool) -> Result<(), AppError> {
+    let loaded = config::load(path.as_deref())?;
+    let total = handover::vision::label::images_in(&dir)?.len();
+    let bar = progress_bar(total as u64, "labelling", "images");
+    let opts = handover::vision::label::LabelOptions { force, whole };
+    let t0 = Instant::now();
+    let s = handover::vision::label::label_dir(&loaded.config, &loaded.base_dir, &dir, opts, |done, _| {
+        bar.set_position(done as u64)
+    })?;
+    bar.finish_and_clear();
+    println!(
+        "handover: {} images in {}: {} XML written ({} without a hand), {} kept (--force replaces them) in {:.1} s",
+        s.images,
+        dir.display(),
+        s.written,
+        s.no_hand,
+        s.kept,
+        t0.elapsed().as_secs_f64()
     );
     Ok(())
 }

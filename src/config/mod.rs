@@ -263,6 +263,39 @@ pub struct VisionConfig {
     pub max_detections: u32,
     /// This many consecutive identical frames are a frozen camera (0 = no check).
     pub frozen_frames: u32,
+    /// Which model finds the fingertips.
+    pub detector: FingertipBackend,
+    pub landmarks: LandmarksConfig,
+}
+
+/// What finds the fingertips in a frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FingertipBackend {
+    /// The project's SSD (trained on rendered hands): fingertips and object.
+    Ssd,
+    /// MediaPipe's hand-landmark model on a crop around the held object
+    /// (`[vision.landmarks]`): real hands before any data is collected.
+    Landmarks,
+}
+
+/// The `landmarks` backend.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LandmarksConfig {
+    /// hand_landmark_lite converted to ONNX (training/landmarks/setup.sh).
+    pub model: PathBuf,
+    /// Where the held object sits in the colour image (pixels: x_min,
+    /// y_min, x_max, y_max): fixed, as the object is in the gripper.
+    pub object_box: [f32; 4],
+    /// Side of the square crop the model sees, in object-box sizes (the
+    /// box's larger side).
+    pub crop_scale: f32,
+    /// The crop is turned counter-clockwise by this (0, 90, 180, 270) so
+    /// the receiver's fingers point up, as the model expects.
+    pub rotation_deg: u32,
+    /// Hand presence below this (0..1) is no hand.
+    pub presence_threshold: f32,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -521,6 +554,22 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
         vi.frozen_frames == 0 || (2..=300).contains(&vi.frozen_frames),
         &format!("{} must be 0 (no check) or 2..=300", vi.frozen_frames),
     );
+    let l = &vi.landmarks;
+    v.check("vision.landmarks.model", !l.model.as_os_str().is_empty(), "must name an .onnx file");
+    let [x0, y0, x1, y1] = l.object_box;
+    v.check(
+        "vision.landmarks.object_box",
+        l.object_box.iter().all(|c| c.is_finite() && *c >= 0.0) && x1 > x0 && y1 > y0,
+        &format!("{:?} must be [x_min, y_min, x_max, y_max], pixels, min < max", l.object_box),
+    );
+    v.range_f64("vision.landmarks.crop_scale", f64::from(l.crop_scale), 1.0, 10.0);
+    v.check(
+        "vision.landmarks.rotation_deg",
+        [0, 90, 180, 270].contains(&l.rotation_deg),
+        &format!("{} must be 0, 90, 180 or 270", l.rotation_deg),
+    );
+    let p = f64::from(l.presence_threshold);
+    v.check("vision.landmarks.presence_threshold", p > 0.0 && p < 1.0, &format!("{p} must be in (0, 1)"));
 
     let f = &c.fusion;
     // Above 0.5 strictly: at 0.5 a tie between pull and push could pass.

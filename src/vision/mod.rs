@@ -16,6 +16,8 @@ pub mod depth;
 pub mod detector;
 pub mod grasp;
 pub mod health;
+pub mod label;
+pub mod landmarks;
 pub mod pipeline;
 pub mod preprocess;
 

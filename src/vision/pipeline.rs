@@ -7,7 +7,7 @@
 use std::path::Path;
 use std::time::Duration;
 
-use crate::config::Config;
+use crate::config::{Config, FingertipBackend};
 use crate::domain::VisionVerdict;
 use crate::sim::render::{Camera, Intrinsics};
 use crate::time::{Clock, Timestamp};
@@ -16,6 +16,7 @@ use super::decode::{DecodeParams, Decoder};
 use super::detector::SsdDetector;
 use super::grasp::{GraspParams, GraspStage};
 use super::health::CameraHealth;
+use super::landmarks::LandmarkFinder;
 use super::preprocess::Preprocessor;
 use super::{ColorFrame, DepthFrame, VisionError};
 
@@ -36,11 +37,19 @@ impl StageTimings {
 
 /// The loaded vision stage: one per camera thread.
 pub struct VisionPipeline {
-    pre: Preprocessor,
-    detector: SsdDetector,
-    decoder: Decoder,
+    fingertips: Fingertips,
     grasp: GraspStage,
     health: CameraHealth,
+    /// The configured camera size (the landmarks' object box is given at it).
+    camera_size: (u32, u32),
+}
+
+/// What finds the fingertips (`vision.detector`). One per pipeline, made
+/// once: the size difference costs nothing.
+#[allow(clippy::large_enum_variant)]
+enum Fingertips {
+    Ssd { pre: Preprocessor, detector: SsdDetector, decoder: Decoder },
+    Landmarks(LandmarkFinder),
 }
 
 impl VisionPipeline {
@@ -49,6 +58,26 @@ impl VisionPipeline {
     /// the `[camera]` colour intrinsics (replace them with the real
     /// camera's by [`VisionPipeline::set_intrinsics`]).
     pub fn load(config: &Config, base_dir: &Path) -> Result<Self, VisionError> {
+        let v = &config.vision;
+        let camera = Camera::from_config(&config.camera);
+        // A depth image as large as the colour one fits without subsampling.
+        let capacity = camera.color.width as usize * camera.color.height as usize;
+        let grasp = GraspStage::new(GraspParams::from_config(&config.object), camera.color, capacity);
+        let fingertips = match v.detector {
+            FingertipBackend::Ssd => Self::load_ssd(config, base_dir)?,
+            FingertipBackend::Landmarks => {
+                Fingertips::Landmarks(LandmarkFinder::load(&v.landmarks, base_dir)?)
+            }
+        };
+        Ok(VisionPipeline {
+            fingertips,
+            grasp,
+            health: CameraHealth::new(v.frozen_frames),
+            camera_size: (camera.color.width, camera.color.height),
+        })
+    }
+
+    fn load_ssd(config: &Config, base_dir: &Path) -> Result<Fingertips, VisionError> {
         let v = &config.vision;
         let model = if v.detector_model.is_absolute() {
             v.detector_model.clone()
@@ -64,11 +93,7 @@ impl VisionPipeline {
         };
         let decoder = Decoder::new(card.anchor_rows(), card.variance_array(), params);
         let pre = Preprocessor::new(card);
-        let camera = Camera::from_config(&config.camera);
-        // A depth image as large as the colour one fits without subsampling.
-        let capacity = camera.color.width as usize * camera.color.height as usize;
-        let grasp = GraspStage::new(GraspParams::from_config(&config.object), camera.color, capacity);
-        Ok(VisionPipeline { pre, detector, decoder, grasp, health: CameraHealth::new(v.frozen_frames) })
+        Ok(Fingertips::Ssd { pre, detector, decoder })
     }
 
     /// Replaces the colour camera's intrinsics (from its `CameraInfo`).
@@ -86,9 +111,14 @@ impl VisionPipeline {
         if let Some(faulty) = self.camera_fault(frame, depth, frame_time)? {
             return Ok(faulty);
         }
-        let input = self.pre.run(frame)?;
-        let (boxes, scores) = self.detector.run(input)?;
-        let detections = self.decoder.decode(boxes, scores, frame.width, frame.height)?;
+        let detections = match &mut self.fingertips {
+            Fingertips::Ssd { pre, detector, decoder } => {
+                let input = pre.run(frame)?;
+                let (boxes, scores) = detector.run(input)?;
+                decoder.decode(boxes, scores, frame.width, frame.height)?
+            }
+            Fingertips::Landmarks(l) => l.detect(frame, self.camera_size)?,
+        };
         self.grasp.verdict(detections, frame.width, frame.height, depth, frame_time)
     }
 
@@ -104,11 +134,20 @@ impl VisionPipeline {
             return Ok((faulty, StageTimings::default()));
         }
         let t0 = clock.now();
-        let input = self.pre.run(frame)?;
-        let t1 = clock.now();
-        let (boxes, scores) = self.detector.run(input)?;
-        let t2 = clock.now();
-        let detections = self.decoder.decode(boxes, scores, frame.width, frame.height)?;
+        let (t1, t2, detections) = match &mut self.fingertips {
+            Fingertips::Ssd { pre, detector, decoder } => {
+                let input = pre.run(frame)?;
+                let t1 = clock.now();
+                let (boxes, scores) = detector.run(input)?;
+                let t2 = clock.now();
+                (t1, t2, decoder.decode(boxes, scores, frame.width, frame.height)?)
+            }
+            // Cropping rides in the model's time: it samples into the input.
+            Fingertips::Landmarks(l) => {
+                let d = l.detect(frame, self.camera_size)?;
+                (t0, clock.now(), d)
+            }
+        };
         let t3 = clock.now();
         let verdict = self.grasp.verdict(detections, frame.width, frame.height, depth, frame_time)?;
         let t4 = clock.now();
@@ -134,12 +173,29 @@ impl VisionPipeline {
         Ok(self.health.check(frame, depth).map(|fault| VisionVerdict::faulty(frame_time, fault)))
     }
 
-    pub fn detector(&self) -> &SsdDetector {
-        &self.detector
+    /// The SSD, when it is the fingertip backend.
+    pub fn detector(&self) -> Option<&SsdDetector> {
+        match &self.fingertips {
+            Fingertips::Ssd { detector, .. } => Some(detector),
+            Fingertips::Landmarks(_) => None,
+        }
     }
 
-    /// The stages, for running them one at a time (benchmarks, tools).
-    pub fn stages(&mut self) -> (&mut Preprocessor, &mut SsdDetector, &mut Decoder, &mut GraspStage) {
-        (&mut self.pre, &mut self.detector, &mut self.decoder, &mut self.grasp)
+    /// The fingertip model's file, whichever backend.
+    pub fn model_path(&self) -> &Path {
+        match &self.fingertips {
+            Fingertips::Ssd { detector, .. } => detector.model_path(),
+            Fingertips::Landmarks(l) => l.model().path(),
+        }
+    }
+
+    /// The SSD path's stages, for running them one at a time (benchmarks,
+    /// tools); `None` with the landmarks backend.
+    #[allow(clippy::type_complexity)]
+    pub fn stages(&mut self) -> Option<(&mut Preprocessor, &mut SsdDetector, &mut Decoder, &mut GraspStage)> {
+        match &mut self.fingertips {
+            Fingertips::Ssd { pre, detector, decoder } => Some((pre, detector, decoder, &mut self.grasp)),
+            Fingertips::Landmarks(_) => None,
+        }
     }
 }

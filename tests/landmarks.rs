@@ -1,0 +1,127 @@
+//! The landmarks fingertip backend on a real photograph no one here made:
+//! Debian's opencv-doc ships handSrc.jpg (an open left hand, 640x480,
+//! fingers pointing right, thumb up). `.ci/run` fetches it with apt and
+//! makes the model with training/landmarks/setup.sh, both cached under
+//! target/; without them this test says "skipped" and why.
+
+mod common;
+use common::root;
+
+use std::path::PathBuf;
+
+use handover::vision::label::read_rgb;
+use handover::vision::landmarks::{Crop, Hand, LandmarkModel, TIPS};
+
+fn photo() -> Option<PathBuf> {
+    let candidates = [
+        std::env::var_os("HANDOVER_HAND_PHOTO").map(PathBuf::from),
+        Some(root().join("target/landmarks-cache/handSrc.jpg")),
+        Some(PathBuf::from("/usr/share/doc/opencv-doc/opencv4/html/handSrc.jpg")),
+    ];
+    candidates.into_iter().flatten().find(|p| p.is_file())
+}
+
+/// Kovac et al.'s RGB skin rule (uniform daylight): the photo's hand is
+/// pink-beige on a grey-white table, which the rule separates.
+fn skin(rgb: &[u8]) -> bool {
+    let (r, g, b) = (i32::from(rgb[0]), i32::from(rgb[1]), i32::from(rgb[2]));
+    r > 95
+        && g > 40
+        && b > 20
+        && r.max(g).max(b) - r.min(g).min(b) > 15
+        && (r - g).abs() > 15
+        && r > g
+        && r > b
+}
+
+/// The fraction of skin pixels in the (2r+1)^2 window around (x, y).
+fn skin_fraction(img: &handover::vision::label::RgbImage, x: f32, y: f32, r: i64) -> f32 {
+    let (mut n, mut s) = (0, 0);
+    for dy in -r..=r {
+        for dx in -r..=r {
+            let (px, py) = (x.round() as i64 + dx, y.round() as i64 + dy);
+            if px < 0 || py < 0 || px >= i64::from(img.width) || py >= i64::from(img.height) {
+                continue;
+            }
+            let i = (py as usize * img.width as usize + px as usize) * 3;
+            n += 1;
+            s += usize::from(skin(&img.data[i..i + 3]));
+        }
+    }
+    s as f32 / n.max(1) as f32
+}
+
+/// Rings at the fingertip pads (red: the thumb), written as PNG.
+fn draw(img: &handover::vision::label::RgbImage, hand: &Hand, out: &std::path::Path) {
+    let mut data = img.data.clone();
+    for (k, d) in hand.tip_detections().enumerate() {
+        let (cx, cy) = ((d.bbox.x_min + d.bbox.x_max) / 2.0, (d.bbox.y_min + d.bbox.y_max) / 2.0);
+        let colour = if k == 0 { [255, 0, 0] } else { [0, 64, 255] };
+        for step in 0..360 {
+            for radius in [7.0f32, 8.0, 9.0] {
+                let a = (step as f32).to_radians();
+                let (x, y) = ((cx + radius * a.cos()).round() as i64, (cy + radius * a.sin()).round() as i64);
+                if x >= 0 && y >= 0 && x < i64::from(img.width) && y < i64::from(img.height) {
+                    let i = (y as usize * img.width as usize + x as usize) * 3;
+                    data[i..i + 3].copy_from_slice(&colour);
+                }
+            }
+        }
+    }
+    std::fs::write(out, handover::sim::images::png_rgb(img.width, img.height, &data).unwrap()).unwrap();
+}
+
+#[test]
+fn fingertips_on_a_real_photograph_fall_on_skin_at_the_fingers_ends() {
+    let model_path = root().join("models/hand_landmark_lite.onnx");
+    let Some(photo) = photo() else {
+        println!(
+            "skipped: handSrc.jpg not found (apt's opencv-doc; .ci/run caches it in target/landmarks-cache)"
+        );
+        return;
+    };
+    if !model_path.is_file() {
+        println!("skipped: {} absent (training/landmarks/setup.sh makes it)", model_path.display());
+        return;
+    }
+    let img = read_rgb(&photo).unwrap();
+    assert_eq!((img.width, img.height), (640, 480));
+    let mut model = LandmarkModel::load(&model_path).unwrap();
+    // The whole photo, turned upright for the model (its fingers point
+    // right: a quarter turn counter-clockwise), as vision.landmarks.
+    // rotation_deg does for a camera. (Unturned, this photo's thumb tip
+    // lands beside the thumb: the model expects an upright hand.)
+    let rotation = 90;
+    let hand = model.run(&img.frame(), &Crop::whole(img.width, img.height, rotation)).unwrap();
+    assert!(hand.presence > 0.9, "rotation {rotation}: presence {}", hand.presence);
+    let pads: Vec<_> = hand
+        .tip_detections()
+        .map(|d| ((d.bbox.x_min + d.bbox.x_max) / 2.0, (d.bbox.y_min + d.bbox.y_max) / 2.0))
+        .collect();
+    for (k, (&(i, _), &(x, y))) in TIPS.iter().zip(&pads).enumerate() {
+        let (tx, ty) = hand.points[i];
+        // On the finger...
+        let on = skin_fraction(&img, x, y, 2);
+        assert!(on >= 0.6, "rotation {rotation}: tip {k} pad ({x:.0}, {y:.0}) on {:.0}% skin", on * 100.0);
+        // ...at its end: background within reach, not the palm's inside.
+        // (Measured: 41-63% for these five; 100% inside the palm.)
+        let around = skin_fraction(&img, tx, ty, 30);
+        assert!(
+            around < 0.75,
+            "rotation {rotation}: tip {k} ({tx:.0}, {ty:.0}) has {:.0}% skin around it",
+            around * 100.0
+        );
+    }
+    for a in 0..pads.len() {
+        for b in a + 1..pads.len() {
+            let d = ((pads[a].0 - pads[b].0).powi(2) + (pads[a].1 - pads[b].1).powi(2)).sqrt();
+            assert!(d > 25.0, "rotation {rotation}: tips {a} and {b} only {d:.0} px apart");
+        }
+    }
+    // The thumb is the photo's thumb: the topmost tip, left of the others.
+    let thumb = pads[0];
+    assert!(pads[1..].iter().all(|p| p.1 > thumb.1 + 50.0 && p.0 > thumb.0 + 50.0), "{pads:?}");
+    let out = root().join("target/landmarks-handSrc.png");
+    draw(&img, &hand, &out);
+    println!("fingertips drawn on the photo: {} (presence {:.3})", out.display(), hand.presence);
+}
