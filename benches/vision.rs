@@ -107,7 +107,10 @@ fn stages(c: &mut Criterion) {
         b.iter(|| dec.decode(black_box(&boxes), black_box(&scores), 320, 180).map(|d| d.len()))
     });
 
-    let config = parse(DEFAULT_CONFIG_TOML, "config.toml").expect("default config");
+    let mut config = parse(DEFAULT_CONFIG_TOML, "config.toml").expect("default config");
+    // One frame over and over is a frozen camera: the whole-path benches
+    // would time the fault verdict, not the detector.
+    config.vision.frozen_frames = 0;
     let mut grasp =
         GraspStage::new(GraspParams::from_config(&config.object), Camera::default_320x180().color, 320 * 180);
     let dets = truth_detections(&gt);

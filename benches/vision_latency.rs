@@ -23,8 +23,20 @@ fn main() {
         println!("skipped: {} not trained yet", config.vision.detector_model.display());
         return;
     }
+    measure(&config, root, "SSD");
+    // The landmarks backend on the same frames (its weights come from a setup script).
+    let mut lm = config.clone();
+    lm.vision.detector = handover::config::FingertipBackend::Landmarks;
+    if root.join(&lm.vision.landmarks.model).is_file() {
+        measure(&lm, root, "hand landmarks");
+    } else {
+        println!("skipped: {} absent (training/landmarks/setup.sh)", lm.vision.landmarks.model.display());
+    }
+}
+
+fn measure(config: &handover::config::Config, root: &Path, backend: &str) {
     let n: usize = std::env::var("VISION_LATENCY_FRAMES").ok().and_then(|v| v.parse().ok()).unwrap_or(2000);
-    let mut pipeline = VisionPipeline::load(&config, root).expect("pipeline loads");
+    let mut pipeline = VisionPipeline::load(config, root).expect("pipeline loads");
     // 24 frames spread over one subject's six trials: approach, grasp, action.
     let session = Session::new(&Subject::group(Group::Evaluation)[..1], 1, 0.35, 5).expect("session");
     let renderer = Renderer::new(Camera::from_config(&config.camera), 5, ObjectChoice::PerTrial, 0.35);
@@ -69,7 +81,7 @@ fn main() {
     let q = |p: f64| times[((times.len() - 1) as f64 * p).round() as usize];
     let (p50, p99, max) = (q(0.5), q(0.99), times[times.len() - 1]);
     println!(
-        "vision path (preprocess + SSD + decode + depth/grasp), {}x{}, {n} frames, one thread: \
+        "vision path ({backend}: preprocess + inference + decode + depth/grasp), {}x{}, {n} frames, one thread: \
          p50 {p50:.2} ms, p99 {p99:.2} ms, max {max:.2} ms, {:.0} frames/s at p50 ({grasped} grasped)",
         config.camera.width,
         config.camera.height,

@@ -9,7 +9,9 @@
 #   5. tract (the controller's engine) and ONNX Runtime time the same models
 #      on the same inputs in the same run: the ratio per model (builds the
 #      engines bench in the release profile).
-#   6. Eclipse Cyclone DDS publishes a simulated session as ROS 2 topics in a
+#   6. `handover label` pre-labels rendered frames and a real photograph;
+#      training/voc.py (the SSD training's reader) loads every XML.
+#   7. Eclipse Cyclone DDS publishes a simulated session as ROS 2 topics in a
 #      private network namespace (loopback only); `handover run` with the
 #      ros2 source decides on it (joint states at 40 Hz, then 1 kHz), then
 #      survives its publisher being killed (ros2_live.py; the release
@@ -73,6 +75,40 @@ echo "-- ONNX Runtime agrees with the golden fixtures of the shipped models"
 "$py" "$here/check_models.py" "$root"
 echo "-- tract vs ONNX Runtime, one thread, same models and inputs, same run"
 "$py" "$here/engine_ratio.py" --runs 200 --rounds 2
+echo "-- handover label writes VOC pre-labels that the training pipeline's reader loads"
+if [ -f "$root/models/hand_landmark_lite.onnx" ]; then
+  "$bin" sim images --every 90 --out "$work/render" > /dev/null
+  mkdir -p "$work/label/sim" "$work/label/photo"
+  cp "$work/render/images/"*.png "$work/label/sim/"
+  "$bin" label "$work/label/sim"
+  "$bin" label "$work/label/sim" | grep -q " 0 XML written" || { echo "label overwrote existing XML"; exit 1; }
+  photo="$root/target/landmarks-cache/handSrc.jpg"
+  [ -f "$photo" ] && cp "$photo" "$work/label/photo/" && "$bin" label "$work/label/photo" --whole --rotation 90
+  "$py" - "$work/label" "$root/training" <<'PY'
+import glob, os, sys
+sys.path.insert(0, sys.argv[2])
+from voc import CLASSES, find_image, read_voc
+folder = sys.argv[1]
+for sub in ("sim", "photo"):
+    xmls = sorted(glob.glob(os.path.join(folder, sub, "*.xml")))
+    labels = []
+    for x in xmls:
+        fname, w, h, boxes, lab, diff = read_voc(x)
+        assert find_image(x, fname), x
+        assert w > 0 and h > 0 and boxes.shape == (len(lab), 4), (x, w, h, boxes.shape)
+        labels += [CLASSES[i] for i in lab]
+    counts = {c: labels.count(c) for c in CLASSES[1:]}
+    print(f"{sub}: {len(xmls)} XML loaded by training/voc.py: {counts}")
+    if sub == "sim":
+        # The crop around the configured object box: every image has its object.
+        assert xmls and counts["object"] == len(xmls), counts
+    elif xmls:
+        # The real photograph: one thumb and four fingers.
+        assert (counts["thumb_tip"], counts["finger_tip"]) == (1, 4), counts
+PY
+else
+  echo "skipped: models/hand_landmark_lite.onnx absent (training/landmarks/setup.sh; .ci/landmarks.sh runs it)"
+fi
 echo "-- Cyclone DDS publishes ROS 2 topics; the ros2 source decides on them"
 if unshare -n true 2> /dev/null; then
   cargo build --release --locked --quiet --manifest-path "$root/Cargo.toml"

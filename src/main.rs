@@ -149,6 +149,10 @@ enum Command {
         /// vision.landmarks.object_box (no object label then).
         #[arg(long)]
         whole: bool,
+        /// Turn the images counter-clockwise by this (0, 90, 180, 270) so
+        /// that the fingers point up (default: vision.landmarks.rotation_deg).
+        #[arg(long, value_parser = ["0", "90", "180", "270"])]
+        rotation: Option<String>,
         /// Configuration file (default: the embedded config.toml).
         #[arg(long, short)]
         config: Option<PathBuf>,
@@ -412,7 +416,9 @@ fn main() -> ExitCode {
             sim_windows(config, &subjects, repeats, seed, out)
         }
         Command::Hil { normal_s, fault_s } => hil(normal_s, fault_s),
-        Command::Label { images, force, whole, config } => label(config, images, force, whole),
+        Command::Label { images, force, whole, rotation, config } => {
+            label(config, images, force, whole, rotation.and_then(|r| r.parse().ok()))
+        }
         Command::Bench(BenchCommand::Latency { cycles, speedup, realtime_cycles, json, config }) => {
             let opts = handover::latency::LatencyOptions { cycles, speedup, realtime_cycles };
             bench_latency(config, &opts, json)
@@ -937,8 +943,17 @@ fn record_ros2(
     Ok(())
 }
 
-fn label(path: Option<PathBuf>, dir: PathBuf, force: bool, whole: bool) -> Result<(), AppError> {
-    let loaded = config::load(path.as_deref())?;
+fn label(
+    path: Option<PathBuf>,
+    dir: PathBuf,
+    force: bool,
+    whole: bool,
+    rotation: Option<u32>,
+) -> Result<(), AppError> {
+    let mut loaded = config::load(path.as_deref())?;
+    if let Some(deg) = rotation {
+        loaded.config.vision.landmarks.rotation_deg = deg;
+    }
     let total = handover::vision::label::images_in(&dir)?.len();
     let bar = progress_bar(total as u64, "labelling", "images");
     let opts = handover::vision::label::LabelOptions { force, whole };

@@ -125,3 +125,91 @@ fn fingertips_on_a_real_photograph_fall_on_skin_at_the_fingers_ends() {
     draw(&img, &hand, &out);
     println!("fingertips drawn on the photo: {} (presence {:.3})", out.display(), hand.presence);
 }
+
+#[test]
+fn label_needs_the_model_and_says_how_to_get_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("c.toml");
+    let text = handover::config::DEFAULT_CONFIG_TOML
+        .replace("model = \"models/hand_landmark_lite.onnx\"", "model = \"absent/hand_landmark_lite.onnx\"");
+    std::fs::write(&config, text).unwrap();
+    let out =
+        common::handover(&["label", dir.path().to_str().unwrap(), "--config", config.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(4));
+    let err = common::text(&out.stderr);
+    assert!(
+        err.contains("absent/hand_landmark_lite.onnx") && err.contains("training/landmarks/setup.sh"),
+        "{err}"
+    );
+}
+
+#[test]
+fn label_keeps_existing_xml_unless_forced() {
+    let model_path = root().join("models/hand_landmark_lite.onnx");
+    let Some(photo) = photo() else {
+        println!(
+            "skipped: handSrc.jpg not found (apt's opencv-doc; .ci/run caches it in target/landmarks-cache)"
+        );
+        return;
+    };
+    if !model_path.is_file() {
+        println!("skipped: {} absent (training/landmarks/setup.sh makes it)", model_path.display());
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(&photo, dir.path().join("hand.jpg")).unwrap();
+    let xml = dir.path().join("hand.xml");
+    // A person's corrected label: kept.
+    std::fs::write(&xml, "<annotation>corrected</annotation>\n").unwrap();
+    let d = dir.path().to_str().unwrap();
+    let out = common::handover(&["label", d, "--whole", "--rotation", "90"]);
+    assert_eq!(out.status.code(), Some(0), "{}", common::text(&out.stderr));
+    assert!(common::text(&out.stdout).contains("0 XML written (0 without a hand), 1 kept"));
+    assert_eq!(std::fs::read_to_string(&xml).unwrap(), "<annotation>corrected</annotation>\n");
+    let out = common::handover(&["label", d, "--whole", "--rotation", "90", "--force"]);
+    assert_eq!(out.status.code(), Some(0));
+    let voc = handover::sim::images::Voc::parse(&std::fs::read_to_string(&xml).unwrap()).unwrap();
+    let names: Vec<_> = voc.objects.iter().map(|o| o.name.as_str()).collect();
+    assert_eq!(names, ["thumb_tip", "finger_tip", "finger_tip", "finger_tip", "finger_tip"]);
+    assert_eq!((voc.filename.as_str(), voc.width, voc.height), ("hand.jpg", 640, 480));
+}
+
+#[test]
+fn run_with_the_landmarks_backend_decides_on_the_simulators_session() {
+    let model_path = root().join("models/hand_landmark_lite.onnx");
+    if !model_path.is_file() {
+        println!("skipped: {} absent (training/landmarks/setup.sh makes it)", model_path.display());
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("c.toml");
+    let text = handover::config::DEFAULT_CONFIG_TOML
+        .replace("\ndetector = \"ssd\"\n", "\ndetector = \"landmarks\"\n");
+    assert_ne!(text, handover::config::DEFAULT_CONFIG_TOML);
+    std::fs::write(&config, text.replace("\"models/", &format!("\"{}/models/", root().display()))).unwrap();
+    let log = dir.path().join("log.mcap");
+    let out = common::handover(&[
+        "run",
+        "--config",
+        config.to_str().unwrap(),
+        "--duration",
+        "8",
+        "--log",
+        log.to_str().unwrap(),
+    ]);
+    let stdout = common::text(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "{stdout}\n{}", common::text(&out.stderr));
+    let summary = stdout.lines().find(|l| l.contains("trials scored")).unwrap_or_else(|| panic!("{stdout}"));
+    // About 30 frames a second through the model, no fault: the backend
+    // keeps up at the camera's rate.
+    let verdicts: u64 =
+        summary.split(" vision verdicts").next().and_then(|s| s.rsplit(' ').next()).unwrap().parse().unwrap();
+    assert!(verdicts >= 150, "{summary}");
+    assert!(summary.contains(" 0 faults"), "{summary}");
+    // Never a wrong release: every trial that must hold held. (The
+    // rendered hands' capsule fingers are not hands to MediaPipe's model:
+    // here it finds none, and the receiving trials hold too.)
+    let holds: Vec<_> = stdout.lines().filter(|l| l.contains("expected hold")).collect();
+    assert!(!holds.is_empty() && holds.iter().all(|l| l.ends_with("expected hold: ok")), "{stdout}");
+    assert!(std::fs::metadata(&log).unwrap().len() > 0);
+}
