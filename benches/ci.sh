@@ -24,7 +24,8 @@ cargo bench --locked --quiet --bench core -- "${short[@]}" 2>&1 | grep -E "^[a-z
 cargo bench --locked --quiet --bench vision -- "${short[@]}" 2>&1 | grep -E "^[a-z_0-9]+ |time:|skipped" || true
 VISION_LATENCY_FRAMES=$frames cargo bench --locked --quiet --bench vision_latency > "$out/vision_latency.txt"
 cat "$out/vision_latency.txt"
-grep '^{' "$out/vision_latency.txt" > "$out/vision_latency.json"
+# The SSD path has the budget; the landmarks path (when its model is there) is printed.
+grep '^{"backend":"ssd"' "$out/vision_latency.txt" > "$out/vision_latency.json"
 cargo run --release --locked --quiet -- bench latency --cycles "$cycles" --realtime-cycles "$rt_cycles" \
     --json "$out/latency.json"
 cargo bench --locked --quiet --bench budgets -- "$out"

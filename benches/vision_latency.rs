@@ -88,7 +88,8 @@ fn measure(config: &handover::config::Config, root: &Path, backend: &str) {
         1e3 / p50
     );
     println!(
-        "{{\"frames\":{n},\"p50_ms\":{p50:.3},\"p99_ms\":{p99:.3},\"max_ms\":{max:.3},\"fps_at_p50\":{:.1},{}}}",
+        "{{\"backend\":\"{}\",\"frames\":{n},\"p50_ms\":{p50:.3},\"p99_ms\":{p99:.3},\"max_ms\":{max:.3},\"fps_at_p50\":{:.1},{}}}",
+        if backend == "SSD" { "ssd" } else { "landmarks" },
         1e3 / p50,
         stage_json.join(",")
     );
