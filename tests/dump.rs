@@ -8,7 +8,7 @@ use std::process::{Command, Output};
 use std::time::Duration;
 
 use handover::config::{parse, Config, DEFAULT_CONFIG_TOML};
-use handover::dump::file::{DumpError, DumpReader, DumpWriter, Encoding};
+use handover::dump::file::{DumpError, DumpMessage, DumpReader, DumpWriter, Encoding};
 use handover::dump::log_msgs::DecisionMsg;
 use handover::dump::record::{write_scripted_dump, Frames};
 use handover::dump::ros2::{Header, Image, JointState, RosMessage, StringMsg};
@@ -114,6 +114,22 @@ fn a_recorder_killed_with_sigkill_leaves_a_readable_dump() {
     assert!(text(&out.stdout).contains("the dump was truncated"), "{}", text(&out.stdout));
 }
 
+/// Copies `src` into `dst` on the same channels; `edit` gives what to write
+/// for each message: `(log time, bytes)` pairs.
+fn rewrite_dump(src: &Path, dst: &Path, mut edit: impl FnMut(&DumpMessage) -> Vec<(u64, Vec<u8>)>) {
+    let mut w = DumpWriter::create(dst, Duration::from_secs(1)).unwrap();
+    for m in DumpReader::open(src).unwrap().messages().unwrap() {
+        let m = m.unwrap();
+        let schema = m.channel.schema.as_ref().unwrap();
+        let schema_text = std::str::from_utf8(&schema.data).unwrap();
+        let ch = w.channel(m.topic(), &schema.name, schema_text, Encoding::Ros2).unwrap();
+        for (ns, bytes) in edit(&m) {
+            w.write(ch, ns, &bytes).unwrap();
+        }
+    }
+    w.finish().unwrap();
+}
+
 #[test]
 fn a_1_khz_recording_replays_at_the_models_rate_by_stamp() {
     // The scripted session re-written as ros2_control at 1 kHz would give
@@ -122,33 +138,27 @@ fn a_1_khz_recording_replays_at_the_models_rate_by_stamp() {
     let slow = dir.path().join("slow.mcap");
     write_scripted_dump(&config(), &slow, 7.5, START_NS, Frames::None).unwrap();
     let fast = dir.path().join("fast.mcap");
-    let mut w = DumpWriter::create(&fast, Duration::from_secs(1)).unwrap();
     let mut written = 0u64;
-    for m in DumpReader::open(&slow).unwrap().messages().unwrap() {
-        let m = m.unwrap();
-        let schema = m.channel.schema.as_ref().unwrap();
-        let ch = w
-            .channel(m.topic(), &schema.name, std::str::from_utf8(&schema.data).unwrap(), Encoding::Ros2)
-            .unwrap();
+    rewrite_dump(&slow, &fast, |m| {
         if m.topic() != "/joint_states" {
-            w.write(ch, m.log_time_ns, &m.data).unwrap();
-            continue;
+            return vec![(m.log_time_ns, m.data.to_vec())];
         }
         let js = JointState::decode(&m.data).unwrap();
-        for k in 0..25u64 {
-            let ns = m.log_time_ns + k * 1_000_000;
-            let stamped = JointState {
-                header: Header {
-                    stamp: handover::dump::ros2::Time::from_nanos(ns as i64).unwrap(),
-                    ..js.header.clone()
-                },
-                ..js.clone()
-            };
-            w.write(ch, ns, &stamped.encode().unwrap()).unwrap();
-            written += 1;
-        }
-    }
-    w.finish().unwrap();
+        (0..25u64)
+            .map(|k| {
+                let ns = m.log_time_ns + k * 1_000_000;
+                let stamped = JointState {
+                    header: Header {
+                        stamp: handover::dump::ros2::Time::from_nanos(ns as i64).unwrap(),
+                        ..js.header.clone()
+                    },
+                    ..js.clone()
+                };
+                written += 1;
+                (ns, stamped.encode().unwrap())
+            })
+            .collect()
+    });
     assert_eq!(written, 300 * 25);
     let out = replay(&fast, &dir.path().join("fast.log.mcap"));
     let stdout = text(&out.stdout);
@@ -177,15 +187,9 @@ fn colour_and_depth_stamped_apart_pair_within_the_tolerance() {
         .unwrap();
     let pairs = |shift_ms: u64, config: Option<&Path>| {
         let shifted = dir.path().join(format!("shift{shift_ms}.mcap"));
-        let mut w = DumpWriter::create(&shifted, Duration::from_secs(1)).unwrap();
-        for m in DumpReader::open(&dump).unwrap().messages().unwrap() {
-            let m = m.unwrap();
-            let schema = m.channel.schema.as_ref().unwrap();
-            let schema_text = std::str::from_utf8(&schema.data).unwrap();
-            let ch = w.channel(m.topic(), &schema.name, schema_text, Encoding::Ros2).unwrap();
+        rewrite_dump(&dump, &shifted, |m| {
             if m.topic() != "/camera/depth/image_raw" {
-                w.write(ch, m.log_time_ns, &m.data).unwrap();
-                continue;
+                return vec![(m.log_time_ns, m.data.to_vec())];
             }
             let img = Image::decode(&m.data).unwrap();
             let ns = img.header.stamp.as_nanos() + (shift_ms * 1_000_000) as i64;
@@ -196,9 +200,8 @@ fn colour_and_depth_stamped_apart_pair_within_the_tolerance() {
                 },
                 ..img
             };
-            w.write(ch, m.log_time_ns + shift_ms * 1_000_000, &moved.encode().unwrap()).unwrap();
-        }
-        w.finish().unwrap();
+            vec![(m.log_time_ns + shift_ms * 1_000_000, moved.encode().unwrap())]
+        });
         // The default config: the SSD looks at every pair.
         let log = dir.path().join("log.mcap");
         let mut args = vec!["replay", shifted.to_str().unwrap(), "--log", log.to_str().unwrap()];

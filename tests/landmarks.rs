@@ -21,6 +21,23 @@ fn photo() -> Option<PathBuf> {
     candidates.into_iter().flatten().find(|p| p.is_file())
 }
 
+/// The converted model and the photograph, or `None` after saying which is
+/// missing ("skipped: why").
+fn model_and_photo() -> Option<(PathBuf, PathBuf)> {
+    let model_path = root().join("models/hand_landmark_lite.onnx");
+    let Some(photo) = photo() else {
+        println!(
+            "skipped: handSrc.jpg not found (apt's opencv-doc; .ci/run caches it in target/landmarks-cache)"
+        );
+        return None;
+    };
+    if !model_path.is_file() {
+        println!("skipped: {} absent (training/landmarks/setup.sh makes it)", model_path.display());
+        return None;
+    }
+    Some((model_path, photo))
+}
+
 /// Kovac et al.'s RGB skin rule (uniform daylight): the photo's hand is
 /// pink-beige on a grey-white table, which the rule separates.
 fn skin(rgb: &[u8]) -> bool {
@@ -73,17 +90,7 @@ fn draw(img: &handover::vision::label::RgbImage, hand: &Hand, out: &std::path::P
 
 #[test]
 fn fingertips_on_a_real_photograph_fall_on_skin_at_the_fingers_ends() {
-    let model_path = root().join("models/hand_landmark_lite.onnx");
-    let Some(photo) = photo() else {
-        println!(
-            "skipped: handSrc.jpg not found (apt's opencv-doc; .ci/run caches it in target/landmarks-cache)"
-        );
-        return;
-    };
-    if !model_path.is_file() {
-        println!("skipped: {} absent (training/landmarks/setup.sh makes it)", model_path.display());
-        return;
-    }
+    let Some((model_path, photo)) = model_and_photo() else { return };
     let img = read_rgb(&photo).unwrap();
     assert_eq!((img.width, img.height), (640, 480));
     let mut model = LandmarkModel::load(&model_path).unwrap();
@@ -145,17 +152,7 @@ fn label_needs_the_model_and_says_how_to_get_it() {
 
 #[test]
 fn label_keeps_existing_xml_unless_forced() {
-    let model_path = root().join("models/hand_landmark_lite.onnx");
-    let Some(photo) = photo() else {
-        println!(
-            "skipped: handSrc.jpg not found (apt's opencv-doc; .ci/run caches it in target/landmarks-cache)"
-        );
-        return;
-    };
-    if !model_path.is_file() {
-        println!("skipped: {} absent (training/landmarks/setup.sh makes it)", model_path.display());
-        return;
-    }
+    let Some((_, photo)) = model_and_photo() else { return };
     let dir = tempfile::tempdir().unwrap();
     std::fs::copy(&photo, dir.path().join("hand.jpg")).unwrap();
     let xml = dir.path().join("hand.xml");
