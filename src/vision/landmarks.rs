@@ -200,11 +200,12 @@ impl LandmarkModel {
         let (points, presence) = (view(0)?, view(1)?);
         let presence = presence.iter().next().copied().unwrap_or(0.0);
         let mut hand = Hand { presence, points: [(0.0, 0.0); LANDMARKS] };
-        for (i, p) in hand.points.iter_mut().enumerate() {
-            let (u, v) = (
-                points.as_slice().map_or(0.0, |s| s[3 * i]),
-                points.as_slice().map_or(0.0, |s| s[3 * i + 1]),
-            );
+        // (x, y, z) per landmark; the load checked there are 21. A short
+        // output would read NaN and be refused below.
+        let mut xyz = points.iter().copied();
+        for p in hand.points.iter_mut() {
+            let (u, v) = (xyz.next().unwrap_or(f32::NAN), xyz.next().unwrap_or(f32::NAN));
+            xyz.next(); // z, relative depth: unused
             *p = crop.to_image(u, v);
         }
         if !presence.is_finite() || hand.points.iter().any(|(x, y)| !x.is_finite() || !y.is_finite()) {
