@@ -21,6 +21,7 @@ fn ring(c: &mut Criterion) {
             w.push(black_box(&TorqueSample {
                 time: Timestamp::from_nanos(i * PERIOD_NS),
                 torques_nm: [1.0; JOINTS],
+                positions_rad: None,
             }))
         })
     });
@@ -31,7 +32,11 @@ fn ring(c: &mut Criterion) {
 fn classifier(c: &mut Criterion) {
     let (mut w, r) = TorqueRing::pair(40, PERIOD_NS * 3 / 2);
     for i in 0..40 {
-        w.push(&TorqueSample { time: Timestamp::from_nanos(i * PERIOD_NS), torques_nm: [0.5; JOINTS] });
+        w.push(&TorqueSample {
+            time: Timestamp::from_nanos(i * PERIOD_NS),
+            torques_nm: [0.5; JOINTS],
+            positions_rad: None,
+        });
     }
     let mut win = TorqueWindow::new(40);
     r.read_into(&mut win).unwrap();

@@ -12,7 +12,6 @@ use std::time::Instant;
 use handover::config::{parse, DEFAULT_CONFIG_TOML};
 use handover::dump::file::DumpReader;
 use handover::dump::record::{write_scripted_dump, Frames};
-use handover::dump::replay::torques_by_name;
 use handover::dump::ros2::{Image, JointState, RosMessage, StringMsg};
 
 fn main() {
@@ -49,7 +48,7 @@ fn main() {
             match m.topic() {
                 "/joint_states" => {
                     let js = JointState::decode(&m.data).unwrap();
-                    std::hint::black_box(torques_by_name(&js, &config.torque.joint_names).unwrap());
+                    std::hint::black_box(js.joints_by_name(&config.torque.joint_names).unwrap());
                     torques += 1;
                 }
                 "/camera/color/image_raw" | "/camera/depth/image_raw" => {

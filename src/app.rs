@@ -52,6 +52,8 @@ pub enum AppError {
     Ros2(#[from] crate::sources::ros2::Ros2Error),
     #[error(transparent)]
     Label(#[from] crate::vision::label::LabelError),
+    #[error(transparent)]
+    Calibration(#[from] crate::torque::calibration::CalibrationError),
     /// Options that contradict each other or the configuration.
     #[error("{0}")]
     Usage(String),
@@ -98,6 +100,7 @@ impl AppError {
             AppError::Label(crate::vision::label::LabelError::Model(_)) => exit::MODEL,
             AppError::Label(_) => exit::DUMP,
             AppError::Ros2(_) => exit::RUNTIME,
+            AppError::Calibration(_) => exit::DUMP,
         }
     }
 }
@@ -187,6 +190,67 @@ pub fn replay_hand(loaded: &LoadedConfig) -> Result<Box<dyn Hand>, AppError> {
         .map_err(|source| AppError::Hand { transport: "log", source })?;
     hand.connect().map_err(|source| AppError::Hand { transport: "log", source })?;
     Ok(Box::new(hand))
+}
+
+/// Up to `seconds` of joint states: from `dump` (by log time), or live from
+/// the configured torque source.
+pub fn calibration_samples(
+    loaded: &LoadedConfig,
+    dump: Option<&std::path::Path>,
+    seconds: f64,
+) -> Result<Vec<crate::domain::TorqueSample>, AppError> {
+    use crate::domain::TorqueSample;
+    use crate::dump::ros2::{JointState, RosMessage};
+    let c = &loaded.config;
+    let max = (seconds * c.torque.rate_hz).ceil() as usize;
+    let mut out = Vec::new();
+    match dump {
+        Some(path) => {
+            let reader = crate::dump::file::DumpReader::open(path)?;
+            for m in reader.messages()? {
+                let m = match m {
+                    Ok(m) => m,
+                    Err(crate::dump::file::DumpError::Truncated { .. }) => break,
+                    Err(e) => return Err(e.into()),
+                };
+                if m.topic() != c.topics.joint_states {
+                    continue;
+                }
+                let bad = |why: String| crate::dump::file::DumpError::Message {
+                    file: path.to_path_buf(),
+                    topic: m.topic().to_string(),
+                    index: m.index,
+                    message: why,
+                };
+                let js = JointState::decode(&m.data).map_err(|e| bad(e.to_string()))?;
+                let r = js.joints_by_name(&c.torque.joint_names).map_err(bad)?;
+                let time = crate::time::Timestamp::from_nanos(m.log_time_ns);
+                out.push(TorqueSample { time, torques_nm: r.torques_nm, positions_rad: r.positions_rad });
+                // Ten seconds of a 1 kHz stream is plenty as well.
+                if out.len() >= max.max(1) * 25 {
+                    break;
+                }
+            }
+            // Reduce a faster stream to the configured rate's worth of time.
+            if let Some(first) = out.first().map(|s| s.time) {
+                let end = first.saturating_add(std::time::Duration::from_secs_f64(seconds));
+                out.retain(|s| s.time <= end);
+            }
+        }
+        None => {
+            let (_, mut torque, _) = live_sources(loaded)?;
+            let stop = std::sync::atomic::AtomicBool::new(false);
+            let start = std::time::Instant::now();
+            while out.len() < max && start.elapsed().as_secs_f64() < seconds * 2.0 + 1.0 {
+                match torque.next(&stop) {
+                    Some(crate::sources::TorqueItem::Sample(s)) => out.push(s),
+                    Some(_) => {}
+                    None => break,
+                }
+            }
+        }
+    }
+    Ok(out)
 }
 
 /// A clock and the torque and camera sources paced on it.

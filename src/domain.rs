@@ -7,12 +7,16 @@ use serde::{Deserialize, Serialize};
 /// Joints of the Kinova Gen3 7-DOF arm.
 pub const JOINTS: usize = 7;
 
-/// One sample of the 7 joint torques (N·m, as the actuators report them)
-/// and the time it was measured.
+/// One sample of the 7 joint torques (N·m, as the actuators report them),
+/// the joint angles they were measured at, and the time it was measured.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TorqueSample {
     pub time: Timestamp,
     pub torques_nm: [f64; JOINTS],
+    /// Joint angles (rad; JointState `position`), where the source has them.
+    /// Without them the arm model needs a configured fixed pose
+    /// (`torque.fixed_pose_deg`).
+    pub positions_rad: Option<[f64; JOINTS]>,
 }
 
 /// Why a torque sample cannot be used.
@@ -22,7 +26,13 @@ pub enum SampleError {
     NotFinite { joint: usize, value: f64 },
     #[error("joint {joint} torque {value:.3} N·m is beyond the sensor range ±{limit:.1} N·m")]
     OutOfRange { joint: usize, value: f64, limit: f64 },
+    #[error("joint {joint} position is not a finite angle within ±{MAX_POSITION_RAD} rad ({value})")]
+    BadPosition { joint: usize, value: f64 },
 }
+
+/// Joint angles beyond this are no reading (continuous joints may be
+/// reported unwrapped, a few turns at most).
+pub const MAX_POSITION_RAD: f64 = 64.0;
 
 impl TorqueSample {
     /// Checks every joint against the sensor range. NaN and infinities are
@@ -34,6 +44,11 @@ impl TorqueSample {
             }
             if value.abs() > limit {
                 return Err(SampleError::OutOfRange { joint, value, limit });
+            }
+        }
+        for (joint, &value) in self.positions_rad.iter().flatten().enumerate() {
+            if !(value.is_finite() && value.abs() <= MAX_POSITION_RAD) {
+                return Err(SampleError::BadPosition { joint, value });
             }
         }
         Ok(())
@@ -310,12 +325,22 @@ mod tests {
     #[test]
     fn sample_validation_rejects_nan_inf_and_range() {
         let range = [39.0, 39.0, 39.0, 39.0, 9.0, 9.0, 9.0];
-        let mut s = TorqueSample { time: Timestamp::ZERO, torques_nm: [0.0; JOINTS] };
+        let mut s = TorqueSample { time: Timestamp::ZERO, torques_nm: [0.0; JOINTS], positions_rad: None };
         assert!(s.validate(&range).is_ok());
         s.torques_nm[2] = f64::NAN;
         assert!(matches!(s.validate(&range), Err(SampleError::NotFinite { joint: 2, .. })));
+        s.torques_nm = [0.0; JOINTS];
+        s.positions_rad = Some([0.1; JOINTS]);
+        assert!(s.validate(&range).is_ok());
+        s.positions_rad.as_mut().unwrap()[4] = f64::NAN;
+        assert!(matches!(s.validate(&range), Err(SampleError::BadPosition { joint: 4, .. })));
         s.torques_nm[2] = f64::NEG_INFINITY;
         assert!(matches!(s.validate(&range), Err(SampleError::NotFinite { joint: 2, .. })));
+        s.torques_nm = [0.0; JOINTS];
+        s.positions_rad = Some([0.1; JOINTS]);
+        assert!(s.validate(&range).is_ok());
+        s.positions_rad.as_mut().unwrap()[4] = f64::NAN;
+        assert!(matches!(s.validate(&range), Err(SampleError::BadPosition { joint: 4, .. })));
         s.torques_nm[2] = 0.0;
         s.torques_nm[5] = -9.5;
         assert!(matches!(s.validate(&range), Err(SampleError::OutOfRange { joint: 5, .. })));

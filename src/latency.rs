@@ -154,7 +154,7 @@ pub enum LatencyError {
     #[error(transparent)]
     Model(#[from] crate::torque::ModelError),
     #[error(transparent)]
-    Arm(#[from] crate::sim::arm::ArmError),
+    Arm(#[from] crate::arm::ArmError),
     #[error(transparent)]
     Runtime(#[from] crate::runtime::RuntimeError),
     #[error("{releases} releases decided but {taps} seen on the tty")]

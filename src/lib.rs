@@ -2,6 +2,7 @@
 //! to a person. See ARCHITECTURE.md for the bird's-eye view.
 
 pub mod app;
+pub mod arm;
 pub mod config;
 pub mod domain;
 pub mod dump;

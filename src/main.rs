@@ -91,6 +91,25 @@ enum Command {
         #[arg(long)]
         log: Option<PathBuf>,
     },
+    /// Fit a still, loaded arm's joint torques to the Gen3 model: both
+    /// torque signs, the payload and each joint's residual, and whether the
+    /// controller's calibration check (torque.sign, torque.offsets_nm,
+    /// [torque.calibration]) accepts them. From a dump or live (the
+    /// configured source) for --seconds. Exit 6 when no still stretch is
+    /// found or the dump is unreadable.
+    Calibrate {
+        /// A dump of the still arm (joint states with positions).
+        dump: Option<PathBuf>,
+        /// Read the configured torque source instead of a dump.
+        #[arg(long)]
+        live: bool,
+        /// How much of the stream to use (s).
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Configuration file (default: the embedded config.toml).
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+    },
     /// Record the configured sources into a dump (MCAP, ROS 2 messages).
     ///
     /// lz4 chunks, flushed at least once a second: a recorder that is killed
@@ -240,6 +259,14 @@ enum SimCommand {
         /// demos; 3.5 s a trial).
         #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
         trials: Option<u32>,
+        /// Where the arm presents and what it holds: fixed (the paper's home
+        /// pose, object.mass_kg), training (the training ranges), shifted
+        /// (every factor outside them; src/sim/world.rs).
+        #[arg(long, value_parser = ["fixed", "training", "shifted"], default_value = "fixed")]
+        world: String,
+        /// Short for --world shifted: an evaluation outside every training range.
+        #[arg(long, conflicts_with = "world")]
+        shifted: bool,
     },
     /// Render image training sets: images/NAME.png (RGB), images/NAME.xml
     /// (Pascal VOC as labelImg writes it: thumb_tip, finger_tip, object),
@@ -291,7 +318,28 @@ enum SimCommand {
         /// Configuration file (default: the embedded config.toml).
         #[arg(long, short)]
         config: Option<PathBuf>,
+        /// The world the windows come from (see `sim session --world`).
+        #[arg(long, value_parser = ["fixed", "training", "shifted"], default_value = "training")]
+        world: String,
+        /// Restrict the training world to one side of a factor (for
+        /// leave-factor-out evaluations): poses-left, poses-right, light,
+        /// heavy, clean-sensor, rough-sensor.
+        #[arg(long, value_parser = ["poses-left", "poses-right", "light", "heavy", "clean-sensor", "rough-sensor"])]
+        only: Option<String>,
+        /// Raw joint torques instead of the features (torque::features).
+        #[arg(long)]
+        raw: bool,
     },
+}
+
+/// A `--world` (and `--only`) as the simulator's world.
+fn world(name: &str, only: Option<&str>, object_mass_kg: f64) -> handover::sim::world::World {
+    use handover::sim::world::{Factor, World};
+    match name {
+        "training" => World::Training { only: only.and_then(Factor::from_name) },
+        "shifted" => World::Shifted,
+        _ => World::Fixed { object_mass_kg },
+    }
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -383,6 +431,7 @@ fn main() -> ExitCode {
         Command::Run { config, duration, log, inject } => run(config, duration, log, &inject),
         Command::Eval { dump, modes, out, config } => eval(config, dump, &modes, out),
         Command::Replay { dump, config, realtime, log } => replay(config, dump, realtime, log),
+        Command::Calibrate { dump, live, seconds, config } => calibrate(config, dump, live, seconds),
         Command::Record {
             out,
             config,
@@ -406,14 +455,25 @@ fn main() -> ExitCode {
             });
             record(config, out, duration, protocol)
         }
-        Command::Sim(SimCommand::Session { subjects, repeats, seed, out, config, frames, trials }) => {
-            sim_session(config, &subjects, repeats, seed, out, frames, trials)
+        Command::Sim(SimCommand::Session {
+            subjects,
+            repeats,
+            seed,
+            out,
+            config,
+            frames,
+            trials,
+            world,
+            shifted,
+        }) => {
+            let world = if shifted { "shifted".to_string() } else { world };
+            sim_session(config, &subjects, repeats, seed, out, frames, trials, &world)
         }
         Command::Sim(SimCommand::Images { subjects, repeats, every, seed, sample, force, out, config }) => {
             sim_images(config, &subjects, ImageArgs { repeats, every, seed, sample, force }, out)
         }
-        Command::Sim(SimCommand::Windows { subjects, repeats, seed, out, config }) => {
-            sim_windows(config, &subjects, repeats, seed, out)
+        Command::Sim(SimCommand::Windows { subjects, repeats, seed, out, config, world, only, raw }) => {
+            sim_windows(config, &subjects, repeats, seed, out, (&world, only.as_deref(), raw))
         }
         Command::Hil { normal_s, fault_s } => hil(normal_s, fault_s),
         Command::Label { images, force, whole, rotation, config } => {
@@ -542,7 +602,8 @@ impl Printer {
         }
         let scored = self.tracker.scored().count();
         let ok = self.tracker.scored().filter(|o| o.success()).count();
-        println!("handover: {scored} trials scored, {ok} as expected; {counts}");
+        let early = self.tracker.scored().filter(|o| o.early).count();
+        println!("handover: {scored} trials scored, {ok} as expected, {early} early releases; {counts}");
         if let Some(e) = &self.log_error {
             eprintln!("warning: the decision log stopped early: {e}");
         }
@@ -657,6 +718,19 @@ fn replay(
     }
 }
 
+fn calibrate(path: Option<PathBuf>, dump: Option<PathBuf>, live: bool, seconds: f64) -> Result<(), AppError> {
+    let loaded = config::load(path.as_deref())?;
+    if dump.is_some() == live {
+        return Err(AppError::Usage("calibrate needs a DUMP or --live (one of them)".to_string()));
+    }
+    let samples = app::calibration_samples(&loaded, dump.as_deref(), seconds)?;
+    let cfg = loaded.config.torque.features();
+    let min = ((seconds * 0.5).min(2.0) * loaded.config.torque.rate_hz).ceil() as usize;
+    let report = handover::torque::calibration::report(&cfg, &samples, min, samples.len())?;
+    print!("{}", report.text(cfg.sign));
+    Ok(())
+}
+
 fn group(name: &str) -> handover::sim::receiver::Group {
     use handover::sim::receiver::Group;
     if name == "collection" {
@@ -672,21 +746,34 @@ fn sim_windows(
     repeats: u32,
     seed: u64,
     out: PathBuf,
+    (world_name, only, raw): (&str, Option<&str>, bool),
 ) -> Result<(), AppError> {
     let loaded = config::load(path.as_deref())?;
     let c = &loaded.config;
     let t0 = Instant::now();
     let subjects = handover::sim::receiver::Subject::group(group(name));
-    let session = handover::sim::session::Session::new(&subjects, repeats, c.object.mass_kg, seed)
+    let w = world(world_name, only, c.object.mass_kg);
+    let session = handover::sim::session::Session::in_world(&subjects, repeats, w, seed)
         .map_err(handover::sim::SimError::from)?;
-    let windows = handover::sim::windows::cut(&session, c.torque.rate_hz, c.torque.window_len(), seed)?;
-    handover::sim::windows::write(&out, &windows, c.torque.window_len()).map_err(|source| {
+    let features = (!raw).then(|| c.torque.features());
+    let cut = handover::sim::windows::cut(
+        &session,
+        c.torque.rate_hz,
+        c.torque.window_len(),
+        seed,
+        features.as_ref(),
+    )?;
+    handover::sim::windows::write(&out, &cut.windows, c.torque.window_len()).map_err(|source| {
         AppError::Dump(handover::dump::file::DumpError::Io { file: out.clone(), source })
     })?;
     println!(
-        "handover: {} labelled windows ({} subjects x 6 actions x {repeats}) into {} in {:.2} s",
-        windows.len(),
+        "handover: {} labelled windows of {} ({} subjects x 6 actions x {repeats}, world {world_name}{}; {} trials \
+         refused by the calibration check) into {} in {:.2} s",
+        cut.windows.len(),
+        if raw { "raw torques" } else { handover::torque::features::FEATURES },
         subjects.len(),
+        only.map(|o| format!(" only {o}")).unwrap_or_default(),
+        cut.refused_trials,
         out.display(),
         t0.elapsed().as_secs_f64()
     );
@@ -707,6 +794,7 @@ fn progress_bar(len: u64, what: &str, unit: &str) -> indicatif::ProgressBar {
     bar
 }
 
+#[allow(clippy::too_many_arguments)] // the subcommand's flags, one each
 fn sim_session(
     path: Option<PathBuf>,
     name: &str,
@@ -715,6 +803,7 @@ fn sim_session(
     out: PathBuf,
     frames: bool,
     trials: Option<u32>,
+    world_name: &str,
 ) -> Result<(), AppError> {
     use handover::sim::receiver::Subject;
     use handover::sim::render::scene::{ObjectChoice, Renderer};
@@ -722,8 +811,13 @@ fn sim_session(
     let c = &loaded.config;
     let t0 = Instant::now();
     let subjects = Subject::group(group(name));
-    let mut session = handover::sim::session::Session::new(&subjects, repeats, c.object.mass_kg, seed)
-        .map_err(handover::sim::SimError::from)?;
+    let mut session = handover::sim::session::Session::in_world(
+        &subjects,
+        repeats,
+        world(world_name, None, c.object.mass_kg),
+        seed,
+    )
+    .map_err(handover::sim::SimError::from)?;
     if let Some(n) = trials {
         session.trials.truncate(n as usize);
     }

@@ -65,7 +65,11 @@ fn ring_push_and_window_read_do_not_allocate() {
         torques[i as usize % JOINTS] = i as f64 * 1e-3;
         // Every 1000th sample comes late, exercising the gap path too.
         let late = if i % 1000 == 999 { PERIOD_NS } else { 0 };
-        writer.push(&TorqueSample { time: Timestamp::from_nanos(i * PERIOD_NS + late), torques_nm: torques });
+        writer.push(&TorqueSample {
+            time: Timestamp::from_nanos(i * PERIOD_NS + late),
+            torques_nm: torques,
+            positions_rad: None,
+        });
         if reader.read_into(&mut window).is_ok() {
             read += 1;
         }
@@ -146,7 +150,11 @@ fn a_torque_cycle_allocates_only_inside_the_model_call() {
     let mut alone = load();
     let (mut w, r) = TorqueRing::pair(40, PERIOD_NS * 3 / 2);
     for i in 0..40 {
-        w.push(&TorqueSample { time: Timestamp::from_nanos(i * PERIOD_NS), torques_nm: [0.5; JOINTS] });
+        w.push(&TorqueSample {
+            time: Timestamp::from_nanos(i * PERIOD_NS),
+            torques_nm: [0.5; JOINTS],
+            positions_rad: None,
+        });
     }
     let mut window = TorqueWindow::new(40);
     r.read_into(&mut window).unwrap();
@@ -157,20 +165,31 @@ fn a_torque_cycle_allocates_only_inside_the_model_call() {
     alone.classify(&window).unwrap();
     let per_call = allocations() - before;
 
+    // The features (arm model, wrench estimate) run too, when the model reads them.
+    let features = alone.wants_features();
     let (writer, reader) = TorqueRing::pair(40, PERIOD_NS * 3 / 2);
-    let mut intake = Intake::new(writer, &config.torque);
+    let mut intake = Intake::new(writer, &config.torque, features);
     let mut classify = Classify::new(load(), reader, 1);
-    let mut fsm = Fsm::new(FsmConfig::new(FusionMode::Fusion, &config), Timestamp::ZERO);
+    let mut fsm = Fsm::new(FsmConfig::for_model(FusionMode::Fusion, &config, features), Timestamp::ZERO);
     let counters = Counters::default();
     let mut sink = |_d: handover::runtime::decisions::Decision| {};
+    let home = [0.0f64, 15.0, 180.0, 230.0, 0.0, 55.0, 90.0].map(f64::to_radians);
+    let arm = handover::arm::Gen3::urdf();
+    let object = handover::arm::Payload { mass_kg: 0.35, com_ee: nalgebra::Vector3::new(0.0, 0.0, 0.16) };
+    let still = arm.gravity_torques(&home, &[handover::arm::Payload::SDH, object]).unwrap();
     let mut cycle = |i: u64| {
         let now = Timestamp::from_nanos(i * PERIOD_NS);
-        // A slow pull on joint 2, over a hold pattern.
-        let mut torques_nm = [0.3; JOINTS];
-        torques_nm[1] += (i % 160) as f64 * 0.05;
-        let sample = TorqueSample { time: now, torques_nm };
+        // A still arm (as Kinova reports it: -holding) with a slow pull on
+        // joint 2 and a little noise on the others.
+        let mut torques_nm: [f64; JOINTS] =
+            std::array::from_fn(|j| -still[j] + 0.01 * ((i * 7 + j as u64) % 5) as f64);
+        torques_nm[1] += (i % 160) as f64 * 0.005;
+        let sample = TorqueSample { time: now, torques_nm, positions_rad: Some(home) };
         let accepted = intake.accept(&sample, &counters);
-        assert!(accepted.stored && accepted.fault.is_none());
+        assert!(accepted.stored && accepted.fault.is_none(), "{accepted:?}");
+        if let Some(e) = accepted.evidence {
+            step_fsm(&mut fsm, e, now, &counters, &mut sink);
+        }
         let mut verdicts = 0;
         if let Some(e) = classify.poll(&counters) {
             verdicts += 1;

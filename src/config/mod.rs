@@ -176,6 +176,17 @@ pub struct SimSourceConfig {
     pub subjects: SubjectGroup,
     pub repeats: u32,
     pub seed: u64,
+    /// Where the arm presents, which object, which sensor (`sim::world`).
+    pub world: SimWorld,
+}
+
+/// The simulator's world (`sim::world::World`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SimWorld {
+    Fixed,
+    Training,
+    Shifted,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -237,9 +248,48 @@ pub struct TorqueConfig {
     /// a frozen sensor stream (0 = no check).
     pub frozen_samples: u32,
     pub model: PathBuf,
+    /// Measured torque = sign x the torque the actuator applies to hold.
+    pub sign: f64,
+    /// Per-joint sensor offsets subtracted first (N·m).
+    pub offsets_nm: [f64; JOINTS],
+    /// The receiver's grasp on the object, along the flange axis (m).
+    pub grasp_point_m: f64,
+    /// The presenting pose (deg) for joint states without `position`;
+    /// empty: none (such states are refused).
+    pub fixed_pose_deg: Vec<f64>,
+    pub calibration: CalibrationConfig,
+}
+
+/// The still arm's check against the Gen3 model (`torque::features`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationConfig {
+    pub baseline_s: f64,
+    pub still_deg: f64,
+    pub max_residual_nm: f64,
+    pub max_payload_kg: f64,
+    pub min_gravity_nm: f64,
 }
 
 impl TorqueConfig {
+    /// The feature stage's settings.
+    pub fn features(&self) -> crate::torque::features::FeatureConfig {
+        let c = &self.calibration;
+        crate::torque::features::FeatureConfig {
+            sign: self.sign,
+            offsets_nm: self.offsets_nm,
+            grasp_point_m: self.grasp_point_m,
+            fixed_pose_rad: <[f64; JOINTS]>::try_from(self.fixed_pose_deg.as_slice())
+                .ok()
+                .map(|d| d.map(f64::to_radians)),
+            baseline_samples: (c.baseline_s * self.rate_hz).round().max(1.0) as u32,
+            still_rad: c.still_deg.to_radians(),
+            max_residual_nm: c.max_residual_nm,
+            max_payload_kg: c.max_payload_kg,
+            min_gravity_nm: c.min_gravity_nm,
+        }
+    }
+
     /// Samples in one classifier window (window_s x rate_hz, rounded).
     pub fn window_len(&self) -> usize {
         (self.window_s * self.rate_hz).round() as usize
@@ -539,6 +589,25 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
         &format!("{} must be 0 (no check) or 2..=1000", t.frozen_samples),
     );
     v.check("torque.model", !t.model.as_os_str().is_empty(), "must name an .onnx file");
+    v.check("torque.sign", t.sign == 1.0 || t.sign == -1.0, &format!("{} must be 1 or -1", t.sign));
+    for (j, &o) in t.offsets_nm.iter().enumerate() {
+        v.range_f64(&format!("torque.offsets_nm[{j}]"), o, -10.0, 10.0);
+    }
+    v.range_f64("torque.grasp_point_m", t.grasp_point_m, 0.0, 0.5);
+    v.check(
+        "torque.fixed_pose_deg",
+        t.fixed_pose_deg.is_empty() || t.fixed_pose_deg.len() == JOINTS,
+        &format!("needs {JOINTS} angles or none (has {})", t.fixed_pose_deg.len()),
+    );
+    for (j, &d) in t.fixed_pose_deg.iter().enumerate() {
+        v.range_f64(&format!("torque.fixed_pose_deg[{j}]"), d, -720.0, 720.0);
+    }
+    let cal = &t.calibration;
+    v.range_f64("torque.calibration.baseline_s", cal.baseline_s, 0.05, 5.0);
+    v.range_f64("torque.calibration.still_deg", cal.still_deg, 0.01, 10.0);
+    v.range_f64("torque.calibration.max_residual_nm", cal.max_residual_nm, 0.05, 20.0);
+    v.range_f64("torque.calibration.max_payload_kg", cal.max_payload_kg, 0.1, 10.0);
+    v.range_f64("torque.calibration.min_gravity_nm", cal.min_gravity_nm, 0.0, 50.0);
 
     let vi = &c.vision;
     v.range_f64("vision.rate_hz", vi.rate_hz, 1.0, 240.0);

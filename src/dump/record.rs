@@ -12,6 +12,7 @@ use std::time::Duration;
 use crossbeam_channel::{bounded, RecvTimeoutError};
 
 use crate::config::Config;
+use crate::domain::TorqueSample;
 use crate::dump::file::{DumpError, DumpWriter, Encoding};
 use crate::dump::ros2::{Header, JointState, RosMessage, StringMsg, Time};
 use crate::dump::trial::{TrialAnnotation, VisionRecord};
@@ -87,13 +88,14 @@ impl SessionWriter {
         self.w.write(channel, ns, &self.buf)
     }
 
-    pub(crate) fn torque(&mut self, ns: u64, torques_nm: &[f64]) -> Result<(), DumpError> {
+    /// One JointState: efforts and, where known, positions.
+    pub(crate) fn torque(&mut self, ns: u64, sample: &TorqueSample) -> Result<(), DumpError> {
         let msg = JointState {
             header: Header { stamp: ros_time(ns), frame_id: String::new() },
             name: self.names.clone(),
-            position: vec![],
+            position: sample.positions_rad.map_or_else(Vec::new, |p| p.to_vec()),
             velocity: vec![],
-            effort: torques_nm.to_vec(),
+            effort: sample.torques_nm.to_vec(),
         };
         self.put(self.joint_states, ns, &msg)?;
         self.summary.joint_states += 1;
@@ -215,7 +217,7 @@ pub fn record(
                 Err(_) => break,
             };
             match item {
-                Item::Torque(TorqueItem::Sample(s)) => session.torque(to_log_ns(s.time), &s.torques_nm)?,
+                Item::Torque(TorqueItem::Sample(s)) => session.torque(to_log_ns(s.time), &s)?,
                 Item::Torque(TorqueItem::Trial(m)) => {
                     session.trial(&TrialAnnotation::from_marker(&m, "scripted", |t| to_log_ns(t)))?
                 }
@@ -298,7 +300,7 @@ pub fn write_scripted_dump(
         }
         if t_torque <= t_vision {
             match next_torque.take() {
-                Some(TorqueItem::Sample(s)) => session.torque(t_torque, &s.torques_nm)?,
+                Some(TorqueItem::Sample(s)) => session.torque(t_torque, &s)?,
                 Some(TorqueItem::Trial(m)) => {
                     session.trial(&TrialAnnotation::from_marker(&m, "scripted", |t| t.as_nanos()))?
                 }

@@ -6,7 +6,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use crate::config::Config;
-use crate::domain::{TorqueSample, JOINTS};
+use crate::domain::TorqueSample;
 use crate::dump::cdr::CdrDecode;
 use crate::dump::file::{DumpError, DumpMessage, DumpReader};
 use crate::dump::ros2::{
@@ -116,21 +116,6 @@ fn message_err(file: &Path, m: &DumpMessage, message: String) -> DumpError {
     DumpError::Message { file: file.to_path_buf(), topic: m.topic().to_string(), index: m.index, message }
 }
 
-/// The configured joints' torques from a JointState, matched by name.
-pub fn torques_by_name(js: &JointState, names: &[String; JOINTS]) -> Result<[f64; JOINTS], String> {
-    if js.effort.len() != js.name.len() {
-        return Err(format!("{} names but {} efforts", js.name.len(), js.effort.len()));
-    }
-    let mut out = [0.0; JOINTS];
-    for (j, want) in names.iter().enumerate() {
-        let Some(i) = js.name.iter().position(|n| n == want) else {
-            return Err(format!("no joint named {want:?} (has {:?}); see torque.joint_names", js.name));
-        };
-        out[j] = js.effort[i];
-    }
-    Ok(out)
-}
-
 /// Replays `dump` through `step`, a fresh lock-step controller built by
 /// `make` at the dump's first log time. Returns what was replayed; a
 /// malformed message or channel ends the replay with its error (the
@@ -198,8 +183,11 @@ pub fn replay(
                     };
                     summary.torque_samples += 1;
                     last_sent = Some(time);
-                    match torques_by_name(&js, &config.torque.joint_names) {
-                        Ok(torques_nm) => c.torque(&TorqueSample { time, torques_nm }, at),
+                    match js.joints_by_name(&config.torque.joint_names) {
+                        Ok(r) => c.torque(
+                            &TorqueSample { time, torques_nm: r.torques_nm, positions_rad: r.positions_rad },
+                            at,
+                        ),
                         Err(why) => {
                             // As live: a message without our joints is bad data.
                             tracing::error!("{}", message_err(dump, &m, why));

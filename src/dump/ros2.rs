@@ -11,6 +11,7 @@
 //! reading, `32FC1` in metres with NaN for no reading.
 
 use super::cdr::{self, CdrDecode, CdrEncode, CdrEncodeError, CdrError, CdrReader, CdrWriter};
+use crate::domain::JOINTS;
 
 /// MCAP `schema.encoding` for [`RosMessage::SCHEMA`].
 pub const SCHEMA_ENCODING: &str = "ros2msg";
@@ -208,6 +209,41 @@ pub struct JointState {
     pub position: Vec<f64>,
     pub velocity: Vec<f64>,
     pub effort: Vec<f64>,
+}
+
+impl JointState {
+    /// The configured joints' efforts (N·m) and, where the message fills
+    /// `position`, their angles (rad), matched by name. A `position` that is
+    /// neither empty nor one per name is malformed.
+    pub fn joints_by_name(&self, names: &[String; JOINTS]) -> Result<JointReading, String> {
+        if self.effort.len() != self.name.len() {
+            return Err(format!("{} names but {} efforts", self.name.len(), self.effort.len()));
+        }
+        let with_positions = match self.position.len() {
+            0 => false,
+            n if n == self.name.len() => true,
+            n => return Err(format!("{} names but {n} positions", self.name.len())),
+        };
+        let mut torques_nm = [0.0; JOINTS];
+        let mut positions = [0.0; JOINTS];
+        for (j, want) in names.iter().enumerate() {
+            let Some(i) = self.name.iter().position(|n| n == want) else {
+                return Err(format!("no joint named {want:?} (has {:?}); see torque.joint_names", self.name));
+            };
+            torques_nm[j] = self.effort[i];
+            if with_positions {
+                positions[j] = self.position[i];
+            }
+        }
+        Ok(JointReading { torques_nm, positions_rad: with_positions.then_some(positions) })
+    }
+}
+
+/// What one JointState says of the configured joints.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct JointReading {
+    pub torques_nm: [f64; JOINTS],
+    pub positions_rad: Option<[f64; JOINTS]>,
 }
 
 impl CdrEncode for JointState {

@@ -17,6 +17,11 @@ pub struct TrialAnnotation {
     pub start_ns: u64,
     pub action_start_ns: u64,
     pub end_ns: u64,
+    /// When the receiver's hand first touched the object, where known (the
+    /// simulator knows it; a prompted recording leaves it out). Optional so
+    /// that older dumps still load.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contact_ns: Option<u64>,
     /// Table I of the paper: `release` for hold, pull, pull-up; `hold` otherwise.
     pub expected: Expected,
 }
@@ -37,17 +42,25 @@ impl TrialAnnotation {
             start_ns: to_log_ns(m.start),
             action_start_ns: to_log_ns(m.action_start),
             end_ns: to_log_ns(m.end),
+            contact_ns: m.contact.map(&to_log_ns),
             expected: if m.action.is_receiving() { Expected::Release } else { Expected::Hold },
         }
     }
 
-    /// Checks the annotation is coherent (ordered times, expectation matching
-    /// the action) and turns it into a marker on the log-time line.
+    /// Checks the annotation is coherent (ordered times, contact inside the
+    /// trial, expectation matching the action) and turns it into a marker on
+    /// the log-time line.
     pub fn to_marker(&self) -> Result<TrialMarker, String> {
         if !(self.start_ns <= self.action_start_ns && self.action_start_ns <= self.end_ns) {
             return Err(format!(
                 "trial {}: times must satisfy start_ns <= action_start_ns <= end_ns ({} {} {})",
                 self.trial, self.start_ns, self.action_start_ns, self.end_ns
+            ));
+        }
+        if let Some(c) = self.contact_ns.filter(|&c| !(self.start_ns..=self.end_ns).contains(&c)) {
+            return Err(format!(
+                "trial {}: contact_ns {c} lies outside the trial ({} to {})",
+                self.trial, self.start_ns, self.end_ns
             ));
         }
         let expected = if self.action.is_receiving() { Expected::Release } else { Expected::Hold };
@@ -63,6 +76,7 @@ impl TrialAnnotation {
             start: Timestamp::from_nanos(self.start_ns),
             action_start: Timestamp::from_nanos(self.action_start_ns),
             end: Timestamp::from_nanos(self.end_ns),
+            contact: self.contact_ns.map(Timestamp::from_nanos),
         })
     }
 }
@@ -98,17 +112,36 @@ mod tests {
             start: Timestamp::from_millis(10),
             action_start: Timestamp::from_millis(20),
             end: Timestamp::from_millis(30),
+            contact: Some(Timestamp::from_millis(18)),
         };
         let a = TrialAnnotation::from_marker(&m, "s01", |t| t.as_nanos() + 5);
         let text = serde_json::to_string(&a).unwrap();
         assert!(text.contains(r#""action":"push""#) && text.contains(r#""expected":"hold""#), "{text}");
         let back: TrialAnnotation = serde_json::from_str(&text).unwrap();
         assert_eq!(back.to_marker().unwrap().action_start, Timestamp::from_nanos(20_000_005));
+        assert_eq!(back.to_marker().unwrap().contact, Some(Timestamp::from_nanos(18_000_005)));
+        let mut outside = back.clone();
+        outside.contact_ns = Some(40_000_000);
+        assert!(outside.to_marker().unwrap_err().contains("contact_ns"));
         let mut bad = back.clone();
         bad.expected = Expected::Release;
         assert!(bad.to_marker().unwrap_err().contains("Table I"));
         let mut bad = back;
         bad.end_ns = 0;
         assert!(bad.to_marker().is_err());
+    }
+
+    #[test]
+    fn annotations_without_contact_still_load_and_unknown_fields_do_not() {
+        let old = r#"{"trial":1,"subject":"s","action":"pull","start_ns":0,"action_start_ns":5,"end_ns":9,"expected":"release"}"#;
+        let a: TrialAnnotation = serde_json::from_str(old).unwrap();
+        assert_eq!(a.contact_ns, None);
+        assert_eq!(a.to_marker().unwrap().contact, None);
+        assert!(!serde_json::to_string(&a).unwrap().contains("contact_ns"), "absent stays absent");
+        let unknown = old.replace(r#""end_ns":9"#, r#""end_ns":9,"contact":3"#);
+        assert!(serde_json::from_str::<TrialAnnotation>(&unknown)
+            .unwrap_err()
+            .to_string()
+            .contains("unknown field"));
     }
 }

@@ -3,7 +3,10 @@
 //! torque-only, vision-only), scored by Table I (no-action, bump, push:
 //! success = no release; hold, pull, pull-up: success = release) and
 //! summarised as Tables II and III, with what the paper does not count:
-//! unsafe releases, late and missed releases, release latency.
+//! unsafe releases, early releases (the hand opened before the receiver
+//! touched the object: unsafe and a failure in every trial), releases after
+//! contact but before the action, late and missed releases, and the signed
+//! release latency.
 //!
 //! The replay is the lock-step runtime (`dump::replay`), the same code path
 //! as `handover replay`, so the figures are the controller's own. Output is
@@ -21,7 +24,7 @@ use serde::Serialize;
 use crate::config::{Config, FusionMode};
 use crate::domain::{ActionClass, JOINTS};
 use crate::dump::file::{DumpError, DumpReader};
-use crate::dump::replay::{replay, torques_by_name, ReplaySummary};
+use crate::dump::replay::{replay, ReplaySummary};
 use crate::dump::ros2::{JointState, RosMessage, StringMsg};
 use crate::dump::trial::TrialAnnotation;
 use crate::hand::Hand;
@@ -55,8 +58,15 @@ pub fn mode_name(m: FusionMode) -> &'static str {
 pub struct TrialResult {
     pub released: bool,
     pub success: bool,
-    /// Released in a no-action, bump or push trial.
+    /// Released in a no-action, bump or push trial, or early in any trial.
     pub unsafe_release: bool,
+    /// Released before the receiver touched the object (the annotation's
+    /// `contact_ns`, else the action's start).
+    pub early_release: bool,
+    /// Released after contact but before the receiving action began.
+    pub before_action: bool,
+    /// From the start of the receiver's action to the release command;
+    /// negative when the release came first.
     pub latency_ms: Option<f64>,
     pub faults: u32,
 }
@@ -71,6 +81,7 @@ pub struct TrialTrace {
     pub torques: Vec<(f64, [f64; JOINTS])>,
     pub release_s: Option<f64>,
     pub action_start_s: f64,
+    pub contact_s: Option<f64>,
     pub len_s: f64,
 }
 
@@ -131,6 +142,7 @@ pub fn evaluate<E: From<EvalError>>(
             torque_class: None,
             trace: TrialTrace {
                 action_start_s: ns_s(a.action_start_ns.saturating_sub(a.start_ns)),
+                contact_s: a.contact_ns.map(|c| ns_s(c.saturating_sub(a.start_ns))),
                 len_s: ns_s(a.end_ns.saturating_sub(a.start_ns)),
                 ..TrialTrace::default()
             },
@@ -171,7 +183,9 @@ pub fn evaluate<E: From<EvalError>>(
                 TrialResult {
                     released: o.released,
                     success: o.success(),
-                    unsafe_release: o.released && !o.action.is_receiving(),
+                    unsafe_release: o.unsafe_release(),
+                    early_release: o.early,
+                    before_action: o.before_action(),
                     latency_ms: o.latency_s.map(|s| (s * 1e4).round() / 10.0),
                     faults: o.faults,
                 },
@@ -227,8 +241,8 @@ fn read_trials(
             annotations.push(a);
         } else if m.topic() == config.topics.joint_states {
             let js: JointState = RosMessage::decode(&m.data).map_err(|e| format(&m, e.to_string()))?;
-            if let Ok(t) = torques_by_name(&js, &config.torque.joint_names) {
-                samples.push((m.log_time_ns, t));
+            if let Ok(r) = js.joints_by_name(&config.torque.joint_names) {
+                samples.push((m.log_time_ns, r.torques_nm));
             }
         }
     }
@@ -293,7 +307,12 @@ pub struct ModeSummary {
     pub successes: usize,
     pub rate: f64,
     pub paper_rate: Option<f64>,
+    /// Every release Table I forbids, and every early one.
     pub unsafe_releases: usize,
+    /// Releases before the receiver touched the object (inside `unsafe_releases`).
+    pub early_releases: usize,
+    /// Releases after contact but before the receiving action began.
+    pub before_action: usize,
     pub missed_releases: usize,
     pub late_releases: usize,
     pub faults: u64,
@@ -303,6 +322,8 @@ pub struct ModeSummary {
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct LatencySummary {
     pub releases: usize,
+    /// Signed: negative when the release came before the action.
+    pub min: Option<f64>,
     pub median: Option<f64>,
     pub p90: Option<f64>,
     pub max: Option<f64>,
@@ -378,6 +399,8 @@ impl Evaluation {
                     rate: if results.is_empty() { 0.0 } else { successes as f64 / results.len() as f64 },
                     paper_rate: PAPER_RATES.iter().find(|(m, _)| *m == mode).map(|(_, r)| *r),
                     unsafe_releases: results.iter().filter(|(_, r)| r.unsafe_release).count(),
+                    early_releases: results.iter().filter(|(_, r)| r.early_release).count(),
+                    before_action: results.iter().filter(|(_, r)| r.before_action).count(),
                     missed_releases: results
                         .iter()
                         .filter(|(t, r)| t.action.is_receiving() && !r.released)
@@ -391,6 +414,7 @@ impl Evaluation {
                     faults: self.faults.iter().find(|(m, _)| *m == mode).map_or(0, |(_, f)| *f),
                     latency_ms: LatencySummary {
                         releases: lat.len(),
+                        min: lat.first().copied(),
                         median: percentile(&lat, 0.5),
                         p90: percentile(&lat, 0.9),
                         max: lat.last().copied(),
@@ -476,23 +500,40 @@ impl Summary {
         }
         out.push_str("\nTable III: success per mode\n");
         out.push_str(&format!(
-            "{:<12} {:>6} {:>9} {:>7} {:>7} {:>7} {:>7} {:>5} {:>12}\n",
-            "mode", "trials", "successes", "rate", "paper", "unsafe", "missed", "late", "median ms"
+            "{:<12} {:>6} {:>9} {:>7} {:>7} {:>7} {:>6} {:>7} {:>7} {:>5} {:>12}\n",
+            "mode",
+            "trials",
+            "successes",
+            "rate",
+            "paper",
+            "unsafe",
+            "early",
+            "before",
+            "missed",
+            "late",
+            "median ms"
         ));
         for (m, s) in &self.table_iii {
             out.push_str(&format!(
-                "{:<12} {:>6} {:>9} {:>6.1}% {:>7} {:>7} {:>7} {:>5} {:>12}\n",
+                "{:<12} {:>6} {:>9} {:>6.1}% {:>7} {:>7} {:>6} {:>7} {:>7} {:>5} {:>12}\n",
                 m,
                 s.trials,
                 s.successes,
                 s.rate * 100.0,
                 s.paper_rate.map_or("-".to_string(), |r| format!("{:.0}%", r * 100.0)),
                 s.unsafe_releases,
+                s.early_releases,
+                s.before_action,
                 s.missed_releases,
                 s.late_releases,
                 s.latency_ms.median.map_or("-".to_string(), |l| format!("{l:.0}")),
             ));
         }
+        out.push_str(
+            "unsafe: releases in no-action, bump or push trials, and early ones; early: before the receiver \
+             touched the object (a dropped object, a failure in any trial); before: after contact, before the \
+             action began (a success where Table I asks for a release); latency signed, from the action's start\n",
+        );
         out
     }
 }

@@ -25,22 +25,29 @@ pub fn html(eval: &Evaluation, summary: &Summary) -> String {
         s,
         "<h1>Handover evaluation: {}</h1><p>{} trials, replayed by the controller in each mode and scored by the \
          paper's Table I (no-action, bump, push: success = no release; hold, pull, pull-up: success = \
-         release). A release more than {:.0} ms after the action began counts as late.</p>",
+         release). A release before the receiver's hand touched the object is <em>early</em>: the object was dropped, \
+         unsafe and a failure in any trial. A release after contact but before the action began is counted \
+         apart (<em>before action</em>) and stays a success where Table I asks for a release. Latencies are \
+         signed, from the action's start (negative: the release came first); a release more than {:.0} ms \
+         after the action began counts as late.</p>",
         esc(&summary.dump),
         summary.trials,
         summary.late_release_after_ms
     );
-    s.push_str("<h2>Table III: success per mode, beside the paper</h2><table><tr><th>mode</th><th>trials</th><th>successes</th><th>rate</th><th>paper</th><th>unsafe releases</th><th>missed</th><th>late</th><th>faults</th><th>median latency (ms)</th><th>p90 (ms)</th></tr>");
+    s.push_str("<h2>Table III: success per mode, beside the paper</h2><table><tr><th>mode</th><th>trials</th><th>successes</th><th>rate</th><th>paper</th><th>unsafe releases</th><th>early</th><th>before action</th><th>missed</th><th>late</th><th>faults</th><th>median latency (ms)</th><th>p90 (ms)</th></tr>");
     for (m, r) in &summary.table_iii {
         let _ = write!(
             s,
-            "<tr><td>{m}</td><td>{}</td><td>{}</td><td>{:.1}%</td><td>{}</td><td class=\"{}\">{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            "<tr><td>{m}</td><td>{}</td><td>{}</td><td>{:.1}%</td><td>{}</td><td class=\"{}\">{}</td><td class=\"{}\">{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
             r.trials,
             r.successes,
             r.rate * 100.0,
             r.paper_rate.map_or("-".into(), |p| format!("{:.0}%", p * 100.0)),
             if r.unsafe_releases > 0 { "fail" } else { "" },
             r.unsafe_releases,
+            if r.early_releases > 0 { "fail" } else { "" },
+            r.early_releases,
+            r.before_action,
             r.missed_releases,
             r.late_releases,
             r.faults,
@@ -83,11 +90,13 @@ pub fn html(eval: &Evaluation, summary: &Summary) -> String {
         })
         .collect();
     let hi = fusion.iter().copied().fold(500.0, f64::max).ceil();
+    // Releases before the action show left of zero, never clamped onto it.
+    let lo = fusion.iter().copied().fold(0.0, f64::min).floor();
     s.push_str(&histogram(
         &format!("Release latency, fusion, {} releases", fusion.len()),
-        "ms from the start of the receiving action to the release command",
+        "ms from the start of the receiving action to the release command (negative: before it)",
         &fusion,
-        0.0,
+        lo,
         hi,
         25,
     ));
@@ -105,7 +114,17 @@ fn trace(s: &mut String, t: &Trial) {
     let outcome: Vec<String> = t
         .results
         .iter()
-        .map(|(m, r)| format!("{} {}", super::mode_name(*m), if r.success { "ok" } else { "FAILURE" }))
+        .map(|(m, r)| {
+            let verdict = if r.early_release {
+                "EARLY RELEASE"
+            } else if r.success {
+                "ok"
+            } else {
+                "FAILURE"
+            };
+            let at = r.latency_ms.map_or(String::new(), |l| format!(" ({l:+.0} ms)"));
+            format!("{} {verdict}{at}", super::mode_name(*m))
+        })
         .collect();
     let _ = write!(
         s,
@@ -116,6 +135,9 @@ fn trace(s: &mut String, t: &Trial) {
         outcome.join(", ")
     );
     let mut marks = vec![(t.trace.action_start_s, "action".to_string())];
+    if let Some(c) = t.trace.contact_s {
+        marks.push((c, "contact".to_string()));
+    }
     if let Some(r) = t.trace.release_s {
         marks.push((r, "RELEASE".to_string()));
     }

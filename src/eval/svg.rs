@@ -216,6 +216,16 @@ pub fn histogram(title: &str, x_label: &str, values: &[f64], lo: f64, hi: f64, b
         l - 3.0,
         t + ph
     );
+    if lo < 0.0 && hi > 0.0 {
+        // Zero (the action's start) inside the range: mark it.
+        let x = l + pw * (-lo / (hi - lo));
+        let _ = write!(
+            s,
+            r##"<line x1="{x:.1}" y1="{t}" x2="{x:.1}" y2="{:.1}" stroke="#b00" stroke-dasharray="3,2"/><text x="{x:.1}" y="{:.1}" text-anchor="middle">0</text>"##,
+            t + ph,
+            t + ph + 12.0
+        );
+    }
     for (v, x) in [(lo, l), (hi, l + pw)] {
         let _ =
             write!(s, r#"<text x="{x:.1}" y="{:.1}" text-anchor="middle">{}</text>"#, t + ph + 12.0, tick(v));

@@ -1,5 +1,6 @@
 use super::*;
 use crate::config::{parse, DEFAULT_CONFIG_TOML};
+use crate::dump::ros2::StringMsg;
 use crate::sim::receiver::{Group, Subject};
 use crate::sim::session::Session;
 
@@ -8,6 +9,8 @@ fn result(released: bool, action: ActionClass, latency_ms: Option<f64>) -> Trial
         released,
         success: released == action.is_receiving(),
         unsafe_release: released && !action.is_receiving(),
+        early_release: false,
+        before_action: false,
         latency_ms,
         faults: 0,
     }
@@ -55,6 +58,107 @@ fn tables_count_unsafe_missed_and_late_releases() {
     assert_eq!(s.torque_confusion.counts[Pull.index()][Pull.index()], 1);
     let text = s.tables();
     assert!(text.contains("Table II") && text.contains("Table III") && text.contains("98%"), "{text}");
+}
+
+#[test]
+fn early_releases_are_unsafe_failures_and_latency_keeps_its_sign() {
+    use ActionClass::*;
+    let early = TrialResult {
+        success: false,
+        unsafe_release: true,
+        early_release: true,
+        ..result(true, Pull, Some(-400.0))
+    };
+    let before = TrialResult { before_action: true, ..result(true, Hold, Some(-50.0)) };
+    let eval = Evaluation {
+        dump_name: "x.mcap".into(),
+        modes: vec![FusionMode::Fusion],
+        trials: vec![
+            trial(0, Pull, early),
+            trial(1, Hold, before),
+            trial(2, PullUp, result(true, PullUp, Some(250.0))),
+        ],
+        faults: vec![(FusionMode::Fusion, 0)],
+    };
+    let s = eval.summary();
+    let f = &s.table_iii["fusion"];
+    assert_eq!((f.successes, f.unsafe_releases, f.early_releases, f.before_action), (2, 1, 1, 1));
+    assert_eq!((f.latency_ms.min, f.latency_ms.max), (Some(-400.0), Some(250.0)), "signed, not clamped");
+    assert_eq!(s.table_ii.iter().find(|r| r.action == "pull").unwrap().modes["fusion"], (0, 1));
+    let text = s.tables();
+    assert!(text.contains("early") && text.contains("before"), "{text}");
+    let json = serde_json::to_string(&s).unwrap();
+    assert!(json.contains(r#""early_release":true"#) && json.contains(r#""latency_ms":-400.0"#), "{json}");
+    let html = report::html(&eval, &s);
+    assert!(
+        html.contains("EARLY RELEASE (-400 ms)") && html.contains("<th>early</th>"),
+        "trace titles and Table III"
+    );
+}
+
+/// The sim's evaluation subject with its pull trial's contact moved to late
+/// in the action: the receiver is slow to reach the object, and any release
+/// the controller gives before that touch drops the object.
+#[test]
+fn a_release_before_contact_is_scored_early_and_unsafe_in_every_mode() {
+    use crate::dump::file::{DumpReader, DumpWriter, Encoding};
+    let config = parse(DEFAULT_CONFIG_TOML, "default").unwrap();
+    let session = Session::new(&Subject::group(Group::Evaluation)[..1], 1, 0.35, 3).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let (sim, late) = (dir.path().join("sim.mcap"), dir.path().join("late-contact.mcap"));
+    crate::sim::write_session_dump(&config, &session, &sim, 1_000_000_000).unwrap();
+    let mut pull_trial = None;
+    let mut w = DumpWriter::create(&late, std::time::Duration::from_secs(1)).unwrap();
+    for m in DumpReader::open(&sim).unwrap().messages().unwrap() {
+        let m = m.unwrap();
+        let schema = m.channel.schema.as_ref().unwrap();
+        let text = std::str::from_utf8(&schema.data).unwrap();
+        let ch = w.channel(m.topic(), &schema.name, text, Encoding::Ros2).unwrap();
+        let mut data = m.data.to_vec();
+        if m.topic() == config.topics.trial {
+            let s: StringMsg = RosMessage::decode(&m.data).unwrap();
+            let mut a: TrialAnnotation = serde_json::from_str(&s.data).unwrap();
+            if matches!(
+                a.action,
+                ActionClass::Pull | ActionClass::PullUp | ActionClass::Push | ActionClass::Hold
+            ) {
+                assert!(
+                    a.contact_ns.is_some_and(|c| c < a.action_start_ns),
+                    "the sim annotates its grasps' contact"
+                );
+            }
+            if a.action == ActionClass::Pull {
+                a.contact_ns = Some(a.action_start_ns + 1_500_000_000);
+                pull_trial = Some(a.trial);
+            }
+            data = StringMsg { data: serde_json::to_string(&a).unwrap() }.encode().unwrap();
+        }
+        w.write(ch, m.log_time_ns, &data).unwrap();
+    }
+    w.finish().unwrap();
+    let pull_trial = pull_trial.expect("the session has a pull trial");
+    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(&config.torque.model);
+    let parts = || {
+        let c = TorqueClassifier::load(&model, 40, 40.0).unwrap();
+        let mut hand = crate::hand::LogHand::new(crate::app::hand_options(&config.hand)).unwrap();
+        crate::hand::Hand::connect(&mut hand).unwrap();
+        Ok::<_, EvalError>((c, None, Box::new(hand) as Box<dyn Hand>))
+    };
+    let modes = [FusionMode::Fusion, FusionMode::TorqueOnly, FusionMode::VisionOnly];
+    let e = evaluate(&config, &late, &modes, parts, |_| {}).unwrap();
+    let s = e.summary();
+    let pull = e.trials.iter().find(|t| t.index == pull_trial).unwrap();
+    for (mode, r) in &pull.results {
+        let mode = mode_name(*mode);
+        assert!(r.released && r.early_release && r.unsafe_release && !r.success, "{mode}: {r:?}");
+        assert!(r.latency_ms.is_some_and(|l| l < 1500.0), "{mode}: released before the late touch");
+        assert!(s.table_iii[mode].early_releases >= 1, "{mode}: {}", s.tables());
+        assert!(s.table_iii[mode].unsafe_releases >= 1, "{mode}: early counts as unsafe");
+    }
+    assert_eq!(pull.results.len(), 3);
+    // The same session as simulated: its contact comes before every release.
+    let e = evaluate(&config, &sim, &[FusionMode::Fusion], parts, |_| {}).unwrap();
+    assert_eq!(e.summary().table_iii["fusion"].early_releases, 0, "{}", e.summary().tables());
 }
 
 #[test]

@@ -36,6 +36,10 @@ pub struct FsmConfig {
     /// Expected spacing of torque verdicts (stride x sample period); a
     /// larger gap between two verdicts breaks a run of confirmations.
     pub torque_hop_ns: u64,
+    /// The torque verdicts rest on a baseline (`torque::features`): none
+    /// counts until [`Event::TorqueEvidence`] says from when they may, and
+    /// every rearm withdraws it until the new object's baseline is set.
+    pub torque_baseline: bool,
 }
 
 impl FsmConfig {
@@ -57,7 +61,14 @@ impl FsmConfig {
             startup_timeout_ns: ms(f.startup_timeout_ms),
             fault_recovery_ns: ms(f.fault_recovery_ms),
             release_ack_timeout_ns: ms(f.release_ack_timeout_ms),
+            torque_baseline: false,
         }
+    }
+
+    /// [`new`](Self::new) for a torque model: one that reads the features
+    /// rests on their baseline.
+    pub fn for_model(mode: FusionMode, config: &Config, features: bool) -> Self {
+        FsmConfig { torque_baseline: features, ..FsmConfig::new(mode, config) }
     }
 }
 
@@ -91,6 +102,10 @@ pub enum FaultReason {
     TorqueFrozen,
     /// The camera keeps sending the same image.
     CameraFrozen,
+    /// The still arm's torques do not fit the arm model: a wrong sign, a
+    /// joint order, an offset or a load it cannot explain. Latches until
+    /// the next object is presented (a new baseline, a new check).
+    TorqueCalibration,
     /// The depth image holds (almost) no readings.
     DepthInvalid,
     /// A camera frame's stamp and its arrival (by the controller's clock,
@@ -115,6 +130,7 @@ impl FaultReason {
             FaultReason::ThreadStalled => "thread-stalled",
             FaultReason::TorqueFrozen => "torque-frozen",
             FaultReason::CameraFrozen => "camera-frozen",
+            FaultReason::TorqueCalibration => "torque-calibration",
             FaultReason::DepthInvalid => "depth-invalid",
             FaultReason::ClockSkew => "clock-skew",
         }
@@ -123,7 +139,7 @@ impl FaultReason {
     /// Hand faults latch: the object's state is unknown until the next
     /// trial is set up, so fresh sensor data alone does not clear them.
     pub fn latches(self) -> bool {
-        matches!(self, FaultReason::HandError | FaultReason::HandTimeout)
+        matches!(self, FaultReason::HandError | FaultReason::HandTimeout | FaultReason::TorqueCalibration)
     }
 }
 
@@ -153,6 +169,10 @@ pub enum Event {
     HoldFailed,
     /// A new object is presented for a new trial.
     Rearm,
+    /// The torque features' baseline: verdicts on windows starting at or
+    /// after this time may count (`Some`), or none may (`None`: settling,
+    /// the arm moving, no pose).
+    TorqueEvidence(Option<Timestamp>),
 }
 
 /// The FSM's states.
@@ -202,6 +222,10 @@ pub enum Cause {
     Fault(FaultReason),
     Recovered,
     Rearmed,
+    /// A still baseline is set: torque verdicts count again.
+    TorqueBaselineSet,
+    /// No torque evidence until a new still baseline.
+    TorqueBaselineLost,
 }
 
 impl std::fmt::Display for Cause {
@@ -215,6 +239,8 @@ impl std::fmt::Display for Cause {
             Cause::Fault(r) => write!(f, "fault:{r}"),
             Cause::Recovered => f.write_str("recovered"),
             Cause::Rearmed => f.write_str("rearmed"),
+            Cause::TorqueBaselineSet => f.write_str("torque-baseline-set"),
+            Cause::TorqueBaselineLost => f.write_str("torque-baseline-lost"),
         }
     }
 }
@@ -245,6 +271,9 @@ pub struct Fsm {
     /// Evidence older than this (the last rearm) never counts toward a
     /// release: it shows the previous trial, or the object being placed.
     armed_at: Timestamp,
+    /// With `torque_baseline`: verdicts on windows starting before this
+    /// never count; `None`: none counts.
+    torque_trusted_from: Option<Timestamp>,
     transition: Option<Transition>,
 }
 
@@ -264,6 +293,7 @@ impl Fsm {
             latched: false,
             healthy_since: None,
             armed_at: now,
+            torque_trusted_from: if cfg.torque_baseline { None } else { Some(Timestamp::ZERO) },
             transition: None,
         }
     }
@@ -313,7 +343,26 @@ impl Fsm {
             Event::ReleaseDone { ok } => self.on_release_done(ok, now),
             Event::HoldFailed => self.on_fault(FaultReason::HandError, now),
             Event::Rearm => self.on_rearm(now),
+            Event::TorqueEvidence(from) => self.on_torque_evidence(from, now),
         }
+    }
+
+    fn on_torque_evidence(&mut self, from: Option<Timestamp>, now: Timestamp) -> Option<HandCommand> {
+        if !self.cfg.torque_baseline || from == self.torque_trusted_from {
+            return None;
+        }
+        let was = self.torque_trusted_from.is_some();
+        self.torque_trusted_from = from;
+        if from.is_none() {
+            self.confirmations = 0;
+        }
+        if was != from.is_some() {
+            // Not a state change: the decision log still says why torque
+            // evidence stopped or started counting.
+            let cause = if from.is_some() { Cause::TorqueBaselineSet } else { Cause::TorqueBaselineLost };
+            self.transition = Some(Transition { at: now, from: self.state, to: self.state, cause });
+        }
+        None
     }
 
     fn on_torque(&mut self, v: TorqueVerdict, now: Timestamp) -> Option<HandCommand> {
@@ -386,9 +435,13 @@ impl Fsm {
     fn torque_confirms(&self, v: &TorqueVerdict, now: Timestamp) -> bool {
         let receiving = v.class.is_receiving() && v.probability(v.class) >= self.cfg.release_threshold;
         let fresh = now.saturating_since(v.window_end) <= ns(self.cfg.torque_stale_ns);
-        // The whole window must come after the last rearm (or the FSM's start).
+        // The whole window must come after the last rearm (or the FSM's
+        // start), and after the first sample of the features' baseline.
+        let window_start =
+            Timestamp::from_nanos(v.window_end.as_nanos().saturating_sub(self.cfg.torque_window_ns));
         let after_rearm = v.window_end >= self.armed_at.saturating_add(ns(self.cfg.torque_window_ns));
-        if !receiving || !fresh || !after_rearm {
+        let on_baseline = self.torque_trusted_from.is_some_and(|t| window_start >= t);
+        if !receiving || !fresh || !after_rearm || !on_baseline {
             return false;
         }
         match self.cfg.mode {
@@ -539,6 +592,10 @@ impl Fsm {
     }
 
     fn on_rearm(&mut self, now: Timestamp) -> Option<HandCommand> {
+        if self.cfg.torque_baseline && self.state != State::Releasing {
+            // The new object's baseline is not taken yet.
+            self.torque_trusted_from = None;
+        }
         match self.state {
             // A committed release is completed first.
             State::Releasing => None,

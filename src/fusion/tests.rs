@@ -20,6 +20,7 @@ fn cfg(mode: FusionMode) -> FsmConfig {
         // length to wait for. The rearm and property tests use 975 ms.
         torque_window_ns: 0,
         torque_hop_ns: 25 * MS,
+        torque_baseline: false,
     }
 }
 
@@ -700,4 +701,61 @@ fn a_frame_stamped_far_from_its_arrival_is_clock_skew() {
     let mut only = presenting(FusionMode::TorqueOnly);
     only.at(210, skewed(207, 308));
     assert_eq!(only.state(), State::Presenting, "{:?}", only.fsm.fault());
+}
+
+/// A torque model on features: no verdict counts until the baseline is
+/// set, a window that began before the baseline's first sample never
+/// counts, and a rearm or motion withdraws the evidence.
+#[test]
+fn torque_evidence_counts_only_on_a_baseline() {
+    let mut run = Run {
+        fsm: Fsm::new(FsmConfig { torque_baseline: true, ..cfg_with_window(FusionMode::TorqueOnly) }, t(0)),
+        commands: vec![],
+    };
+    // A pull from the start: no baseline yet, no release.
+    run.stream(0, 1500, ActionClass::Pull, 0.99, true);
+    assert!(run.commands.is_empty(), "no baseline, no release");
+    // The baseline's first sample was at 1000 ms: windows (975 ms) ending
+    // before 1975 ms began earlier and do not count.
+    run.at(1500, Event::TorqueEvidence(Some(t(1000))));
+    assert_eq!(run.fsm.transition().map(|x| x.cause), Some(Cause::TorqueBaselineSet), "in the decision log");
+    run.stream(1500, 1975, ActionClass::Pull, 0.99, true);
+    assert!(run.commands.is_empty(), "{:?}", run.commands);
+    run.stream(1975, 2100, ActionClass::Pull, 0.99, true);
+    assert_eq!(run.commands.first().map(|c| c.1), Some(HandCommand::Release));
+    let released_at = run.commands[0].0;
+    assert!((2025..2100).contains(&released_at), "three windows on the baseline: {released_at}");
+
+    // Motion withdraws it: the next object's pull does not release until a new baseline.
+    let mut run = Run {
+        fsm: Fsm::new(FsmConfig { torque_baseline: true, ..cfg_with_window(FusionMode::TorqueOnly) }, t(0)),
+        commands: vec![],
+    };
+    run.at(0, Event::TorqueEvidence(Some(t(0))));
+    run.stream(0, 1000, ActionClass::NoAction, 0.99, false);
+    run.at(1000, Event::TorqueEvidence(None));
+    assert_eq!(run.fsm.transition().map(|x| x.cause), Some(Cause::TorqueBaselineLost));
+    run.stream(1000, 3000, ActionClass::Pull, 0.99, true);
+    assert!(run.commands.is_empty(), "no evidence while the baseline is lost");
+    // A rearm withdraws it too, even if it was set.
+    run.at(3000, Event::TorqueEvidence(Some(t(3000))));
+    run.at(3001, Event::Rearm);
+    run.stream(3001, 6000, ActionClass::Pull, 0.99, true);
+    assert!(run.commands.is_empty(), "a new object needs its own baseline");
+}
+
+/// The calibration fault latches until the next object is presented.
+#[test]
+fn a_calibration_fault_holds_until_the_next_trial() {
+    let mut run = Run {
+        fsm: Fsm::new(FsmConfig { torque_baseline: true, ..cfg(FusionMode::TorqueOnly) }, t(0)),
+        commands: vec![],
+    };
+    run.at(0, Event::TorqueEvidence(Some(t(0))));
+    run.stream(0, 200, ActionClass::NoAction, 0.99, false);
+    run.at(200, Event::Fault(FaultReason::TorqueCalibration));
+    assert_eq!(run.state(), State::Fault);
+    run.stream(200, 4000, ActionClass::Pull, 0.99, true);
+    assert_eq!(run.state(), State::Fault, "fresh data does not clear it");
+    assert!(run.commands.is_empty());
 }

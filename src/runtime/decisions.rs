@@ -72,8 +72,13 @@ pub struct TrialOutcome {
     pub trial: u32,
     pub action: ActionClass,
     pub released: bool,
-    /// From the start of the receiver's action to the release command.
+    /// From the start of the receiver's action to the release command;
+    /// negative when the release came first.
     pub latency_s: Option<f64>,
+    /// Released before the receiver's hand touched the object (or, where
+    /// the contact time is unknown, before the action began): nobody held
+    /// the object when the hand opened. Unsafe in every trial.
+    pub early: bool,
     pub faults: u32,
     /// False when the run ended before the trial did without a release: the
     /// outcome is not known and the trial is not scored.
@@ -81,9 +86,22 @@ pub struct TrialOutcome {
 }
 
 impl TrialOutcome {
-    /// Success: released for hold, pull and pull-up; held otherwise.
+    /// Success: released for hold, pull and pull-up, and not early; held
+    /// otherwise.
     pub fn success(&self) -> bool {
-        self.released == self.action.is_receiving()
+        self.released == self.action.is_receiving() && !self.early
+    }
+
+    /// A release Table I forbids (no-action, bump, push) or an early one.
+    pub fn unsafe_release(&self) -> bool {
+        self.released && (!self.action.is_receiving() || self.early)
+    }
+
+    /// Released after contact but before the receiving action began (the
+    /// vision-only branch's case): a success where Table I asks for a
+    /// release, reported on its own.
+    pub fn before_action(&self) -> bool {
+        self.released && !self.early && self.latency_s.is_some_and(|l| l < 0.0)
     }
 
     pub fn line(&self) -> String {
@@ -94,9 +112,15 @@ impl TrialOutcome {
             );
         }
         let what = if self.released {
-            match self.latency_s {
+            let when = match self.latency_s {
+                Some(l) if l < 0.0 => format!("released {:.0} ms before the action began", -l * 1000.0),
                 Some(l) => format!("released {:.0} ms after the action began", l * 1000.0),
                 None => "released".to_string(),
+            };
+            if self.early {
+                format!("{when}, before the receiver touched the object (EARLY RELEASE)")
+            } else {
+                when
             }
         } else {
             "held".to_string()
@@ -172,13 +196,19 @@ impl TrialTracker {
             trial: m.trial,
             action: m.action,
             released: released.is_some(),
-            latency_s: released.map(|r| r.saturating_since(m.action_start).as_secs_f64()),
+            latency_s: released.map(|r| signed_s(r, m.action_start)),
+            early: released.is_some_and(|r| r < m.contact.unwrap_or(m.action_start)),
             faults,
             complete: next_began || released.is_some() || self.latest >= m.end,
         };
         self.outcomes.push(outcome);
         Some(outcome)
     }
+}
+
+/// `a - b` in seconds, negative when `a` came first.
+fn signed_s(a: Timestamp, b: Timestamp) -> f64 {
+    (i128::from(a.as_nanos()) - i128::from(b.as_nanos())) as f64 * 1e-9
 }
 
 /// Names a fault for log lines.
@@ -197,7 +227,47 @@ mod tests {
             start: Timestamp::from_millis(start_ms),
             action_start: Timestamp::from_millis(start_ms + 500),
             end: Timestamp::from_millis(start_ms + 2500),
+            contact: Some(Timestamp::from_millis(start_ms + 350)),
         }
+    }
+
+    fn released_at(m: TrialMarker, release_ms: u64) -> TrialOutcome {
+        let mut t = TrialTracker::default();
+        t.observe(&Decision::Trial(m));
+        t.observe(&Decision::Command {
+            at: Timestamp::from_millis(release_ms),
+            command: HandCommand::Release,
+        });
+        t.finish().unwrap()
+    }
+
+    #[test]
+    fn a_release_before_contact_is_early_and_unsafe_in_every_trial() {
+        for action in ActionClass::ALL {
+            // Contact at 350 ms, the action at 500 ms.
+            let o = released_at(marker(0, action, 0), 200);
+            assert!(o.early && o.unsafe_release() && !o.success(), "{action}: {o:?}");
+            assert!((o.latency_s.unwrap() + 0.3).abs() < 1e-9, "signed: 300 ms before the action");
+            assert!(o.line().contains("300 ms before the action began") && o.line().contains("EARLY"));
+            assert!(o.line().ends_with("FAILURE"), "{}", o.line());
+        }
+    }
+
+    #[test]
+    fn a_release_after_contact_before_the_action_is_reported_but_succeeds() {
+        let o = released_at(marker(0, ActionClass::Hold, 0), 400);
+        assert!(!o.early && o.before_action() && o.success() && !o.unsafe_release(), "{o:?}");
+        assert!((o.latency_s.unwrap() + 0.1).abs() < 1e-9);
+        let o = released_at(marker(0, ActionClass::Push, 0), 400);
+        assert!(!o.early && o.unsafe_release() && !o.success(), "a push release stays unsafe");
+    }
+
+    #[test]
+    fn without_a_contact_time_the_action_start_is_the_bound() {
+        let m = TrialMarker { contact: None, ..marker(0, ActionClass::Pull, 0) };
+        assert!(released_at(m, 450).early, "before the action, contact unknown");
+        assert!(!released_at(m, 500).early, "at the action's start");
+        assert!(released_at(m, 600).success());
     }
 
     #[test]

@@ -43,10 +43,13 @@ impl Lockstep {
         let (writer, reader) = TorqueRing::pair(t.window_len(), max_gap_ns);
         let tick_ns = config.runtime.tick_ms * 1_000_000;
         Lockstep {
-            intake: Intake::new(writer, t),
+            intake: Intake::new(writer, t, classifier.wants_features()),
+            fsm: Fsm::new(
+                FsmConfig::for_model(config.runtime.mode, config, classifier.wants_features()),
+                start,
+            ),
             classify: Classify::new(classifier, reader, u64::from(t.stride)),
             scene: SceneWatch::default(),
-            fsm: Fsm::new(FsmConfig::new(config.runtime.mode, config), start),
             hand,
             counters: Counters::default(),
             tick_ns,
@@ -81,6 +84,9 @@ impl Lockstep {
     pub fn torque(&mut self, sample: &TorqueSample, at: Timestamp) {
         self.advance_to(at);
         let accepted = self.intake.accept(sample, &self.counters);
+        if let Some(e) = accepted.evidence {
+            self.step(e);
+        }
         if let Some(reason) = accepted.fault {
             self.step(Event::Fault(reason));
         }
@@ -111,6 +117,7 @@ impl Lockstep {
         self.advance_to(at);
         (self.sink)(&Decision::Trial(marker));
         self.step(Event::Rearm);
+        self.intake.rearm();
     }
 
     /// Ends the replay at `end` and returns the counters.

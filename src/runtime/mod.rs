@@ -197,7 +197,8 @@ pub fn run(config: &Config, parts: Parts, stop: Arc<AtomicBool>) -> Result<RunRe
     let t = &config.torque;
     let max_gap_ns = (t.max_gap_periods * t.period_ns() as f64) as u64;
     let (writer, reader) = TorqueRing::pair(t.window_len(), max_gap_ns);
-    let fsm = Fsm::new(FsmConfig::new(config.runtime.mode, config), clock.now());
+    let features = classifier.wants_features();
+    let fsm = Fsm::new(FsmConfig::for_model(config.runtime.mode, config, features), clock.now());
     let tick = Duration::from_millis(config.runtime.tick_ms);
     let intake_config = t.clone();
     let stride = u64::from(t.stride);
@@ -254,7 +255,7 @@ pub fn run(config: &Config, parts: Parts, stop: Arc<AtomicBool>) -> Result<RunRe
         let stage = Classify::new(classifier, reader, stride);
         spawn(Worker::Classifier, Box::new(move || classifier_loop(c, stage, wake_rx)))?;
         let c = ctx.clone();
-        let intake = Intake::new(writer, &intake_config);
+        let intake = Intake::new(writer, &intake_config, features);
         spawn(Worker::TorqueIntake, Box::new(move || intake_loop(c, torque, intake, wake_tx)))?;
         Ok(())
     })();
@@ -414,12 +415,18 @@ fn intake_loop(ctx: Ctx, mut source: Box<dyn TorqueSource>, mut intake: Intake, 
         let sample = match item {
             TorqueItem::Trial(m) => {
                 ctx.to_fsm.critical(Input::Trial(m));
+                // After the marker in the FSM's queue: the new object's
+                // evidence follows its rearm.
+                intake.rearm();
                 continue;
             }
             TorqueItem::Sample(s) => s,
             TorqueItem::Idle => continue,
         };
         let accepted = intake.accept(&sample, &ctx.counters);
+        if let Some(e) = accepted.evidence {
+            ctx.to_fsm.critical(Input::Event(e));
+        }
         if let Some(reason) = accepted.fault {
             ctx.to_fsm.critical(Input::Event(Event::Fault(reason)));
         }

@@ -11,13 +11,16 @@ use crate::hand::Hand;
 use crate::runtime::decisions::{self, Decision};
 use crate::runtime::Counters;
 use crate::time::Timestamp;
+use crate::torque::features::{Evidence, FeatureStage};
 use crate::torque::{PushOutcome, RingReader, RingWriter, TorqueClassifier, TorqueWindow};
 
-/// Torque intake: range checks, the frozen-stream check, then the ring.
-/// Logs a line when the stream turns bad and when it turns good again (not
-/// for every bad sample).
+/// Torque intake: range checks, the frozen-stream check, the features (where
+/// the model wants them), then the ring. Logs a line when the stream turns
+/// bad and when it turns good again (not for every bad sample), and each
+/// change of the features' evidence.
 pub struct Intake {
     ring: RingWriter,
+    features: Option<FeatureStage>,
     range: [f64; JOINTS],
     /// Identical samples in a row that are a frozen stream (0 = no check).
     frozen_samples: u32,
@@ -27,18 +30,23 @@ pub struct Intake {
 }
 
 /// What became of one sample.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Accepted {
     /// In the ring: the classifier may have a new window.
     pub stored: bool,
     /// A fault the FSM must hear about.
     pub fault: Option<FaultReason>,
+    /// The features' evidence changed (`Event::TorqueEvidence`).
+    pub evidence: Option<Event>,
 }
 
 impl Intake {
-    pub fn new(ring: RingWriter, config: &TorqueConfig) -> Self {
+    /// `features`: the model reads `torque::features` rows instead of raw
+    /// torques (its card says so).
+    pub fn new(ring: RingWriter, config: &TorqueConfig, features: bool) -> Self {
         Intake {
             ring,
+            features: features.then(|| FeatureStage::new(config.features())),
             range: config.range_nm,
             frozen_samples: config.frozen_samples,
             last_torques: None,
@@ -67,7 +75,7 @@ impl Intake {
                 tracing::error!("torque sample at {} rejected: {e}; holding", sample.time);
             }
             self.healthy = false;
-            return Accepted { stored: false, fault: Some(FaultReason::TorqueInvalid) };
+            return Accepted { stored: false, fault: Some(FaultReason::TorqueInvalid), evidence: None };
         }
         if self.frozen(sample) {
             counters.torque_rejected.fetch_add(1, Ordering::Relaxed);
@@ -80,9 +88,17 @@ impl Intake {
                 );
             }
             self.healthy = false;
-            return Accepted { stored: false, fault: Some(FaultReason::TorqueFrozen) };
+            return Accepted { stored: false, fault: Some(FaultReason::TorqueFrozen), evidence: None };
         }
-        let fault = match self.ring.push(sample) {
+        let (row, evidence, calibration) = match &mut self.features {
+            None => (sample.torques_nm, None, None),
+            Some(stage) => {
+                let step = stage.push(sample);
+                let (event, fault) = step.changed.map_or((None, None), |e| evidence_change(e, sample.time));
+                (step.features, event, fault)
+            }
+        };
+        let fault = match self.ring.push_row(sample.time, &row) {
             PushOutcome::Stored => None,
             PushOutcome::StoredAfterGap { gap_ns } => {
                 tracing::warn!(
@@ -102,14 +118,58 @@ impl Intake {
                     );
                 }
                 self.healthy = false;
-                return Accepted { stored: false, fault: Some(FaultReason::TorqueTimeline) };
+                return Accepted { stored: false, fault: Some(FaultReason::TorqueTimeline), evidence };
             }
         };
         if !self.healthy {
             tracing::info!("torque samples valid again from {}", sample.time);
             self.healthy = true;
         }
-        Accepted { stored: true, fault }
+        Accepted { stored: true, fault: calibration.or(fault), evidence }
+    }
+
+    /// A new object is presented: the features take a new baseline.
+    pub fn rearm(&mut self) {
+        if let Some(stage) = &mut self.features {
+            stage.rearm();
+        }
+    }
+}
+
+/// The FSM's view of an evidence change (and a fault where it is one), with
+/// its log line.
+fn evidence_change(e: Evidence, at: Timestamp) -> (Option<Event>, Option<FaultReason>) {
+    match e {
+        Evidence::Trusted { since, fit } => {
+            tracing::info!(
+                "torque baseline set at {at} from {since}: payload {:.2} kg at {:.3} m, residual {:.2} N·m                  (reversed sign: {:.2} N·m)",
+                fit.payload_kg,
+                fit.payload_com_m,
+                fit.residual_nm,
+                fit.reversed_residual_nm
+            );
+            (Some(Event::TorqueEvidence(Some(since))), None)
+        }
+        Evidence::Settling => {
+            tracing::debug!("torque baseline: settling on a still arm from {at}");
+            (Some(Event::TorqueEvidence(None)), None)
+        }
+        Evidence::Moving => {
+            tracing::info!(
+                "torque baseline lost at {at}: the arm moves; no torque evidence until it is still"
+            );
+            (Some(Event::TorqueEvidence(None)), None)
+        }
+        Evidence::Miscalibrated(why) => {
+            tracing::error!("torque calibration at {at}: {why}; holding until the next object is presented");
+            (Some(Event::TorqueEvidence(None)), Some(FaultReason::TorqueCalibration))
+        }
+        Evidence::NoPose => {
+            tracing::error!(
+                "torque calibration at {at}: the joint states carry no positions and torque.fixed_pose_deg is                  empty: the arm model needs the pose; holding"
+            );
+            (Some(Event::TorqueEvidence(None)), Some(FaultReason::TorqueCalibration))
+        }
     }
 }
 
@@ -319,10 +379,13 @@ mod tests {
         let config = crate::config::parse(crate::config::DEFAULT_CONFIG_TOML, "default").unwrap();
         assert_eq!(config.torque.frozen_samples, 4);
         let (writer, _reader) = crate::torque::TorqueRing::pair(40, 37_500_000);
-        let mut intake = Intake::new(writer, &config.torque);
+        let mut intake = Intake::new(writer, &config.torque, false);
         let counters = Counters::default();
-        let sample =
-            |k: u64, v: f64| TorqueSample { time: Timestamp::from_millis(25 * k), torques_nm: [v; JOINTS] };
+        let sample = |k: u64, v: f64| TorqueSample {
+            time: Timestamp::from_millis(25 * k),
+            torques_nm: [v; JOINTS],
+            positions_rad: None,
+        };
         let mut faults = Vec::new();
         let log = logged(|| {
             for (k, v) in [1.0, 1.0, 1.0, 1.0, 1.0, 2.0, 2.0, 3.0].into_iter().enumerate() {
@@ -336,7 +399,8 @@ mod tests {
         assert!(log.contains("4 samples in a row up to 0.075"), "{log}");
         assert!(log.contains("valid again from 0.125"), "{log}");
         // A single joint changing is a live stream.
-        let mut intake = Intake::new(crate::torque::TorqueRing::pair(40, 37_500_000).0, &config.torque);
+        let mut intake =
+            Intake::new(crate::torque::TorqueRing::pair(40, 37_500_000).0, &config.torque, false);
         for k in 0..10u64 {
             let mut s = sample(k, 1.0);
             s.torques_nm[6] = if k % 2 == 0 { 0.5 } else { 0.51 };
@@ -345,7 +409,7 @@ mod tests {
         // 0 turns the check off.
         let mut off = config.torque.clone();
         off.frozen_samples = 0;
-        let mut intake = Intake::new(crate::torque::TorqueRing::pair(40, 37_500_000).0, &off);
+        let mut intake = Intake::new(crate::torque::TorqueRing::pair(40, 37_500_000).0, &off, false);
         assert!((0..10u64).all(|k| intake.accept(&sample(k, 1.0), &counters).fault.is_none()));
     }
 

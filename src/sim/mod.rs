@@ -2,8 +2,8 @@
 //! held load and to a human receiver, for training data, evaluation
 //! sessions and tests without hardware.
 //!
-//! * [`arm`]: the Gen3 7-DOF chain from its URDF: forward kinematics,
-//!   Jacobian, holding torques against gravity and external wrenches.
+//! * [`world`]: where the arm presents (poses by inverse kinematics of the
+//!   Gen3 model, `crate::arm`), which object, which sensor model.
 //! * [`receiver`]: subjects (two disjoint groups) and the force profiles of
 //!   the six receiver actions.
 //! * [`session`]: trials on a timeline and the torque sensor model.
@@ -16,26 +16,28 @@
 //! Sessions carry the timeline's ground-truth grasp state on the
 //! vision-verdict topic, and with frames the rendered images as well.
 
-pub mod arm;
 pub mod images;
 pub mod receiver;
 pub mod render;
 pub mod session;
 pub mod windows;
+pub mod world;
 
 use std::path::Path;
 
 use crate::config::Config;
+use crate::domain::TorqueSample;
 use crate::dump::file::DumpError;
 use crate::dump::record::{RecordSummary, SessionWriter};
 use crate::dump::trial::{Expected, TrialAnnotation, VisionRecord};
+use crate::time::Timestamp;
 use render::scene::Renderer;
 use session::Session;
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
     #[error(transparent)]
-    Arm(#[from] arm::ArmError),
+    Arm(#[from] crate::arm::ArmError),
     #[error(transparent)]
     Dump(#[from] DumpError),
     #[error(transparent)]
@@ -114,11 +116,17 @@ pub fn write_session_dump_with(
                     start_ns: at(0.0),
                     action_start_ns: at(tl.action_start_s()),
                     end_ns: at(tl.len_s()),
+                    contact_ns: tr.contact_s().map(at),
                     expected: if tr.action.is_receiving() { Expected::Release } else { Expected::Hold },
                 })?;
                 next_trial += 1;
             } else if t == next_torque {
-                w.torque(start_ns + t, &session.measured_torques(ns_s(t), index)?)?;
+                let sample = TorqueSample {
+                    time: Timestamp::from_nanos(start_ns + t),
+                    torques_nm: session.measured_torques(ns_s(t), index)?,
+                    positions_rad: Some(session.measured_positions(ns_s(t), index)),
+                };
+                w.torque(start_ns + t, &sample)?;
                 index += 1;
                 next_torque += torque_period_ns;
             } else {

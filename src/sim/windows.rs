@@ -11,16 +11,25 @@
 //!   impulse makes it `bump`; in between (a few samples of onset) is
 //!   ambiguous and left out.
 //!
-//! Written as `windows.npy` (float32, shape [N, 7, window], N·m, joint-major
-//! like the model's input) and `labels.csv`.
+//! Each window holds what the controller's model reads: the feature rows of
+//! `torque::features` (the receiver's wrench at the object), computed by the
+//! same code from the trial's samples with a baseline taken at the trial's
+//! start, as live; or, without a feature configuration, the raw torques.
+//! Trials whose still arm fails the calibration check give no windows (the
+//! controller would hold): they are counted.
+//!
+//! Written as `windows.npy` (float32, shape [N, 7, window], joint-major like
+//! the model's input) and `labels.csv`.
 
 use std::io::Write;
 use std::path::Path;
 
-use crate::domain::{ActionClass, JOINTS};
+use crate::domain::{ActionClass, TorqueSample, JOINTS};
 use crate::rng::SplitMix64;
 use crate::sim::session::{Session, Trial};
 use crate::sim::SimError;
+use crate::time::Timestamp;
+use crate::torque::features::{FeatureConfig, FeatureStage};
 
 /// Samples of a sustained action a window needs to carry its label (0.15 s
 /// at 40 Hz): early enough to release promptly, late enough to see a trend.
@@ -89,18 +98,46 @@ fn label(tr: &Trial, end: u64, len: usize, period: f64) -> Option<ActionClass> {
 /// impulse is inside), then `context` windows every `CONTEXT_STRIDE` samples
 /// whose samples all lie in that trial. All on the session's sample grid,
 /// so windows hold exactly the samples a live stream would have delivered.
-pub fn cut(session: &Session, rate_hz: f64, len: usize, seed: u64) -> Result<Vec<Window>, SimError> {
+pub fn cut(
+    session: &Session,
+    rate_hz: f64,
+    len: usize,
+    seed: u64,
+    features: Option<&FeatureConfig>,
+) -> Result<Cut, SimError> {
     let period = 1.0 / rate_hz;
     let mut r = SplitMix64::new(seed);
     let mut out = Vec::new();
+    let mut refused = 0;
     let mut stream: Vec<[f64; JOINTS]> = Vec::new();
+    let mut stage = features.map(|f| FeatureStage::new(*f));
     for tr in &session.trials {
         let first_sample = (tr.start_s / period).ceil() as u64;
         let last_sample = ((tr.start_s + tr.timeline.len_s()) / period).ceil() as u64 - 1;
-        // The trial's samples, measured once and sliced by every window.
+        // The trial's samples (or feature rows), made once and sliced by
+        // every window.
         stream.clear();
+        if let Some(stage) = &mut stage {
+            stage.rearm();
+        }
+        let mut trusted = stage.is_none();
         for index in first_sample..=last_sample {
-            stream.push(session.measured_torques(index as f64 * period, index)?);
+            let t = index as f64 * period;
+            let torques_nm = session.measured_torques(t, index)?;
+            stream.push(match &mut stage {
+                None => torques_nm,
+                Some(stage) => {
+                    let positions_rad = Some(session.measured_positions(t, index));
+                    let time = Timestamp::from_nanos((t * 1e9).round() as u64);
+                    let step = stage.push(&TorqueSample { time, torques_nm, positions_rad });
+                    trusted |= stage.evidence().trusted_since().is_some();
+                    step.features
+                }
+            });
+        }
+        if !trusted || stage.as_ref().is_some_and(|s| s.evidence().trusted_since().is_none()) {
+            refused += 1;
+            continue;
         }
         let window = |kind: Kind, end: u64, label: ActionClass| {
             let mut torques = vec![0.0f32; JOINTS * len];
@@ -133,7 +170,15 @@ pub fn cut(session: &Session, rate_hz: f64, len: usize, seed: u64) -> Result<Vec
             end += CONTEXT_STRIDE as u64;
         }
     }
-    Ok(out)
+    Ok(Cut { windows: out, refused_trials: refused })
+}
+
+/// The windows of a session, and the trials left out.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Cut {
+    pub windows: Vec<Window>,
+    /// Trials whose still arm failed the calibration check (features only).
+    pub refused_trials: usize,
 }
 
 /// Writes `windows.npy` and `labels.csv` into `dir`.
@@ -187,7 +232,7 @@ mod tests {
     #[test]
     fn one_paper_window_per_trial_inside_the_action() {
         let session = Session::new(&Subject::group(Group::Collection)[..2], 2, 0.35, 3).unwrap();
-        let all = cut(&session, 40.0, 40, 1).unwrap();
+        let all = cut(&session, 40.0, 40, 1, None).unwrap().windows;
         let w = paper(&all);
         assert_eq!(w.len(), 24);
         for (win, tr) in w.iter().zip(&session.trials) {
@@ -196,7 +241,7 @@ mod tests {
             assert_eq!(win.torques.len(), 7 * 40);
             assert_eq!((win.action, win.label), (tr.action, tr.action));
         }
-        assert_eq!(all, cut(&session, 40.0, 40, 1).unwrap(), "seeded");
+        assert_eq!(all, cut(&session, 40.0, 40, 1, None).unwrap().windows, "seeded");
         let pull = w.iter().find(|x| x.action == ActionClass::Pull).unwrap();
         let none = w.iter().find(|x| x.action == ActionClass::NoAction).unwrap();
         let spread = |x: &Window| {
@@ -208,7 +253,7 @@ mod tests {
     #[test]
     fn windows_hold_the_live_stream_samples() {
         let session = Session::new(&Subject::group(Group::Collection)[..1], 1, 0.35, 3).unwrap();
-        let w = cut(&session, 40.0, 40, 1).unwrap();
+        let w = cut(&session, 40.0, 40, 1, None).unwrap().windows;
         for win in w.iter().step_by(7) {
             let end = (win.end_s * 40.0).round() as u64;
             for k in [0usize, 17, 39] {
@@ -222,7 +267,7 @@ mod tests {
     #[test]
     fn context_windows_are_labelled_by_the_force_they_hold() {
         let session = Session::new(&Subject::group(Group::Collection)[..2], 1, 0.35, 4).unwrap();
-        let w = cut(&session, 40.0, 40, 1).unwrap();
+        let w = cut(&session, 40.0, 40, 1, None).unwrap().windows;
         let context: Vec<&Window> = w.iter().filter(|x| x.kind == Kind::Context).collect();
         assert!(context.len() > 10 * session.trials.len(), "{}", context.len());
         for win in &context {
@@ -249,9 +294,34 @@ mod tests {
     }
 
     #[test]
+    fn feature_windows_read_a_pull_alike_at_every_pose_and_object() {
+        let config = crate::config::parse(crate::config::DEFAULT_CONFIG_TOML, "default").unwrap();
+        let features = config.torque.features();
+        let world = crate::sim::world::World::Training { only: None };
+        let session = Session::in_world(&Subject::group(Group::Collection)[..4], 1, world, 6).unwrap();
+        let cut = cut(&session, 40.0, 40, 1, Some(&features)).unwrap();
+        assert_eq!(cut.refused_trials, 0, "every set-up calibrates");
+        let pulls: Vec<&Window> =
+            paper(&cut.windows).into_iter().filter(|w| w.action == ActionClass::Pull).collect();
+        assert_eq!(pulls.len(), 4);
+        for w in pulls {
+            // Force away (channel 0) at the window's end: the pull, whatever
+            // the pose and the object.
+            let away = w.torques[39];
+            let up = w.torques[40 + 39];
+            assert!(away > 1.5 && away > up.abs(), "{}: away {away} N, up {up} N", w.subject);
+        }
+        for w in paper(&cut.windows).into_iter().filter(|w| w.action == ActionClass::NoAction) {
+            // Sensor noise, heavy tails and the resonance read as a little force.
+            let mean = w.torques[..3 * 40].iter().map(|v| v.abs()).sum::<f32>() / 120.0;
+            assert!(mean < 0.8, "{}: a still arm reads no force ({mean} N on average)", w.subject);
+        }
+    }
+
+    #[test]
     fn npy_header_is_valid() {
         let session = Session::new(&Subject::group(Group::Collection)[..1], 1, 0.35, 3).unwrap();
-        let w = cut(&session, 40.0, 40, 1).unwrap();
+        let w = cut(&session, 40.0, 40, 1, None).unwrap().windows;
         let dir = tempfile::tempdir().unwrap();
         write(dir.path(), &w, 40).unwrap();
         let bytes = std::fs::read(dir.path().join("windows.npy")).unwrap();

@@ -299,6 +299,7 @@ mod tests {
             Some(TorqueItem::Sample(TorqueSample {
                 time: Timestamp::from_millis(self.0 * 25),
                 torques_nm: [self.0 as f64; JOINTS],
+                positions_rad: None,
             }))
         }
     }

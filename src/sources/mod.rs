@@ -26,6 +26,11 @@ pub struct TrialMarker {
     pub start: Timestamp,
     /// When the receiver's action begins (for release latency).
     pub action_start: Timestamp,
+    /// When the receiver's hand first touches the object, where the source
+    /// knows it (the simulator does; a prompted recording does not). A
+    /// release before it (or, unknown, before `action_start`) dropped the
+    /// object: an early release.
+    pub contact: Option<Timestamp>,
     /// When the trial ends (the next may begin).
     pub end: Timestamp,
 }

@@ -26,7 +26,6 @@ use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Q
 
 use crate::config::{Config, Discovery};
 use crate::domain::{TorqueSample, JOINTS};
-use crate::dump::replay::torques_by_name;
 use crate::dump::ros2::{CameraInfo, Image, JointState, RosMessage, StringMsg};
 use crate::dump::trial::TrialAnnotation;
 use crate::sim::render::Intrinsics;
@@ -440,6 +439,7 @@ impl Ros2Torque {
             start: local(a.start_ns)?,
             action_start: local(a.action_start_ns)?,
             end: local(a.end_ns)?,
+            contact: a.contact_ns.map(local).transpose()?,
             ..m
         })
     }
@@ -458,6 +458,7 @@ impl Ros2Torque {
                 return Some(TorqueSample {
                     time: self.last_sent.unwrap_or(arrival),
                     torques_nm: [f64::NAN; JOINTS],
+                    positions_rad: None,
                 });
             }
         };
@@ -475,11 +476,11 @@ impl Ros2Torque {
             // Sent no later than the last sample, so the ring refuses it.
             Keep::Backwards => self.last_sent.map_or(stamp, |l| l.min(stamp)),
         };
-        let torques_nm = match torques_by_name(&js, &self.names) {
-            Ok(t) => t,
+        let (torques_nm, positions_rad) = match js.joints_by_name(&self.names) {
+            Ok(r) => (r.torques_nm, r.positions_rad),
             Err(e) => {
                 note_trouble(&mut self.trouble, Some(e), &self.joints.topic);
-                [f64::NAN; JOINTS]
+                ([f64::NAN; JOINTS], None)
             }
         };
         if torques_nm.iter().all(|v| !v.is_nan()) {
@@ -490,7 +491,7 @@ impl Ros2Torque {
             self.latency_us.push(ns as f32 / 1e3);
         }
         self.last_sent = Some(time);
-        Some(TorqueSample { time, torques_nm })
+        Some(TorqueSample { time, torques_nm, positions_rad })
     }
 }
 

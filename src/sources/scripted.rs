@@ -203,7 +203,7 @@ impl TorqueSource for ScriptedTorque {
         }
         let (index, time) = self.pacer.wait_next(stop)?;
         let t_s = time.saturating_since(self.origin).as_secs_f64();
-        let sample = TorqueSample { time, torques_nm: self.script.torques(t_s, index) };
+        let sample = TorqueSample { time, torques_nm: self.script.torques(t_s, index), positions_rad: None };
         let phase = self.script.phase(t_s);
         if self.last_trial != Some(phase.trial) {
             self.last_trial = Some(phase.trial);
@@ -215,6 +215,8 @@ impl TorqueSource for ScriptedTorque {
                 start: at(phase.trial_start_s),
                 action_start: at(phase.trial_start_s + self.script.cfg.approach_s),
                 end: at(phase.trial_start_s + self.script.trial_len()),
+                // The script's hands have no contact phase of their own.
+                contact: None,
             }));
         }
         Some(TorqueItem::Sample(sample))

@@ -7,12 +7,13 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Duration;
 
-use crate::config::{Config, SubjectGroup};
+use crate::arm::ArmError;
+use crate::config::{Config, SimWorld, SubjectGroup};
 use crate::domain::{TorqueSample, VisionVerdict};
-use crate::sim::arm::ArmError;
 use crate::sim::receiver::{Group, Subject};
 use crate::sim::render::scene::Renderer;
 use crate::sim::session::Session;
+use crate::sim::world::World;
 use crate::sources::inject::CameraInjector;
 use crate::sources::scripted::Pacer;
 use crate::sources::{TorqueItem, TorqueSource, TrialMarker, VisionItem, VisionSource};
@@ -26,7 +27,12 @@ pub fn session(config: &Config) -> Result<Arc<Session>, ArmError> {
         SubjectGroup::Evaluation => Group::Evaluation,
         SubjectGroup::Collection => Group::Collection,
     };
-    Ok(Arc::new(Session::new(&Subject::group(group), s.repeats, config.object.mass_kg, s.seed)?))
+    let world = match s.world {
+        SimWorld::Fixed => World::Fixed { object_mass_kg: config.object.mass_kg },
+        SimWorld::Training => World::Training { only: None },
+        SimWorld::Shifted => World::Shifted,
+    };
+    Ok(Arc::new(Session::in_world(&Subject::group(group), s.repeats, world, s.seed)?))
 }
 
 /// Seconds into the (repeating) session at `time`.
@@ -71,8 +77,10 @@ impl TorqueSource for SimTorque {
                 [f64::NAN; 7]
             }
         };
-        let sample = TorqueSample { time, torques_nm };
-        let trial = self.session.trial_at(t)?;
+        let positions_rad = Some(self.session.measured_positions(t, index));
+        let sample = TorqueSample { time, torques_nm, positions_rad };
+        // Between set-ups (a changeover) no trial runs: samples only.
+        let Some(trial) = self.session.trial_at(t) else { return Some(TorqueItem::Sample(sample)) };
         if self.next_trial != Some(trial.index as usize) {
             self.next_trial = Some(trial.index as usize);
             self.pending = Some(sample);
@@ -92,6 +100,7 @@ impl TorqueSource for SimTorque {
                 start: offset(trial.start_s),
                 action_start: offset(trial.start_s + tl.action_start_s()),
                 end: offset(trial.start_s + tl.len_s()),
+                contact: trial.contact_s().map(|c| offset(trial.start_s + c)),
             }));
         }
         Some(TorqueItem::Sample(sample))

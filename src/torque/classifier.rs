@@ -26,8 +26,33 @@ pub struct ModelCard {
     pub output: CardOutput,
     pub classes: Vec<String>,
     pub normalisation: Normalisation,
+    /// What each input channel holds: `raw-torque` (the 7 joint torques,
+    /// the default for cards that do not say) or `task-wrench-v1` (the
+    /// receiver's wrench at the object, `torque::features`).
+    #[serde(default)]
+    pub features: InputFeatures,
     #[serde(default)]
     pub description: String,
+}
+
+/// The input features a model card names; a name the controller cannot
+/// compute is a card error.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+pub enum InputFeatures {
+    #[default]
+    #[serde(rename = "raw-torque")]
+    RawTorque,
+    #[serde(rename = "task-wrench-v1")]
+    TaskWrench,
+}
+
+impl InputFeatures {
+    pub fn name(self) -> &'static str {
+        match self {
+            InputFeatures::RawTorque => "raw-torque",
+            InputFeatures::TaskWrench => crate::torque::features::FEATURES,
+        }
+    }
 }
 
 #[derive(Clone, Debug, Deserialize)]
@@ -179,6 +204,11 @@ impl TorqueClassifier {
 
     pub fn card(&self) -> &ModelCard {
         &self.card
+    }
+
+    /// Whether the model reads `torque::features` rows, not raw torques.
+    pub fn wants_features(&self) -> bool {
+        self.card.features == InputFeatures::TaskWrench
     }
 
     pub fn model_path(&self) -> &Path {

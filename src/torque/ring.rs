@@ -79,17 +79,23 @@ pub struct RingWriter {
 }
 
 impl RingWriter {
-    /// Stores a sample. Never allocates, never blocks.
+    /// Stores a sample's torques. Never allocates, never blocks.
     pub fn push(&mut self, sample: &TorqueSample) -> PushOutcome {
+        self.push_row(sample.time, &sample.torques_nm)
+    }
+
+    /// Stores one row of the model's input taken at `time` (the raw torques
+    /// or their features, `torque::features`). Never allocates, never blocks.
+    pub fn push_row(&mut self, time: Timestamp, row: &[f64; JOINTS]) -> PushOutcome {
         let s = &*self.shared;
         let index = s.head.load(Ordering::Relaxed);
         let mut outcome = PushOutcome::Stored;
         if let Some(prev) = self.last_time {
-            if sample.time <= prev {
+            if time <= prev {
                 s.run_start.store(index, Ordering::Release);
                 return PushOutcome::RejectedNotMonotonic { previous: prev };
             }
-            let gap_ns = sample.time.as_nanos() - prev.as_nanos();
+            let gap_ns = time.as_nanos() - prev.as_nanos();
             if gap_ns > self.max_gap_ns {
                 s.run_start.store(index, Ordering::Release);
                 outcome = PushOutcome::StoredAfterGap { gap_ns };
@@ -98,13 +104,13 @@ impl RingWriter {
         let slot = &s.slots[(index % s.slots.len() as u64) as usize];
         slot.seq.store(2 * index + 1, Ordering::Relaxed);
         fence(Ordering::Release);
-        slot.time_ns.store(sample.time.as_nanos(), Ordering::Relaxed);
-        for (cell, &t) in slot.torques.iter().zip(&sample.torques_nm) {
+        slot.time_ns.store(time.as_nanos(), Ordering::Relaxed);
+        for (cell, &t) in slot.torques.iter().zip(row) {
             cell.store(t.to_bits(), Ordering::Relaxed);
         }
         slot.seq.store(2 * index + 2, Ordering::Release);
         s.head.store(index + 1, Ordering::Release);
-        self.last_time = Some(sample.time);
+        self.last_time = Some(time);
         outcome
     }
 
@@ -246,7 +252,11 @@ mod tests {
     const PERIOD: u64 = 25_000_000; // 40 Hz
 
     fn sample(i: u64, value: f64) -> TorqueSample {
-        TorqueSample { time: Timestamp::from_nanos(i * PERIOD), torques_nm: [value; JOINTS] }
+        TorqueSample {
+            time: Timestamp::from_nanos(i * PERIOD),
+            torques_nm: [value; JOINTS],
+            positions_rad: None,
+        }
     }
 
     fn ring(n: usize) -> (RingWriter, RingReader, TorqueWindow) {
@@ -297,18 +307,21 @@ mod tests {
         assert!(r.read_into(&mut win).is_ok());
         // 1.4 periods later: still one run.
         let t = Timestamp::from_nanos(2 * PERIOD + PERIOD * 14 / 10);
-        assert_eq!(w.push(&TorqueSample { time: t, torques_nm: [1.0; JOINTS] }), PushOutcome::Stored);
+        assert_eq!(
+            w.push(&TorqueSample { time: t, torques_nm: [1.0; JOINTS], positions_rad: None }),
+            PushOutcome::Stored
+        );
         assert!(r.read_into(&mut win).is_ok());
         // Then a 1.6-period gap.
         let t2 = Timestamp::from_nanos(t.as_nanos() + PERIOD * 16 / 10);
         assert!(matches!(
-            w.push(&TorqueSample { time: t2, torques_nm: [2.0; JOINTS] }),
+            w.push(&TorqueSample { time: t2, torques_nm: [2.0; JOINTS], positions_rad: None }),
             PushOutcome::StoredAfterGap { .. }
         ));
         assert_eq!(r.read_into(&mut win), Err(WindowError::Filling { have: 1, need: 3 }));
         for k in 1..3 {
             let tk = Timestamp::from_nanos(t2.as_nanos() + k * PERIOD);
-            w.push(&TorqueSample { time: tk, torques_nm: [2.0; JOINTS] });
+            w.push(&TorqueSample { time: tk, torques_nm: [2.0; JOINTS], positions_rad: None });
         }
         r.read_into(&mut win).unwrap();
         assert_eq!(win.joint(3), &[2.0, 2.0, 2.0], "only samples after the gap");

@@ -564,7 +564,7 @@ const STREAM_LOOK: u64 = 0x100C;
 
 impl Renderer {
     pub fn new(camera: Camera, seed: u64, objects: ObjectChoice, object_mass_kg: f64) -> Renderer {
-        Renderer { camera, seed, objects, weight_n: object_mass_kg * crate::sim::arm::GRAVITY_MPS2 }
+        Renderer { camera, seed, objects, weight_n: object_mass_kg * crate::arm::GRAVITY_MPS2 }
     }
 
     pub fn object_kind(&self, trial: Option<&Trial>) -> ObjectKind {

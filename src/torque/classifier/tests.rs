@@ -29,7 +29,11 @@ fn lying_pair(dir: &Path, name: &str, model: &str) -> PathBuf {
 fn window_of(torques: [f64; JOINTS]) -> TorqueWindow {
     let (mut w, r) = TorqueRing::pair(40, 37_500_000);
     for i in 0..40u64 {
-        w.push(&TorqueSample { time: Timestamp::from_nanos(i * 25_000_000), torques_nm: torques });
+        w.push(&TorqueSample {
+            time: Timestamp::from_nanos(i * 25_000_000),
+            torques_nm: torques,
+            positions_rad: None,
+        });
     }
     let mut win = TorqueWindow::new(40);
     r.read_into(&mut win).unwrap();
@@ -183,7 +187,11 @@ fn trained_model_matches_onnx_runtime_on_the_golden_windows() {
             for (dst, joint) in torques_nm.iter_mut().zip(&joints) {
                 *dst = joint[k];
             }
-            w.push(&TorqueSample { time: Timestamp::from_nanos(k as u64 * 25_000_000), torques_nm });
+            w.push(&TorqueSample {
+                time: Timestamp::from_nanos(k as u64 * 25_000_000),
+                torques_nm,
+                positions_rad: None,
+            });
         }
         let mut window = TorqueWindow::new(40);
         r.read_into(&mut window).unwrap();

@@ -4,7 +4,11 @@
 //! Everything here is static: forward kinematics, the end-effector geometric
 //! Jacobian, the joint torques that hold a pose against gravity, and the
 //! joint torques that resist an external wrench. All types are fixed-size
-//! (no allocation per call).
+//! (no allocation per call). The controller uses it live (the torque
+//! features and the calibration check in `torque/`) and the simulator uses
+//! it to make torques; its gravity is checked against the independent
+//! `pyKinovaGen3` model (`tests/fixtures/pykinova_gravity.json`,
+//! `interop/pykinova_gravity.py`).
 //!
 //! # Sign convention (all torque outputs)
 //!
@@ -19,17 +23,18 @@
 //!   `gravity_torques` equals the sum of `wrench_torques` over the weights.
 //!
 //! Kinova's *measured* joint torque is reversed relative to the actuator's
-//! command direction (see Kinova's own torque example), so the simulator's
-//! `measured` torques will need their own, documented sign choice later; this
-//! module deliberately only speaks in actuator (holding) torques.
+//! command direction (see Kinova's own torque example), so the controller's
+//! measured torques carry a configured sign (`torque.sign`, checked against
+//! this model on the still arm); this module only speaks in actuator
+//! (holding) torques.
 
 use nalgebra::{Isometry3, Matrix4, SMatrix, Translation3, UnitQuaternion, Vector3};
 
 /// Number of actuated joints.
 pub const DOF: usize = 7;
 
-/// Standard gravity magnitude (m/s²); gravity acts along base −z.
-pub const GRAVITY_MPS2: f64 = 9.81;
+/// Standard gravity (m/s², the CGPM value pyKinovaGen3 also uses); gravity acts along base −z.
+pub const GRAVITY_MPS2: f64 = 9.80665;
 
 /// A URDF joint origin: translation (m) then roll-pitch-yaw (rad) from the
 /// parent frame, `R = Rz(yaw)·Ry(pitch)·Rx(roll)`.
@@ -297,6 +302,37 @@ impl Gen3 {
     }
 }
 
+impl Gen3 {
+    /// Geometric Jacobian of a point fixed in the end-effector frame
+    /// (`point_ee`, m), base frame, with the pose it was computed at.
+    pub fn point_jacobian(
+        &self,
+        q: &[f64; DOF],
+        point_ee: &Vector3<f64>,
+    ) -> Result<(Pose, SMatrix<f64, 6, DOF>), ArmError> {
+        let pose = self.forward(q)?;
+        let p = pose.ee_point(point_ee);
+        let mut jac = SMatrix::<f64, 6, DOF>::zeros();
+        for i in 0..DOF {
+            let (o, z) = pose.axis(i);
+            jac.fixed_view_mut::<3, 1>(0, i).copy_from(&z.cross(&(p - o)));
+            jac.fixed_view_mut::<3, 1>(3, i).copy_from(&z);
+        }
+        Ok((pose, jac))
+    }
+
+    /// The holding torques of an unknown payload of mass `m` whose centre
+    /// lies `d` along the end-effector z axis are `m·a + (m·d)·b`: linear in
+    /// (m, m·d), so a still arm's torques identify both by least squares.
+    /// Returns `(a, b)`.
+    pub fn payload_basis(&self, q: &[f64; DOF]) -> Result<([f64; DOF], [f64; DOF]), ArmError> {
+        let unit = Payload { mass_kg: 1.0, com_ee: Vector3::zeros() };
+        let a = self.wrench_torques(q, self.gravity, Vector3::zeros(), unit.com_ee)?;
+        let b_at_1m = self.wrench_torques(q, self.gravity, Vector3::zeros(), Vector3::z())?;
+        Ok((a, std::array::from_fn(|i| b_at_1m[i] - a[i])))
+    }
+}
+
 fn check_q(q: &[f64; DOF]) -> Result<(), ArmError> {
     match q.iter().position(|v| !v.is_finite()) {
         Some(index) => Err(ArmError::NonFiniteJoint { index, value: q[index] }),
@@ -374,6 +410,58 @@ mod tests {
         let p = Gen3::urdf().forward(&[0.0; DOF]).unwrap().ee_position();
         let z = 0.15643 + 0.12838 + 0.21038 + 0.21038 + 0.20843 + 0.10593 + 0.10593 + 0.061525;
         assert!(p.x.abs() < 1e-12 && (p.z - z).abs() < 1e-12, "{p:?}");
+    }
+
+    /// The independent symbolic Gen3 model of PyPI's `pyKinovaGen3` 0.2.0
+    /// (arm links only, g = 9.80665), at 120 random poses within the joint
+    /// limits; `interop/pykinova_gravity.py --check` recomputes the fixture
+    /// with the package itself in CI.
+    #[test]
+    fn gravity_matches_pykinovagen3_at_random_poses() {
+        #[derive(serde::Deserialize)]
+        struct Fixture {
+            g: f64,
+            poses: Vec<Sample>,
+        }
+        #[derive(serde::Deserialize)]
+        struct Sample {
+            q: [f64; DOF],
+            tau: [f64; DOF],
+        }
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/pykinova_gravity.json");
+        let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+        let fixture: Fixture = serde_json::from_str(&text).unwrap();
+        assert_eq!(fixture.g, GRAVITY_MPS2, "the same standard gravity");
+        assert!(fixture.poses.len() >= 100);
+        let arm = Gen3::urdf();
+        let mut worst = 0.0f64;
+        for s in &fixture.poses {
+            let tau = arm.gravity_torques(&s.q, &[]).unwrap();
+            for j in 0..DOF {
+                worst = worst.max((tau[j] - s.tau[j]).abs());
+            }
+        }
+        assert!(worst <= 0.02, "max |ours - pyKinovaGen3| = {worst} N·m");
+    }
+
+    #[test]
+    fn a_payload_is_linear_in_mass_and_mass_times_offset() {
+        let arm = Gen3::urdf();
+        let mut rng = Rng(9);
+        for _ in 0..20 {
+            let q = rng.q();
+            let (a, b) = arm.payload_basis(&q).unwrap();
+            let (m, d) = (rng.next(0.1, 1.5), rng.next(0.05, 0.2));
+            let direct = arm
+                .gravity_torques(&q, &[Payload { mass_kg: m, com_ee: Vector3::new(0.0, 0.0, d) }])
+                .unwrap();
+            let links = arm.gravity_torques(&q, &[]).unwrap();
+            let want: [f64; DOF] = std::array::from_fn(|i| direct[i] - links[i]);
+            let got: [f64; DOF] = std::array::from_fn(|i| m * a[i] + m * d * b[i]);
+            assert_close(&got, &want, 1e-9, "payload basis");
+            let (_, jp) = arm.point_jacobian(&q, &Vector3::zeros()).unwrap();
+            assert_eq!(jp, arm.geometric_jacobian(&q).unwrap());
+        }
     }
 
     #[test]

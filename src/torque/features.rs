@@ -1,0 +1,474 @@
+//! Torque features that do not depend on the presenting pose or the object:
+//! the receiver's wrench at the object, in the object's frame.
+//!
+//! Raw joint torques mix three things: the arm's and the hand's weight, the
+//! object's weight, and the receiver's push or pull. The first two depend on
+//! the pose and the object and dwarf the third, so a classifier trained on
+//! raw torques at one pose reads a still arm at another as a pull. Here,
+//! per sample:
+//!
+//! 1. `τ_hold = sign · (τ_measured − offset)` (`torque.sign`, `torque.offsets_nm`);
+//! 2. `τ_ext = τ_hold − G(q; links, hand, payload) − r₀`: what gravity does
+//!    not explain, with the payload (mass, centre along the flange axis)
+//!    fitted on the still, presented arm and `r₀` that fit's residual, so
+//!    `τ_ext ≈ 0` at the baseline;
+//! 3. the receiver's wrench `w` from `τ_ext = −Jᵀ w` (damped least squares,
+//!    7 joints → 6 components; `J` at the grasp point), with the force and
+//!    moment expressed along the object's axes `away` (the approach axis,
+//!    toward the receiver), `up` (base z made orthogonal to it) and `side`;
+//! 4. the part of `τ_ext` no wrench at the object explains (a touch on the
+//!    arm elsewhere, a model error), as its norm.
+//!
+//! The 7 channels, in order: force away, up, side (N); moment about away,
+//! up, side (N·m); unexplained torque (N·m). Pull is +away, push −away,
+//! pull-up +away and +up, hold +up.
+//!
+//! Trust: a baseline is taken over `baseline_samples` samples of a still arm
+//! after every rearm (a new object presented) and at start-up, and again
+//! whenever the arm has moved. Until it is set, and while the arm moves, the
+//! features carry no evidence; the stage reports each change
+//! ([`Evidence`]), and the FSM does not count a verdict whose window began
+//! before the baseline's first sample. The baseline's fit is the
+//! calibration check: a residual beyond `max_residual_nm`, a payload that
+//! is not a payload, a sign or joint order that fits better than the
+//! configured one is a `torque-calibration` fault (see [`calibrate`]).
+//!
+//! No allocation and no clock: time comes with the samples.
+
+use nalgebra::{SMatrix, SVector, Vector3};
+
+use crate::arm::{Gen3, Payload, DOF};
+use crate::domain::{TorqueSample, JOINTS};
+use crate::time::Timestamp;
+
+/// The feature set's name in model cards.
+pub const FEATURES: &str = "task-wrench-v1";
+/// Channels per sample.
+pub const CHANNELS: usize = 7;
+/// Channel names, in order (model cards list them).
+pub const CHANNEL_NAMES: [&str; CHANNELS] =
+    ["force_away", "force_up", "force_side", "moment_away", "moment_up", "moment_side", "unexplained"];
+
+/// Settings of the feature stage and its calibration check.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FeatureConfig {
+    /// `+1` or `-1`: measured torque = sign x the torque the actuator
+    /// applies to hold (Kinova reports it reversed: -1).
+    pub sign: f64,
+    /// Subtracted from each measured torque first (N·m).
+    pub offsets_nm: [f64; JOINTS],
+    /// Where the receiver's hand meets the object, along the end-effector z
+    /// axis from the flange (m).
+    pub grasp_point_m: f64,
+    /// The presenting pose (rad) for samples without joint angles.
+    pub fixed_pose_rad: Option<[f64; JOINTS]>,
+    /// Still samples that make a baseline.
+    pub baseline_samples: u32,
+    /// A joint further than this from the baseline pose (rad) means the arm moved.
+    pub still_rad: f64,
+    /// Largest residual of the still arm's fit (N·m, any joint).
+    pub max_residual_nm: f64,
+    /// Largest payload the fit may find (kg).
+    pub max_payload_kg: f64,
+    /// The sign can only be checked where gravity loads the joints by at
+    /// least this (N·m, the largest joint).
+    pub min_gravity_nm: f64,
+}
+
+/// Whether the features are evidence, as the stage last reported it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Evidence {
+    /// Verdicts on windows starting at or after `since` may count.
+    Trusted { since: Timestamp, fit: Fit },
+    /// Collecting a still baseline (after a rearm, at start-up, after motion).
+    Settling,
+    /// The arm moves: the baseline no longer holds.
+    Moving,
+    /// The still arm's torques do not fit the model: a fault.
+    Miscalibrated(Misfit),
+    /// No joint angles and no configured fixed pose: nothing to model.
+    NoPose,
+}
+
+impl Evidence {
+    pub fn trusted_since(&self) -> Option<Timestamp> {
+        match self {
+            Evidence::Trusted { since, .. } => Some(*since),
+            _ => None,
+        }
+    }
+}
+
+/// What the still arm's torques fitted to.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Fit {
+    pub payload_kg: f64,
+    /// The payload's centre along the flange axis (m); the nominal grasp
+    /// point where the mass is too small to place it.
+    pub payload_com_m: f64,
+    /// Largest joint residual after the fit (N·m).
+    pub residual_nm: f64,
+    /// The same fit with the sign reversed: its residual and payload.
+    pub reversed_residual_nm: f64,
+    pub reversed_payload_kg: f64,
+    /// Largest gravity torque at the pose (N·m): how well the sign is seen.
+    pub gravity_nm: f64,
+}
+
+/// Why a still arm's torques cannot be right.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Misfit {
+    /// The reversed sign explains them and the configured one does not.
+    Sign(Fit),
+    /// Two joints' readings fit the model only when swapped.
+    Swapped { joints: (usize, usize), fit: Fit },
+    /// No payload explains them.
+    Residual(Fit),
+    /// The fitted payload is negative or heavier than allowed.
+    Payload(Fit),
+    /// Gravity barely loads the joints here: the sign cannot be checked.
+    Unobservable(Fit),
+}
+
+impl std::fmt::Display for Misfit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Misfit::Sign(fit) => write!(
+                f,
+                "the still arm's torques fit the model with the sign reversed (payload {:.2} kg, residual \
+                 {:.2} N·m) and not as configured (payload {:.2} kg, residual {:.2} N·m): check torque.sign",
+                fit.reversed_payload_kg, fit.reversed_residual_nm, fit.payload_kg, fit.residual_nm
+            ),
+            Misfit::Swapped { joints: (a, b), fit } => write!(
+                f,
+                "joints {} and {} look swapped (residual {:.2} N·m as configured): check torque.joint_names",
+                a + 1,
+                b + 1,
+                fit.residual_nm
+            ),
+            Misfit::Residual(fit) => write!(
+                f,
+                "the still arm's torques miss the model by {:.2} N·m (bound torque.calibration \
+                 max_residual_nm); payload fit {:.2} kg at {:.3} m",
+                fit.residual_nm, fit.payload_kg, fit.payload_com_m
+            ),
+            Misfit::Payload(fit) => write!(
+                f,
+                "the fitted payload {:.2} kg (at {:.3} m) is not a held object",
+                fit.payload_kg, fit.payload_com_m
+            ),
+            Misfit::Unobservable(fit) => write!(
+                f,
+                "gravity loads the joints by only {:.2} N·m at this pose: the torque sign cannot be checked",
+                fit.gravity_nm
+            ),
+        }
+    }
+}
+
+/// The least-squares payload of a still arm and what it leaves over.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PayloadFit {
+    pub mass_kg: f64,
+    /// Mass x centre offset along the flange axis (kg·m).
+    pub mass_offset_kgm: f64,
+    /// Per joint: holding torque read minus the model with this payload (N·m).
+    pub residual_nm: [f64; DOF],
+}
+
+impl PayloadFit {
+    pub fn worst(&self) -> f64 {
+        self.residual_nm.iter().fold(0.0f64, |w, r| w.max(r.abs()))
+    }
+}
+
+/// Fits the payload to mean torques `measured` at pose `q`, read with
+/// `sign` and joint `order` (`measured[order[j]]` is joint j): hand known,
+/// object unknown, `m·a + (m·d)·b` linear in (m, m·d).
+pub fn fit_payload(
+    arm: &Gen3,
+    cfg: &FeatureConfig,
+    q: &[f64; DOF],
+    measured: &[f64; DOF],
+    sign: f64,
+    order: &[usize; DOF],
+) -> Option<PayloadFit> {
+    let (a, b) = arm.payload_basis(q).ok()?;
+    let hand = arm.gravity_torques(q, &[Payload::SDH]).ok()?;
+    let y: [f64; DOF] = std::array::from_fn(|j| sign * (measured[order[j]] - cfg.offsets_nm[j]) - hand[j]);
+    let (aa, ab, bb) = (dot(&a, &a), dot(&a, &b), dot(&b, &b));
+    let (ay, by) = (dot(&a, &y), dot(&b, &y));
+    let det = aa * bb - ab * ab;
+    let (m, md) = if det.abs() > 1e-9 * (aa * bb).max(1e-30) {
+        ((ay * bb - by * ab) / det, (aa * by - ab * ay) / det)
+    } else {
+        // The offset is not observable at this pose: the mass alone, at the
+        // grasp point.
+        let d = cfg.grasp_point_m;
+        let c: [f64; DOF] = std::array::from_fn(|j| a[j] + d * b[j]);
+        let cc = dot(&c, &c);
+        let m = if cc > 1e-12 { dot(&c, &y) / cc } else { 0.0 };
+        (m, m * d)
+    };
+    let residual_nm = std::array::from_fn(|j| y[j] - m * a[j] - md * b[j]);
+    Some(PayloadFit { mass_kg: m, mass_offset_kgm: md, residual_nm })
+}
+
+/// The identity joint order.
+pub const IN_ORDER: [usize; DOF] = [0, 1, 2, 3, 4, 5, 6];
+
+/// Fits a still arm's mean torques at pose `q` to the model ([`fit_payload`]),
+/// then checks it. A plausible fit leaves at most `max_residual_nm` on any
+/// joint with a payload between nothing and `max_payload_kg`. `Ok` is a
+/// fit the controller may trust.
+pub fn calibrate(
+    arm: &Gen3,
+    cfg: &FeatureConfig,
+    q: &[f64; DOF],
+    measured: &[f64; DOF],
+) -> Result<Fit, Misfit> {
+    let plausible = |f: &PayloadFit| {
+        f.worst() <= cfg.max_residual_nm && (-0.05..=cfg.max_payload_kg).contains(&f.mass_kg)
+    };
+    let fit_as = |sign: f64, order: &[usize; DOF]| fit_payload(arm, cfg, q, measured, sign, order);
+    let gravity =
+        arm.gravity_torques(q, &[Payload::SDH]).map_or(0.0, |g| g.iter().fold(0.0f64, |w, v| w.max(v.abs())));
+    let configured = fit_as(cfg.sign, &IN_ORDER);
+    let reversed = fit_as(-cfg.sign, &IN_ORDER);
+    let (m, md, residual) =
+        configured.map_or((f64::NAN, f64::NAN, f64::INFINITY), |f| (f.mass_kg, f.mass_offset_kgm, f.worst()));
+    let fit = Fit {
+        payload_kg: m,
+        payload_com_m: if m.abs() > 0.05 { md / m } else { cfg.grasp_point_m },
+        residual_nm: residual,
+        reversed_residual_nm: reversed.map_or(f64::INFINITY, |f| f.worst()),
+        reversed_payload_kg: reversed.map_or(f64::NAN, |f| f.mass_kg),
+        gravity_nm: gravity,
+    };
+    if gravity < cfg.min_gravity_nm {
+        return Err(Misfit::Unobservable(fit));
+    }
+    if configured.is_some_and(|f| plausible(&f)) {
+        return Ok(fit);
+    }
+    if reversed.is_some_and(|f| plausible(&f)) {
+        return Err(Misfit::Sign(fit));
+    }
+    for a in 0..DOF {
+        for b in a + 1..DOF {
+            let mut order = IN_ORDER;
+            order.swap(a, b);
+            if fit_as(cfg.sign, &order).is_some_and(|f| plausible(&f)) {
+                return Err(Misfit::Swapped { joints: (a, b), fit });
+            }
+        }
+    }
+    if residual > cfg.max_residual_nm || residual.is_nan() {
+        return Err(Misfit::Residual(fit));
+    }
+    Err(Misfit::Payload(fit))
+}
+
+fn dot(a: &[f64; DOF], b: &[f64; DOF]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// The model at the baseline: what is subtracted from every later sample.
+#[derive(Clone, Copy, Debug)]
+struct Baseline {
+    q: [f64; DOF],
+    payloads: [Payload; 2],
+    /// The fit's residual: what the model leaves unexplained at rest.
+    rest: [f64; DOF],
+    /// The object's axes at the baseline pose (base frame).
+    away: Vector3<f64>,
+    up: Vector3<f64>,
+    side: Vector3<f64>,
+}
+
+/// A run of still samples being averaged into a baseline.
+#[derive(Clone, Copy, Debug)]
+struct Settle {
+    first: Timestamp,
+    q0: [f64; DOF],
+    n: u32,
+    sum_tau: [f64; DOF],
+    sum_q: [f64; DOF],
+}
+
+/// The per-sample feature computation and its trust state.
+#[derive(Clone, Debug)]
+pub struct FeatureStage {
+    cfg: FeatureConfig,
+    arm: Gen3,
+    grasp: Vector3<f64>,
+    baseline: Option<Baseline>,
+    settle: Option<Settle>,
+    /// After a misfit, no new baseline until the next rearm (one fault per
+    /// trial, not one per sample).
+    refused: bool,
+    evidence: Evidence,
+}
+
+/// What one sample gave.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Step {
+    /// The sample's feature row (zeros while there is no baseline).
+    pub features: [f64; CHANNELS],
+    /// The evidence changed with this sample.
+    pub changed: Option<Evidence>,
+}
+
+impl FeatureStage {
+    pub fn new(cfg: FeatureConfig) -> Self {
+        FeatureStage {
+            cfg,
+            arm: Gen3::urdf(),
+            grasp: Vector3::new(0.0, 0.0, cfg.grasp_point_m),
+            baseline: None,
+            settle: None,
+            refused: false,
+            evidence: Evidence::Settling,
+        }
+    }
+
+    pub fn config(&self) -> &FeatureConfig {
+        &self.cfg
+    }
+
+    pub fn evidence(&self) -> Evidence {
+        self.evidence
+    }
+
+    /// A new object is presented: the old baseline shows the previous load.
+    pub fn rearm(&mut self) -> Option<Evidence> {
+        self.baseline = None;
+        self.settle = None;
+        self.refused = false;
+        self.set(Evidence::Settling)
+    }
+
+    fn set(&mut self, e: Evidence) -> Option<Evidence> {
+        let changed = std::mem::discriminant(&e) != std::mem::discriminant(&self.evidence)
+            || matches!((e, self.evidence), (Evidence::Trusted { since: a, .. }, Evidence::Trusted { since: b, .. }) if a != b);
+        self.evidence = e;
+        changed.then_some(e)
+    }
+
+    /// One validated sample (finite torques and angles).
+    pub fn push(&mut self, sample: &TorqueSample) -> Step {
+        let Some(q) = sample.positions_rad.or(self.cfg.fixed_pose_rad) else {
+            self.baseline = None;
+            self.settle = None;
+            return Step { features: [0.0; CHANNELS], changed: self.set(Evidence::NoPose) };
+        };
+        if let Some(b) = &self.baseline {
+            if far(&q, &b.q, self.cfg.still_rad) {
+                self.baseline = None;
+                self.settle = None;
+                let changed = self.set(Evidence::Moving);
+                return Step { features: [0.0; CHANNELS], changed };
+            }
+            let features = self.features(&q, &sample.torques_nm).unwrap_or([0.0; CHANNELS]);
+            return Step { features, changed: None };
+        }
+        if self.refused {
+            return Step { features: [0.0; CHANNELS], changed: None };
+        }
+        let mut changed = None;
+        let settle = match self.settle {
+            Some(s) if !far(&q, &s.q0, self.cfg.still_rad) => self.settle.insert(s),
+            Some(_) => {
+                // Still moving: start the still run again from here.
+                changed = self.set(Evidence::Moving);
+                self.settle.insert(Settle::new(sample.time, q))
+            }
+            None => {
+                if !matches!(self.evidence, Evidence::Moving) {
+                    changed = self.set(Evidence::Settling);
+                }
+                self.settle.insert(Settle::new(sample.time, q))
+            }
+        };
+        settle.n += 1;
+        for j in 0..DOF {
+            settle.sum_tau[j] += sample.torques_nm[j];
+            settle.sum_q[j] += q[j];
+        }
+        if settle.n < self.cfg.baseline_samples.max(1) {
+            if matches!(self.evidence, Evidence::Moving) && settle.n >= 2 {
+                changed = self.set(Evidence::Settling).or(changed);
+            }
+            return Step { features: [0.0; CHANNELS], changed };
+        }
+        let s = *settle;
+        self.settle = None;
+        let n = f64::from(s.n);
+        let (tau, qm) = (s.sum_tau.map(|v| v / n), s.sum_q.map(|v| v / n));
+        match calibrate(&self.arm, &self.cfg, &qm, &tau).and_then(|fit| self.baseline_at(&qm, &tau, fit)) {
+            Ok((baseline, fit)) => {
+                self.baseline = Some(baseline);
+                let changed = self.set(Evidence::Trusted { since: s.first, fit });
+                let features = self.features(&q, &sample.torques_nm).unwrap_or([0.0; CHANNELS]);
+                Step { features, changed }
+            }
+            Err(misfit) => {
+                self.refused = true;
+                Step { features: [0.0; CHANNELS], changed: self.set(Evidence::Miscalibrated(misfit)) }
+            }
+        }
+    }
+
+    fn baseline_at(&self, q: &[f64; DOF], tau: &[f64; DOF], fit: Fit) -> Result<(Baseline, Fit), Misfit> {
+        let m = fit.payload_kg.max(0.0);
+        let payloads =
+            [Payload::SDH, Payload { mass_kg: m, com_ee: Vector3::new(0.0, 0.0, fit.payload_com_m) }];
+        let g = self.arm.gravity_torques(q, &payloads).map_err(|_| Misfit::Residual(fit))?;
+        let rest: [f64; DOF] = std::array::from_fn(|j| self.hold(tau, j) - g[j]);
+        let pose = self.arm.forward(q).map_err(|_| Misfit::Residual(fit))?;
+        let away = pose.ee.rotation * Vector3::z();
+        let up = (Vector3::z() - away * away.z)
+            .try_normalize(1e-6)
+            .unwrap_or_else(|| pose.ee.rotation * Vector3::y());
+        Ok((Baseline { q: *q, payloads, rest, away, up, side: away.cross(&up) }, fit))
+    }
+
+    fn hold(&self, tau: &[f64; DOF], j: usize) -> f64 {
+        self.cfg.sign * (tau[j] - self.cfg.offsets_nm[j])
+    }
+
+    /// Steps 2-4 of the module docs for one sample.
+    fn features(&self, q: &[f64; DOF], tau: &[f64; DOF]) -> Option<[f64; CHANNELS]> {
+        let b = self.baseline.as_ref()?;
+        let g = self.arm.gravity_torques(q, &b.payloads).ok()?;
+        let ext = SVector::<f64, DOF>::from_fn(|j, _| self.hold(tau, j) - g[j] - b.rest[j]);
+        let (_, jac) = self.arm.point_jacobian(q, &self.grasp).ok()?;
+        // τ_ext = −Jᵀ w  →  w = −(J Jᵀ + λI)⁻¹ J τ_ext (damped near singularities).
+        let jjt: SMatrix<f64, 6, 6> = jac * jac.transpose() + SMatrix::<f64, 6, 6>::identity() * 1e-6;
+        let w = -(jjt.cholesky()?.solve(&(jac * ext)));
+        let unexplained = (ext + jac.transpose() * w).norm();
+        let (force, moment) = (w.fixed_rows::<3>(0).into_owned(), w.fixed_rows::<3>(3).into_owned());
+        Some([
+            force.dot(&b.away),
+            force.dot(&b.up),
+            force.dot(&b.side),
+            moment.dot(&b.away),
+            moment.dot(&b.up),
+            moment.dot(&b.side),
+            unexplained,
+        ])
+    }
+}
+
+impl Settle {
+    fn new(first: Timestamp, q0: [f64; DOF]) -> Self {
+        Settle { first, q0, n: 0, sum_tau: [0.0; DOF], sum_q: [0.0; DOF] }
+    }
+}
+
+fn far(a: &[f64; DOF], b: &[f64; DOF], tol: f64) -> bool {
+    a.iter().zip(b).any(|(x, y)| (x - y).abs() > tol)
+}
+
+#[cfg(test)]
+mod tests;
