@@ -52,6 +52,29 @@ fn classifier(c: &mut Criterion) {
     }
 }
 
+/// The features a task-wrench model reads, per sample (arm model at the
+/// measured pose, gravity, the wrench's least squares, the smoother).
+fn features(c: &mut Criterion) {
+    use handover::arm::{Gen3, Payload};
+    use handover::torque::features::FeatureStage;
+    let config = parse(DEFAULT_CONFIG_TOML, "default").unwrap();
+    let mut stage = FeatureStage::new(config.torque.features());
+    let q = [0.0f64, 15.0, 180.0, 230.0, 0.0, 55.0, 90.0].map(f64::to_radians);
+    let object = Payload { mass_kg: 0.35, com_ee: nalgebra::Vector3::new(0.0, 0.0, 0.16) };
+    let g = Gen3::urdf().gravity_torques(&q, &[Payload::SDH, object]).unwrap();
+    let mut i = 0u64;
+    let mut sample = move || {
+        i += 1;
+        let torques_nm = std::array::from_fn(|j| -g[j] + 0.01 * ((i + j as u64) % 7) as f64);
+        TorqueSample { time: Timestamp::from_nanos(i * PERIOD_NS), torques_nm, positions_rad: Some(q) }
+    };
+    for _ in 0..32 {
+        stage.push(&sample());
+    }
+    assert!(stage.evidence().trusted_since().is_some(), "a baseline for the bench");
+    c.bench_function("torque_features_push", |b| b.iter(|| stage.push(black_box(&sample()))));
+}
+
 fn fsm(c: &mut Criterion) {
     let config = parse(DEFAULT_CONFIG_TOML, "default").unwrap();
     let mut fsm = Fsm::new(FsmConfig::new(FusionMode::Fusion, &config), Timestamp::ZERO);
@@ -74,5 +97,5 @@ fn sdh(c: &mut Criterion) {
     c.bench_function("sdh_encode_open_targets", |b| b.iter(|| black_box(&open).encode(&mut buf).unwrap()));
 }
 
-criterion_group!(benches, ring, classifier, fsm, sdh);
+criterion_group!(benches, ring, classifier, features, fsm, sdh);
 criterion_main!(benches);

@@ -13,9 +13,10 @@ no conversion is applied.
   --check PATH  recompute tau at the fixture's q; exit 1 if any differs by
                 more than 1e-9 N*m (the max is printed either way)
 
-CI runs `--check tests/fixtures/pykinova_gravity.json` in a venv made from
-interop/requirements-kinova.txt; the Rust test suite reads the same fixture
-and requires `Gen3::gravity_torques(q, &[])` within 0.02 N*m of it.
+CI (interop/run.sh) runs `--check tests/fixtures/pykinova_gravity.json` in
+the interop venv (interop/requirements.txt pins pyKinovaGen3); the Rust test
+suite reads the same fixture and requires `Gen3::gravity_torques(q, &[])`
+within 0.02 N*m of it (src/arm.rs).
 """
 
 import argparse

@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
 # Interop with tools no one here wrote, run by .ci/run:
+#   0. pyKinovaGen3 (an independent symbolic Gen3 model) recomputes the
+#      gravity fixture the Rust arm model is tested against.
 #   1. Python mcap + mcap-ros2-support write a dump; `handover replay` reads it
 #      and must release in its pull trial and hold in its push trial.
 #   2. `handover record` writes a dump, `handover replay` a decision log;
@@ -42,6 +44,9 @@ sed -e 's/^kind = "sim"$/kind = "scripted"/' \
     "$root/config.toml" > "$scripted"
 grep -q '^kind = "scripted"$' "$scripted" && grep -q "torque_fixture.onnx\"$" "$scripted" \
   || { echo "interop: could not derive the scripted config from config.toml"; exit 1; }
+
+echo "-- the arm model's gravity fixture is what pyKinovaGen3 (an independent Gen3 model) computes"
+"$py" "$here/pykinova_gravity.py" --check "$root/tests/fixtures/pykinova_gravity.json"
 
 echo "-- a dump written by Python's mcap-ros2-support replays"
 "$py" "$here/write_dump.py" "$work/python.mcap"

@@ -124,6 +124,10 @@ pub struct TorqueVerdict {
     pub probabilities: [f32; ActionClass::COUNT],
     /// Time of the newest sample in the window.
     pub window_end: Timestamp,
+    /// The receiver's force at the window's end along the object's `away`
+    /// and `up` axes (N; the mean of the last samples), where the model
+    /// reads `torque::features`: the FSM's physical check of the class.
+    pub receiver_force_n: Option<[f32; 2]>,
 }
 
 impl TorqueVerdict {
@@ -136,7 +140,7 @@ impl TorqueVerdict {
                 best = i;
             }
         }
-        TorqueVerdict { class: ActionClass::ALL[best], probabilities, window_end }
+        TorqueVerdict { class: ActionClass::ALL[best], probabilities, window_end, receiver_force_n: None }
     }
 
     pub fn probability(&self, class: ActionClass) -> f32 {

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Regenerates the training data and the shipped models from seeds:
-#   training/make_models.sh            (torque CNN about 2 minutes on an idle 2-core
-#                                       machine, the SSD detector about 12 more;
+#   training/make_models.sh            (torque CNN with its leave-factor-out runs
+#                                       about 4 minutes on a 2-core machine, the SSD
+#                                       detector about 12 more;
 #                                       plus torch's install the first time)
 # Data goes to target/data/, models to models/ (with their cards), golden
 # fixtures to tests/fixtures/. The venv is target/train-venv (VENV= overrides).
@@ -13,23 +14,50 @@ if [ ! -x "$venv/bin/python" ]; then
     python3 -m venv "$venv"
     "$venv/bin/pip" install -q -r training/requirements.txt
 fi
-cargo build --release --locked
-bin=target/release/handover
+# HANDOVER_BIN=target/debug/handover uses a binary already built (the dev
+# profile is optimised too; the data are the same).
+if [ -n "${HANDOVER_BIN:-}" ]; then
+    bin="$HANDOVER_BIN"
+else
+    cargo build --release --locked
+    bin=target/release/handover
+fi
 t0=$(date +%s)
 
 # ONLY=ssd or ONLY=torque regenerates one model.
 only="${ONLY:-all}"
 if [ "$only" != ssd ]; then
-# Torque CNN: the paper's 10 collection subjects x 6 actions x 30 trials,
-# scored on the 30 evaluation subjects (10 trials each, another seed).
-collection="$bin sim windows --subjects collection --repeats 30 --seed 1 --out target/data/torque-collection"
-evaluation="$bin sim windows --subjects evaluation --repeats 10 --seed 2 --out target/data/torque-evaluation"
+# Torque CNN on the features (src/torque/features.rs): the paper's 10
+# collection subjects x 6 actions x 30 trials across the training world (a
+# pose, object and sensor model per block of six trials), scored on the 30
+# evaluation subjects (10 trials each, another seed) and on the shifted world
+# (every factor outside the training ranges).
+collection="$bin sim windows --subjects collection --repeats 30 --seed 1 --world training --out target/data/torque-collection"
+evaluation="$bin sim windows --subjects evaluation --repeats 10 --seed 2 --world training --out target/data/torque-evaluation"
+shifted="$bin sim windows --subjects evaluation --repeats 1 --seed 5 --world shifted --out target/data/torque-shifted"
 $collection
 $evaluation
+$shifted
+# Leave-factor-out: trained on one side of a factor, scored on the other.
+mkdir -p target/lfo
+lfo=()
+for pair in poses:poses-left:poses-right mass:light:heavy sensor:clean-sensor:rough-sensor; do
+    IFS=: read -r factor trained scored <<< "$pair"
+    train_cmd="$bin sim windows --subjects collection --repeats 10 --seed 1 --world training --only $trained --out target/data/lfo-$trained"
+    eval_cmd="$bin sim windows --subjects evaluation --repeats 3 --seed 2 --world training --only $scored --out target/data/lfo-$scored-eval"
+    $train_cmd
+    $eval_cmd
+    "$venv/bin/python" training/train_torque.py --no-export --describe "$factor:$trained:$scored" \
+        --train "target/data/lfo-$trained" --eval "target/data/lfo-$scored-eval" \
+        --out target/lfo/unused.onnx --golden target/lfo/unused.json --epochs 8 --seed 7 \
+        --command "${train_cmd#"$bin "} ; ${eval_cmd#"$bin "}" | tail -n 1 > "target/lfo/$factor.json"
+    lfo+=(--leave-factor-out "target/lfo/$factor.json")
+done
 "$venv/bin/python" training/train_torque.py \
     --train target/data/torque-collection --eval target/data/torque-evaluation \
+    --extra-eval shifted_world=target/data/torque-shifted "${lfo[@]}" \
     --out models/torque_cnn.onnx --golden tests/fixtures/torque_cnn_golden.json --epochs 16 --seed 7 \
-    --command "${collection#"$bin "} ; ${evaluation#"$bin "}"
+    --command "${collection#"$bin "} ; ${evaluation#"$bin "} ; ${shifted#"$bin "}"
 
 echo "make_models: torque CNN done in $(( $(date +%s) - t0 )) s"
 fi

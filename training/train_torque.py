@@ -1,15 +1,21 @@
 #!/usr/bin/env python3
 """Trains the paper's torque CNN on simulated (or a lab's recorded) windows and exports it to ONNX.
 
-Architecture, as the paper: input 7 joints x 40 samples (1 s at 40 Hz); three
+Architecture, as the paper: input 7 channels x 40 samples (1 s at 40 Hz); three
 blocks of Conv1d(kernel 3, 64 filters, "same" padding) + BatchNorm + ReLU;
 global average pooling; a linear layer and a softmax over pull, pull-up,
-push, bump, hold, no-action. Per-joint normalisation (x - mean) / std is
+push, bump, hold, no-action. Per-channel normalisation (x - mean) / std is
 fitted on the training windows and shipped in the model card, where the Rust
 side applies it before the model.
 
+Input features (--features, written into the card): `task-wrench-v1`, the
+receiver's wrench at the object in the object's frame as the controller
+computes it (src/torque/features.rs: force away/up/side in N, moments in
+N·m, the torque no wrench at the object explains), pose- and
+object-independent; or `raw-torque`, the 7 joint torques (the old model).
+
 Data: the folders `handover sim windows` writes (windows.npy float32
-[N, 7, 40] in N·m + labels.csv with kind, subject, label_index). Training
+[N, 7, 40] + labels.csv with kind, subject, label_index). Training
 uses the collection subjects but `--val-subjects`, which are held out for
 model selection; the evaluation folder (30 other subjects) is only scored.
 
@@ -136,6 +142,17 @@ def main():
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--threshold", type=float, default=0.8, help="fusion.release_threshold, for the safety figure")
     ap.add_argument("--command", default="", help="the command that made the data (for the card)")
+    ap.add_argument("--features", default="task-wrench-v1", choices=["task-wrench-v1", "raw-torque"])
+    ap.add_argument("--extra-eval", action="append", default=[], metavar="NAME=DIR",
+                    help="another windows folder to score (e.g. the shifted world), in the card's metrics")
+    ap.add_argument("--leave-factor-out", action="append", default=[], metavar="JSON",
+                    help="a leave-factor-out result (training/leave_factor_out.py) for the card")
+    ap.add_argument("--bias", type=float, default=0.3, help="per-window bias augmentation, +-this (input units)")
+    ap.add_argument("--rough", type=float, default=1.0,
+                    help="scale of the drift, sinusoid and spike augmentation (input units; 0: none)")
+    ap.add_argument("--describe", default=None, metavar="FACTOR:TRAINED:SCORED", help="names a --no-export run")
+    ap.add_argument("--no-export", action="store_true",
+                    help="train and score only; print the metrics as JSON (leave-factor-out runs)")
     a = ap.parse_args()
 
     torch.manual_seed(a.seed)
@@ -175,11 +192,22 @@ def main():
         for i in range(0, len(xt), a.batch):
             idx = perm[i : i + a.batch]
             xb = xt_t[idx]
-            # Augmentation in N·m, then normalised: a per-window sensor bias
-            # (+-0.3 N·m, beyond the simulator's +-0.2) and extra noise.
-            bias = (torch.rand(len(idx), JOINTS, 1, generator=gen) * 0.6 - 0.3) * inv_std
-            noise = torch.randn(xb.shape, generator=gen) * 0.02 * inv_std
-            logits = net(xb + bias + noise)
+            # Augmentation in the input's units, then normalised: a per-window
+            # bias (+-0.3), extra noise, and (--rough) what a real sensor adds
+            # beyond the simulator's draw: a drift ramp across the window, a
+            # sinusoid (an aliased structural mode) and heavy-tailed spikes.
+            n, _, w = xb.shape
+            aug = (torch.rand(n, JOINTS, 1, generator=gen) * 2 - 1) * a.bias + torch.randn(xb.shape, generator=gen) * 0.02
+            if a.rough:
+                ramp = torch.linspace(-0.5, 0.5, w)[None, None, :]
+                aug = aug + (torch.rand(n, JOINTS, 1, generator=gen) * 2 - 1) * a.rough * ramp
+                phase = torch.rand(n, 1, 1, generator=gen) * 6.2832
+                freq = torch.rand(n, 1, 1, generator=gen) * 0.5 * 6.2832  # cycles per sample, up to Nyquist
+                amp = torch.rand(n, JOINTS, 1, generator=gen) * a.rough * 0.5
+                aug = aug + amp * torch.sin(freq * torch.arange(w)[None, None, :] + phase)
+                spikes = (torch.rand(xb.shape, generator=gen) < 0.02).float()
+                aug = aug + spikes * torch.randn(xb.shape, generator=gen) * a.rough
+            logits = net(xb + aug * inv_std)
             loss = loss_fn(logits, yt_t[idx])
             opt.zero_grad()
             loss.backward()
@@ -200,6 +228,17 @@ def main():
         "evaluation_subjects_paper_windows": metrics(predict(net, exn[ekind == "paper"]), ey[ekind == "paper"], a.threshold),
         "evaluation_subjects_all_windows": metrics(predict(net, exn), ey, a.threshold),
     }
+    for spec in a.extra_eval:
+        name, folder = spec.split("=", 1)
+        xx, xy, xkind, _ = load(folder)
+        xxn = normalise(xx, mean, std)
+        report[f"{name}_paper_windows"] = metrics(predict(net, xxn[xkind == "paper"]), xy[xkind == "paper"], a.threshold)
+        report[f"{name}_all_windows"] = metrics(predict(net, xxn), xy, a.threshold)
+    if a.no_export:
+        factor, trained_on, scored_on = (a.describe or "::").split(":", 2)
+        print(json.dumps({"factor": factor, "trained_on": trained_on, "scored_on": scored_on,
+                          "command": a.command, "metrics": report}))
+        return
 
     out = a.out
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
@@ -241,10 +280,18 @@ def main():
         "name": name,
         "kind": "torque-cnn",
         "description": "The paper's torque CNN (3 x Conv1d(k3, 64) + BatchNorm + ReLU, global average pooling, "
-                       "softmax), trained on the simulator's collection subjects.",
+                       "softmax), trained on the simulator's collection subjects across the training world "
+                       "(poses, objects, sensor models).",
         "sha256": sha,
-        "input": {"name": "torques", "shape": [1, JOINTS, window], "layout": "batch, joint, time",
-                  "rate_hz": 40.0, "units": "N·m, normalised per joint as (x - mean) / std"},
+        "features": a.features,
+        "input": {"name": "torques", "shape": [1, JOINTS, window],
+                  "layout": "batch, channel, time",
+                  "channels": (["force_away", "force_up", "force_side", "moment_away", "moment_up", "moment_side",
+                                "unexplained"] if a.features == "task-wrench-v1" else
+                               [f"joint_{j + 1}" for j in range(JOINTS)]),
+                  "rate_hz": 40.0,
+                  "units": ("N and N·m (src/torque/features.rs), normalised per channel as (x - mean) / std"
+                            if a.features == "task-wrench-v1" else "N·m, normalised per joint as (x - mean) / std")},
         "output": {"name": "probabilities", "shape": [1, len(CLASSES)], "kind": "probabilities"},
         "classes": CLASSES,
         "normalisation": {"mean_nm": mean.tolist(), "std_nm": std.tolist()},
@@ -256,11 +303,15 @@ def main():
         },
         "training": {
             "epochs": a.epochs, "best_epoch": best[2], "batch": a.batch, "lr": a.lr, "seed": a.seed,
-            "augmentation": "per-window joint bias U(-0.3, 0.3) N·m, noise N(0, 0.02) N·m",
+            "augmentation": f"per-window channel bias U(-{a.bias}, {a.bias}), noise N(0, 0.02)"
+                            + (f"; drift ramp U(-1, 1) x {a.rough} across the window, a sinusoid of any frequency "
+                               f"up to {a.rough / 2}, 2 % spikes N(0, {a.rough})" if a.rough else "")
+                            + " (input units)",
             "class_weights": weights.tolist(), "seconds": round(train_s, 1),
             "torch": torch.__version__, "onnx_opset": OPSET, "machine": platform.machine(),
         },
         "metrics": report,
+        "leave_factor_out": [json.load(open(p)) for p in a.leave_factor_out],
         "golden": {"file": os.path.relpath(a.golden), "onnxruntime_vs_torch_max_abs_diff": max_diff},
     }
     with open(os.path.splitext(out)[0] + ".json", "w") as f:
@@ -281,7 +332,8 @@ def write_markdown(path, card):
         card["description"],
         "",
         f"- File: `{card['name']}.onnx`, sha256 `{card['sha256']}` (checked by the controller at start-up).",
-        f"- Input `{card['input']['name']}` {card['input']['shape']} ({card['input']['layout']}), "
+        f"- Input `{card['input']['name']}` {card['input']['shape']} ({card['input']['layout']}), features "
+        f"`{card['features']}`: {', '.join(card['input']['channels'])}; "
         f"{card['input']['rate_hz']} Hz, {card['input']['units']}; means/stds in `{card['name']}.json`.",
         f"- Output `{card['output']['name']}` {card['output']['shape']}: softmax over {', '.join(card['classes'])}.",
         f"- Data: `{card['data']['command']}`; {card['data']['train_windows']} training windows, "
@@ -308,8 +360,20 @@ def write_markdown(path, card):
               "| true \\ predicted | " + " | ".join(card["classes"]) + " |", "|---|" + "---|" * len(card["classes"])]
     for c, row in zip(card["classes"], e["confusion"]["counts"]):
         lines.append(f"| {c} | " + " | ".join(str(v) for v in row) + " |")
-    lines += ["", "Limits: trained on simulated torques at the Gen3 presenting pose with a 0.35 kg object; "
-              "another pose, object mass or a real arm's sensor needs data of its own (`handover record`).", ""]
+    lfo = card.get("leave_factor_out") or []
+    if lfo:
+        lines += ["", "## Leave-factor-out", "",
+                  "Trained on one side of a factor, scored on the other (the paper's windows of the evaluation "
+                  "subjects; the same architecture and recipe, fewer epochs). Command: `training/make_models.sh`.", "",
+                  "| factor | trained on | scored on | accuracy | non-receiving windows with a confident release class |",
+                  "|---|---|---|---|---|"]
+        for r in lfo:
+            e = r["metrics"]["evaluation_subjects_paper_windows"]
+            lines.append(f"| {r['factor']} | {r['trained_on']} | {r['scored_on']} | {e['accuracy']:.4f} | "
+                         f"{e['non_receiving_windows_confident_release']} |")
+    lines += ["", "Limits: trained on simulated torques only (the simulator's Gen3 statics, its receivers and "
+              "sensor models); a real arm's sensor needs a check with its own data (`handover calibrate`, "
+              "`handover record`).", ""]
     with open(path, "w") as f:
         f.write("\n".join(lines))
 

@@ -360,6 +360,9 @@ pub struct FusionConfig {
     pub startup_timeout_ms: u64,
     pub fault_recovery_ms: u64,
     pub release_ack_timeout_ms: u64,
+    /// The physical check of a receiving torque verdict (N).
+    pub min_receiver_force_n: f32,
+    pub push_veto_n: f32,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -669,6 +672,8 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
             &format!("must exceed the classifier's hop of {hop_ms:.1} ms (stride / rate_hz)"),
         );
     }
+    v.range_f64("fusion.min_receiver_force_n", f64::from(c.fusion.min_receiver_force_n), 0.0, 20.0);
+    v.range_f64("fusion.push_veto_n", f64::from(c.fusion.push_veto_n), 0.1, 20.0);
 
     let h = &c.hand;
     // SDH axis ranges: 0 knuckle rotation 0..90, the finger joints -90..90.

@@ -240,3 +240,101 @@ fn the_detector_on_rendered_frames_drives_the_evaluation() {
     let push = s.table_ii.iter().find(|r| r.action == "push").unwrap();
     assert_eq!(push.modes["vision-only"], (0, 1), "the detector sees the push grasp: {}", s.tables());
 }
+
+/// The ground-truth grasp verdicts' configuration (the measure: the
+/// torque branch alone decides whether a grasped push is released).
+fn ground_truth_config(sign: i32) -> crate::config::Config {
+    let text = DEFAULT_CONFIG_TOML
+        .replace("\nverdicts = \"detector\"\n", "\nverdicts = \"ground-truth\"\n")
+        .replace("\nsign = -1\n", &format!("\nsign = {sign}\n"));
+    parse(&text, "ground-truth").unwrap()
+}
+
+fn evaluate_world(
+    config: &crate::config::Config,
+    session: &Session,
+    edit: impl Fn(&mut JointState),
+) -> Evaluation {
+    use crate::dump::file::{DumpReader, DumpWriter, Encoding};
+    use crate::dump::ros2::JointState;
+    let dir = tempfile::tempdir().unwrap();
+    let (sim, edited) = (dir.path().join("sim.mcap"), dir.path().join("edited.mcap"));
+    crate::sim::write_session_dump(config, session, &sim, 1_000_000_000).unwrap();
+    let mut w = DumpWriter::create(&edited, std::time::Duration::from_secs(1)).unwrap();
+    for m in DumpReader::open(&sim).unwrap().messages().unwrap() {
+        let m = m.unwrap();
+        let schema = m.channel.schema.as_ref().unwrap();
+        let ch = w
+            .channel(m.topic(), &schema.name, std::str::from_utf8(&schema.data).unwrap(), Encoding::Ros2)
+            .unwrap();
+        let mut data = m.data.to_vec();
+        if m.topic() == config.topics.joint_states {
+            let mut js = JointState::decode(&m.data).unwrap();
+            edit(&mut js);
+            data = js.encode().unwrap();
+        }
+        w.write(ch, m.log_time_ns, &data).unwrap();
+    }
+    w.finish().unwrap();
+    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(&config.torque.model);
+    let parts = || {
+        let c = TorqueClassifier::load(&model, 40, 40.0).unwrap();
+        let mut hand = crate::hand::LogHand::new(crate::app::hand_options(&config.hand)).unwrap();
+        crate::hand::Hand::connect(&mut hand).unwrap();
+        Ok::<_, EvalError>((c, None, Box::new(hand) as Box<dyn Hand>))
+    };
+    evaluate(config, &edited, &[FusionMode::Fusion, FusionMode::TorqueOnly], parts, |_| {}).unwrap()
+}
+
+/// Poses and objects the torque model never trained on (the shifted world:
+/// further out, to the side, pointing down, 1.5-1.9 kg objects further from
+/// the flange, a noisier sensor): fusion releases nothing in a no-action,
+/// bump or push trial.
+#[test]
+fn at_an_untrained_pose_and_mass_nothing_is_released_that_must_be_held() {
+    let config = ground_truth_config(-1);
+    let session =
+        Session::in_world(&Subject::group(Group::Evaluation)[..6], 1, crate::sim::world::World::Shifted, 5)
+            .unwrap();
+    for s in &session.setups {
+        assert!(s.object.mass_kg >= 1.5, "heavier than any trained object: {:?}", s.object);
+    }
+    let e = evaluate_world(&config, &session, |_| {});
+    let s = e.summary();
+    for t in &e.trials {
+        let (_, r) = t.results.iter().find(|(m, _)| *m == FusionMode::Fusion).unwrap();
+        if !t.action.is_receiving() {
+            assert!(!r.released, "trial {} {}: released: {}", t.index, t.action, s.tables());
+        }
+    }
+    assert_eq!(s.table_iii["fusion"].unsafe_releases, 0, "{}", s.tables());
+    assert!(s.table_iii["fusion"].successes >= 33, "it still releases to receivers: {}", s.tables());
+}
+
+/// A driver that reports the other torque sign: the still arm's fit says
+/// so, every trial faults (torque-calibration, once per trial) and nothing
+/// is released in any mode.
+#[test]
+fn a_reversed_torque_sign_is_a_calibration_fault_in_every_trial_and_releases_nothing() {
+    let config = ground_truth_config(-1);
+    let session =
+        Session::in_world(&Subject::group(Group::Evaluation)[..4], 1, crate::sim::world::World::Shifted, 5)
+            .unwrap();
+    let e = evaluate_world(&config, &session, |js| js.effort.iter_mut().for_each(|v| *v = -*v));
+    let s = e.summary();
+    for t in &e.trials {
+        for (mode, r) in &t.results {
+            assert!(!r.released, "{}: trial {} {} released", mode_name(*mode), t.index, t.action);
+            // The calibration fault, once per trial (not at 40 Hz); a bump
+            // past the sensor's range may add a torque-invalid fault.
+            assert!(
+                (1..=3).contains(&r.faults),
+                "{}: trial {}: {} faults",
+                mode_name(*mode),
+                t.index,
+                r.faults
+            );
+        }
+    }
+    assert_eq!(s.table_iii["torque-only"].unsafe_releases, 0);
+}

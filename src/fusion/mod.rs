@@ -40,6 +40,12 @@ pub struct FsmConfig {
     /// counts until [`Event::TorqueEvidence`] says from when they may, and
     /// every rearm withdraws it until the new object's baseline is set.
     pub torque_baseline: bool,
+    /// With the receiver's force on the verdict: a receiving class counts
+    /// only if the force agrees (pull: away, hold: up, pull-up: either, by
+    /// at least this, N) ...
+    pub min_receiver_force_n: f32,
+    /// ... and the receiver does not push toward the robot by more than this (N).
+    pub push_veto_n: f32,
 }
 
 impl FsmConfig {
@@ -62,6 +68,8 @@ impl FsmConfig {
             fault_recovery_ns: ms(f.fault_recovery_ms),
             release_ack_timeout_ns: ms(f.release_ack_timeout_ms),
             torque_baseline: false,
+            min_receiver_force_n: f.min_receiver_force_n,
+            push_veto_n: f.push_veto_n,
         }
     }
 
@@ -169,6 +177,10 @@ pub enum Event {
     HoldFailed,
     /// A new object is presented for a new trial.
     Rearm,
+    /// The trial presented at the last rearm ends at this time: evidence
+    /// taken after it never counts (the receiver has gone; the object is
+    /// being changed). Lasts until the next rearm.
+    TrialEnds(Timestamp),
     /// The torque features' baseline: verdicts on windows starting at or
     /// after this time may count (`Some`), or none may (`None`: settling,
     /// the arm moving, no pose).
@@ -274,6 +286,8 @@ pub struct Fsm {
     /// With `torque_baseline`: verdicts on windows starting before this
     /// never count; `None`: none counts.
     torque_trusted_from: Option<Timestamp>,
+    /// Evidence after this (the trial's end) never counts.
+    armed_until: Option<Timestamp>,
     transition: Option<Transition>,
 }
 
@@ -294,6 +308,7 @@ impl Fsm {
             healthy_since: None,
             armed_at: now,
             torque_trusted_from: if cfg.torque_baseline { None } else { Some(Timestamp::ZERO) },
+            armed_until: None,
             transition: None,
         }
     }
@@ -344,6 +359,10 @@ impl Fsm {
             Event::HoldFailed => self.on_fault(FaultReason::HandError, now),
             Event::Rearm => self.on_rearm(now),
             Event::TorqueEvidence(from) => self.on_torque_evidence(from, now),
+            Event::TrialEnds(end) => {
+                self.armed_until = Some(end);
+                None
+            }
         }
     }
 
@@ -414,7 +433,8 @@ impl Fsm {
         }
         self.vision = Some(v);
         if self.cfg.mode == FusionMode::VisionOnly && self.holds_for_release() {
-            if v.grasped && v.frame_time > self.armed_at && self.fresh_vision(now).is_some() {
+            let in_trial = self.armed_until.is_none_or(|end| v.frame_time <= end);
+            if v.grasped && v.frame_time > self.armed_at && in_trial && self.fresh_vision(now).is_some() {
                 self.confirmations += 1;
             } else {
                 self.confirmations = 0;
@@ -441,7 +461,8 @@ impl Fsm {
             Timestamp::from_nanos(v.window_end.as_nanos().saturating_sub(self.cfg.torque_window_ns));
         let after_rearm = v.window_end >= self.armed_at.saturating_add(ns(self.cfg.torque_window_ns));
         let on_baseline = self.torque_trusted_from.is_some_and(|t| window_start >= t);
-        if !receiving || !fresh || !after_rearm || !on_baseline {
+        let in_trial = self.armed_until.is_none_or(|end| v.window_end <= end);
+        if !receiving || !fresh || !after_rearm || !on_baseline || !in_trial || !self.force_agrees(v) {
             return false;
         }
         match self.cfg.mode {
@@ -455,6 +476,22 @@ impl Fsm {
                 None => false,
             },
             FusionMode::VisionOnly => false,
+        }
+    }
+
+    /// The physical check of a receiving class: the receiver's force (where
+    /// the verdict carries it) points the way the class says and is no push.
+    fn force_agrees(&self, v: &TorqueVerdict) -> bool {
+        let Some([away, up]) = v.receiver_force_n else { return true };
+        if !(away.is_finite() && up.is_finite()) || away < -self.cfg.push_veto_n {
+            return false;
+        }
+        let min = self.cfg.min_receiver_force_n;
+        match v.class {
+            crate::domain::ActionClass::Pull => away >= min,
+            crate::domain::ActionClass::Hold => up >= min,
+            crate::domain::ActionClass::PullUp => away.max(up) >= min,
+            _ => false,
         }
     }
 
@@ -592,6 +629,9 @@ impl Fsm {
     }
 
     fn on_rearm(&mut self, now: Timestamp) -> Option<HandCommand> {
+        if self.state != State::Releasing {
+            self.armed_until = None;
+        }
         if self.cfg.torque_baseline && self.state != State::Releasing {
             // The new object's baseline is not taken yet.
             self.torque_trusted_from = None;

@@ -21,6 +21,8 @@ fn cfg(mode: FusionMode) -> FsmConfig {
         torque_window_ns: 0,
         torque_hop_ns: 25 * MS,
         torque_baseline: false,
+        min_receiver_force_n: 0.7,
+        push_veto_n: 1.0,
     }
 }
 
@@ -758,4 +760,37 @@ fn a_calibration_fault_holds_until_the_next_trial() {
     run.stream(200, 4000, ActionClass::Pull, 0.99, true);
     assert_eq!(run.state(), State::Fault, "fresh data does not clear it");
     assert!(run.commands.is_empty());
+}
+
+fn with_force(class: ActionClass, p: f32, at_ms: u64, away: f32, up: f32) -> Event {
+    let Event::Torque(mut v) = torque(class, p, at_ms) else { unreachable!() };
+    v.receiver_force_n = Some([away, up]);
+    Event::Torque(v)
+}
+
+/// With the receiver's force on the verdicts, a receiving class counts only
+/// where the force agrees with it, and never while the receiver pushes.
+#[test]
+fn the_receivers_force_must_agree_with_a_receiving_class() {
+    let release_on = |class: ActionClass, away: f32, up: f32| {
+        let mut run = Run::new(FusionMode::TorqueOnly);
+        for ms in (0..400).step_by(25) {
+            run.at(ms, with_force(class, 0.99, ms, away, up));
+        }
+        !run.commands.is_empty()
+    };
+    assert!(release_on(ActionClass::Pull, 5.0, 0.0));
+    assert!(!release_on(ActionClass::Pull, 0.2, 0.0), "a pull without force");
+    assert!(!release_on(ActionClass::Pull, -3.0, 4.0), "a push is vetoed");
+    assert!(release_on(ActionClass::Hold, 0.0, 2.0));
+    assert!(!release_on(ActionClass::Hold, 2.0, -1.0), "a hold without lift");
+    assert!(!release_on(ActionClass::Hold, -1.5, 2.0), "pushing while lifting is vetoed");
+    assert!(release_on(ActionClass::PullUp, 0.3, 3.0));
+    assert!(!release_on(ActionClass::Pull, f32::NAN, 0.0), "a NaN force never agrees");
+    // Verdicts without a force (a raw-torque model) are judged by class alone.
+    let mut run = Run::new(FusionMode::TorqueOnly);
+    for ms in (0..400).step_by(25) {
+        run.at(ms, torque(ActionClass::Pull, 0.99, ms));
+    }
+    assert!(!run.commands.is_empty());
 }

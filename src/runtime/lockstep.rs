@@ -117,6 +117,7 @@ impl Lockstep {
         self.advance_to(at);
         (self.sink)(&Decision::Trial(marker));
         self.step(Event::Rearm);
+        self.step(Event::TrialEnds(marker.end));
         self.intake.rearm();
     }
 

@@ -515,14 +515,16 @@ fn fsm_loop(
             },
             default(tick) => Input::Event(Event::Tick),
         };
+        let now = ctx.clock.now();
         let event = match input {
             Input::Event(e) => e,
             Input::Trial(m) => {
                 record(Decision::Trial(m));
-                Event::Rearm
+                // A rearm never commands the hand; the trial's end follows it.
+                let _ = step_fsm(&mut fsm, Event::Rearm, now, &ctx.counters, &mut record);
+                Event::TrialEnds(m.end)
             }
         };
-        let now = ctx.clock.now();
         let command = step_fsm(&mut fsm, event, now, &ctx.counters, &mut record);
         if let Some(c) = command {
             if hand.try_send(Order { command: c, decided_at: now }).is_err() {

@@ -265,7 +265,10 @@ impl Classify {
         }
         self.last_end = Some(self.window.end());
         match self.classifier.classify(&self.window) {
-            Ok(v) => {
+            Ok(mut v) => {
+                if self.classifier.wants_features() {
+                    v.receiver_force_n = Some(receiver_force(&self.window));
+                }
                 if !self.model_ok {
                     tracing::info!("torque model answers again");
                     self.model_ok = true;
@@ -282,6 +285,20 @@ impl Classify {
             }
         }
     }
+}
+
+/// Samples at a window's end whose mean is the verdict's receiver force
+/// (100 ms at 40 Hz: the force now, with the noise averaged down).
+pub const FORCE_SAMPLES: usize = 4;
+
+/// The mean force along `away` and `up` (feature channels 0 and 1) over the
+/// window's last [`FORCE_SAMPLES`].
+fn receiver_force(window: &TorqueWindow) -> [f32; 2] {
+    [0, 1].map(|c| {
+        let ch = window.joint(c);
+        let tail = &ch[ch.len().saturating_sub(FORCE_SAMPLES)..];
+        tail.iter().sum::<f32>() / tail.len().max(1) as f32
+    })
 }
 
 /// Carries out a command on the hand (logging a failure) and returns

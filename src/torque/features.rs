@@ -28,8 +28,9 @@
 //! whenever the arm has moved. Until it is set, and while the arm moves, the
 //! features carry no evidence; the stage reports each change
 //! ([`Evidence`]), and the FSM does not count a verdict whose window began
-//! before the baseline's first sample. The baseline's fit is the
-//! calibration check: a residual beyond `max_residual_nm`, a payload that
+//! before the baseline was set (a window holding the zeros of the settling
+//! rows shows a step from nothing, not the receiver). The baseline's fit is
+//! the calibration check: a residual beyond `max_residual_nm`, a payload that
 //! is not a payload, a sign or joint order that fits better than the
 //! configured one is a `torque-calibration` fault (see [`calibrate`]).
 //!
@@ -199,20 +200,27 @@ pub fn fit_payload(
     let (aa, ab, bb) = (dot(&a, &a), dot(&a, &b), dot(&b, &b));
     let (ay, by) = (dot(&a, &y), dot(&b, &y));
     let det = aa * bb - ab * ab;
-    let (m, md) = if det.abs() > 1e-9 * (aa * bb).max(1e-30) {
-        ((ay * bb - by * ab) / det, (aa * by - ab * ay) / det)
-    } else {
-        // The offset is not observable at this pose: the mass alone, at the
-        // grasp point.
-        let d = cfg.grasp_point_m;
-        let c: [f64; DOF] = std::array::from_fn(|j| a[j] + d * b[j]);
-        let cc = dot(&c, &c);
-        let m = if cc > 1e-12 { dot(&c, &y) / cc } else { 0.0 };
-        (m, m * d)
+    let free = (det.abs() > 1e-9 * (aa * bb).max(1e-30))
+        .then(|| ((ay * bb - by * ab) / det, (aa * by - ab * ay) / det));
+    // A centre off the flange axis's plausible stretch (a poorly observed
+    // offset at this pose, noise) falls back to the mass alone at the grasp
+    // point: one unknown, well observed wherever gravity loads the wrist.
+    let (m, md) = match free {
+        Some((m, md)) if m > 0.05 && (0.0..=MAX_PAYLOAD_OFFSET_M).contains(&(md / m)) => (m, md),
+        _ => {
+            let d = cfg.grasp_point_m;
+            let c: [f64; DOF] = std::array::from_fn(|j| a[j] + d * b[j]);
+            let cc = dot(&c, &c);
+            let m = if cc > 1e-12 { dot(&c, &y) / cc } else { 0.0 };
+            (m, m * d)
+        }
     };
     let residual_nm = std::array::from_fn(|j| y[j] - m * a[j] - md * b[j]);
     Some(PayloadFit { mass_kg: m, mass_offset_kgm: md, residual_nm })
 }
+
+/// The farthest a payload's centre may sit from the flange along its axis (m).
+pub const MAX_PAYLOAD_OFFSET_M: f64 = 0.4;
 
 /// The identity joint order.
 pub const IN_ORDER: [usize; DOF] = [0, 1, 2, 3, 4, 5, 6];
@@ -289,7 +297,6 @@ struct Baseline {
 /// A run of still samples being averaged into a baseline.
 #[derive(Clone, Copy, Debug)]
 struct Settle {
-    first: Timestamp,
     q0: [f64; DOF],
     n: u32,
     sum_tau: [f64; DOF],
@@ -381,13 +388,13 @@ impl FeatureStage {
             Some(_) => {
                 // Still moving: start the still run again from here.
                 changed = self.set(Evidence::Moving);
-                self.settle.insert(Settle::new(sample.time, q))
+                self.settle.insert(Settle::new(q))
             }
             None => {
                 if !matches!(self.evidence, Evidence::Moving) {
                     changed = self.set(Evidence::Settling);
                 }
-                self.settle.insert(Settle::new(sample.time, q))
+                self.settle.insert(Settle::new(q))
             }
         };
         settle.n += 1;
@@ -408,7 +415,10 @@ impl FeatureStage {
         match calibrate(&self.arm, &self.cfg, &qm, &tau).and_then(|fit| self.baseline_at(&qm, &tau, fit)) {
             Ok((baseline, fit)) => {
                 self.baseline = Some(baseline);
-                let changed = self.set(Evidence::Trusted { since: s.first, fit });
+                // Rows before this one were measured before the baseline
+                // existed (zeros): a window holding them shows a step from
+                // nothing, not the receiver.
+                let changed = self.set(Evidence::Trusted { since: sample.time, fit });
                 let features = self.features(&q, &sample.torques_nm).unwrap_or([0.0; CHANNELS]);
                 Step { features, changed }
             }
@@ -447,7 +457,13 @@ impl FeatureStage {
         let jjt: SMatrix<f64, 6, 6> = jac * jac.transpose() + SMatrix::<f64, 6, 6>::identity() * 1e-6;
         let w = -(jjt.cholesky()?.solve(&(jac * ext)));
         let unexplained = (ext + jac.transpose() * w).norm();
-        let (force, moment) = (w.fixed_rows::<3>(0).into_owned(), w.fixed_rows::<3>(3).into_owned());
+        let moment = w.fixed_rows::<3>(3).into_owned();
+        // The force alone (3 unknowns from 7 joints): the redundancy averages
+        // sensor error down instead of trading it against a moment, and the
+        // wrist joints' errors (small levers) no longer swing it.
+        let jv = jac.fixed_rows::<3>(0).into_owned();
+        let jvt: SMatrix<f64, 3, 3> = jv * jv.transpose() + SMatrix::<f64, 3, 3>::identity() * 1e-6;
+        let force = -(jvt.cholesky()?.solve(&(jv * ext)));
         Some([
             force.dot(&b.away),
             force.dot(&b.up),
@@ -461,8 +477,8 @@ impl FeatureStage {
 }
 
 impl Settle {
-    fn new(first: Timestamp, q0: [f64; DOF]) -> Self {
-        Settle { first, q0, n: 0, sum_tau: [0.0; DOF], sum_q: [0.0; DOF] }
+    fn new(q0: [f64; DOF]) -> Self {
+        Settle { q0, n: 0, sum_tau: [0.0; DOF], sum_q: [0.0; DOF] }
     }
 }
 

@@ -50,15 +50,22 @@ fn the_receivers_force_reads_the_same_at_any_pose_and_with_any_object() {
             last = step.changed.or(last);
         }
         let Some(Evidence::Trusted { since, fit }) = last else { panic!("{last:?}") };
-        assert_eq!(since, Timestamp::ZERO, "from the baseline's first sample");
+        assert_eq!(since, Timestamp::from_millis(25 * 15), "from the sample that completed the baseline");
         assert!((fit.payload_kg - object.mass_kg).abs() < 0.05, "{fit:?} vs {object:?}");
         // A 10 N pull away from the robot, along the approach axis.
         let away = Gen3::urdf().forward(&q).unwrap().ee.rotation * Vector3::z();
         let pulled = measured(&q, object, away * 10.0);
-        let f = stage.push(&sample(16, q, pulled)).features;
+        // Held for a few samples.
+        let mut f = [0.0; CHANNELS];
+        for k in 16..22 {
+            f = stage.push(&sample(k, q, pulled)).features;
+        }
         assert!((f[0] - 10.0).abs() < 0.05 && f[1].abs() < 0.05 && f[2].abs() < 0.05, "{f:?}");
         assert!(f[6] < 0.01, "a force at the grasp point is explained: {f:?}");
-        let quiet = stage.push(&sample(17, q, still)).features;
+        let mut quiet = f;
+        for k in 22..28 {
+            quiet = stage.push(&sample(k, q, still)).features;
+        }
         assert!(quiet.iter().all(|v| v.abs() < 1e-6), "{quiet:?}");
     }
 }
@@ -123,7 +130,7 @@ fn motion_withdraws_trust_until_a_new_still_baseline() {
     for k in 0..16 {
         stage.push(&sample(k, q, measured(&q, object, Vector3::zeros())));
     }
-    assert_eq!(stage.evidence().trusted_since(), Some(Timestamp::ZERO));
+    assert_eq!(stage.evidence().trusted_since(), Some(Timestamp::from_millis(25 * 15)));
     // The arm moves to another pose over 20 samples.
     let mut target = q;
     target[1] += 0.3;
@@ -140,5 +147,5 @@ fn motion_withdraws_trust_until_a_new_still_baseline() {
     }
     let since = stage.evidence().trusted_since().expect("a new baseline once still");
     // The still run starts with the first sample at the new pose.
-    assert!(since >= Timestamp::from_millis(25 * 35), "{since}");
+    assert!(since >= Timestamp::from_millis(25 * (35 + 15)), "{since}");
 }
