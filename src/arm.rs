@@ -437,8 +437,8 @@ mod tests {
         let mut worst = 0.0f64;
         for s in &fixture.poses {
             let tau = arm.gravity_torques(&s.q, &[]).unwrap();
-            for j in 0..DOF {
-                worst = worst.max((tau[j] - s.tau[j]).abs());
+            for (ours, theirs) in tau.iter().zip(&s.tau) {
+                worst = worst.max((ours - theirs).abs());
             }
         }
         assert!(worst <= 0.02, "max |ours - pyKinovaGen3| = {worst} N·m");

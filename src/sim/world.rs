@@ -220,7 +220,7 @@ impl World {
                 force_scale: 1.0,
             };
         }
-        let mut r = SplitMix64::at(seed, 0x5E7_0B, u64::from(n));
+        let mut r = SplitMix64::at(seed, 0x0005_E70B, u64::from(n));
         let g = self.ranges();
         let bias: [f64; JOINTS] = std::array::from_fn(|_| r.range(-g.bias_nm, g.bias_nm));
         let noise = r.range(g.noise_nm.0, g.noise_nm.1);

@@ -60,11 +60,8 @@ pub fn report(
         return Err(CalibrationError::NotStill { need: min });
     }
     let n = run.len() as f64;
-    let mean = |f: &dyn Fn(&(TorqueSample, [f64; DOF])) -> [f64; DOF]| -> [f64; DOF] {
-        std::array::from_fn(|j| run.iter().map(|x| f(x)[j]).sum::<f64>() / n)
-    };
-    let mean_nm = mean(&|x| x.0.torques_nm);
-    let q = mean(&|x| x.1);
+    let mean_nm: [f64; DOF] = std::array::from_fn(|j| run.iter().map(|x| x.0.torques_nm[j]).sum::<f64>() / n);
+    let q: [f64; DOF] = std::array::from_fn(|j| run.iter().map(|x| x.1[j]).sum::<f64>() / n);
     let arm = Gen3::urdf();
     let seconds = run.last().map_or(0.0, |l| l.0.time.saturating_since(run[0].0.time).as_secs_f64());
     Ok(Report {

@@ -398,9 +398,9 @@ impl FeatureStage {
             }
         };
         settle.n += 1;
-        for j in 0..DOF {
-            settle.sum_tau[j] += sample.torques_nm[j];
-            settle.sum_q[j] += q[j];
+        for (j, (&t, &a)) in sample.torques_nm.iter().zip(&q).enumerate() {
+            settle.sum_tau[j] += t;
+            settle.sum_q[j] += a;
         }
         if settle.n < self.cfg.baseline_samples.max(1) {
             if matches!(self.evidence, Evidence::Moving) && settle.n >= 2 {
