@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
 # The benchmarks in a short mode, checked against benches/budgets.toml
-# (run by .ci/run; about two minutes after the release build):
+# (run by .ci/run; about two minutes). They use the tests' build: the dev
+# profile is optimised (opt-level 3, every crate) with debug assertions on,
+# so CI builds the dependencies once, not once per profile. BENCHMARKS.md's
+# long figures: BENCH_LONG=1 BENCH_PROFILE=release benches/ci.sh.
 #   criterion: core (ring, window, torque CNNs, FSM, SDH encoding) and vision
 #     (pre-processing, inference, decoding, depth/grasp, whole path), 1 s each;
 #   vision_latency: the whole per-frame path over 500 rendered frames;
 #   handover bench latency: torque sample -> release bytes on a pty, 10 000
 #     cycles at 20x, then 400 at the real 40 Hz (the cycle's jitter);
 #   budgets: the summary table; fails only past budget x factor.
-# The long run for BENCHMARKS.md: BENCH_LONG=1 benches/ci.sh.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=target/bench-ci
@@ -20,12 +22,13 @@ else
     frames=500 cycles=10000 rt_cycles=400
 fi
 export RUST_LOG=warn
-cargo bench --locked --quiet --bench core -- "${short[@]}" 2>&1 | grep -E "^[a-z_0-9]+ |time:" || true
-cargo bench --locked --quiet --bench vision -- "${short[@]}" 2>&1 | grep -E "^[a-z_0-9]+ |time:|skipped" || true
-VISION_LATENCY_FRAMES=$frames cargo bench --locked --quiet --bench vision_latency > "$out/vision_latency.txt"
+profile=(--profile "${BENCH_PROFILE:-dev}")
+cargo bench --locked --quiet "${profile[@]}" --bench core -- "${short[@]}" 2>&1 | grep -E "^[a-z_0-9]+ |time:" || true
+cargo bench --locked --quiet "${profile[@]}" --bench vision -- "${short[@]}" 2>&1 | grep -E "^[a-z_0-9]+ |time:|skipped" || true
+VISION_LATENCY_FRAMES=$frames cargo bench --locked --quiet "${profile[@]}" --bench vision_latency > "$out/vision_latency.txt"
 cat "$out/vision_latency.txt"
 # The SSD path has the budget; the landmarks path (when its model is there) is printed.
 grep '^{"backend":"ssd"' "$out/vision_latency.txt" > "$out/vision_latency.json"
-cargo run --release --locked --quiet -- bench latency --cycles "$cycles" --realtime-cycles "$rt_cycles" \
+cargo run --locked --quiet "${profile[@]}" -- bench latency --cycles "$cycles" --realtime-cycles "$rt_cycles" \
     --json "$out/latency.json"
-cargo bench --locked --quiet --bench budgets -- "$out"
+cargo bench --locked --quiet "${profile[@]}" --bench budgets -- "$out"

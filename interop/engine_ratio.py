@@ -26,7 +26,7 @@ DEFAULT_MODELS = ["models/torque_cnn.onnx", "models/fingertip_ssd.onnx"]
 
 
 def tract(models, runs, engines_bin):
-    cmd = [engines_bin] if engines_bin else ["cargo", "bench", "--locked", "--quiet", "--bench", "engines", "--"]
+    cmd = [engines_bin] if engines_bin else ["cargo", "bench", "--locked", "--quiet", "--profile", "dev", "--bench", "engines", "--"]
     env = dict(os.environ, ENGINES_RUNS=str(runs))
     out = subprocess.run(cmd + models, cwd=ROOT, env=env, check=True, capture_output=True, text=True).stdout
     rows = [json.loads(line) for line in out.splitlines() if line.startswith("{")]

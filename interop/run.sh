@@ -9,15 +9,15 @@
 #   3. `handover sim windows` writes training windows numpy loads.
 #   4. ONNX Runtime gives the golden probabilities of each shipped model.
 #   5. tract (the controller's engine) and ONNX Runtime time the same models
-#      on the same inputs in the same run: the ratio per model (builds the
-#      engines bench in the release profile).
+#      on the same inputs in the same run: the ratio per model (the
+#      engines bench in the tests' optimised dev profile).
 #   6. `handover label` pre-labels rendered frames and a real photograph;
 #      training/voc.py (the SSD training's reader) loads every XML.
 #   7. Eclipse Cyclone DDS publishes a simulated session as ROS 2 topics in a
 #      private network namespace (loopback only); `handover run` with the
 #      ros2 source decides on it (joint states at 40 Hz, then 1 kHz), then
-#      survives its publisher being killed (ros2_live.py; the release
-#      binary, as deployed).
+#      survives its publisher being killed (ros2_live.py; the tested
+#      binary: CI builds one optimised profile, see Cargo.toml).
 # Needs: python3 (with venv) and the handover binary ($HANDOVER or target/debug).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
@@ -116,14 +116,12 @@ else
 fi
 echo "-- Cyclone DDS publishes ROS 2 topics; the ros2 source decides on them"
 if unshare -n true 2> /dev/null; then
-  cargo build --release --locked --quiet --manifest-path "$root/Cargo.toml"
-  release="$root/target/release/handover"
-  "$release" sim session --config "$root/config.toml" --frames --trials 3 --out "$work/live.mcap" > /dev/null
+  "$bin" sim session --config "$root/config.toml" --frames --trials 3 --out "$work/live.mcap" > /dev/null
   sed -e 's/^kind = "sim"$/kind = "ros2"/' -e 's/^domain_id = 0$/domain_id = 7/' \
       -e "s|\"models/|\"$root/models/|" "$root/config.toml" > "$work/ros2.toml"
   grep -q '^kind = "ros2"$' "$work/ros2.toml" || { echo "interop: could not derive the ros2 config"; exit 1; }
   stale_ms="$(sed -n 's/^torque_stale_ms = \([0-9]*\)$/\1/p' "$work/ros2.toml")"
-  unshare -n "$py" "$here/ros2_live.py" --handover "$release" --config "$work/ros2.toml" \
+  unshare -n "$py" "$here/ros2_live.py" --handover "$bin" --config "$work/ros2.toml" \
     --dump "$work/live.mcap" --out "$work/live" --stale-ms "$stale_ms"
 else
   echo "skipped: no private network namespace here (unshare -n needs root or user namespaces)"
