@@ -9,9 +9,13 @@
 //! torque verdict says pull, pull-up or hold with probability at least
 //! `release_threshold`, a fresh vision verdict says grasped, the two were
 //! taken within `sync_tolerance` of each other, and that held for
-//! `confirm_windows` consecutive torque verdicts. Any doubt -- stale,
-//! missing or malformed input, a model or bus error -- is a fault, and a
-//! fault holds.
+//! `confirm_windows` consecutive torque verdicts. With a model on the
+//! torque features (`torque::features`) a verdict also needs its window to
+//! lie on the current still baseline ([`Event::TorqueEvidence`]) and the
+//! receiver's force to agree with its class and not push. No evidence after
+//! the trial's end counts ([`Event::TrialEnds`]). Any doubt -- stale,
+//! missing or malformed input, a model or bus error, torques the arm model
+//! cannot explain -- is a fault, and a fault holds.
 
 use crate::config::{Config, FusionMode};
 use crate::domain::{CameraFault, HandCommand, TorqueVerdict, VisionVerdict};
