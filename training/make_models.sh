@@ -27,12 +27,13 @@ t0=$(date +%s)
 # ONLY=ssd or ONLY=torque regenerates one model.
 only="${ONLY:-all}"
 if [ "$only" != ssd ]; then
-# Torque CNN on the features (src/torque/features.rs): the paper's 10
-# collection subjects x 6 actions x 30 trials across the training world (a
-# pose, object and sensor model per block of six trials), scored on the 30
+# Torque CNN on the features (src/torque/features.rs): 10 collection
+# subjects x 6 actions x 60 trials (twice the paper's 30: the training world's
+# spread needs it; issue 18's table) across the training world (a pose,
+# object and sensor model per block of six trials), scored on the 30
 # evaluation subjects (10 trials each, another seed) and on the shifted world
 # (every factor outside the training ranges).
-collection="$bin sim windows --subjects collection --repeats 30 --seed 1 --world training --out target/data/torque-collection"
+collection="$bin sim windows --subjects collection --repeats 60 --seed 1 --world training --out target/data/torque-collection"
 evaluation="$bin sim windows --subjects evaluation --repeats 10 --seed 2 --world training --out target/data/torque-evaluation"
 shifted="$bin sim windows --subjects evaluation --repeats 1 --seed 5 --world shifted --out target/data/torque-shifted"
 $collection
@@ -56,7 +57,7 @@ done
 "$venv/bin/python" training/train_torque.py \
     --train target/data/torque-collection --eval target/data/torque-evaluation \
     --extra-eval shifted_world=target/data/torque-shifted "${lfo[@]}" \
-    --out models/torque_cnn.onnx --golden tests/fixtures/torque_cnn_golden.json --epochs 16 --seed 7 \
+    --out models/torque_cnn.onnx --golden tests/fixtures/torque_cnn_golden.json --epochs 12 --seed 7 \
     --command "${collection#"$bin "} ; ${evaluation#"$bin "} ; ${shifted#"$bin "}"
 
 echo "make_models: torque CNN done in $(( $(date +%s) - t0 )) s"
