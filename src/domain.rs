@@ -115,6 +115,17 @@ impl std::fmt::Display for ActionClass {
     }
 }
 
+/// A still baseline of the torque features, as the FSM weighs evidence on
+/// it: from when verdicts may count, and how much a verdict's receiver force
+/// scatters on the still arm (the sensor's noise at this pose and load).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TorqueBaseline {
+    pub since: Timestamp,
+    /// Standard deviation of a verdict's receiver force along `away` and
+    /// `up` (N) on the still arm; infinite where it is unknown.
+    pub force_sd_n: [f32; 2],
+}
+
 /// The torque classifier's conclusion about one window.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TorqueVerdict {

@@ -363,6 +363,9 @@ pub struct FusionConfig {
     /// The physical check of a receiving torque verdict (N).
     pub min_receiver_force_n: f32,
     pub push_veto_n: f32,
+    /// A receiving force must also be this many standard deviations of the
+    /// still arm's force noise.
+    pub force_noise_factor: f32,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -674,6 +677,7 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     }
     v.range_f64("fusion.min_receiver_force_n", f64::from(c.fusion.min_receiver_force_n), 0.0, 20.0);
     v.range_f64("fusion.push_veto_n", f64::from(c.fusion.push_veto_n), 0.1, 20.0);
+    v.range_f64("fusion.force_noise_factor", f64::from(c.fusion.force_noise_factor), 0.0, 10.0);
 
     let h = &c.hand;
     // SDH axis ranges: 0 knuckle rotation 0..90, the finger joints -90..90.

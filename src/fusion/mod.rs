@@ -18,7 +18,7 @@
 //! cannot explain -- is a fault, and a fault holds.
 
 use crate::config::{Config, FusionMode};
-use crate::domain::{CameraFault, HandCommand, TorqueVerdict, VisionVerdict};
+use crate::domain::{CameraFault, HandCommand, TorqueBaseline, TorqueVerdict, VisionVerdict};
 use crate::time::{duration_nanos, Timestamp};
 use std::time::Duration;
 
@@ -50,6 +50,9 @@ pub struct FsmConfig {
     pub min_receiver_force_n: f32,
     /// ... and the receiver does not push toward the robot by more than this (N).
     pub push_veto_n: f32,
+    /// ... and stands out of the baseline's force noise by this many of its
+    /// standard deviations ([`TorqueBaseline::force_sd_n`]).
+    pub force_noise_factor: f32,
 }
 
 impl FsmConfig {
@@ -74,6 +77,7 @@ impl FsmConfig {
             torque_baseline: false,
             min_receiver_force_n: f.min_receiver_force_n,
             push_veto_n: f.push_veto_n,
+            force_noise_factor: f.force_noise_factor,
         }
     }
 
@@ -186,9 +190,9 @@ pub enum Event {
     /// being changed). Lasts until the next rearm.
     TrialEnds(Timestamp),
     /// The torque features' baseline: verdicts on windows starting at or
-    /// after this time may count (`Some`), or none may (`None`: settling,
-    /// the arm moving, no pose).
-    TorqueEvidence(Option<Timestamp>),
+    /// after its time may count, with forces that stand out of its noise
+    /// (`Some`), or none may (`None`: settling, the arm moving, no pose).
+    TorqueEvidence(Option<TorqueBaseline>),
 }
 
 /// The FSM's states.
@@ -289,7 +293,7 @@ pub struct Fsm {
     armed_at: Timestamp,
     /// With `torque_baseline`: verdicts on windows starting before this
     /// never count; `None`: none counts.
-    torque_trusted_from: Option<Timestamp>,
+    torque_baseline: Option<TorqueBaseline>,
     /// Evidence after this (the trial's end) never counts.
     armed_until: Option<Timestamp>,
     transition: Option<Transition>,
@@ -311,7 +315,11 @@ impl Fsm {
             latched: false,
             healthy_since: None,
             armed_at: now,
-            torque_trusted_from: if cfg.torque_baseline { None } else { Some(Timestamp::ZERO) },
+            torque_baseline: if cfg.torque_baseline {
+                None
+            } else {
+                Some(TorqueBaseline { since: Timestamp::ZERO, force_sd_n: [0.0; 2] })
+            },
             armed_until: None,
             transition: None,
         }
@@ -370,12 +378,12 @@ impl Fsm {
         }
     }
 
-    fn on_torque_evidence(&mut self, from: Option<Timestamp>, now: Timestamp) -> Option<HandCommand> {
-        if !self.cfg.torque_baseline || from == self.torque_trusted_from {
+    fn on_torque_evidence(&mut self, from: Option<TorqueBaseline>, now: Timestamp) -> Option<HandCommand> {
+        if !self.cfg.torque_baseline || from == self.torque_baseline {
             return None;
         }
-        let was = self.torque_trusted_from.is_some();
-        self.torque_trusted_from = from;
+        let was = self.torque_baseline.is_some();
+        self.torque_baseline = from;
         if from.is_none() {
             self.confirmations = 0;
         }
@@ -464,7 +472,7 @@ impl Fsm {
         let window_start =
             Timestamp::from_nanos(v.window_end.as_nanos().saturating_sub(self.cfg.torque_window_ns));
         let after_rearm = v.window_end >= self.armed_at.saturating_add(ns(self.cfg.torque_window_ns));
-        let on_baseline = self.torque_trusted_from.is_some_and(|t| window_start >= t);
+        let on_baseline = self.torque_baseline.is_some_and(|b| window_start >= b.since);
         let in_trial = self.armed_until.is_none_or(|end| v.window_end <= end);
         if !receiving || !fresh || !after_rearm || !on_baseline || !in_trial || !self.force_agrees(v) {
             return false;
@@ -490,11 +498,14 @@ impl Fsm {
         if !(away.is_finite() && up.is_finite()) || away < -self.cfg.push_veto_n {
             return false;
         }
-        let min = self.cfg.min_receiver_force_n;
+        // At least the configured force, and out of the still arm's noise
+        // along that axis (a heavy object far out scatters more).
+        let sd = self.torque_baseline.map_or([0.0; 2], |b| b.force_sd_n);
+        let min = sd.map(|s| self.cfg.min_receiver_force_n.max(self.cfg.force_noise_factor * s));
         match v.class {
-            crate::domain::ActionClass::Pull => away >= min,
-            crate::domain::ActionClass::Hold => up >= min,
-            crate::domain::ActionClass::PullUp => away.max(up) >= min,
+            crate::domain::ActionClass::Pull => away >= min[0],
+            crate::domain::ActionClass::Hold => up >= min[1],
+            crate::domain::ActionClass::PullUp => away >= min[0] || up >= min[1],
             _ => false,
         }
     }
@@ -638,7 +649,7 @@ impl Fsm {
         }
         if self.cfg.torque_baseline && self.state != State::Releasing {
             // The new object's baseline is not taken yet.
-            self.torque_trusted_from = None;
+            self.torque_baseline = None;
         }
         match self.state {
             // A committed release is completed first.

@@ -23,6 +23,7 @@ fn cfg(mode: FusionMode) -> FsmConfig {
         torque_baseline: false,
         min_receiver_force_n: 0.7,
         push_veto_n: 1.0,
+        force_noise_factor: 3.0,
     }
 }
 
@@ -719,7 +720,7 @@ fn torque_evidence_counts_only_on_a_baseline() {
     assert!(run.commands.is_empty(), "no baseline, no release");
     // The baseline's first sample was at 1000 ms: windows (975 ms) ending
     // before 1975 ms began earlier and do not count.
-    run.at(1500, Event::TorqueEvidence(Some(t(1000))));
+    run.at(1500, Event::TorqueEvidence(Some(quiet(1000))));
     assert_eq!(run.fsm.transition().map(|x| x.cause), Some(Cause::TorqueBaselineSet), "in the decision log");
     run.stream(1500, 1975, ActionClass::Pull, 0.99, true);
     assert!(run.commands.is_empty(), "{:?}", run.commands);
@@ -733,14 +734,14 @@ fn torque_evidence_counts_only_on_a_baseline() {
         fsm: Fsm::new(FsmConfig { torque_baseline: true, ..cfg_with_window(FusionMode::TorqueOnly) }, t(0)),
         commands: vec![],
     };
-    run.at(0, Event::TorqueEvidence(Some(t(0))));
+    run.at(0, Event::TorqueEvidence(Some(quiet(0))));
     run.stream(0, 1000, ActionClass::NoAction, 0.99, false);
     run.at(1000, Event::TorqueEvidence(None));
     assert_eq!(run.fsm.transition().map(|x| x.cause), Some(Cause::TorqueBaselineLost));
     run.stream(1000, 3000, ActionClass::Pull, 0.99, true);
     assert!(run.commands.is_empty(), "no evidence while the baseline is lost");
     // A rearm withdraws it too, even if it was set.
-    run.at(3000, Event::TorqueEvidence(Some(t(3000))));
+    run.at(3000, Event::TorqueEvidence(Some(quiet(3000))));
     run.at(3001, Event::Rearm);
     run.stream(3001, 6000, ActionClass::Pull, 0.99, true);
     assert!(run.commands.is_empty(), "a new object needs its own baseline");
@@ -753,13 +754,18 @@ fn a_calibration_fault_holds_until_the_next_trial() {
         fsm: Fsm::new(FsmConfig { torque_baseline: true, ..cfg(FusionMode::TorqueOnly) }, t(0)),
         commands: vec![],
     };
-    run.at(0, Event::TorqueEvidence(Some(t(0))));
+    run.at(0, Event::TorqueEvidence(Some(quiet(0))));
     run.stream(0, 200, ActionClass::NoAction, 0.99, false);
     run.at(200, Event::Fault(FaultReason::TorqueCalibration));
     assert_eq!(run.state(), State::Fault);
     run.stream(200, 4000, ActionClass::Pull, 0.99, true);
     assert_eq!(run.state(), State::Fault, "fresh data does not clear it");
     assert!(run.commands.is_empty());
+}
+
+/// A baseline from `ms` on, its force noise small.
+fn quiet(ms: u64) -> TorqueBaseline {
+    TorqueBaseline { since: t(ms), force_sd_n: [0.1, 0.1] }
 }
 
 fn with_force(class: ActionClass, p: f32, at_ms: u64, away: f32, up: f32) -> Event {
@@ -793,4 +799,33 @@ fn the_receivers_force_must_agree_with_a_receiving_class() {
         run.at(ms, torque(ActionClass::Pull, 0.99, ms));
     }
     assert!(!run.commands.is_empty());
+}
+
+/// A receiving force must stand out of the baseline's noise along its axis:
+/// the same 2 N hold that releases on a quiet sensor does not on one whose
+/// still arm scattered 1 N (a heavy object far out), and a pull's noise does
+/// not raise the bar for a hold.
+#[test]
+fn a_receiving_force_must_stand_out_of_the_baselines_noise() {
+    let release_on = |sd: [f32; 2], class: ActionClass, away: f32, up: f32| {
+        let mut run = Run {
+            fsm: Fsm::new(FsmConfig { torque_baseline: true, ..cfg(FusionMode::TorqueOnly) }, t(0)),
+            commands: vec![],
+        };
+        run.at(0, Event::TorqueEvidence(Some(TorqueBaseline { since: t(0), force_sd_n: sd })));
+        for ms in (1000..1400).step_by(25) {
+            run.at(ms, with_force(class, 0.99, ms, away, up));
+        }
+        !run.commands.is_empty()
+    };
+    assert!(release_on([0.1, 0.1], ActionClass::Hold, 0.0, 2.0));
+    assert!(!release_on([0.1, 1.0], ActionClass::Hold, 0.0, 2.0), "2 N is within 3 sd of 1 N");
+    assert!(release_on([0.1, 1.0], ActionClass::Hold, 0.0, 3.5));
+    assert!(release_on([1.0, 0.1], ActionClass::Hold, 0.0, 2.0), "the noise along away is not the hold's");
+    assert!(!release_on([1.0, 0.1], ActionClass::Pull, 2.0, 0.0));
+    assert!(release_on([1.0, 1.0], ActionClass::PullUp, 0.5, 3.5), "a pull-up on either axis");
+    assert!(
+        !release_on([f32::INFINITY; 2], ActionClass::Pull, 15.0, 15.0),
+        "unknown noise: nothing stands out"
+    );
 }

@@ -51,7 +51,14 @@ impl Decision {
                 format!("{at} hand {} {}", command_name(*command), if *ok { "done" } else { "FAILED" })
             }
             Decision::Verdict(v) => {
-                format!("{} torque {} p={:.3}", v.window_end, v.class, v.probability(v.class))
+                let p = v.probability(v.class);
+                match v.receiver_force_n {
+                    // The receiver's force the FSM checks the class against.
+                    Some([away, up]) => {
+                        format!("{} torque {} p={p:.3} away={away:.1}N up={up:.1}N", v.window_end, v.class)
+                    }
+                    None => format!("{} torque {} p={p:.3}", v.window_end, v.class),
+                }
             }
             Decision::Vision(v) => format!("{} vision grasped={}", v.frame_time, v.grasped),
             Decision::Stalled { at, worker } => format!("{at} thread {worker} stalled"),

@@ -5,7 +5,9 @@
 use std::sync::atomic::Ordering;
 
 use crate::config::TorqueConfig;
-use crate::domain::{CameraFault, HandCommand, SceneCondition, TorqueSample, VisionVerdict, JOINTS};
+use crate::domain::{
+    CameraFault, HandCommand, SceneCondition, TorqueBaseline, TorqueSample, VisionVerdict, JOINTS,
+};
 use crate::fusion::{Cause, Event, FaultReason, Fsm};
 use crate::hand::Hand;
 use crate::runtime::decisions::{self, Decision};
@@ -140,15 +142,27 @@ impl Intake {
 /// its log line.
 fn evidence_change(e: Evidence, at: Timestamp) -> (Option<Event>, Option<FaultReason>) {
     match e {
-        Evidence::Trusted { since, fit } => {
+        Evidence::Trusted { since, fit, noise } => {
             tracing::info!(
-                "torque baseline set at {at} from {since}: payload {:.2} kg at {:.3} m, residual {:.2} N·m                  (reversed sign: {:.2} N·m)",
+                "torque baseline set at {at} from {since}: payload {:.2} kg at {:.3} m, residual {:.2} N·m \
+                 (reversed sign: {:.2} N·m), force noise {:.2} N away, {:.2} N up",
                 fit.payload_kg,
                 fit.payload_com_m,
                 fit.residual_nm,
-                fit.reversed_residual_nm
+                fit.reversed_residual_nm,
+                noise.sample_sd_n[0],
+                noise.sample_sd_n[1]
             );
-            (Some(Event::TorqueEvidence(Some(since))), None)
+            // A verdict's force is the mean of FORCE_SAMPLES samples.
+            let sd = noise.sample_sd_n.map(|s| {
+                let s = (s / (FORCE_SAMPLES as f64).sqrt()) as f32;
+                if s.is_finite() {
+                    s
+                } else {
+                    f32::INFINITY
+                }
+            });
+            (Some(Event::TorqueEvidence(Some(TorqueBaseline { since, force_sd_n: sd }))), None)
         }
         Evidence::Settling => {
             tracing::debug!("torque baseline: settling on a still arm from {at}");
@@ -166,7 +180,8 @@ fn evidence_change(e: Evidence, at: Timestamp) -> (Option<Event>, Option<FaultRe
         }
         Evidence::NoPose => {
             tracing::error!(
-                "torque calibration at {at}: the joint states carry no positions and torque.fixed_pose_deg is                  empty: the arm model needs the pose; holding"
+                "torque calibration at {at}: the joint states carry no positions and torque.fixed_pose_deg is \
+                 empty: the arm model needs the pose; holding"
             );
             (Some(Event::TorqueEvidence(None)), Some(FaultReason::TorqueCalibration))
         }

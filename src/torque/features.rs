@@ -32,7 +32,10 @@
 //! rows shows a step from nothing, not the receiver). The baseline's fit is
 //! the calibration check: a residual beyond `max_residual_nm`, a payload that
 //! is not a payload, a sign or joint order that fits better than the
-//! configured one is a `torque-calibration` fault (see [`calibrate`]).
+//! configured one is a `torque-calibration` fault (see [`calibrate`]). The
+//! scatter of the same samples, carried through the force's map, is the
+//! baseline's [`ForceNoise`]: a heavy object held far out reads 1-2 N of
+//! noise as force, and the FSM wants a receiver's force to stand out of it.
 //!
 //! No allocation and no clock: time comes with the samples.
 
@@ -80,7 +83,7 @@ pub struct FeatureConfig {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Evidence {
     /// Verdicts on windows starting at or after `since` may count.
-    Trusted { since: Timestamp, fit: Fit },
+    Trusted { since: Timestamp, fit: Fit, noise: ForceNoise },
     /// Collecting a still baseline (after a rearm, at start-up, after motion).
     Settling,
     /// The arm moves: the baseline no longer holds.
@@ -98,6 +101,16 @@ impl Evidence {
             _ => None,
         }
     }
+}
+
+/// How much the receiver's force (feature channels `away` and `up`) scatters
+/// on the still arm, sample to sample: the sensor's noise at this pose and
+/// load, seen through the force's least-squares map. A force the FSM takes
+/// as the receiver's must stand out of it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ForceNoise {
+    /// Standard deviation of one sample's force along `away` and `up` (N).
+    pub sample_sd_n: [f64; 2],
 }
 
 /// What the still arm's torques fitted to.
@@ -300,6 +313,7 @@ struct Settle {
     q0: [f64; DOF],
     n: u32,
     sum_tau: [f64; DOF],
+    sum_tau2: [f64; DOF],
     sum_q: [f64; DOF],
 }
 
@@ -400,6 +414,7 @@ impl FeatureStage {
         settle.n += 1;
         for (j, (&t, &a)) in sample.torques_nm.iter().zip(&q).enumerate() {
             settle.sum_tau[j] += t;
+            settle.sum_tau2[j] += t * t;
             settle.sum_q[j] += a;
         }
         if settle.n < self.cfg.baseline_samples.max(1) {
@@ -412,13 +427,15 @@ impl FeatureStage {
         self.settle = None;
         let n = f64::from(s.n);
         let (tau, qm) = (s.sum_tau.map(|v| v / n), s.sum_q.map(|v| v / n));
+        let var: [f64; DOF] = std::array::from_fn(|j| (s.sum_tau2[j] / n - tau[j] * tau[j]).max(0.0));
         match calibrate(&self.arm, &self.cfg, &qm, &tau).and_then(|fit| self.baseline_at(&qm, &tau, fit)) {
             Ok((baseline, fit)) => {
+                let noise = self.force_noise(&baseline, &var);
                 self.baseline = Some(baseline);
                 // Rows before this one were measured before the baseline
                 // existed (zeros): a window holding them shows a step from
                 // nothing, not the receiver.
-                let changed = self.set(Evidence::Trusted { since: sample.time, fit });
+                let changed = self.set(Evidence::Trusted { since: sample.time, fit, noise });
                 let features = self.features(&q, &sample.torques_nm).unwrap_or([0.0; CHANNELS]);
                 Step { features, changed }
             }
@@ -441,6 +458,25 @@ impl FeatureStage {
             .try_normalize(1e-6)
             .unwrap_or_else(|| pose.ee.rotation * Vector3::y());
         Ok((Baseline { q: *q, payloads, rest, away, up, side: away.cross(&up) }, fit))
+    }
+
+    /// Each joint's torque variance on the still arm, carried into the
+    /// force along `away` and `up` by the same map as [`features`](Self::features)
+    /// (joints taken as independent). Unknown (a singular pose) reads as
+    /// infinite: no force then stands out of it.
+    fn force_noise(&self, b: &Baseline, var: &[f64; DOF]) -> ForceNoise {
+        let map = || {
+            let (_, jac) = self.arm.point_jacobian(&b.q, &self.grasp).ok()?;
+            let jv = jac.fixed_rows::<3>(0).into_owned();
+            let jvt: SMatrix<f64, 3, 3> = jv * jv.transpose() + SMatrix::<f64, 3, 3>::identity() * 1e-6;
+            // force = −(Jv Jvᵀ)⁻¹ Jv τ_ext: one row of that map per axis.
+            let a = jvt.cholesky()?.solve(&jv);
+            Some([b.away, b.up].map(|axis| {
+                let row = axis.transpose() * a;
+                row.iter().zip(var).map(|(r, v)| r * r * v).sum::<f64>().sqrt()
+            }))
+        };
+        ForceNoise { sample_sd_n: map().unwrap_or([f64::INFINITY; 2]) }
     }
 
     fn hold(&self, tau: &[f64; DOF], j: usize) -> f64 {
@@ -478,7 +514,7 @@ impl FeatureStage {
 
 impl Settle {
     fn new(q0: [f64; DOF]) -> Self {
-        Settle { q0, n: 0, sum_tau: [0.0; DOF], sum_q: [0.0; DOF] }
+        Settle { q0, n: 0, sum_tau: [0.0; DOF], sum_tau2: [0.0; DOF], sum_q: [0.0; DOF] }
     }
 }
 

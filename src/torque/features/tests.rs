@@ -49,7 +49,7 @@ fn the_receivers_force_reads_the_same_at_any_pose_and_with_any_object() {
             let step = stage.push(&sample(k, q, still));
             last = step.changed.or(last);
         }
-        let Some(Evidence::Trusted { since, fit }) = last else { panic!("{last:?}") };
+        let Some(Evidence::Trusted { since, fit, .. }) = last else { panic!("{last:?}") };
         assert_eq!(since, Timestamp::from_millis(25 * 15), "from the sample that completed the baseline");
         assert!((fit.payload_kg - object.mass_kg).abs() < 0.05, "{fit:?} vs {object:?}");
         // A 10 N pull away from the robot, along the approach axis.
@@ -148,4 +148,38 @@ fn motion_withdraws_trust_until_a_new_still_baseline() {
     let since = stage.evidence().trusted_since().expect("a new baseline once still");
     // The still run starts with the first sample at the new pose.
     assert!(since >= Timestamp::from_millis(25 * (35 + 15)), "{since}");
+}
+
+/// The baseline's force noise is the scatter the features then show on the
+/// still arm: the same sensor noise, carried through the same map.
+#[test]
+fn the_baselines_force_noise_is_the_scatter_of_the_force_it_reads() {
+    let mut r = SplitMix64::new(11);
+    for sd_nm in [0.0, 0.05, 0.2] {
+        let q = pose(&mut r);
+        let object = Payload { mass_kg: 1.2, com_ee: Vector3::new(0.0, 0.0, 0.13) };
+        let still = measured(&q, object, Vector3::zeros());
+        let noisy = |r: &mut SplitMix64| still.map(|t| t + sd_nm * r.gaussian());
+        let mut stage = FeatureStage::new(FeatureConfig { baseline_samples: 400, ..cfg() });
+        let mut last = None;
+        for k in 0..400 {
+            last = stage.push(&sample(k, q, noisy(&mut r))).changed.or(last);
+        }
+        let Some(Evidence::Trusted { noise, .. }) = last else { panic!("{last:?}") };
+        let rows: Vec<[f64; CHANNELS]> =
+            (400..2400).map(|k| stage.push(&sample(k, q, noisy(&mut r))).features).collect();
+        for (axis, predicted) in noise.sample_sd_n.iter().enumerate() {
+            let mean = rows.iter().map(|f| f[axis]).sum::<f64>() / rows.len() as f64;
+            let seen =
+                (rows.iter().map(|f| (f[axis] - mean).powi(2)).sum::<f64>() / rows.len() as f64).sqrt();
+            if sd_nm == 0.0 {
+                assert!(*predicted < 1e-4 && seen < 1e-6, "no noise: {predicted} {seen}");
+            } else {
+                assert!(
+                    (predicted / seen - 1.0).abs() < 0.15,
+                    "axis {axis}: predicted {predicted} N, seen {seen} N"
+                );
+            }
+        }
+    }
 }
