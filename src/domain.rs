@@ -393,3 +393,40 @@ mod tests {
         assert_eq!(v.fingertips().count(), MAX_FINGERTIPS);
     }
 }
+
+/// A trial boundary: the robot presents a fresh object to a receiver who
+/// will perform `action` (known to scripted and simulated sources only).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TrialMarker {
+    pub trial: u32,
+    pub action: ActionClass,
+    /// When the object is presented.
+    pub start: Timestamp,
+    /// When the receiver's action begins (for release latency).
+    pub action_start: Timestamp,
+    /// When the receiver's hand first touches the object, where the source
+    /// knows it (the simulator does; a prompted recording does not). A
+    /// release before it (or, unknown, before `action_start`) dropped the
+    /// object: an early release.
+    pub contact: Option<Timestamp>,
+    /// When the trial ends (the next may begin).
+    pub end: Timestamp,
+}
+
+/// Which evidence may release the object (the paper's three columns).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FusionMode {
+    Fusion,
+    TorqueOnly,
+    VisionOnly,
+}
+
+impl FusionMode {
+    pub fn uses_torque(self) -> bool {
+        self != FusionMode::VisionOnly
+    }
+    pub fn uses_vision(self) -> bool {
+        self != FusionMode::TorqueOnly
+    }
+}

@@ -3,6 +3,7 @@
 
 pub mod app;
 pub mod arm;
+pub mod camera;
 pub mod config;
 pub mod domain;
 pub mod dump;

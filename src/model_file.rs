@@ -4,6 +4,9 @@
 
 use std::path::Path;
 
+/// Why a model that is not there is refused, and what makes it.
+pub const MISSING_MODEL: &str = "no such file (training/make_models.sh makes the shipped models)";
+
 /// Why a model file does not match its card.
 #[derive(Debug, PartialEq, Eq)]
 pub enum Mismatch {

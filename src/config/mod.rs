@@ -82,23 +82,7 @@ impl RealtimeConfig {
     }
 }
 
-/// Which evidence may release the object (the paper's three columns).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum FusionMode {
-    Fusion,
-    TorqueOnly,
-    VisionOnly,
-}
-
-impl FusionMode {
-    pub fn uses_torque(self) -> bool {
-        self != FusionMode::VisionOnly
-    }
-    pub fn uses_vision(self) -> bool {
-        self != FusionMode::TorqueOnly
-    }
-}
+pub use crate::domain::FusionMode;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -272,23 +256,8 @@ pub struct CalibrationConfig {
 }
 
 impl TorqueConfig {
-    /// The feature stage's settings.
-    pub fn features(&self) -> crate::torque::features::FeatureConfig {
-        let c = &self.calibration;
-        crate::torque::features::FeatureConfig {
-            sign: self.sign,
-            offsets_nm: self.offsets_nm,
-            grasp_point_m: self.grasp_point_m,
-            fixed_pose_rad: <[f64; JOINTS]>::try_from(self.fixed_pose_deg.as_slice())
-                .ok()
-                .map(|d| d.map(f64::to_radians)),
-            baseline_samples: (c.baseline_s * self.rate_hz).round().max(1.0) as u32,
-            still_rad: c.still_deg.to_radians(),
-            max_residual_nm: c.max_residual_nm,
-            max_payload_kg: c.max_payload_kg,
-            min_gravity_nm: c.min_gravity_nm,
-        }
-    }
+    // `features()` (the feature stage's settings) is defined beside them,
+    // in torque/features.rs: the configuration does not depend on the models.
 
     /// Samples in one classifier window (window_s x rate_hz, rounded).
     pub fn window_len(&self) -> usize {
@@ -816,6 +785,41 @@ fn locate(text: &str, key: &str) -> (usize, usize) {
         }
     }
     best.map_or((1, 1), |o| line_column(text, o))
+}
+
+// The FSM's settings from a configuration: here, so that fusion/ needs
+// nothing of config/.
+impl crate::fusion::FsmConfig {
+    /// The FSM settings of a configuration, in the given mode.
+    pub fn new(mode: FusionMode, config: &Config) -> Self {
+        let ms = |v: u64| crate::time::duration_nanos(std::time::Duration::from_millis(v));
+        let f = &config.fusion;
+        let t = &config.torque;
+        crate::fusion::FsmConfig {
+            mode,
+            torque_window_ns: t.period_ns() * t.window_len().saturating_sub(1) as u64,
+            torque_hop_ns: t.period_ns() * u64::from(t.stride),
+            release_threshold: f.release_threshold,
+            confirm_windows: f.confirm_windows.max(1),
+            confirm_frames: f.confirm_frames.max(1),
+            sync_tolerance_ns: ms(f.sync_tolerance_ms),
+            torque_stale_ns: ms(f.torque_stale_ms),
+            vision_stale_ns: ms(f.vision_stale_ms),
+            startup_timeout_ns: ms(f.startup_timeout_ms),
+            fault_recovery_ns: ms(f.fault_recovery_ms),
+            release_ack_timeout_ns: ms(f.release_ack_timeout_ms),
+            torque_baseline: false,
+            min_receiver_force_n: f.min_receiver_force_n,
+            push_veto_n: f.push_veto_n,
+            force_noise_factor: f.force_noise_factor,
+        }
+    }
+
+    /// [`new`](Self::new) for a torque model: one that reads the features
+    /// rests on their baseline.
+    pub fn for_model(mode: FusionMode, config: &Config, features: bool) -> Self {
+        crate::fusion::FsmConfig { torque_baseline: features, ..Self::new(mode, config) }
+    }
 }
 
 #[cfg(test)]

@@ -3,8 +3,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::domain::TrialMarker;
 use crate::domain::{ActionClass, VisionVerdict};
-use crate::sources::TrialMarker;
 use crate::time::Timestamp;
 
 /// One trial, as annotated in a dump. Times are log-time nanoseconds.

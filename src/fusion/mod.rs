@@ -17,9 +17,9 @@
 //! missing or malformed input, a model or bus error, torques the arm model
 //! cannot explain -- is a fault, and a fault holds.
 
-use crate::config::{Config, FusionMode};
+use crate::domain::FusionMode;
 use crate::domain::{CameraFault, HandCommand, TorqueBaseline, TorqueVerdict, VisionVerdict};
-use crate::time::{duration_nanos, Timestamp};
+use crate::time::Timestamp;
 use std::time::Duration;
 
 /// The FSM's settings, in nanoseconds.
@@ -55,38 +55,8 @@ pub struct FsmConfig {
     pub force_noise_factor: f32,
 }
 
-impl FsmConfig {
-    /// The FSM settings of a configuration, in the given mode.
-    pub fn new(mode: FusionMode, config: &Config) -> Self {
-        let ms = |v: u64| duration_nanos(Duration::from_millis(v));
-        let f = &config.fusion;
-        let t = &config.torque;
-        FsmConfig {
-            mode,
-            torque_window_ns: t.period_ns() * t.window_len().saturating_sub(1) as u64,
-            torque_hop_ns: t.period_ns() * u64::from(t.stride),
-            release_threshold: f.release_threshold,
-            confirm_windows: f.confirm_windows.max(1),
-            confirm_frames: f.confirm_frames.max(1),
-            sync_tolerance_ns: ms(f.sync_tolerance_ms),
-            torque_stale_ns: ms(f.torque_stale_ms),
-            vision_stale_ns: ms(f.vision_stale_ms),
-            startup_timeout_ns: ms(f.startup_timeout_ms),
-            fault_recovery_ns: ms(f.fault_recovery_ms),
-            release_ack_timeout_ns: ms(f.release_ack_timeout_ms),
-            torque_baseline: false,
-            min_receiver_force_n: f.min_receiver_force_n,
-            push_veto_n: f.push_veto_n,
-            force_noise_factor: f.force_noise_factor,
-        }
-    }
-
-    /// [`new`](Self::new) for a torque model: one that reads the features
-    /// rests on their baseline.
-    pub fn for_model(mode: FusionMode, config: &Config, features: bool) -> Self {
-        FsmConfig { torque_baseline: features, ..FsmConfig::new(mode, config) }
-    }
-}
+// `FsmConfig::new` (from a configuration) lives in config/: the FSM does not
+// depend on the configuration's types (tests/layers.rs).
 
 /// Why the FSM is in fault.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]

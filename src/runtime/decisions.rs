@@ -2,9 +2,9 @@
 //! analysis. Records are produced on the FSM thread and formatted on the
 //! decisions thread, so printing never delays a decision.
 
+use crate::domain::TrialMarker;
 use crate::domain::{ActionClass, HandCommand, TorqueVerdict, VisionVerdict};
 use crate::fusion::{FaultReason, Transition};
-use crate::sources::TrialMarker;
 use crate::time::Timestamp;
 
 /// One entry of the decision stream. Verdicts are in it so that a log can

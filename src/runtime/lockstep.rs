@@ -5,13 +5,13 @@
 //! decisions in the same order, byte for byte.
 
 use crate::config::Config;
+use crate::domain::TrialMarker;
 use crate::domain::{TorqueSample, VisionVerdict};
 use crate::fusion::{Event, Fsm, FsmConfig};
 use crate::hand::Hand;
 use crate::runtime::decisions::Decision;
 use crate::runtime::stages::{execute, step_fsm, Classify, Intake, SceneWatch};
 use crate::runtime::{Counters, RunReport};
-use crate::sources::TrialMarker;
 use crate::time::Timestamp;
 use crate::torque::{TorqueClassifier, TorqueRing};
 

@@ -129,7 +129,7 @@ impl Counters {
 #[derive(Clone, Copy, Debug)]
 enum Input {
     Event(Event),
-    Trial(crate::sources::TrialMarker),
+    Trial(crate::domain::TrialMarker),
 }
 
 /// A sender to the FSM that never blocks for data and waits briefly for the

@@ -13,27 +13,10 @@ pub mod stamps;
 
 use std::sync::atomic::AtomicBool;
 
-use crate::domain::{ActionClass, TorqueSample, VisionVerdict};
-use crate::time::Timestamp;
+use crate::domain::{TorqueSample, VisionVerdict};
 
-/// A trial boundary: the robot presents a fresh object to a receiver who
-/// will perform `action` (known to scripted and simulated sources only).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct TrialMarker {
-    pub trial: u32,
-    pub action: ActionClass,
-    /// When the object is presented.
-    pub start: Timestamp,
-    /// When the receiver's action begins (for release latency).
-    pub action_start: Timestamp,
-    /// When the receiver's hand first touches the object, where the source
-    /// knows it (the simulator does; a prompted recording does not). A
-    /// release before it (or, unknown, before `action_start`) dropped the
-    /// object: an early release.
-    pub contact: Option<Timestamp>,
-    /// When the trial ends (the next may begin).
-    pub end: Timestamp,
-}
+// Trial boundaries are a core type; sources carry them.
+pub use crate::domain::TrialMarker;
 
 /// One item of a torque stream.
 #[derive(Clone, Copy, Debug, PartialEq)]

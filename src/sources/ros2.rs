@@ -24,11 +24,11 @@ use ros2_client::dds::rustdds::{
 use ros2_client::qos::{Durability, History, Reliability};
 use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, QosProfile};
 
+use crate::camera::Intrinsics;
 use crate::config::{Config, Discovery};
 use crate::domain::{TorqueSample, JOINTS};
 use crate::dump::ros2::{CameraInfo, Image, JointState, RosMessage, StringMsg};
 use crate::dump::trial::TrialAnnotation;
-use crate::sim::render::Intrinsics;
 use crate::sources::stamps::{EpochMap, Keep, StampDecimator};
 use crate::sources::{TorqueItem, TorqueSource, TrialMarker, VisionItem, VisionSource};
 use crate::time::{Clock, Timestamp};

@@ -95,8 +95,7 @@ pub enum ModelError {
     BadOutput([f32; ActionClass::COUNT]),
 }
 
-/// Why a model that is not there is refused, and what makes it.
-pub const MISSING_MODEL: &str = "no such file (training/make_models.sh makes the shipped models)";
+pub use crate::model_file::MISSING_MODEL;
 
 /// The card's path for a model: the same path with `.json`.
 pub fn card_path(model: &Path) -> PathBuf {

@@ -522,5 +522,27 @@ fn far(a: &[f64; DOF], b: &[f64; DOF], tol: f64) -> bool {
     a.iter().zip(b).any(|(x, y)| (x - y).abs() > tol)
 }
 
+// The configuration's view of this stage; defined here, not in config/, so
+// that the configuration depends on nothing above it (tests/layers.rs).
+impl crate::config::TorqueConfig {
+    /// The feature stage's settings.
+    pub fn features(&self) -> FeatureConfig {
+        let c = &self.calibration;
+        FeatureConfig {
+            sign: self.sign,
+            offsets_nm: self.offsets_nm,
+            grasp_point_m: self.grasp_point_m,
+            fixed_pose_rad: <[f64; JOINTS]>::try_from(self.fixed_pose_deg.as_slice())
+                .ok()
+                .map(|d| d.map(f64::to_radians)),
+            baseline_samples: (c.baseline_s * self.rate_hz).round().max(1.0) as u32,
+            still_rad: c.still_deg.to_radians(),
+            max_residual_nm: c.max_residual_nm,
+            max_payload_kg: c.max_payload_kg,
+            min_gravity_nm: c.min_gravity_nm,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests;

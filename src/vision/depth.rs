@@ -3,15 +3,15 @@
 //! Boxes are in colour-image pixels with edge coordinates (pixel i spans
 //! [i, i + 1)); the depth image is aligned to colour and may be another
 //! size with its intrinsics scaled alike (the simulator renders it at half
-//! size, see `sim::render::Intrinsics::scaled`), so a box maps to depth
+//! size, see `camera::Intrinsics::scaled`), so a box maps to depth
 //! pixels by the size ratio alone. The depth is the median of the valid
 //! pixels inside: it ignores holes (0, NaN) and the background showing
 //! round a small fingertip as long as the tip covers most of its box.
 
 use nalgebra::Vector3;
 
+use crate::camera::Intrinsics;
 use crate::domain::PixelBox;
-use crate::sim::render::Intrinsics;
 
 use super::DepthFrame;
 

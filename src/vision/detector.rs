@@ -29,7 +29,7 @@ impl SsdDetector {
     /// Loads `model` and its card (`model` with `.json`).
     pub fn load(model: &Path) -> Result<Self, VisionError> {
         if !model.is_file() {
-            let message = crate::torque::classifier::MISSING_MODEL.to_string();
+            let message = crate::model_file::MISSING_MODEL.to_string();
             return Err(VisionError::Load { file: model.to_path_buf(), message });
         }
         let card = load_card(&card_path(model))?;

@@ -10,9 +10,9 @@
 //! finger's width or two outside its silhouette, while a hand elsewhere in
 //! the image at the same depth is not holding it.
 
+use crate::camera::Intrinsics;
 use crate::config::ObjectConfig;
 use crate::domain::{Fingertip, FingertipClass, PixelBox, VisionVerdict};
-use crate::sim::render::Intrinsics;
 use crate::time::Timestamp;
 
 use super::decode::Detection;

@@ -7,9 +7,9 @@
 use std::path::Path;
 use std::time::Duration;
 
+use crate::camera::{Camera, Intrinsics};
 use crate::config::{Config, FingertipBackend};
 use crate::domain::VisionVerdict;
-use crate::sim::render::{Camera, Intrinsics};
 use crate::time::{Clock, Timestamp};
 
 use super::decode::{DecodeParams, Decoder};
