@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use crate::config::{HandTransport, LoadedConfig, SourceKind};
 use crate::hand::{
-    self, CanIds, CanTransport, Hand, HandError, HandOptions, LogHand, SdhHand, SerialTransport, SocketCanBus,
+    CanIds, CanTransport, Hand, HandError, HandOptions, LogHand, SdhHand, SerialTransport, SocketCanBus,
 };
 use crate::runtime::decisions::Decision;
 use crate::runtime::Parts;
@@ -77,6 +77,15 @@ pub mod exit {
     pub const DUMP: i32 = 6;
 }
 
+impl From<crate::dump::session::SessionDumpError> for AppError {
+    fn from(e: crate::dump::session::SessionDumpError) -> Self {
+        match e {
+            crate::dump::session::SessionDumpError::Sim(e) => AppError::Sim(e),
+            crate::dump::session::SessionDumpError::Dump(e) => AppError::Dump(e),
+        }
+    }
+}
+
 impl AppError {
     pub fn exit_code(&self) -> i32 {
         match self {
@@ -84,9 +93,7 @@ impl AppError {
             AppError::Model(_) => exit::MODEL,
             AppError::Hand { .. } => exit::HAND,
             AppError::Runtime(_) => exit::RUNTIME,
-            AppError::Dump(_)
-            | AppError::Sim(crate::sim::SimError::Dump(_))
-            | AppError::Sim(crate::sim::SimError::Images(_)) => exit::DUMP,
+            AppError::Dump(_) | AppError::Sim(crate::sim::SimError::Images(_)) => exit::DUMP,
             AppError::Sim(crate::sim::SimError::Arm(_)) => exit::RUNTIME,
             AppError::Eval(_) => exit::DUMP,
             AppError::Vision(_) => exit::MODEL,
@@ -125,19 +132,10 @@ pub fn write_eval(
     Ok(vec![json, html])
 }
 
-/// The hand options a configuration asks for.
-pub fn hand_options(cfg: &crate::config::HandConfig) -> HandOptions {
-    let mut o = HandOptions::new(cfg.open_angles_deg);
-    o.velocity_deg_s = Some([cfg.velocity_deg_s; hand::AXES]);
-    o.reply_timeout = Duration::from_millis(cfg.reply_timeout_ms);
-    o.move_timeout = Duration::from_millis(cfg.move_timeout_ms);
-    o
-}
-
 /// Opens and connects the configured hand.
 pub fn connect_hand(loaded: &LoadedConfig) -> Result<Box<dyn Hand>, AppError> {
     let cfg = &loaded.config.hand;
-    let options = hand_options(cfg);
+    let options = HandOptions::from_config(cfg);
     let (name, result): (&'static str, Result<Box<dyn Hand>, HandError>) = match cfg.transport {
         HandTransport::Log => ("log", LogHand::new(options).map(|h| Box::new(h) as Box<dyn Hand>)),
         HandTransport::Serial => {
@@ -166,12 +164,6 @@ pub fn connect_hand(loaded: &LoadedConfig) -> Result<Box<dyn Hand>, AppError> {
     Ok(hand)
 }
 
-/// Loads the configured torque model.
-pub fn load_classifier(loaded: &LoadedConfig) -> Result<TorqueClassifier, ModelError> {
-    let t = &loaded.config.torque;
-    TorqueClassifier::load(&loaded.resolve(&t.model), t.window_len(), t.rate_hz)
-}
-
 /// The SSD vision pipeline when `vision.verdicts = "detector"`; `None`
 /// when verdicts are the ground truth (or a dump's recorded ones).
 pub fn load_vision(loaded: &LoadedConfig) -> Result<Option<crate::vision::VisionPipeline>, AppError> {
@@ -186,7 +178,7 @@ pub fn load_vision(loaded: &LoadedConfig) -> Result<Option<crate::vision::Vision
 /// The hand of a replay: always the dry-run `log` hand. A recorded
 /// session must never move a real hand.
 pub fn replay_hand(loaded: &LoadedConfig) -> Result<Box<dyn Hand>, AppError> {
-    let mut hand = LogHand::new(hand_options(&loaded.config.hand))
+    let mut hand = LogHand::new(HandOptions::from_config(&loaded.config.hand))
         .map_err(|source| AppError::Hand { transport: "log", source })?;
     hand.connect().map_err(|source| AppError::Hand { transport: "log", source })?;
     Ok(Box::new(hand))
@@ -367,7 +359,7 @@ pub fn live_parts(
     on_decision: Box<dyn FnMut(&Decision) + Send>,
 ) -> Result<Parts, AppError> {
     check_injections(&loaded.config, faults)?;
-    let classifier = load_classifier(loaded)?;
+    let classifier = TorqueClassifier::load_configured(loaded)?;
     let pipeline = load_vision(loaded)?;
     let hand = connect()?;
     let (clock, torque, vision) = live_sources_with(loaded, pipeline, faults)?;

@@ -2,7 +2,8 @@
 //! as a separate process, exactly as deployed, against the simulated SDH
 //! firmware on a pseudo-terminal (the rig holds the firmware's end), with
 //! the simulator's arm and camera at real-time rate inside it. The rig
-//! follows the controller's trial lines on stdout, closes the emulated
+//! follows the controller's decision events on stdout (`run --output
+//! json`: one JSON object per line, never scraped text), closes the emulated
 //! fingers on the object at each trial's start, and judges each trial from
 //! the hand's side: did the fingers open, and when. Hand-side faults are
 //! injected at the firmware; sensor faults by the controller's own sources
@@ -246,6 +247,7 @@ pub fn run(opts: &RigOptions) -> Result<RigReport, HilError> {
         .arg(format!("{}", opts.duration_s))
         .arg("--log")
         .arg(dir.path().join("decisions.mcap"))
+        .args(["--output", "json"])
         .args(opts.inject.iter().flat_map(|i| ["--inject".to_string(), i.to_string()]))
         .env("RUST_LOG", "warn")
         .stdout(Stdio::piped())
@@ -359,27 +361,28 @@ fn note_trial_end(trials: &mut [(TrialSeen, Instant)], line: &str) {
     }
 }
 
-/// `"1.05 trial 3 begins: receiver will pull-up"` -> (1.05, 3, PullUp).
-fn parse_trial_start(line: &str) -> Option<(f64, u32, ActionClass)> {
-    let (at, rest) = line.split_once(" trial ")?;
-    let (n, rest) = rest.split_once(" begins: receiver will ")?;
-    Some((at.trim().parse().ok()?, n.trim().parse().ok()?, ActionClass::from_name(rest.trim())?))
+/// One decision event from the controller's stdout (`run --output json`);
+/// `None` for anything else.
+fn event(line: &str) -> Option<serde_json::Value> {
+    serde_json::from_str::<serde_json::Value>(line).ok().filter(|v| v.get("event").is_some())
 }
 
-/// `"  => trial 3 pull-up: released 250 ms ...; expected release: ok"` ->
-/// (3, true); `"... : held; ..."` -> (3, false); unscored trials: None.
+fn seconds(v: &serde_json::Value) -> Option<f64> {
+    Some(v.get("t_ns")?.as_u64()? as f64 * 1e-9)
+}
+
+/// A `trial` event -> (its start in s, trial, action).
+fn parse_trial_start(line: &str) -> Option<(f64, u32, ActionClass)> {
+    let v = event(line).filter(|v| v["event"] == "trial")?;
+    let trial = u32::try_from(v.get("trial")?.as_u64()?).ok()?;
+    Some((seconds(&v)?, trial, ActionClass::from_name(v.get("action")?.as_str()?)?))
+}
+
+/// An `outcome` event -> (trial, released); a trial the run cut short
+/// (`released: null`, not scored): None.
 fn parse_trial_end(line: &str) -> Option<(u32, bool)> {
-    let rest = line.trim_start().strip_prefix("=> trial ")?;
-    let (n, rest) = rest.split_once(' ')?;
-    let what = rest.split_once(": ")?.1;
-    let released = if what.starts_with("released") {
-        true
-    } else if what.starts_with("held") {
-        false
-    } else {
-        return None;
-    };
-    Some((n.parse().ok()?, released))
+    let v = event(line).filter(|v| v["event"] == "outcome")?;
+    Some((u32::try_from(v.get("trial")?.as_u64()?).ok()?, v.get("released")?.as_bool()?))
 }
 
 #[cfg(test)]
@@ -387,33 +390,57 @@ mod tests {
     use super::*;
 
     #[test]
-    fn trial_lines_parse() {
+    fn trial_events_parse() {
+        use crate::domain::TrialMarker;
+        use crate::runtime::decisions::{Decision, TrialOutcome};
+        use crate::time::Timestamp;
+        let marker = TrialMarker {
+            trial: 1,
+            action: ActionClass::PullUp,
+            start: Timestamp::from_nanos(3_550_000_079),
+            action_start: Timestamp::from_millis(4000),
+            contact: None,
+            end: Timestamp::from_millis(7000),
+        };
+        let line = Decision::Trial(marker).json().to_string();
+        assert_eq!(parse_trial_start(&line), Some((3.550000079, 1, ActionClass::PullUp)));
+        let outcome = |trial, action, released, complete| {
+            TrialOutcome { trial, action, released, latency_s: Some(0.25), early: false, faults: 0, complete }
+                .json()
+                .to_string()
+        };
+        assert_eq!(parse_trial_end(&outcome(0, ActionClass::Pull, true, true)), Some((0, true)));
+        assert_eq!(parse_trial_end(&outcome(4, ActionClass::Push, false, true)), Some((4, false)));
+        assert_eq!(parse_trial_end(&outcome(5, ActionClass::Hold, false, false)), None, "not scored");
+        assert_eq!(parse_trial_start(&outcome(0, ActionClass::Pull, true, true)), None);
         assert_eq!(
-            parse_trial_start("3.550000079 trial 1 begins: receiver will pull-up"),
-            Some((3.550000079, 1, ActionClass::PullUp))
+            parse_trial_start("3.55 trial 1 begins: receiver will pull-up"),
+            None,
+            "text is not an event"
         );
-        assert_eq!(
-            parse_trial_end(
-                "  => trial 0 pull: released 250 ms after the action began; expected release: ok"
-            ),
-            Some((0, true))
-        );
-        assert_eq!(parse_trial_end("  => trial 4 push: held; expected hold: ok"), Some((4, false)));
-        assert_eq!(
-            parse_trial_end("  => trial 5 hold: not scored, the run ended before the trial did"),
-            None
-        );
-        assert_eq!(parse_trial_start("1.0 waiting -> presenting (inputs-fresh)"), None);
     }
 
     #[test]
-    fn fault_lines_are_found_entered_or_renewed() {
-        let out = "0.7 waiting -> fault (fault:clock-skew)\n1.34 fault (fault:camera-frozen)\n\
-                   4.5 fault -> presenting (recovered)\n5.0 presenting -> fault (fault:torque-stale)\n";
-        let all: Vec<_> = faults_from(out, 1.0).collect();
-        assert_eq!(all, [(1.34, "camera-frozen"), (5.0, "torque-stale")]);
-        assert_eq!(first_recovery(out, 2.7), Some(4.5));
-        assert_eq!(first_recovery(out, 4.6), None);
+    fn fault_events_are_found_entered_or_renewed() {
+        use crate::fusion::{Cause, FaultReason, State, Transition};
+        use crate::runtime::decisions::Decision;
+        let at = |ms, from, to, cause| {
+            Decision::Transition(Transition { at: crate::time::Timestamp::from_millis(ms), from, to, cause })
+                .json()
+                .to_string()
+        };
+        let out = [
+            at(700, State::Waiting, State::Fault, Cause::Fault(FaultReason::ClockSkew)),
+            at(1340, State::Fault, State::Fault, Cause::Fault(FaultReason::CameraFrozen)),
+            at(4500, State::Fault, State::Presenting, Cause::Recovered),
+            at(5000, State::Presenting, State::Fault, Cause::Fault(FaultReason::TorqueStale)),
+            "handover: a line of text".to_string(),
+        ]
+        .join("\n");
+        let all: Vec<_> = faults_from(&out, 1.0).collect();
+        assert_eq!(all, [(1.34, "camera-frozen".to_string()), (5.0, "torque-stale".to_string())]);
+        assert_eq!(first_recovery(&out, 2.7), Some(4.5));
+        assert_eq!(first_recovery(&out, 4.6), None);
         assert_eq!(time_after("x fault injection: torque-stop begins at 1.25\n", "begins at "), Some(1.25));
     }
 
@@ -685,22 +712,24 @@ fn time_after(text: &str, marker: &str) -> Option<f64> {
     text.lines().find_map(|l| l.split_once(marker)?.1.split_whitespace().next()?.parse().ok())
 }
 
-/// The fault lines at or after `from_s`, entered (`"<t> <state> -> fault
-/// (fault:<reason>)"`) or renewed with a new reason (`"<t> fault
-/// (fault:<reason>)"`), as (time, reason).
-fn faults_from(stdout: &str, from_s: f64) -> impl Iterator<Item = (f64, &str)> {
+/// The faults at or after `from_s`, entered or renewed with a new reason
+/// (`transition` events to `fault` whose cause is `fault:<reason>`), as
+/// (time, reason).
+fn faults_from(stdout: &str, from_s: f64) -> impl Iterator<Item = (f64, String)> + '_ {
     stdout.lines().filter_map(move |l| {
-        let (head, reason) = l.split_once(" fault (fault:")?;
-        let t: f64 = head.split_whitespace().next()?.parse().ok()?;
-        (t >= from_s).then(|| (t, reason.trim_end_matches(')')))
+        let v = event(l).filter(|v| v["event"] == "transition" && v["to"] == "fault")?;
+        let reason = v.get("cause")?.as_str()?.strip_prefix("fault:")?.to_string();
+        let t = seconds(&v)?;
+        (t >= from_s).then_some((t, reason))
     })
 }
 
-/// The first recovery at or after `from_s`.
+/// The first recovery (out of fault, cause `recovered`) at or after `from_s`.
 fn first_recovery(stdout: &str, from_s: f64) -> Option<f64> {
     stdout.lines().find_map(|l| {
-        let head = l.strip_suffix(" fault -> presenting (recovered)")?;
-        let t: f64 = head.trim().parse().ok()?;
+        let v = event(l)
+            .filter(|v| v["event"] == "transition" && v["from"] == "fault" && v["cause"] == "recovered")?;
+        let t = seconds(&v)?;
         (t >= from_s).then_some(t)
     })
 }
@@ -733,9 +762,8 @@ fn sensor_rows(rigs: &Rig, base: &str) -> Result<Vec<RowResult>, HilError> {
         // source's lag can show its effect a frame early, never sooner.
         // The expected reason's first line; else whatever fault came first.
         let fault = faults_from(&r.stdout, begin - 0.05)
-            .find(|&(_, reason)| reason == case.reason)
-            .or_else(|| faults_from(&r.stdout, begin - 0.05).next())
-            .map(|(t, reason)| (t, reason.to_string()));
+            .find(|(_, reason)| reason == case.reason)
+            .or_else(|| faults_from(&r.stdout, begin - 0.05).next());
         let recovered = first_recovery(&r.stdout, end);
         let held_until = recovered.unwrap_or(f64::INFINITY);
         let opened_during = r.openings_at().filter(|&(_, t)| t >= begin && t < held_until).count();

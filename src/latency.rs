@@ -369,7 +369,7 @@ struct Evidence {
 
 fn phase(loaded: &LoadedConfig, cycles: u64, speedup: f64) -> Result<PhaseReport, LatencyError> {
     let config: &Config = &loaded.config;
-    let classifier = crate::app::load_classifier(loaded)?;
+    let classifier = crate::torque::classifier::TorqueClassifier::load_configured(loaded)?;
     let mut session = crate::sources::sim::session(config)?;
     let receiving = [ActionClass::Pull, ActionClass::PullUp, ActionClass::Hold];
     // Fresh, so not shared yet.
@@ -389,7 +389,7 @@ fn phase(loaded: &LoadedConfig, cycles: u64, speedup: f64) -> Result<PhaseReport
     hand_cfg.transport = HandTransport::Serial;
     let transport = SerialTransport::open(&device, hand_cfg.serial.baud)
         .map_err(|e| HandError::from_transport(e, "open serial", Duration::ZERO))?;
-    let mut hand = SdhHand::new(transport, crate::app::hand_options(&hand_cfg))?;
+    let mut hand = SdhHand::new(transport, crate::hand::HandOptions::from_config(&hand_cfg))?;
     hand.connect()?;
 
     // The harness's own buffers are touched now, so their pages do not

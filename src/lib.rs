@@ -4,6 +4,7 @@
 pub mod app;
 pub mod arm;
 pub mod camera;
+pub mod commands;
 pub mod config;
 pub mod domain;
 pub mod dump;
@@ -19,4 +20,5 @@ pub mod sim;
 pub mod sources;
 pub mod time;
 pub mod torque;
+pub mod training_windows;
 pub mod vision;

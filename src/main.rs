@@ -1,19 +1,17 @@
 //! `handover`: command line and glue. Everything else lives in the library.
 
-use std::io::Write;
+//!
+//! It parses (clap), sets up logging, calls one library function per
+//! command (`handover::commands`) and maps errors to exit codes.
+
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use clap::{Parser, Subcommand};
 
-use handover::app::{self, exit, AppError};
-use handover::config;
-use handover::dump::log::DecisionLog;
-use handover::runtime::decisions::{Decision, TrialTracker};
-use handover::runtime::lockstep::Lockstep;
+use handover::app::exit;
+use handover::commands;
 
 /// Real-time robot-to-human object handover controller (Kinova Gen3 + Schunk SDH).
 ///
@@ -52,6 +50,10 @@ enum Command {
         /// camera-freeze, camera-drop, depth-invalid, clock-drift. Repeatable.
         #[arg(long, value_name = "KIND@AT+FOR")]
         inject: Vec<handover::sources::inject::Injection>,
+        /// Decisions on stdout as lines of text, or as one JSON object per
+        /// line (for tools; the run's own lines then go to stderr).
+        #[arg(long, value_enum, default_value = "human")]
+        output: Output,
     },
     /// Evaluate a dump with trial annotations, as the paper's Tables II and III.
     ///
@@ -90,6 +92,9 @@ enum Command {
         /// Decision log to write (default: DUMP with .decisions.mcap).
         #[arg(long)]
         log: Option<PathBuf>,
+        /// Decisions on stdout as text or JSON lines (see `run --output`).
+        #[arg(long, value_enum, default_value = "human")]
+        output: Output,
     },
     /// Fit a still, loaded arm's joint torques to the Gen3 model: both
     /// torque signs, the payload and each joint's residual, and whether the
@@ -332,13 +337,19 @@ enum SimCommand {
     },
 }
 
-/// A `--world` (and `--only`) as the simulator's world.
-fn world(name: &str, only: Option<&str>, object_mass_kg: f64) -> handover::sim::world::World {
-    use handover::sim::world::{Factor, World};
-    match name {
-        "training" => World::Training { only: only.and_then(Factor::from_name) },
-        "shifted" => World::Shifted,
-        _ => World::Fixed { object_mass_kg },
+/// `--output`: the decision stream's form on stdout.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum Output {
+    Human,
+    Json,
+}
+
+impl From<Output> for commands::output::OutputForm {
+    fn from(o: Output) -> Self {
+        match o {
+            Output::Human => Self::Human,
+            Output::Json => Self::Json,
+        }
     }
 }
 
@@ -427,11 +438,20 @@ fn main() -> ExitCode {
         .init();
 
     let result = match cli.command {
-        Command::CheckConfig { path } => check_config(path),
-        Command::Run { config, duration, log, inject } => run(config, duration, log, &inject),
-        Command::Eval { dump, modes, out, config } => eval(config, dump, &modes, out),
-        Command::Replay { dump, config, realtime, log } => replay(config, dump, realtime, log),
-        Command::Calibrate { dump, live, seconds, config } => calibrate(config, dump, live, seconds),
+        Command::CheckConfig { path } => commands::check_config(path),
+        Command::Run { config, duration, log, inject, output } => {
+            commands::run(config, duration, log, &inject, output.into())
+        }
+        Command::Eval { dump, modes, out, config } => {
+            let modes: Vec<handover::config::FusionMode> = modes.into_iter().map(Into::into).collect();
+            commands::eval(config, dump, &modes, out)
+        }
+        Command::Replay { dump, config, realtime, log, output } => {
+            commands::replay(config, dump, realtime, log, output.into())
+        }
+        Command::Calibrate { dump, live, seconds, config } => {
+            commands::calibrate(config, dump, live, seconds)
+        }
         Command::Record {
             out,
             config,
@@ -453,7 +473,7 @@ fn main() -> ExitCode {
                 action: action_s,
                 auto_gap: auto,
             });
-            record(config, out, duration, protocol)
+            commands::record(config, out, duration, protocol)
         }
         Command::Sim(SimCommand::Session {
             subjects,
@@ -467,21 +487,26 @@ fn main() -> ExitCode {
             shifted,
         }) => {
             let world = if shifted { "shifted".to_string() } else { world };
-            sim_session(config, &subjects, repeats, seed, out, frames, trials, &world)
+            commands::sim_session(config, &subjects, repeats, seed, out, frames, trials, &world)
         }
         Command::Sim(SimCommand::Images { subjects, repeats, every, seed, sample, force, out, config }) => {
-            sim_images(config, &subjects, ImageArgs { repeats, every, seed, sample, force }, out)
+            commands::sim_images(
+                config,
+                &subjects,
+                commands::ImageArgs { repeats, every, seed, sample, force },
+                out,
+            )
         }
         Command::Sim(SimCommand::Windows { subjects, repeats, seed, out, config, world, only, raw }) => {
-            sim_windows(config, &subjects, repeats, seed, out, (&world, only.as_deref(), raw))
+            commands::sim_windows(config, &subjects, repeats, seed, out, (&world, only.as_deref(), raw))
         }
-        Command::Hil { normal_s, fault_s } => hil(normal_s, fault_s),
+        Command::Hil { normal_s, fault_s } => commands::hil(normal_s, fault_s),
         Command::Label { images, force, whole, rotation, config } => {
-            label(config, images, force, whole, rotation.and_then(|r| r.parse().ok()))
+            commands::label(config, images, force, whole, rotation.and_then(|r| r.parse().ok()))
         }
         Command::Bench(BenchCommand::Latency { cycles, speedup, realtime_cycles, json, config }) => {
             let opts = handover::latency::LatencyOptions { cycles, speedup, realtime_cycles };
-            bench_latency(config, &opts, json)
+            commands::bench_latency(config, &opts, json)
         }
     };
     match result {
@@ -495,643 +520,5 @@ fn main() -> ExitCode {
             }
             ExitCode::from(e.exit_code() as u8)
         }
-    }
-}
-
-fn check_config(path: Option<PathBuf>) -> Result<(), AppError> {
-    let loaded = config::load(path.as_deref())?;
-    println!("# {}: valid", loaded.source_name);
-    print!("{}", config::to_toml(&loaded.config));
-    Ok(())
-}
-
-/// SIGINT/SIGTERM set the returned flag; a second signal ends the process.
-/// With a duration, the flag is also set when it has passed.
-fn stop_flag(duration: Option<Duration>) -> Arc<AtomicBool> {
-    let stop = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        let _ = signal_hook::flag::register_conditional_shutdown(signal, 130, stop.clone());
-        let _ = signal_hook::flag::register(signal, stop.clone());
-    }
-    if let Some(d) = duration {
-        let stop = stop.clone();
-        std::thread::spawn(move || {
-            let end = Instant::now() + d;
-            while !stop.load(Ordering::Relaxed) && Instant::now() < end {
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            stop.store(true, Ordering::Relaxed);
-        });
-    }
-    stop
-}
-
-/// Prints decisions and trial outcomes, and writes the decision log.
-struct Printer {
-    print_verdicts: bool,
-    tracker: TrialTracker,
-    log: Option<DecisionLog>,
-    log_error: Option<String>,
-    /// The cause of the last fault line printed: a fault renewed with the
-    /// same cause (bad data streaming in at 40 Hz) is logged, not printed.
-    printed_fault: Option<handover::fusion::Cause>,
-}
-
-impl Printer {
-    fn new(print_verdicts: bool, log: DecisionLog) -> Self {
-        Printer {
-            print_verdicts,
-            tracker: TrialTracker::default(),
-            log: Some(log),
-            log_error: None,
-            printed_fault: None,
-        }
-    }
-
-    fn worth_printing(&mut self, d: &Decision) -> bool {
-        use handover::fusion::State;
-        match d {
-            _ if self.print_verdicts => true,
-            Decision::Transition(t) if t.to == State::Fault => {
-                let repeat = t.from == State::Fault && self.printed_fault == Some(t.cause);
-                self.printed_fault = Some(t.cause);
-                !repeat
-            }
-            Decision::Transition(_) => {
-                self.printed_fault = None;
-                true
-            }
-            d => !d.is_verdict(),
-        }
-    }
-
-    fn decision(&mut self, d: &Decision) {
-        if let Some(log) = &mut self.log {
-            if let Err(e) = log.record(d) {
-                // Keep deciding; the log is lost from here on, and says so.
-                tracing::error!("decision log: {e}; no further records are written");
-                self.log_error = Some(e.to_string());
-                self.log = None;
-            }
-        }
-        // Verdicts too: they tell the tracker how far the data reached.
-        let closed = self.tracker.observe(d);
-        // A closed or failing stdout must not take the controller down:
-        // write errors are ignored (println! would panic on a broken pipe).
-        let mut out = std::io::stdout().lock();
-        if self.worth_printing(d) {
-            let _ = writeln!(out, "{}", d.line());
-        }
-        if let Some(outcome) = closed {
-            let _ = writeln!(out, "  => {}", outcome.line());
-        }
-    }
-
-    /// Closes the last trial and the log; prints the summary line.
-    fn finish(
-        &mut self,
-        counts: &str,
-        end_of_data: Option<handover::time::Timestamp>,
-    ) -> Result<(), AppError> {
-        let last = match end_of_data {
-            Some(t) => self.tracker.finish_at(t),
-            None => self.tracker.finish(),
-        };
-        if let Some(outcome) = last {
-            println!("  => {}", outcome.line());
-        }
-        let scored = self.tracker.scored().count();
-        let ok = self.tracker.scored().filter(|o| o.success()).count();
-        let early = self.tracker.scored().filter(|o| o.early).count();
-        println!("handover: {scored} trials scored, {ok} as expected, {early} early releases; {counts}");
-        if let Some(e) = &self.log_error {
-            eprintln!("warning: the decision log stopped early: {e}");
-        }
-        if let Some(log) = self.log.take() {
-            log.finish()?;
-        }
-        Ok(())
-    }
-}
-
-fn counts(r: &handover::runtime::RunReport) -> String {
-    format!(
-        "{} releases, {} faults; {} torque samples ({} rejected), {} torque verdicts, {} vision verdicts, \
-         {} events dropped",
-        r.releases,
-        r.faults,
-        r.torque_samples,
-        r.torque_rejected,
-        r.torque_verdicts,
-        r.vision_verdicts,
-        r.dropped_events
-    )
-}
-
-fn eval(path: Option<PathBuf>, dump: PathBuf, modes: &[EvalMode], out: PathBuf) -> Result<(), AppError> {
-    let loaded = config::load(path.as_deref())?;
-    let modes: Vec<_> = modes.iter().map(|&m| m.into()).collect();
-    let t0 = Instant::now();
-    // Fail on a bad model before the first replay.
-    drop(app::load_classifier(&loaded)?);
-    let bar = progress_bar(modes.len() as u64, "evaluating", "modes");
-    bar.tick();
-    let parts = || {
-        Ok::<_, AppError>((
-            app::load_classifier(&loaded)?,
-            app::load_vision(&loaded)?,
-            app::replay_hand(&loaded)?,
-        ))
-    };
-    let evaluation =
-        handover::eval::evaluate(&loaded.config, &dump, &modes, parts, |n| bar.set_position(n as u64));
-    bar.finish_and_clear();
-    let evaluation = evaluation?;
-    let summary = evaluation.summary();
-    print!("{}", summary.tables());
-    let written = app::write_eval(&out, &evaluation, &summary)?;
-    println!(
-        "handover: evaluated {} trials x {} modes in {:.1} s; wrote {}",
-        summary.trials,
-        modes.len(),
-        t0.elapsed().as_secs_f64(),
-        written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
-    );
-    Ok(())
-}
-
-fn replay(
-    path: Option<PathBuf>,
-    dump: PathBuf,
-    realtime: bool,
-    log: Option<PathBuf>,
-) -> Result<(), AppError> {
-    let loaded = config::load(path.as_deref())?;
-    let c = &loaded.config;
-    let log_path = log.unwrap_or_else(|| dump.with_extension("decisions.mcap"));
-    println!(
-        "handover: replay {} ({}), mode {:?}, decision log {}",
-        dump.display(),
-        if realtime { "real time" } else { "as fast as possible" },
-        c.runtime.mode,
-        log_path.display()
-    );
-    let classifier = app::load_classifier(&loaded)?;
-    let mut vision = app::load_vision(&loaded)?;
-    let hand = app::replay_hand(&loaded)?;
-    let printer =
-        Arc::new(Mutex::new(Printer::new(c.runtime.print_verdicts, DecisionLog::create(&log_path)?)));
-    let sink_printer = printer.clone();
-    let make = |start| {
-        let sink = Box::new(move |d: &Decision| {
-            if let Ok(mut p) = sink_printer.lock() {
-                p.decision(d);
-            }
-        });
-        Lockstep::new(c, classifier, hand, start, sink)
-    };
-    let result = handover::dump::replay::replay(c, &dump, realtime, vision.as_mut(), make);
-    let mut p = printer.lock().unwrap_or_else(|e| e.into_inner());
-    match result {
-        Ok(summary) => {
-            let span = (summary.last_ns.saturating_sub(summary.first_ns)) as f64 * 1e-9;
-            println!(
-                "handover: replayed {} messages ({} joint states, {} to the ring, {} images, {} frame pairs \
-                 through the detector, {} ignored) spanning {span:.1} s{}",
-                summary.messages,
-                summary.torque_messages,
-                summary.torque_samples,
-                summary.images,
-                summary.frames_processed,
-                summary.ignored,
-                if summary.truncated.is_some() { "; the dump was truncated" } else { "" }
-            );
-            // The data covers up to the last message plus one sample period.
-            let end = handover::time::Timestamp::from_nanos(summary.last_ns + c.torque.period_ns());
-            p.finish(&counts(&summary.report), Some(end))
-        }
-        Err(e) => {
-            // Keep what was decided so far: the log is closed properly.
-            let _ = p.finish("replay stopped by the error below", None);
-            Err(e.into())
-        }
-    }
-}
-
-fn calibrate(path: Option<PathBuf>, dump: Option<PathBuf>, live: bool, seconds: f64) -> Result<(), AppError> {
-    let loaded = config::load(path.as_deref())?;
-    if dump.is_some() == live {
-        return Err(AppError::Usage("calibrate needs a DUMP or --live (one of them)".to_string()));
-    }
-    let samples = app::calibration_samples(&loaded, dump.as_deref(), seconds)?;
-    let cfg = loaded.config.torque.features();
-    let min = ((seconds * 0.5).min(2.0) * loaded.config.torque.rate_hz).ceil() as usize;
-    let report = handover::torque::calibration::report(&cfg, &samples, min, samples.len())?;
-    print!("{}", report.text(cfg.sign));
-    Ok(())
-}
-
-fn group(name: &str) -> handover::sim::receiver::Group {
-    use handover::sim::receiver::Group;
-    if name == "collection" {
-        Group::Collection
-    } else {
-        Group::Evaluation
-    }
-}
-
-fn sim_windows(
-    path: Option<PathBuf>,
-    name: &str,
-    repeats: u32,
-    seed: u64,
-    out: PathBuf,
-    (world_name, only, raw): (&str, Option<&str>, bool),
-) -> Result<(), AppError> {
-    let loaded = config::load(path.as_deref())?;
-    let c = &loaded.config;
-    let t0 = Instant::now();
-    let subjects = handover::sim::receiver::Subject::group(group(name));
-    let w = world(world_name, only, c.object.mass_kg);
-    let session = handover::sim::session::Session::in_world(&subjects, repeats, w, seed)
-        .map_err(handover::sim::SimError::from)?;
-    let features = (!raw).then(|| c.torque.features());
-    let cut = handover::sim::windows::cut(
-        &session,
-        c.torque.rate_hz,
-        c.torque.window_len(),
-        seed,
-        features.as_ref(),
-    )?;
-    handover::sim::windows::write(&out, &cut.windows, c.torque.window_len()).map_err(|source| {
-        AppError::Dump(handover::dump::file::DumpError::Io { file: out.clone(), source })
-    })?;
-    println!(
-        "handover: {} labelled windows of {} ({} subjects x 6 actions x {repeats}, world {world_name}{}; {} trials \
-         refused by the calibration check) into {} in {:.2} s",
-        cut.windows.len(),
-        if raw { "raw torques" } else { handover::torque::features::FEATURES },
-        subjects.len(),
-        only.map(|o| format!(" only {o}")).unwrap_or_default(),
-        cut.refused_trials,
-        out.display(),
-        t0.elapsed().as_secs_f64()
-    );
-    Ok(())
-}
-
-/// Threads that render simulator frames (the output does not depend on it).
-const RENDER_THREADS: usize = 2;
-
-/// A progress bar on stderr (drawn only on a terminal): `what` counting `unit`s.
-fn progress_bar(len: u64, what: &str, unit: &str) -> indicatif::ProgressBar {
-    let bar = indicatif::ProgressBar::with_draw_target(Some(len), indicatif::ProgressDrawTarget::stderr());
-    if let Ok(style) = indicatif::ProgressStyle::with_template(&format!(
-        "{what} {{bar:40}} {{pos}}/{{len}} {unit}, {{per_sec}}, eta {{eta}}"
-    )) {
-        bar.set_style(style);
-    }
-    bar
-}
-
-#[allow(clippy::too_many_arguments)] // the subcommand's flags, one each
-fn sim_session(
-    path: Option<PathBuf>,
-    name: &str,
-    repeats: u32,
-    seed: u64,
-    out: PathBuf,
-    frames: bool,
-    trials: Option<u32>,
-    world_name: &str,
-) -> Result<(), AppError> {
-    use handover::sim::receiver::Subject;
-    use handover::sim::render::scene::{ObjectChoice, Renderer};
-    let loaded = config::load(path.as_deref())?;
-    let c = &loaded.config;
-    let t0 = Instant::now();
-    let subjects = Subject::group(group(name));
-    let mut session = handover::sim::session::Session::in_world(
-        &subjects,
-        repeats,
-        world(world_name, None, c.object.mass_kg),
-        seed,
-    )
-    .map_err(handover::sim::SimError::from)?;
-    if let Some(n) = trials {
-        session.trials.truncate(n as usize);
-    }
-    let camera = handover::sim::render::Camera::from_config(&c.camera);
-    let renderer = Renderer::new(camera, seed, ObjectChoice::PerTrial, c.object.mass_kg);
-    let dump_frames =
-        frames.then_some(handover::sim::DumpFrames { renderer: &renderer, threads: RENDER_THREADS });
-    let bar = frames.then(|| {
-        progress_bar((session.duration_s() * c.vision.rate_hz).ceil() as u64, "rendering", "frames")
-    });
-    // A fixed log-time origin keeps the dump byte-identical for a seed.
-    let s = handover::sim::write_session_dump_with(
-        c,
-        &session,
-        &out,
-        1_700_000_000_000_000_000,
-        dump_frames,
-        |n| {
-            if let Some(b) = &bar {
-                b.set_position(n);
-            }
-        },
-    )?;
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
-    let secs = t0.elapsed().as_secs_f64();
-    let rendered = if frames {
-        format!(
-            ", {} {}x{} frames ({:.1} frames/s)",
-            s.frames,
-            camera.color.width,
-            camera.color.height,
-            s.frames as f64 / secs.max(1e-9)
-        )
-    } else {
-        String::new()
-    };
-    let plan = format!("{} subjects x 6 actions x {repeats}", subjects.len());
-    let plan = match trials {
-        Some(n) => format!("the first {n} of {plan}"),
-        None => plan,
-    };
-    println!(
-        "handover: simulated {plan} = {} trials ({:.0} s of data, {} joint states{rendered}) into {} in {secs:.2} s",
-        s.trials,
-        session.duration_s(),
-        s.joint_states,
-        out.display(),
-    );
-    Ok(())
-}
-
-struct ImageArgs {
-    repeats: u32,
-    every: u64,
-    seed: u64,
-    sample: bool,
-    force: bool,
-}
-
-fn sim_images(path: Option<PathBuf>, name: &str, a: ImageArgs, out: PathBuf) -> Result<(), AppError> {
-    use handover::sim::images;
-    use handover::sim::receiver::Subject;
-    use handover::sim::render::scene::{ObjectChoice, Renderer};
-    let loaded = config::load(path.as_deref())?;
-    let c = &loaded.config;
-    let sim_err = |e: images::ImagesError| AppError::from(handover::sim::SimError::from(e));
-    images::check_out_dir(&out, a.force).map_err(sim_err)?;
-    let t0 = Instant::now();
-    let subjects = Subject::group(group(name));
-    let session = handover::sim::session::Session::new(&subjects, a.repeats, c.object.mass_kg, a.seed)
-        .map_err(handover::sim::SimError::from)?;
-    let camera = handover::sim::render::Camera::from_config(&c.camera);
-    let renderer = Renderer::new(camera, a.seed, ObjectChoice::PerTrial, c.object.mass_kg);
-    let (frames, kinds) = if a.sample {
-        let (f, k) = images::sample_frames(&session, c.vision.rate_hz);
-        (f, Some(k))
-    } else {
-        (images::session_frames(&session, c.vision.rate_hz, a.every), None)
-    };
-    let bar = progress_bar(frames.len() as u64, "rendering", "frames");
-    let mut sheet = Vec::new();
-    let summary = images::write_set(
-        &out,
-        &renderer,
-        &frames,
-        kinds.as_deref(),
-        RENDER_THREADS,
-        |n| bar.set_position(n as u64),
-        |f, gt| {
-            if a.sample {
-                sheet.push((f.clone(), gt.clone()));
-            }
-        },
-    )
-    .map_err(sim_err)?;
-    bar.finish_and_clear();
-    if let Some((w, h, rgb)) = images::contact_sheet(&sheet, 3) {
-        let file = out.join("contact-sheet.png");
-        let png = images::png_rgb(w, h, &rgb)
-            .map_err(|message| sim_err(images::ImagesError::Png { path: file.clone(), message }))?;
-        std::fs::write(&file, png)
-            .map_err(|source| sim_err(images::ImagesError::Io { path: file.clone(), source }))?;
-    }
-    let secs = t0.elapsed().as_secs_f64();
-    println!(
-        "handover: {} frames ({} boxes, {:.1} MB) into {} in {secs:.2} s ({:.1} frames/s)",
-        summary.frames,
-        summary.boxes,
-        summary.bytes as f64 / 1e6,
-        out.display(),
-        summary.frames as f64 / secs.max(1e-9)
-    );
-    Ok(())
-}
-
-fn record(
-    path: Option<PathBuf>,
-    out: PathBuf,
-    duration: Option<Duration>,
-    protocol: Option<handover::dump::prompts::Protocol>,
-) -> Result<(), AppError> {
-    let loaded = config::load(path.as_deref())?;
-    if loaded.config.sources.kind == config::SourceKind::Ros2 {
-        return record_ros2(&loaded, out, duration, protocol);
-    }
-    if protocol.is_some() {
-        return Err(AppError::Usage(format!(
-            "--prompt is for a live receiver: it needs sources.kind = \"ros2\" ({} has {:?})",
-            loaded.source_name, loaded.config.sources.kind
-        )));
-    }
-    println!("handover: recording {:?} sources into {}", loaded.config.sources.kind, out.display());
-    let stop = stop_flag(duration);
-    let (clock, torque, vision) = app::live_sources(&loaded)?;
-    let to_log = handover::dump::record::unix_log_time(clock.as_ref());
-    let s = handover::dump::record::record(&loaded.config, &out, torque, vision, to_log, stop)?;
-    println!(
-        "handover: recorded {} joint states, {} trial annotations, {} vision verdicts",
-        s.joint_states, s.trials, s.vision
-    );
-    Ok(())
-}
-
-/// The arm's and camera's topics as received, with the receiver's prompts.
-fn record_ros2(
-    loaded: &config::LoadedConfig,
-    out: PathBuf,
-    duration: Option<Duration>,
-    protocol: Option<handover::dump::prompts::Protocol>,
-) -> Result<(), AppError> {
-    use handover::dump::prompts::{Key, PromptSession};
-    use handover::time::Clock;
-    let c = &loaded.config;
-    let clock: Arc<dyn Clock> = Arc::new(handover::time::SystemClock::new());
-    let mut taps = handover::sources::ros2::Ros2Taps::open(c, clock.clone())?;
-    let to_log = handover::dump::record::unix_log_time(clock.as_ref());
-    let stop = stop_flag(duration);
-    println!(
-        "handover: recording ROS 2 topics (DDS domain {}) into {}",
-        c.sources.ros2.domain_id,
-        out.display()
-    );
-    let mut show = |e: &handover::dump::prompts::Event| {
-        let mut o = std::io::stdout().lock();
-        let _ = writeln!(o, "{e}");
-        let _ = o.flush();
-    };
-    let prompting = protocol.map(|p| {
-        let auto = p.auto_gap.is_some();
-        let (session, first) = PromptSession::new(p, to_log(clock.now()));
-        first.iter().for_each(&mut show);
-        let (tx, keys) = crossbeam_channel::unbounded();
-        // The operator's lines; the end of input stops a session run by
-        // hand after its trial (not one that runs by itself).
-        std::thread::spawn(move || {
-            for line in std::io::stdin().lines() {
-                let Ok(line) = line else { break };
-                match Key::parse(&line) {
-                    Some(k) if tx.send(k).is_err() => return,
-                    Some(_) => {}
-                    None => eprintln!("keys: Enter (start), s (skip), q (quit)"),
-                }
-            }
-            if !auto {
-                let _ = tx.send(Key::Quit);
-            }
-        });
-        (session, keys)
-    });
-    let mut show_later = show;
-    let prompting = prompting.map(|(session, keys)| handover::dump::live::Prompting {
-        session,
-        keys,
-        show: &mut show_later,
-    });
-    let s = handover::dump::live::record_live(
-        c,
-        &out,
-        &mut taps,
-        clock.as_ref(),
-        to_log.as_ref(),
-        prompting,
-        &stop,
-    )?;
-    for t in &s.topics {
-        println!(
-            "handover: {}: {} received from {} writer(s) at {:.1}/s, {} written, {} rejected, {} lost",
-            t.topic, t.received, t.writers, t.rate_hz, t.written, t.rejected, t.lost
-        );
-    }
-    println!(
-        "handover: {} prompted trial annotations, {} foreign ones ignored",
-        s.prompted_trials, s.foreign_trials_ignored
-    );
-    Ok(())
-}
-
-fn label(
-    path: Option<PathBuf>,
-    dir: PathBuf,
-    force: bool,
-    whole: bool,
-    rotation: Option<u32>,
-) -> Result<(), AppError> {
-    let mut loaded = config::load(path.as_deref())?;
-    if let Some(deg) = rotation {
-        loaded.config.vision.landmarks.rotation_deg = deg;
-    }
-    let total = handover::vision::label::images_in(&dir)?.len();
-    let bar = progress_bar(total as u64, "labelling", "images");
-    let opts = handover::vision::label::LabelOptions { force, whole };
-    let t0 = Instant::now();
-    let s = handover::vision::label::label_dir(&loaded.config, &loaded.base_dir, &dir, opts, |done, _| {
-        bar.set_position(done as u64)
-    })?;
-    bar.finish_and_clear();
-    println!(
-        "handover: {} images in {}: {} XML written ({} without a hand), {} kept (--force replaces them) in {:.1} s",
-        s.images,
-        dir.display(),
-        s.written,
-        s.no_hand,
-        s.kept,
-        t0.elapsed().as_secs_f64()
-    );
-    Ok(())
-}
-
-fn run(
-    path: Option<PathBuf>,
-    duration: Option<Duration>,
-    log: Option<PathBuf>,
-    inject: &[handover::sources::inject::Injection],
-) -> Result<(), AppError> {
-    let loaded = config::load(path.as_deref())?;
-    let c = &loaded.config;
-    println!(
-        "handover: config {}, mode {:?}, source {:?}, hand {:?}, model {}",
-        loaded.source_name,
-        c.runtime.mode,
-        c.sources.kind,
-        c.hand.transport,
-        loaded.resolve(&c.torque.model).display()
-    );
-
-    app::check_injections(c, inject)?;
-    let stop = stop_flag(duration);
-    let log_path = log.unwrap_or_else(|| loaded.resolve(&c.runtime.decision_log));
-    let printer =
-        Arc::new(Mutex::new(Printer::new(c.runtime.print_verdicts, DecisionLog::create(&log_path)?)));
-    let sink_printer = printer.clone();
-    let sink = Box::new(move |d: &Decision| {
-        if let Ok(mut p) = sink_printer.lock() {
-            p.decision(d);
-        }
-    });
-    let parts = app::live_parts(&loaded, inject, || app::connect_hand(&loaded), sink)?;
-    let report = handover::runtime::run(c, parts, stop)?;
-    let mut p = printer.lock().unwrap_or_else(|e| e.into_inner());
-    p.finish(&counts(&report), None)?;
-    Ok(())
-}
-
-fn bench_latency(
-    path: Option<PathBuf>,
-    opts: &handover::latency::LatencyOptions,
-    json: Option<PathBuf>,
-) -> Result<(), AppError> {
-    let loaded = config::load(path.as_deref())?;
-    let report = handover::latency::run(&loaded, opts)?;
-    print!("{}", handover::latency::table(&report));
-    if let Some(path) = json {
-        let mut text = serde_json::to_string_pretty(&report).unwrap_or_default();
-        text.push('\n');
-        std::fs::write(&path, text).map_err(|source| {
-            AppError::Dump(handover::dump::file::DumpError::Io { file: path.clone(), source })
-        })?;
-    }
-    Ok(())
-}
-
-fn hil(normal_s: f64, fault_s: f64) -> Result<(), AppError> {
-    let binary = std::env::current_exe()
-        .map_err(|source| AppError::Hil(handover::hil::HilError::Io { dir: PathBuf::from("."), source }))?;
-    let base = std::env::current_dir()
-        .map_err(|source| AppError::Hil(handover::hil::HilError::Io { dir: PathBuf::from("."), source }))?;
-    let rows = handover::hil::matrix(&binary, &base, normal_s, fault_s)?;
-    print!("{}", handover::hil::matrix_table(&rows));
-    let failed = rows.iter().filter(|r| !r.pass && r.skipped.is_none()).count();
-    if failed == 0 {
-        Ok(())
-    } else {
-        Err(AppError::HilFailed(failed))
     }
 }

@@ -231,6 +231,43 @@ fn sim_session_writes_a_replayable_dump() {
     let out = handover(&["replay", dump.to_str().unwrap(), "--log", log.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
     assert!(text(&out.stdout).contains("60 trials scored"), "{}", text(&out.stdout));
+    let human = text(&out.stdout);
+
+    // The same replay with JSON decisions: stdout holds nothing but events,
+    // and they say what the text said, trial by trial.
+    let out =
+        handover(&["replay", dump.to_str().unwrap(), "--log", log.to_str().unwrap(), "--output", "json"]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let events: Vec<serde_json::Value> = text(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}")))
+        .collect();
+    assert!(events.iter().all(|e| e["event"].is_string()), "every line is an event");
+    let summary = events.last().unwrap();
+    assert_eq!(
+        (summary["event"].as_str(), summary["scored"].as_u64()),
+        (Some("summary"), Some(60)),
+        "{summary}"
+    );
+    let outcomes: Vec<(u64, bool)> = events
+        .iter()
+        .filter(|e| e["event"] == "outcome")
+        .map(|e| (e["trial"].as_u64().unwrap(), e["released"].as_bool().unwrap()))
+        .collect();
+    let from_text: Vec<(u64, bool)> = human
+        .lines()
+        .filter_map(|l| l.trim_start().strip_prefix("=> trial "))
+        .map(|l| {
+            let (n, rest) = l.split_once(' ').unwrap();
+            (n.parse().unwrap(), rest.split_once(": ").unwrap().1.starts_with("released"))
+        })
+        .collect();
+    assert_eq!(outcomes.len(), 60);
+    assert_eq!(outcomes, from_text);
+    assert_eq!(
+        events.iter().filter(|e| e["event"] == "command" && e["command"] == "RELEASE").count(),
+        human.matches("command RELEASE").count()
+    );
 }
 
 #[test]

@@ -5,9 +5,10 @@
 //!
 //! The imports that still run against the rule are listed in `KNOWN`, each
 //! with what it should become. The list only shrinks: a new violation fails,
-//! and so does a listed one that is gone (take it off the list).
+//! and so does a listed one that is gone (take it off the list). Nor may
+//! modules import each other in a circle, within a layer or across.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
@@ -61,7 +62,9 @@ fn layer_of(module: &str) -> Layer {
         ("eval", Tools),
         ("hil", Tools),
         ("latency", Tools),
+        ("training_windows", Tools),
         ("app", Tools),
+        ("commands", Tools),
     ];
     TABLE
         .iter()
@@ -86,16 +89,9 @@ fn may_use(from: Layer, to: Layer) -> bool {
 }
 
 /// Imports against the rule still in the code: (from module, to module, what it should become).
-const KNOWN: &[(&str, &str, &str)] = &[
-    ("dump::log", "runtime::decisions", "the decision log is a sink of the runtime's decisions: move it up"),
-    ("dump::replay", "runtime", "replay drives the lock-step runtime: the driver belongs in runtime/"),
-    ("dump::replay", "runtime::lockstep", "as above"),
-    ("sim", "dump::file", "the recording layer should write a session's timeline, not sim/"),
-    ("sim", "dump::record", "as above"),
-    ("sim::windows", "torque::features", "training windows are a tool's job: move to tools"),
-];
+const KNOWN: &[(&str, &str, &str)] = &[];
 
-/// The module path of a source file: `src/dump/replay.rs` -> `dump::replay`.
+/// The module path of a source file: `src/runtime/replay.rs` -> `runtime::replay`.
 fn module_of(file: &Path, src: &Path) -> String {
     let rel = file.strip_prefix(src).unwrap().with_extension("");
     let parts: Vec<String> = rel.iter().map(|p| p.to_string_lossy().into_owned()).collect();
@@ -157,22 +153,30 @@ fn rust_files(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
     }
 }
 
-#[test]
-fn every_import_goes_to_a_layer_its_module_may_use() {
+/// Every library module (file) and the `crate::` paths its non-test code names.
+fn library_modules() -> BTreeMap<String, BTreeSet<String>> {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
     let mut files = vec![];
     rust_files(&src, &mut files);
-    files.sort();
-    let mut found = BTreeSet::new();
+    let mut out = BTreeMap::new();
     for file in &files {
         let module = module_of(file, &src);
         // Test modules, the binary and the crate root may use anything.
         if module == "main" || module == "lib" || module.ends_with("tests") || module.contains("::tests::") {
             continue;
         }
-        let from = layer_of(&module);
         let code = non_test_code(&std::fs::read_to_string(file).unwrap());
-        for path in crate_paths(&code) {
+        out.insert(module, crate_paths(&code));
+    }
+    out
+}
+
+#[test]
+fn every_import_goes_to_a_layer_its_module_may_use() {
+    let mut found = BTreeSet::new();
+    for (module, paths) in &library_modules() {
+        let from = layer_of(module);
+        for path in paths.iter().cloned() {
             let to = layer_of(&path);
             if !may_use(from, to) {
                 found.insert((module.clone(), path));
@@ -189,6 +193,46 @@ fn every_import_goes_to_a_layer_its_module_may_use() {
          layers below it that may_use lists"
     );
     assert!(gone.is_empty(), "fixed, so take these off KNOWN: {gone:?}");
+}
+
+/// The module a path names: its longest prefix that is a module file.
+fn resolve<'a>(path: &str, modules: &'a BTreeMap<String, BTreeSet<String>>) -> Option<&'a str> {
+    let mut segments: Vec<&str> = path.split("::").collect();
+    while !segments.is_empty() {
+        if let Some((name, _)) = modules.get_key_value(&segments.join("::")) {
+            return Some(name);
+        }
+        segments.pop();
+    }
+    None
+}
+
+#[test]
+fn no_modules_import_each_other_in_a_circle() {
+    let modules = library_modules();
+    let edges: BTreeMap<&str, BTreeSet<&str>> = modules
+        .iter()
+        .map(|(m, paths)| {
+            let to = paths.iter().filter_map(|p| resolve(p, &modules)).filter(|t| t != m).collect();
+            (m.as_str(), to)
+        })
+        .collect();
+    // A module is on a circle if it can reach itself: a walk from each.
+    let mut circles = BTreeSet::new();
+    for &start in edges.keys() {
+        let mut seen = BTreeSet::new();
+        let mut stack: Vec<&str> = edges[start].iter().copied().collect();
+        while let Some(m) = stack.pop() {
+            if m == start {
+                circles.insert(start);
+                break;
+            }
+            if seen.insert(m) {
+                stack.extend(edges.get(m).into_iter().flatten().copied());
+            }
+        }
+    }
+    assert!(circles.is_empty(), "modules on an import circle: {circles:?}");
 }
 
 #[test]

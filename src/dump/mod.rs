@@ -5,16 +5,17 @@
 //! * [`trial`]: trial annotations and recorded scripted-camera verdicts.
 //! * [`record`]: `handover record`, sources into a dump; [`live`]: the ROS 2
 //!   topics raw, with [`prompts`] for the receiver.
-//! * [`replay`]: `handover replay`, a dump through the lock-step runtime.
-//! * [`log`]: the decision log.
+//! * [`session`]: a simulated session (the simulator's timeline) into a dump.
+//!
+//! Replaying a dump (`runtime::replay`) and writing the decision log
+//! (`runtime::decision_log`) drive the runtime, so they live in it.
 
 pub mod cdr;
 pub mod file;
 pub mod live;
-pub mod log;
 pub mod log_msgs;
 pub mod prompts;
 pub mod record;
-pub mod replay;
 pub mod ros2;
+pub mod session;
 pub mod trial;

@@ -8,7 +8,7 @@
 //! contact but before the action, late and missed releases, and the signed
 //! release latency.
 //!
-//! The replay is the lock-step runtime (`dump::replay`), the same code path
+//! The replay is the lock-step runtime (`runtime::replay`), the same code path
 //! as `handover replay`, so the figures are the controller's own. Output is
 //! deterministic: the same dump gives a byte-identical summary.
 
@@ -24,12 +24,12 @@ use serde::Serialize;
 use crate::config::{Config, FusionMode};
 use crate::domain::{ActionClass, JOINTS};
 use crate::dump::file::{DumpError, DumpReader};
-use crate::dump::replay::{replay, ReplaySummary};
 use crate::dump::ros2::{JointState, RosMessage, StringMsg};
 use crate::dump::trial::TrialAnnotation;
 use crate::hand::Hand;
 use crate::runtime::decisions::{Decision, TrialTracker};
 use crate::runtime::lockstep::Lockstep;
+use crate::runtime::replay::{replay, ReplaySummary};
 use crate::time::Timestamp;
 use crate::torque::TorqueClassifier;
 use crate::vision::VisionPipeline;

@@ -106,7 +106,7 @@ fn a_release_before_contact_is_scored_early_and_unsafe_in_every_mode() {
     let session = Session::new(&Subject::group(Group::Evaluation)[..1], 1, 0.35, 3).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let (sim, late) = (dir.path().join("sim.mcap"), dir.path().join("late-contact.mcap"));
-    crate::sim::write_session_dump(&config, &session, &sim, 1_000_000_000).unwrap();
+    crate::dump::session::write_session_dump(&config, &session, &sim, 1_000_000_000).unwrap();
     let mut pull_trial = None;
     let mut w = DumpWriter::create(&late, std::time::Duration::from_secs(1)).unwrap();
     for m in DumpReader::open(&sim).unwrap().messages().unwrap() {
@@ -140,7 +140,8 @@ fn a_release_before_contact_is_scored_early_and_unsafe_in_every_mode() {
     let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(&config.torque.model);
     let parts = || {
         let c = TorqueClassifier::load(&model, 40, 40.0).unwrap();
-        let mut hand = crate::hand::LogHand::new(crate::app::hand_options(&config.hand)).unwrap();
+        let mut hand =
+            crate::hand::LogHand::new(crate::hand::HandOptions::from_config(&config.hand)).unwrap();
         crate::hand::Hand::connect(&mut hand).unwrap();
         Ok::<_, EvalError>((c, None, Box::new(hand) as Box<dyn Hand>))
     };
@@ -167,11 +168,12 @@ fn evaluating_a_sim_session_is_deterministic_and_scores_every_trial() {
     let session = Session::new(&Subject::group(Group::Evaluation)[..1], 1, 0.35, 3).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let dump = dir.path().join("eval.mcap");
-    crate::sim::write_session_dump(&config, &session, &dump, 1_000_000_000).unwrap();
+    crate::dump::session::write_session_dump(&config, &session, &dump, 1_000_000_000).unwrap();
     let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(&config.torque.model);
     let parts = || {
         let c = TorqueClassifier::load(&model, 40, 40.0).unwrap();
-        let mut hand = crate::hand::LogHand::new(crate::app::hand_options(&config.hand)).unwrap();
+        let mut hand =
+            crate::hand::LogHand::new(crate::hand::HandOptions::from_config(&config.hand)).unwrap();
         crate::hand::Hand::connect(&mut hand).unwrap();
         Ok::<_, EvalError>((c, None, Box::new(hand) as Box<dyn Hand>))
     };
@@ -223,13 +225,21 @@ fn the_detector_on_rendered_frames_drives_the_evaluation() {
         crate::sim::render::scene::ObjectChoice::PerTrial,
         0.35,
     );
-    let frames = crate::sim::DumpFrames { renderer: &renderer, threads: 2 };
-    crate::sim::write_session_dump_with(&config, &session, &dump, 1_000_000_000, Some(frames), |_| {})
-        .unwrap();
+    let frames = crate::dump::session::DumpFrames { renderer: &renderer, threads: 2 };
+    crate::dump::session::write_session_dump_with(
+        &config,
+        &session,
+        &dump,
+        1_000_000_000,
+        Some(frames),
+        |_| {},
+    )
+    .unwrap();
     let parts = || {
         let c = TorqueClassifier::load(&root.join(&config.torque.model), 40, 40.0).unwrap();
         let v = VisionPipeline::load(&config, root).unwrap();
-        let mut hand = crate::hand::LogHand::new(crate::app::hand_options(&config.hand)).unwrap();
+        let mut hand =
+            crate::hand::LogHand::new(crate::hand::HandOptions::from_config(&config.hand)).unwrap();
         crate::hand::Hand::connect(&mut hand).unwrap();
         Ok::<_, EvalError>((c, Some(v), Box::new(hand) as Box<dyn Hand>))
     };
@@ -259,7 +269,7 @@ fn evaluate_world(
     use crate::dump::ros2::JointState;
     let dir = tempfile::tempdir().unwrap();
     let (sim, edited) = (dir.path().join("sim.mcap"), dir.path().join("edited.mcap"));
-    crate::sim::write_session_dump(config, session, &sim, 1_000_000_000).unwrap();
+    crate::dump::session::write_session_dump(config, session, &sim, 1_000_000_000).unwrap();
     let mut w = DumpWriter::create(&edited, std::time::Duration::from_secs(1)).unwrap();
     for m in DumpReader::open(&sim).unwrap().messages().unwrap() {
         let m = m.unwrap();
@@ -279,7 +289,8 @@ fn evaluate_world(
     let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(&config.torque.model);
     let parts = || {
         let c = TorqueClassifier::load(&model, 40, 40.0).unwrap();
-        let mut hand = crate::hand::LogHand::new(crate::app::hand_options(&config.hand)).unwrap();
+        let mut hand =
+            crate::hand::LogHand::new(crate::hand::HandOptions::from_config(&config.hand)).unwrap();
         crate::hand::Hand::connect(&mut hand).unwrap();
         Ok::<_, EvalError>((c, None, Box::new(hand) as Box<dyn Hand>))
     };

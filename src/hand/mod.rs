@@ -179,6 +179,15 @@ impl HandOptions {
         }
     }
 
+    /// The options the `[hand]` section asks for.
+    pub fn from_config(cfg: &crate::config::HandConfig) -> Self {
+        let mut o = HandOptions::new(cfg.open_angles_deg);
+        o.velocity_deg_s = Some([cfg.velocity_deg_s; AXES]);
+        o.reply_timeout = Duration::from_millis(cfg.reply_timeout_ms);
+        o.move_timeout = Duration::from_millis(cfg.move_timeout_ms);
+        o
+    }
+
     pub fn validate(&self) -> Result<(), OptionsError> {
         for axis in 0..AXES {
             let name = AXIS_NAMES[axis];

@@ -66,6 +66,39 @@ impl Decision {
     }
 }
 
+impl Decision {
+    /// The entry as one JSON object (the `--output json` form; one per line,
+    /// for tools such as `handover hil`): `event` names the kind, `t_ns` the
+    /// time on the runtime clock.
+    pub fn json(&self) -> serde_json::Value {
+        use serde_json::json;
+        let t_ns = self.at().as_nanos();
+        match self {
+            Decision::Trial(m) => json!({
+                "event": "trial", "t_ns": t_ns, "trial": m.trial, "action": m.action.name(),
+                "action_start_ns": m.action_start.as_nanos(), "end_ns": m.end.as_nanos(),
+                "contact_ns": m.contact.map(Timestamp::as_nanos),
+            }),
+            Decision::Transition(t) => json!({
+                "event": "transition", "t_ns": t_ns, "from": t.from.name(), "to": t.to.name(),
+                "cause": t.cause.to_string(),
+            }),
+            Decision::Command { command, .. } => {
+                json!({ "event": "command", "t_ns": t_ns, "command": command_name(*command) })
+            }
+            Decision::HandResult { command, ok, .. } => {
+                json!({ "event": "hand", "t_ns": t_ns, "command": command_name(*command), "ok": ok })
+            }
+            Decision::Verdict(v) => json!({
+                "event": "torque", "t_ns": t_ns, "class": v.class.name(), "p": v.probability(v.class),
+                "receiver_force_n": v.receiver_force_n,
+            }),
+            Decision::Vision(v) => json!({ "event": "vision", "t_ns": t_ns, "grasped": v.grasped }),
+            Decision::Stalled { worker, .. } => json!({ "event": "stalled", "t_ns": t_ns, "worker": worker }),
+        }
+    }
+}
+
 pub fn command_name(c: HandCommand) -> &'static str {
     match c {
         HandCommand::Release => "RELEASE",
@@ -109,6 +142,16 @@ impl TrialOutcome {
     /// release, reported on its own.
     pub fn before_action(&self) -> bool {
         self.released && !self.early && self.latency_s.is_some_and(|l| l < 0.0)
+    }
+
+    /// The outcome as one JSON object (`event: "outcome"`); `released` is
+    /// null for a trial the run cut short (not scored).
+    pub fn json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "event": "outcome", "trial": self.trial, "action": self.action.name(),
+            "released": self.complete.then_some(self.released), "success": self.complete.then(|| self.success()),
+            "early": self.early, "latency_ms": self.latency_s.map(|l| l * 1e3), "faults": self.faults,
+        })
     }
 
     pub fn line(&self) -> String {

@@ -21,11 +21,13 @@
 //! SIGTERM, or the run's duration) joins every thread and never commands the
 //! hand: it is left holding.
 
+pub mod decision_log;
 pub mod decisions;
 pub mod heartbeat;
 pub mod latest;
 pub mod lockstep;
 pub mod realtime;
+pub mod replay;
 pub mod service;
 pub mod stages;
 

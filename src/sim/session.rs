@@ -50,14 +50,9 @@ pub const CHANGEOVER: Changeover =
 /// -(torque the actuator applies to hold).
 pub const MEASURED_SIGN: f64 = -1.0;
 
-/// Assumed sensor model (not published by Kinova).
-pub const NOISE_NM: [f64; JOINTS] = [0.06, 0.06, 0.06, 0.06, 0.03, 0.03, 0.03];
-pub const BIAS_MAX_NM: f64 = 0.2;
+// The sensor model and the object's place are the world's (sim/world.rs).
+pub use crate::sim::world::{BIAS_MAX_NM, NOISE_NM, OBJECT_IN_EE};
 pub const RESOLUTION_NM: f64 = 0.01;
-
-/// Where the object sits in the hand, in the end-effector frame (m): held
-/// between the fingers, in front of the palm.
-pub const OBJECT_IN_EE: Vector3<f64> = Vector3::new(0.0, 0.0, 0.16);
 
 /// Phase lengths of a trial (s).
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -20,6 +20,14 @@ use crate::arm::{Gen3, Payload, DOF, EFFORT_LIMITS_NM};
 use crate::domain::JOINTS;
 use crate::rng::SplitMix64;
 
+/// Assumed sensor model (not published by Kinova).
+pub const NOISE_NM: [f64; JOINTS] = [0.06, 0.06, 0.06, 0.06, 0.03, 0.03, 0.03];
+pub const BIAS_MAX_NM: f64 = 0.2;
+
+/// Where the object sits in the hand, in the end-effector frame (m): held
+/// between the fingers, in front of the palm.
+pub const OBJECT_IN_EE: Vector3<f64> = Vector3::new(0.0, 0.0, 0.16);
+
 /// Kinova's home pose (deg): the paper's presenting pose.
 pub const HOME_DEG: [f64; JOINTS] = [0.0, 15.0, 180.0, 230.0, 0.0, 55.0, 90.0];
 
@@ -52,7 +60,7 @@ impl SensorModel {
     /// noise figures; see `session.rs`).
     pub fn default_gen3(bias_nm: [f64; JOINTS]) -> Self {
         SensorModel {
-            noise_nm: crate::sim::session::NOISE_NM,
+            noise_nm: NOISE_NM,
             tail_share: 0.0,
             tail_scale: 0.0,
             bias_nm,
@@ -210,12 +218,10 @@ impl World {
             // One bias per session, as the paper's set-up (the stream the
             // default session has always drawn it from).
             let mut b = SplitMix64::at(seed, 0xB1A5, 0);
-            let bias = std::array::from_fn(|_| {
-                b.range(-crate::sim::session::BIAS_MAX_NM, crate::sim::session::BIAS_MAX_NM)
-            });
+            let bias = std::array::from_fn(|_| b.range(-BIAS_MAX_NM, BIAS_MAX_NM));
             return Setup {
                 q: HOME_DEG.map(f64::to_radians),
-                object: Payload { mass_kg: object_mass_kg, com_ee: crate::sim::session::OBJECT_IN_EE },
+                object: Payload { mass_kg: object_mass_kg, com_ee: OBJECT_IN_EE },
                 sensor: SensorModel::default_gen3(bias),
                 force_scale: 1.0,
             };

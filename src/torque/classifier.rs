@@ -172,6 +172,13 @@ pub struct TorqueClassifier {
 }
 
 impl TorqueClassifier {
+    /// The configured model (`torque.model`, relative to the configuration's
+    /// folder), for the configured window and rate.
+    pub fn load_configured(loaded: &crate::config::LoadedConfig) -> Result<Self, ModelError> {
+        let t = &loaded.config.torque;
+        Self::load(&loaded.resolve(&t.model), t.window_len(), t.rate_hz)
+    }
+
     /// Loads `model` (and its card), fixes the input to `[1, 7, window]` and
     /// checks the output is `[1, 6]`. Refuses anything else.
     pub fn load(model: &Path, window: usize, rate_hz: f64) -> Result<Self, ModelError> {
