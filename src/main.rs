@@ -1,5 +1,4 @@
-//! `handover`: command line and glue. Everything else lives in the library.
-
+//! `handover`: the command line. Everything else lives in the library.
 //!
 //! It parses (clap), sets up logging, calls one library function per
 //! command (`handover::commands`) and maps errors to exit codes.
@@ -241,8 +240,8 @@ enum SimCommand {
     /// annotations, and the ground-truth grasp state on topics.vision_verdicts.
     Session {
         /// Which subjects: `evaluation` (30, for the tables) or `collection` (10, for training).
-        #[arg(long, value_parser = ["evaluation", "collection"], default_value = "evaluation")]
-        subjects: String,
+        #[arg(long, value_enum, default_value = "evaluation")]
+        subjects: Subjects,
         /// Trials per subject and action.
         #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
         repeats: u32,
@@ -279,8 +278,8 @@ enum SimCommand {
     /// object kind, fingertip points in the camera frame).
     Images {
         /// Which subjects (the image set trains the detector: collection).
-        #[arg(long, value_parser = ["evaluation", "collection"], default_value = "collection")]
-        subjects: String,
+        #[arg(long, value_enum, default_value = "collection")]
+        subjects: Subjects,
         /// Trials per subject and action.
         #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
         repeats: u32,
@@ -309,8 +308,8 @@ enum SimCommand {
     /// (windows.npy, float32 [N, 7, window] in N·m; labels.csv).
     Windows {
         /// Which subjects (the paper trains on the 10 collection subjects).
-        #[arg(long, value_parser = ["evaluation", "collection"], default_value = "collection")]
-        subjects: String,
+        #[arg(long, value_enum, default_value = "collection")]
+        subjects: Subjects,
         /// Trials per subject and action (the paper: 30).
         #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u32).range(1..=1000))]
         repeats: u32,
@@ -335,6 +334,24 @@ enum SimCommand {
         #[arg(long)]
         raw: bool,
     },
+}
+
+/// `--subjects`: the paper's two disjoint subject groups.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum Subjects {
+    /// 30 subjects, for the evaluation tables.
+    Evaluation,
+    /// 10 subjects, for training.
+    Collection,
+}
+
+impl From<Subjects> for handover::sim::receiver::Group {
+    fn from(s: Subjects) -> Self {
+        match s {
+            Subjects::Evaluation => Self::Evaluation,
+            Subjects::Collection => Self::Collection,
+        }
+    }
 }
 
 /// `--output`: the decision stream's form on stdout.
@@ -487,18 +504,18 @@ fn main() -> ExitCode {
             shifted,
         }) => {
             let world = if shifted { "shifted".to_string() } else { world };
-            commands::sim_session(config, &subjects, repeats, seed, out, frames, trials, &world)
+            commands::sim_session(config, subjects.into(), repeats, seed, out, frames, trials, &world)
         }
         Command::Sim(SimCommand::Images { subjects, repeats, every, seed, sample, force, out, config }) => {
             commands::sim_images(
                 config,
-                &subjects,
+                subjects.into(),
                 commands::ImageArgs { repeats, every, seed, sample, force },
                 out,
             )
         }
         Command::Sim(SimCommand::Windows { subjects, repeats, seed, out, config, world, only, raw }) => {
-            commands::sim_windows(config, &subjects, repeats, seed, out, (&world, only.as_deref(), raw))
+            commands::sim_windows(config, subjects.into(), repeats, seed, out, (&world, only.as_deref(), raw))
         }
         Command::Hil { normal_s, fault_s } => commands::hil(normal_s, fault_s),
         Command::Label { images, force, whole, rotation, config } => {

@@ -204,19 +204,10 @@ pub fn calibrate(
     Ok(())
 }
 
-fn group(name: &str) -> crate::sim::receiver::Group {
-    use crate::sim::receiver::Group;
-    if name == "collection" {
-        Group::Collection
-    } else {
-        Group::Evaluation
-    }
-}
-
 /// `handover sim windows`: labelled torque windows for training.
 pub fn sim_windows(
     path: Option<PathBuf>,
-    name: &str,
+    group: crate::sim::receiver::Group,
     repeats: u32,
     seed: u64,
     out: PathBuf,
@@ -225,7 +216,7 @@ pub fn sim_windows(
     let loaded = config::load(path.as_deref())?;
     let c = &loaded.config;
     let t0 = Instant::now();
-    let subjects = crate::sim::receiver::Subject::group(group(name));
+    let subjects = crate::sim::receiver::Subject::group(group);
     let w = world(world_name, only, c.object.mass_kg);
     let session = crate::sim::session::Session::in_world(&subjects, repeats, w, seed)
         .map_err(crate::sim::SimError::from)?;
@@ -271,7 +262,7 @@ fn progress_bar(len: u64, what: &str, unit: &str) -> indicatif::ProgressBar {
 #[allow(clippy::too_many_arguments)] // the subcommand's flags, one each
 pub fn sim_session(
     path: Option<PathBuf>,
-    name: &str,
+    group: crate::sim::receiver::Group,
     repeats: u32,
     seed: u64,
     out: PathBuf,
@@ -284,7 +275,7 @@ pub fn sim_session(
     let loaded = config::load(path.as_deref())?;
     let c = &loaded.config;
     let t0 = Instant::now();
-    let subjects = Subject::group(group(name));
+    let subjects = Subject::group(group);
     let mut session = crate::sim::session::Session::in_world(
         &subjects,
         repeats,
@@ -355,7 +346,12 @@ pub struct ImageArgs {
 }
 
 /// `handover sim images`: a rendered image training set.
-pub fn sim_images(path: Option<PathBuf>, name: &str, a: ImageArgs, out: PathBuf) -> Result<(), AppError> {
+pub fn sim_images(
+    path: Option<PathBuf>,
+    group: crate::sim::receiver::Group,
+    a: ImageArgs,
+    out: PathBuf,
+) -> Result<(), AppError> {
     use crate::sim::images;
     use crate::sim::receiver::Subject;
     use crate::sim::render::scene::{ObjectChoice, Renderer};
@@ -364,7 +360,7 @@ pub fn sim_images(path: Option<PathBuf>, name: &str, a: ImageArgs, out: PathBuf)
     let sim_err = |e: images::ImagesError| AppError::from(crate::sim::SimError::from(e));
     images::check_out_dir(&out, a.force).map_err(sim_err)?;
     let t0 = Instant::now();
-    let subjects = Subject::group(group(name));
+    let subjects = Subject::group(group);
     let session = crate::sim::session::Session::new(&subjects, a.repeats, c.object.mass_kg, a.seed)
         .map_err(crate::sim::SimError::from)?;
     let camera = crate::sim::render::Camera::from_config(&c.camera);

@@ -17,8 +17,7 @@
 //! missing or malformed input, a model or bus error, torques the arm model
 //! cannot explain -- is a fault, and a fault holds.
 
-use crate::domain::FusionMode;
-use crate::domain::{CameraFault, HandCommand, TorqueBaseline, TorqueVerdict, VisionVerdict};
+use crate::domain::{CameraFault, FusionMode, HandCommand, TorqueBaseline, TorqueVerdict, VisionVerdict};
 use crate::time::Timestamp;
 use std::time::Duration;
 
@@ -470,7 +469,10 @@ impl Fsm {
         }
         // At least the configured force, and out of the still arm's noise
         // along that axis (a heavy object far out scatters more).
-        let sd = self.torque_baseline.map_or([0.0; 2], |b| b.force_sd_n);
+        // A noise that is not a number is unknown: nothing stands out of it.
+        let sd = self
+            .torque_baseline
+            .map_or([0.0; 2], |b| b.force_sd_n.map(|s| if s.is_nan() { f32::INFINITY } else { s }));
         let min = sd.map(|s| self.cfg.min_receiver_force_n.max(self.cfg.force_noise_factor * s));
         match v.class {
             crate::domain::ActionClass::Pull => away >= min[0],

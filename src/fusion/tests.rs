@@ -828,4 +828,8 @@ fn a_receiving_force_must_stand_out_of_the_baselines_noise() {
         !release_on([f32::INFINITY; 2], ActionClass::Pull, 15.0, 15.0),
         "unknown noise: nothing stands out"
     );
+    assert!(
+        !release_on([f32::NAN; 2], ActionClass::Pull, 15.0, 15.0),
+        "nor out of a noise that is not a number"
+    );
 }
