@@ -101,50 +101,33 @@ fn early_releases_are_unsafe_failures_and_latency_keeps_its_sign() {
 /// the controller gives before that touch drops the object.
 #[test]
 fn a_release_before_contact_is_scored_early_and_unsafe_in_every_mode() {
-    use crate::dump::file::{DumpReader, DumpWriter, Encoding};
     let config = parse(DEFAULT_CONFIG_TOML, "default").unwrap();
     let session = Session::new(&Subject::group(Group::Evaluation)[..1], 1, 0.35, 3).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let (sim, late) = (dir.path().join("sim.mcap"), dir.path().join("late-contact.mcap"));
     crate::dump::session::write_session_dump(&config, &session, &sim, 1_000_000_000).unwrap();
     let mut pull_trial = None;
-    let mut w = DumpWriter::create(&late, std::time::Duration::from_secs(1)).unwrap();
-    for m in DumpReader::open(&sim).unwrap().messages().unwrap() {
-        let m = m.unwrap();
-        let schema = m.channel.schema.as_ref().unwrap();
-        let text = std::str::from_utf8(&schema.data).unwrap();
-        let ch = w.channel(m.topic(), &schema.name, text, Encoding::Ros2).unwrap();
-        let mut data = m.data.to_vec();
-        if m.topic() == config.topics.trial {
-            let s: StringMsg = RosMessage::decode(&m.data).unwrap();
-            let mut a: TrialAnnotation = serde_json::from_str(&s.data).unwrap();
-            if matches!(
-                a.action,
-                ActionClass::Pull | ActionClass::PullUp | ActionClass::Push | ActionClass::Hold
-            ) {
-                assert!(
-                    a.contact_ns.is_some_and(|c| c < a.action_start_ns),
-                    "the sim annotates its grasps' contact"
-                );
-            }
-            if a.action == ActionClass::Pull {
-                a.contact_ns = Some(a.action_start_ns + 1_500_000_000);
-                pull_trial = Some(a.trial);
-            }
-            data = StringMsg { data: serde_json::to_string(&a).unwrap() }.encode().unwrap();
+    rewrite_dump(&sim, &late, |topic, data| {
+        if topic != config.topics.trial {
+            return data.to_vec();
         }
-        w.write(ch, m.log_time_ns, &data).unwrap();
-    }
-    w.finish().unwrap();
+        let s: StringMsg = RosMessage::decode(data).unwrap();
+        let mut a: TrialAnnotation = serde_json::from_str(&s.data).unwrap();
+        if matches!(a.action, ActionClass::Pull | ActionClass::PullUp | ActionClass::Push | ActionClass::Hold)
+        {
+            assert!(
+                a.contact_ns.is_some_and(|c| c < a.action_start_ns),
+                "the sim annotates its grasps' contact"
+            );
+        }
+        if a.action == ActionClass::Pull {
+            a.contact_ns = Some(a.action_start_ns + 1_500_000_000);
+            pull_trial = Some(a.trial);
+        }
+        StringMsg { data: serde_json::to_string(&a).unwrap() }.encode().unwrap()
+    });
     let pull_trial = pull_trial.expect("the session has a pull trial");
-    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(&config.torque.model);
-    let parts = || {
-        let c = TorqueClassifier::load(&model, 40, 40.0).unwrap();
-        let mut hand =
-            crate::hand::LogHand::new(crate::hand::HandOptions::from_config(&config.hand)).unwrap();
-        crate::hand::Hand::connect(&mut hand).unwrap();
-        Ok::<_, EvalError>((c, None, Box::new(hand) as Box<dyn Hand>))
-    };
+    let parts = || dry_run_parts(&config, false);
     let modes = [FusionMode::Fusion, FusionMode::TorqueOnly, FusionMode::VisionOnly];
     let e = evaluate(&config, &late, &modes, parts, |_| {}).unwrap();
     let s = e.summary();
@@ -169,14 +152,7 @@ fn evaluating_a_sim_session_is_deterministic_and_scores_every_trial() {
     let dir = tempfile::tempdir().unwrap();
     let dump = dir.path().join("eval.mcap");
     crate::dump::session::write_session_dump(&config, &session, &dump, 1_000_000_000).unwrap();
-    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(&config.torque.model);
-    let parts = || {
-        let c = TorqueClassifier::load(&model, 40, 40.0).unwrap();
-        let mut hand =
-            crate::hand::LogHand::new(crate::hand::HandOptions::from_config(&config.hand)).unwrap();
-        crate::hand::Hand::connect(&mut hand).unwrap();
-        Ok::<_, EvalError>((c, None, Box::new(hand) as Box<dyn Hand>))
-    };
+    let parts = || dry_run_parts(&config, false);
     let modes = [FusionMode::Fusion, FusionMode::TorqueOnly, FusionMode::VisionOnly];
     let mut seen = Vec::new();
     let a = evaluate(&config, &dump, &modes, parts, |n| seen.push(n)).unwrap();
@@ -235,14 +211,7 @@ fn the_detector_on_rendered_frames_drives_the_evaluation() {
         |_| {},
     )
     .unwrap();
-    let parts = || {
-        let c = TorqueClassifier::load(&root.join(&config.torque.model), 40, 40.0).unwrap();
-        let v = VisionPipeline::load(&config, root).unwrap();
-        let mut hand =
-            crate::hand::LogHand::new(crate::hand::HandOptions::from_config(&config.hand)).unwrap();
-        crate::hand::Hand::connect(&mut hand).unwrap();
-        Ok::<_, EvalError>((c, Some(v), Box::new(hand) as Box<dyn Hand>))
-    };
+    let parts = || dry_run_parts(&config, true);
     let e = evaluate(&config, &dump, &[FusionMode::Fusion, FusionMode::VisionOnly], parts, |_| {}).unwrap();
     let s = e.summary();
     assert_eq!(s.table_iii["fusion"].unsafe_releases, 0, "{}", s.tables());
@@ -265,35 +234,19 @@ fn evaluate_world(
     session: &Session,
     edit: impl Fn(&mut JointState),
 ) -> Evaluation {
-    use crate::dump::file::{DumpReader, DumpWriter, Encoding};
     use crate::dump::ros2::JointState;
     let dir = tempfile::tempdir().unwrap();
     let (sim, edited) = (dir.path().join("sim.mcap"), dir.path().join("edited.mcap"));
     crate::dump::session::write_session_dump(config, session, &sim, 1_000_000_000).unwrap();
-    let mut w = DumpWriter::create(&edited, std::time::Duration::from_secs(1)).unwrap();
-    for m in DumpReader::open(&sim).unwrap().messages().unwrap() {
-        let m = m.unwrap();
-        let schema = m.channel.schema.as_ref().unwrap();
-        let ch = w
-            .channel(m.topic(), &schema.name, std::str::from_utf8(&schema.data).unwrap(), Encoding::Ros2)
-            .unwrap();
-        let mut data = m.data.to_vec();
-        if m.topic() == config.topics.joint_states {
-            let mut js = JointState::decode(&m.data).unwrap();
-            edit(&mut js);
-            data = js.encode().unwrap();
+    rewrite_dump(&sim, &edited, |topic, data| {
+        if topic != config.topics.joint_states {
+            return data.to_vec();
         }
-        w.write(ch, m.log_time_ns, &data).unwrap();
-    }
-    w.finish().unwrap();
-    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(&config.torque.model);
-    let parts = || {
-        let c = TorqueClassifier::load(&model, 40, 40.0).unwrap();
-        let mut hand =
-            crate::hand::LogHand::new(crate::hand::HandOptions::from_config(&config.hand)).unwrap();
-        crate::hand::Hand::connect(&mut hand).unwrap();
-        Ok::<_, EvalError>((c, None, Box::new(hand) as Box<dyn Hand>))
-    };
+        let mut js = JointState::decode(data).unwrap();
+        edit(&mut js);
+        js.encode().unwrap()
+    });
+    let parts = || dry_run_parts(config, false);
     evaluate(config, &edited, &[FusionMode::Fusion, FusionMode::TorqueOnly], parts, |_| {}).unwrap()
 }
 
@@ -348,4 +301,32 @@ fn a_reversed_torque_sign_is_a_calibration_fault_in_every_trial_and_releases_not
         }
     }
     assert_eq!(s.table_iii["torque-only"].unsafe_releases, 0);
+}
+
+/// The classifier, vision pipeline and hand one evaluation replay needs.
+type EvalParts = (TorqueClassifier, Option<VisionPipeline>, Box<dyn Hand>);
+
+/// What an evaluation runs on in these tests: the configured torque model,
+/// the SSD pipeline with `vision` (else ground-truth verdicts), the dry-run hand.
+fn dry_run_parts(config: &crate::config::Config, vision: bool) -> Result<EvalParts, EvalError> {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let classifier = TorqueClassifier::load(&root.join(&config.torque.model), 40, 40.0).unwrap();
+    let pipeline = vision.then(|| VisionPipeline::load(config, root).unwrap());
+    let mut hand = crate::hand::LogHand::new(crate::hand::HandOptions::from_config(&config.hand)).unwrap();
+    crate::hand::Hand::connect(&mut hand).unwrap();
+    Ok((classifier, pipeline, Box::new(hand)))
+}
+
+/// Copies the dump `from` to `to`, every message's bytes through `edit(topic, bytes)`.
+fn rewrite_dump(from: &std::path::Path, to: &std::path::Path, mut edit: impl FnMut(&str, &[u8]) -> Vec<u8>) {
+    use crate::dump::file::{DumpReader, DumpWriter, Encoding};
+    let mut w = DumpWriter::create(to, std::time::Duration::from_secs(1)).unwrap();
+    for m in DumpReader::open(from).unwrap().messages().unwrap() {
+        let m = m.unwrap();
+        let schema = m.channel.schema.as_ref().unwrap();
+        let text = std::str::from_utf8(&schema.data).unwrap();
+        let ch = w.channel(m.topic(), &schema.name, text, Encoding::Ros2).unwrap();
+        w.write(ch, m.log_time_ns, &edit(m.topic(), &m.data)).unwrap();
+    }
+    w.finish().unwrap();
 }
