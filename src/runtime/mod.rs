@@ -572,7 +572,7 @@ fn hand_loop(
         let command = order.command;
         if command == HandCommand::Release {
             if ctx.stopping() {
-                tracing::info!("release not sent: shutting down, the hand keeps holding");
+                refuse_at_shutdown(&ctx, &dec, command);
                 break;
             }
             let age = ctx.clock.now().saturating_since(order.decided_at);
@@ -589,6 +589,20 @@ fn hand_loop(
             ctx.to_fsm.critical(Input::Event(event));
         }
     }
+    // Every release the FSM decided gets an outcome in the decision log,
+    // also one still queued when the run stopped.
+    for order in rx.try_iter() {
+        if order.command == HandCommand::Release {
+            refuse_at_shutdown(&ctx, &dec, order.command);
+        }
+    }
+}
+
+/// A release that reaches the hand writer after the stop flag is not sent:
+/// the hand keeps holding, and the decision log says the command failed.
+fn refuse_at_shutdown(ctx: &Ctx, dec: &Sender<Decision>, command: HandCommand) {
+    tracing::info!("release not sent: shutting down, the hand keeps holding");
+    let _ = dec.try_send(Decision::HandResult { at: ctx.clock.now(), command, ok: false });
 }
 
 /// Decisions: hands each record to the caller's sink, off the RT threads.
