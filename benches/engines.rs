@@ -49,8 +49,8 @@ fn time_model(model: &Path, runs: usize) -> Result<String, String> {
             times.push(dt);
         }
     }
-    times.sort_by(f64::total_cmp);
-    let q = |p: f64| times[((times.len() - 1) as f64 * p).round() as usize];
+    let times = handover::stats::sorted(times);
+    let q = |p: f64| handover::stats::percentile(&times, p).unwrap_or(f64::NAN);
     Ok(format!(
         "{{\"engine\":\"tract\",\"model\":{:?},\"input_shape\":{shape:?},\"runs\":{runs},\"p50_ms\":{:.4},\"p99_ms\":{:.4}}}",
         model.display().to_string(),

@@ -69,17 +69,18 @@ fn measure(config: &handover::config::Config, root: &Path, backend: &str) {
             grasped += v.grasped as usize;
         }
     }
-    times.sort_by(f64::total_cmp);
+    let times = handover::stats::sorted(times);
     let mut stage_json = Vec::new();
     for (k, name) in ["preprocess", "inference", "decode", "depth_grasp"].iter().enumerate() {
         let s = &mut stage[k];
         s.sort_by(f64::total_cmp);
-        let (p50, p99) = (s[s.len() / 2], s[((s.len() - 1) as f64 * 0.99).round() as usize]);
+        let q = |p: f64| handover::stats::percentile(s, p).unwrap_or(f64::NAN);
+        let (p50, p99) = (q(0.5), q(0.99));
         println!("  {name:<12} p50 {p50:7.3} ms  p99 {p99:7.3} ms");
         stage_json.push(format!("\"{name}_p50_ms\":{p50:.3}"));
     }
-    let q = |p: f64| times[((times.len() - 1) as f64 * p).round() as usize];
-    let (p50, p99, max) = (q(0.5), q(0.99), times[times.len() - 1]);
+    let q = |p: f64| handover::stats::percentile(&times, p).unwrap_or(f64::NAN);
+    let (p50, p99, max) = (q(0.5), q(0.99), q(1.0));
     println!(
         "vision path ({backend}: preprocess + inference + decode + depth/grasp), {}x{}, {n} frames, one thread: \
          p50 {p50:.2} ms, p99 {p99:.2} ms, max {max:.2} ms, {:.0} frames/s at p50 ({grasped} grasped)",

@@ -7,10 +7,10 @@ use std::time::Duration;
 
 use crate::config::{HandTransport, LoadedConfig, SourceKind};
 use crate::hand::{
-    CanIds, CanTransport, Hand, HandError, HandOptions, LogHand, SdhHand, SerialTransport, SocketCanBus,
+    CanIds, CanTransport, DryRunHand, Hand, HandError, HandOptions, SdhHand, SerialTransport, SocketCanBus,
 };
 use crate::runtime::decisions::Decision;
-use crate::runtime::Parts;
+use crate::runtime::Assembly;
 use crate::sources::inject::{CameraInjector, InjectTorque, Injection, InjectionError};
 use crate::sources::scripted::{Pacer, ScriptedTorque, ScriptedVision};
 use crate::sources::stamps::EpochMap;
@@ -137,7 +137,7 @@ pub fn connect_hand(loaded: &LoadedConfig) -> Result<Box<dyn Hand>, AppError> {
     let cfg = &loaded.config.hand;
     let options = HandOptions::from_config(cfg);
     let (name, result): (&'static str, Result<Box<dyn Hand>, HandError>) = match cfg.transport {
-        HandTransport::Log => ("log", LogHand::new(options).map(|h| Box::new(h) as Box<dyn Hand>)),
+        HandTransport::DryRun => ("dry-run", DryRunHand::new(options).map(|h| Box::new(h) as Box<dyn Hand>)),
         HandTransport::Serial => {
             let device = loaded.resolve(&cfg.serial.device);
             let r = SerialTransport::open(&device.to_string_lossy(), cfg.serial.baud)
@@ -178,9 +178,9 @@ pub fn load_vision(loaded: &LoadedConfig) -> Result<Option<crate::vision::Vision
 /// The hand of a replay: always the dry-run `log` hand. A recorded
 /// session must never move a real hand.
 pub fn replay_hand(loaded: &LoadedConfig) -> Result<Box<dyn Hand>, AppError> {
-    let mut hand = LogHand::new(HandOptions::from_config(&loaded.config.hand))
-        .map_err(|source| AppError::Hand { transport: "log", source })?;
-    hand.connect().map_err(|source| AppError::Hand { transport: "log", source })?;
+    let mut hand = DryRunHand::new(HandOptions::from_config(&loaded.config.hand))
+        .map_err(|source| AppError::Hand { transport: "dry-run", source })?;
+    hand.connect().map_err(|source| AppError::Hand { transport: "dry-run", source })?;
     Ok(Box::new(hand))
 }
 
@@ -297,7 +297,7 @@ fn plain_sources(
     // Stream time zero a little after start-up, so the first sample is not late.
     let origin = clock.now().saturating_add(Duration::from_millis(50));
     let tp = Pacer::realtime(clock.clone(), origin, config.torque.period_ns());
-    let vp = Pacer::realtime(clock.clone(), origin, (1e9 / config.vision.rate_hz).round() as u64);
+    let vp = Pacer::realtime(clock.clone(), origin, config.vision.period_ns());
     match config.sources.kind {
         SourceKind::Scripted => {
             let s = &config.sources.scripted;
@@ -357,12 +357,12 @@ pub fn live_parts(
     faults: &[Injection],
     connect: impl FnOnce() -> Result<Box<dyn Hand>, AppError>,
     on_decision: Box<dyn FnMut(&Decision) + Send>,
-) -> Result<Parts, AppError> {
+) -> Result<Assembly, AppError> {
     check_injections(&loaded.config, faults)?;
     let classifier = TorqueClassifier::load_configured(loaded)?;
     let pipeline = load_vision(loaded)?;
     let hand = connect()?;
     let (clock, torque, vision) = live_sources_with(loaded, pipeline, faults)?;
     let notify = crate::runtime::service::Notifier::from_env();
-    Ok(Parts { clock: clock as Arc<dyn Clock>, torque, vision, classifier, hand, on_decision, notify })
+    Ok(Assembly { clock: clock as Arc<dyn Clock>, torque, vision, classifier, hand, on_decision, notify })
 }

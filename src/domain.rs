@@ -414,11 +414,14 @@ pub struct TrialMarker {
 }
 
 /// Which evidence may release the object (the paper's three columns).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+/// On the command line (`eval --modes`) by the tables' short names.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum FusionMode {
     Fusion,
+    #[value(name = "torque", alias = "torque-only")]
     TorqueOnly,
+    #[value(name = "vision", alias = "vision-only")]
     VisionOnly,
 }
 

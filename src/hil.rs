@@ -10,7 +10,7 @@
 //! (`run --inject`, `sources/inject.rs`); start-up faults (model,
 //! configuration) at the files the process is given.
 
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::{mpsc, Arc, Mutex};
@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 use serialport::SerialPort;
 
 use crate::domain::ActionClass;
-use crate::hand::firmware::{self, SimulatedSdh};
+use crate::hand::firmware::{self, ReleaseWatch, SimulatedSdh};
 use crate::hand::transport::TransportStream;
 use crate::hand::CanTransport;
 use crate::sources::inject::{InjectedFault, Injection, CLOCK_DRIFT_RATE};
@@ -136,43 +136,6 @@ pub enum HilError {
     },
 }
 
-/// The firmware's end of the pty; on `VanishOnRelease` it ends the stream
-/// (the firmware thread returns and closes the master) when `p=` arrives.
-struct FirmwareEnd<S> {
-    inner: S,
-    vanish_on_release: bool,
-    gone: bool,
-}
-
-impl<S> FirmwareEnd<S> {
-    fn new(inner: S, vanish_on_release: bool) -> Self {
-        FirmwareEnd { inner, vanish_on_release, gone: false }
-    }
-}
-
-impl<S: Read> Read for FirmwareEnd<S> {
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        if self.gone {
-            return Ok(0);
-        }
-        let n = self.inner.read(buf)?;
-        if self.vanish_on_release && buf.get(..n).unwrap_or_default().windows(2).any(|w| w == b"p=") {
-            self.gone = true;
-            return Ok(0);
-        }
-        Ok(n)
-    }
-}
-
-impl<S: Write> Write for FirmwareEnd<S> {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        self.inner.write(buf)
-    }
-    fn flush(&mut self) -> std::io::Result<()> {
-        self.inner.flush()
-    }
-}
-
 /// `config_text` for the rig: the hand on `hand`, model paths absolute.
 pub fn rig_config(config_text: &str, base_dir: &Path, hand: &HandEndpoint) -> Result<String, HilError> {
     let mut doc: toml_edit::DocumentMut =
@@ -229,12 +192,12 @@ pub fn run(opts: &RigOptions) -> Result<RigReport, HilError> {
             let (master, slave) = serialport::TTYPort::pair().map_err(|e| HilError::Pty(e.to_string()))?;
             let device = slave.name().ok_or_else(|| HilError::Pty("the slave has no name".into()))?;
             let text = rig_config(&opts.config_text, &opts.base_dir, &HandEndpoint::Serial(&device))?;
-            (firmware::spawn(sim, FirmwareEnd::new(master, vanish)), Some(slave), text)
+            (firmware::spawn(sim, ReleaseWatch::new(master).vanishing(vanish)), Some(slave), text)
         }
         HandLink::Can(interface) => {
             let stream = can_firmware_end(interface)?;
             let text = rig_config(&opts.config_text, &opts.base_dir, &HandEndpoint::Can(interface))?;
-            (firmware::spawn(sim, FirmwareEnd::new(stream, vanish)), None, text)
+            (firmware::spawn(sim, ReleaseWatch::new(stream).vanishing(vanish)), None, text)
         }
     };
     std::fs::write(&config_path, config_text).map_err(io)?;
@@ -473,12 +436,12 @@ pub struct RowResult {
 }
 
 /// The binary and the folder its models are in, for the matrix's runs.
-struct Rig<'a> {
+struct MatrixRunner<'a> {
     binary: &'a Path,
     base_dir: &'a Path,
 }
 
-impl Rig<'_> {
+impl MatrixRunner<'_> {
     fn run(
         &self,
         text: &str,
@@ -509,9 +472,9 @@ pub fn matrix(
     fault_s: f64,
 ) -> Result<Vec<RowResult>, HilError> {
     let base = crate::config::DEFAULT_CONFIG_TOML.to_string();
-    let rigs = Rig { binary, base_dir };
+    let runner = MatrixRunner { binary, base_dir };
     let rig = |text: &str, duration_s: f64, fault: HandFault| {
-        rigs.run(text, duration_s, fault, HandLink::Pty, Vec::new())
+        runner.run(text, duration_s, fault, HandLink::Pty, Vec::new())
     };
     let mut rows = Vec::new();
 
@@ -538,7 +501,7 @@ pub fn matrix(
         skipped: None,
     });
 
-    rows.push(can_row(&rigs, &base)?);
+    rows.push(can_row(&runner, &base)?);
 
     // The hand rows are about the hand: the camera's ground-truth verdicts
     // make the first release attempt come on time even on a loaded machine.
@@ -567,7 +530,7 @@ pub fn matrix(
         }
     }
 
-    rows.extend(sensor_rows(&rigs, &base)?);
+    rows.extend(sensor_rows(&runner, &base)?);
 
     let dir = tempfile::tempdir().map_err(|source| HilError::Io { dir: std::env::temp_dir(), source })?;
     let io = |source| HilError::Io { dir: dir.path().to_path_buf(), source };
@@ -736,7 +699,7 @@ fn first_recovery(stdout: &str, from_s: f64) -> Option<f64> {
 
 /// The sensor rows: each fault injected by the controller's own sources
 /// into a real-time run of the binary, judged from the hand's side.
-fn sensor_rows(rigs: &Rig, base: &str) -> Result<Vec<RowResult>, HilError> {
+fn sensor_rows(runner: &MatrixRunner, base: &str) -> Result<Vec<RowResult>, HilError> {
     let cfg = crate::config::parse(base, "rig").map_err(|e| HilError::Config(e.to_string()))?;
     let f = &cfg.fusion;
     let truth = base.replacen("verdicts = \"detector\"", "verdicts = \"ground-truth\"", 1);
@@ -744,7 +707,7 @@ fn sensor_rows(rigs: &Rig, base: &str) -> Result<Vec<RowResult>, HilError> {
     for case in &SENSOR_CASES {
         let injection = Injection { fault: case.fault, at_s: SENSOR_FAULT_AT_S, for_s: SENSOR_FAULT_FOR_S };
         let text = if case.detector { base } else { &truth };
-        let r = rigs.run(text, SENSOR_RUN_S, HandFault::None, HandLink::Pty, vec![injection])?;
+        let r = runner.run(text, SENSOR_RUN_S, HandFault::None, HandLink::Pty, vec![injection])?;
         let name = case.fault.name();
         // The first faulty item's time, as the controller's injector logged it.
         let begin = time_after(&r.stderr, &format!("fault injection: {name} begins at "))
@@ -813,12 +776,12 @@ pub fn can_interface() -> String {
 /// A short normal run with the SDH on a SocketCAN interface (a `vcan0`):
 /// skipped, saying why, where the kernel has no AF_CAN or the interface is
 /// missing; the CAN framing itself is tested on the in-memory bus.
-fn can_row(rigs: &Rig, base: &str) -> Result<RowResult, HilError> {
+fn can_row(runner: &MatrixRunner, base: &str) -> Result<RowResult, HilError> {
     const NAME: &str = "normal run with the SDH over SocketCAN (vcan)";
     const EXPECTED: &str = "exit 0; the first receiving trial opens the fingers over CAN";
     let interface = can_interface();
     let truth = base.replacen("verdicts = \"detector\"", "verdicts = \"ground-truth\"", 1);
-    let r = match rigs.run(&truth, 3.0, HandFault::None, HandLink::Can(interface.clone()), Vec::new()) {
+    let r = match runner.run(&truth, 3.0, HandFault::None, HandLink::Can(interface.clone()), Vec::new()) {
         Ok(r) => r,
         Err(HilError::NoCan(why)) => {
             return Ok(RowResult {

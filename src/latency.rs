@@ -15,7 +15,6 @@
 //! idles between samples as it does live); phase 2 runs at the real 40 Hz to
 //! measure the cycle's jitter. Latencies are wall-clock ([`Instant`]).
 
-use std::io::{Read, Write};
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -25,10 +24,10 @@ use serialport::SerialPort;
 
 use crate::config::{Config, HandTransport, LoadedConfig};
 use crate::domain::{ActionClass, HandCommand};
-use crate::hand::firmware::{self, SimulatedSdh};
+use crate::hand::firmware::{self, ReleaseWatch, SimulatedSdh};
 use crate::hand::{Hand, HandError, SdhHand, SerialTransport};
 use crate::runtime::decisions::Decision;
-use crate::runtime::{Parts, RunReport};
+use crate::runtime::{Assembly, RunReport};
 use crate::sources::scripted::Pacer;
 use crate::sources::sim::{SimTorque, SimVision};
 use crate::sources::{TorqueItem, TorqueSource, VisionItem, VisionSource};
@@ -65,19 +64,14 @@ pub struct Stats {
 }
 
 impl Stats {
-    pub fn of(mut us: Vec<f64>) -> Stats {
-        if us.is_empty() {
+    pub fn of(us: Vec<f64>) -> Stats {
+        let us = crate::stats::sorted(us);
+        let q = |p: f64| crate::stats::percentile(&us, p);
+        let (Some(p50_us), Some(p99_us), Some(p999_us), Some(max_us)) = (q(0.5), q(0.99), q(0.999), q(1.0))
+        else {
             return Stats::default();
-        }
-        us.sort_by(f64::total_cmp);
-        let q = |p: f64| us[((us.len() - 1) as f64 * p).round() as usize];
-        Stats {
-            count: us.len(),
-            p50_us: q(0.5),
-            p99_us: q(0.99),
-            p999_us: q(0.999),
-            max_us: us[us.len() - 1],
-        }
+        };
+        Stats { count: us.len(), p50_us, p99_us, p999_us, max_us }
     }
 }
 
@@ -327,36 +321,6 @@ fn sleep_until(due: Instant, stop: &AtomicBool) -> Option<()> {
     }
 }
 
-/// The firmware's end of the tty, noting when each release's first line
-/// (`p=`, the open targets) arrives.
-struct Tap<S> {
-    inner: S,
-    seen: Arc<Mutex<Vec<Instant>>>,
-}
-
-impl<S: Read> Read for Tap<S> {
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        let n = self.inner.read(buf)?;
-        let got = buf.get(..n).unwrap_or_default();
-        if got.windows(2).any(|w| w == b"p=") {
-            let now = Instant::now();
-            if let Ok(mut s) = self.seen.lock() {
-                s.push(now);
-            }
-        }
-        Ok(n)
-    }
-}
-
-impl<S: Write> Write for Tap<S> {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        self.inner.write(buf)
-    }
-    fn flush(&mut self) -> std::io::Result<()> {
-        self.inner.flush()
-    }
-}
-
 /// What the decisions thread saw: the input before each release.
 #[derive(Default)]
 struct Evidence {
@@ -384,7 +348,7 @@ fn phase(loaded: &LoadedConfig, cycles: u64, speedup: f64) -> Result<PhaseReport
     let (master, slave) = serialport::TTYPort::pair().map_err(|e| LatencyError::Pty(e.to_string()))?;
     let device = slave.name().ok_or_else(|| LatencyError::Pty("the slave has no name".into()))?;
     let seen = Arc::new(Mutex::new(Vec::with_capacity(4096)));
-    let sim = firmware::spawn(SimulatedSdh::new(), Tap { inner: master, seen: seen.clone() });
+    let sim = firmware::spawn(SimulatedSdh::new(), ReleaseWatch::new(master).recording(seen.clone()));
     let mut hand_cfg = config.hand.clone();
     hand_cfg.transport = HandTransport::Serial;
     let transport = SerialTransport::open(&device, hand_cfg.serial.baud)
@@ -412,7 +376,7 @@ fn phase(loaded: &LoadedConfig, cycles: u64, speedup: f64) -> Result<PhaseReport
         rss_end_kb: None,
         report: feed_report.clone(),
     };
-    let frame_ns = (1e9 / config.vision.rate_hz).round() as u64;
+    let frame_ns = config.vision.period_ns();
     let vision = FeedVision {
         inner: SimVision::new(session.clone(), Pacer::unpaced(origin, frame_ns), origin),
         clock: clock.clone(),
@@ -434,7 +398,7 @@ fn phase(loaded: &LoadedConfig, cycles: u64, speedup: f64) -> Result<PhaseReport
             _ => {}
         }
     });
-    let parts = Parts {
+    let parts = Assembly {
         clock: Arc::new(clock.clone()) as Arc<dyn Clock>,
         torque: Box::new(torque),
         vision: Box::new(vision),

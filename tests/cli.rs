@@ -164,7 +164,8 @@ fn run_on_the_embedded_default_prints_decisions_and_exits_zero() {
     // Every release command has an outcome: done, or (decided just before
     // the run stopped, on a loaded machine) not sent and logged as failed.
     let releases = stdout.matches("command RELEASE").count();
-    let outcomes = stdout.matches("hand RELEASE done").count() + stdout.matches("hand RELEASE FAILED").count();
+    let outcomes =
+        stdout.matches("hand RELEASE done").count() + stdout.matches("hand RELEASE FAILED").count();
     assert_eq!(releases, outcomes, "{stdout}");
     // The decision log was written and closed.
     let reader = handover::dump::file::DumpReader::open(&log).unwrap();

@@ -165,7 +165,7 @@ fn label_keeps_existing_xml_unless_forced() {
     assert_eq!(std::fs::read_to_string(&xml).unwrap(), "<annotation>corrected</annotation>\n");
     let out = common::handover(&["label", d, "--whole", "--rotation", "90", "--force"]);
     assert_eq!(out.status.code(), Some(0));
-    let voc = handover::sim::images::Voc::parse(&std::fs::read_to_string(&xml).unwrap()).unwrap();
+    let voc = handover::voc::Voc::parse(&std::fs::read_to_string(&xml).unwrap()).unwrap();
     let names: Vec<_> = voc.objects.iter().map(|o| o.name.as_str()).collect();
     assert_eq!(names, ["thumb_tip", "finger_tip", "finger_tip", "finger_tip", "finger_tip"]);
     assert_eq!((voc.filename.as_str(), voc.width, voc.height), ("hand.jpg", 640, 480));

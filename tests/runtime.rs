@@ -11,7 +11,7 @@ use handover::domain::HandCommand;
 use handover::fusion::{Cause, FaultReason, State};
 use handover::hand::{Hand, HandError, ReleaseReport, AXES};
 use handover::runtime::decisions::Decision;
-use handover::runtime::{run, Parts, RunReport};
+use handover::runtime::{run, Assembly, RunReport};
 use handover::sources::scripted::{Pacer, ScriptedTorque, ScriptedVision};
 use handover::sources::{TorqueItem, TorqueSource, VisionItem, VisionSource};
 use handover::time::{Clock, SystemClock, Timestamp};
@@ -152,7 +152,7 @@ fn run_parts(
     let hand_log = Arc::new(Mutex::new(vec![]));
     let decisions = Arc::new(Mutex::new(vec![]));
     let sink = decisions.clone();
-    let parts = Parts {
+    let parts = Assembly {
         clock: clock.clone() as Arc<dyn Clock>,
         torque,
         vision,

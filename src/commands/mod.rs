@@ -3,6 +3,7 @@
 //! logging and maps errors to exit codes). They print their results to
 //! stdout; decisions go through [`output::DecisionOutput`].
 
+pub mod cli;
 pub mod output;
 
 use std::io::Write;
@@ -27,16 +28,6 @@ macro_rules! say {
             OutputForm::Json => eprintln!($($arg)*),
         }
     };
-}
-
-/// A `--world` (and `--only`) as the simulator's world.
-fn world(name: &str, only: Option<&str>, object_mass_kg: f64) -> crate::sim::world::World {
-    use crate::sim::world::{Factor, World};
-    match name {
-        "training" => World::Training { only: only.and_then(Factor::from_name) },
-        "shifted" => World::Shifted,
-        _ => World::Fixed { object_mass_kg },
-    }
 }
 
 /// `handover check-config`: validates a configuration and prints it in full.
@@ -211,13 +202,13 @@ pub fn sim_windows(
     repeats: u32,
     seed: u64,
     out: PathBuf,
-    (world_name, only, raw): (&str, Option<&str>, bool),
+    (world_name, only, raw): (config::SimWorld, Option<crate::sim::world::Factor>, bool),
 ) -> Result<(), AppError> {
     let loaded = config::load(path.as_deref())?;
     let c = &loaded.config;
     let t0 = Instant::now();
     let subjects = crate::sim::receiver::Subject::group(group);
-    let w = world(world_name, only, c.object.mass_kg);
+    let w = crate::sim::world::World::configured(world_name, only, c.object.mass_kg);
     let session = crate::sim::session::Session::in_world(&subjects, repeats, w, seed)
         .map_err(crate::sim::SimError::from)?;
     let features = (!raw).then(|| c.torque.features());
@@ -231,12 +222,13 @@ pub fn sim_windows(
     crate::training_windows::write(&out, &cut.windows, c.torque.window_len())
         .map_err(|source| AppError::Dump(crate::dump::file::DumpError::Io { file: out.clone(), source }))?;
     println!(
-        "handover: {} labelled windows of {} ({} subjects x 6 actions x {repeats}, world {world_name}{}; {} trials \
+        "handover: {} labelled windows of {} ({} subjects x 6 actions x {repeats}, world {}{}; {} trials \
          refused by the calibration check) into {} in {:.2} s",
         cut.windows.len(),
         if raw { "raw torques" } else { crate::torque::features::FEATURES },
         subjects.len(),
-        only.map(|o| format!(" only {o}")).unwrap_or_default(),
+        world_name.name(),
+        only.map(|o| format!(" only {}", o.name())).unwrap_or_default(),
         cut.refused_trials,
         out.display(),
         t0.elapsed().as_secs_f64()
@@ -268,7 +260,7 @@ pub fn sim_session(
     out: PathBuf,
     frames: bool,
     trials: Option<u32>,
-    world_name: &str,
+    world_name: config::SimWorld,
 ) -> Result<(), AppError> {
     use crate::sim::receiver::Subject;
     use crate::sim::render::scene::{ObjectChoice, Renderer};
@@ -279,7 +271,7 @@ pub fn sim_session(
     let mut session = crate::sim::session::Session::in_world(
         &subjects,
         repeats,
-        world(world_name, None, c.object.mass_kg),
+        crate::sim::world::World::configured(world_name, None, c.object.mass_kg),
         seed,
     )
     .map_err(crate::sim::SimError::from)?;

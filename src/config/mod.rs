@@ -146,12 +146,24 @@ pub enum VisionVerdicts {
     GroundTruth,
 }
 
-/// The simulator's subject groups, as the config names them.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+/// The paper's two disjoint subject groups: one type for the configuration,
+/// the command line (`--subjects`) and the simulator (`sim::receiver`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum SubjectGroup {
+    /// 30 subjects whose trials make the evaluation tables.
     Evaluation,
+    /// 10 subjects whose trials train the models.
     Collection,
+}
+
+impl SubjectGroup {
+    pub fn name(self) -> &'static str {
+        match self {
+            SubjectGroup::Evaluation => "evaluation",
+            SubjectGroup::Collection => "collection",
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -164,13 +176,27 @@ pub struct SimSourceConfig {
     pub world: SimWorld,
 }
 
-/// The simulator's world (`sim::world::World`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+/// The simulator's world (`sim::world::World`), as the configuration and
+/// the command line (`--world`) name it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum SimWorld {
+    /// The paper's home pose, object.mass_kg.
     Fixed,
+    /// The training ranges.
     Training,
+    /// Every factor outside the training ranges.
     Shifted,
+}
+
+impl SimWorld {
+    pub fn name(self) -> &'static str {
+        match self {
+            SimWorld::Fixed => "fixed",
+            SimWorld::Training => "training",
+            SimWorld::Shifted => "shifted",
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -287,6 +313,13 @@ pub struct VisionConfig {
     pub landmarks: LandmarksConfig,
 }
 
+impl VisionConfig {
+    /// The camera's frame period at `rate_hz`, rounded to the nanosecond.
+    pub fn period_ns(&self) -> u64 {
+        (1e9 / self.rate_hz).round() as u64
+    }
+}
+
 /// What finds the fingertips in a frame.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -340,7 +373,10 @@ pub struct FusionConfig {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum HandTransport {
-    Log,
+    /// No hand: each command's SDH bytes are encoded and logged (the
+    /// embedded default). "log" is its older name.
+    #[serde(alias = "log")]
+    DryRun,
     Serial,
     Can,
 }

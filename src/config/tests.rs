@@ -18,7 +18,7 @@ fn embedded_default_is_valid() {
     let c = parse(DEFAULT_CONFIG_TOML, DEFAULT_CONFIG_NAME).expect("default parses");
     assert_eq!(c.torque.window_len(), 40);
     assert_eq!(c.runtime.mode, FusionMode::Fusion);
-    assert_eq!(c.hand.transport, HandTransport::Log);
+    assert_eq!(c.hand.transport, HandTransport::DryRun);
     assert_eq!(c.hand.can.tx_id, 0x02A);
 }
 
@@ -76,10 +76,13 @@ fn wrong_type_and_unknown_enum_are_located() {
     assert_eq!(err.key(), "runtime.tick_ms");
     assert!(err.to_string().contains(&format!(":{}:", line_of(&text, "tick_ms = \"ten\""))));
 
-    let text = replace_once(DEFAULT_CONFIG_TOML, "transport = \"log\"", "transport = \"usb\"");
+    let text = replace_once(DEFAULT_CONFIG_TOML, "transport = \"dry-run\"", "transport = \"usb\"");
     let err = invalid(&text);
     assert_eq!(err.key(), "hand.transport");
     assert!(err.to_string().contains("usb"), "{err}");
+    // The dry-run hand's older name still works.
+    let text = replace_once(DEFAULT_CONFIG_TOML, "transport = \"dry-run\"", "transport = \"log\"");
+    assert_eq!(parse(&text, "x.toml").unwrap().hand.transport, HandTransport::DryRun);
 
     let text = replace_once(DEFAULT_CONFIG_TOML, "\"bump\", ", "\"bumpp\", ");
     let err = invalid(&text);

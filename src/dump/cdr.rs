@@ -20,6 +20,18 @@
 //! message buffer (the header included) and the field being read.
 //! [`CdrWriter`] appends to a caller's `Vec<u8>` (little-endian unless asked
 //! otherwise) and pads the message to a multiple of 4 like rmw does.
+//!
+//! Why not `cdr-encoding` 0.11 (serde), which RustDDS already compiles in:
+//! its reader bounds allocation as well (lengths are checked against the
+//! bytes left; sequences grow as elements decode), but (1) its errors carry
+//! no offset and no field ("unexpected end of input"), where a bad dump must
+//! be reported by file, message and place; (2) it accepts a string without
+//! its NUL or with another terminator, logging each one at info/warn, so a
+//! malformed publisher is accepted and can fill the log at the wire's rate
+//! (we refuse it, naming the offset); (3) `Image.data` and the other
+//! large fields are borrowed here, never copied, on the camera's hot path.
+//! The fuzz target (`fuzz/fuzz_targets/cdr_decode.rs`) checks this reader
+//! never panics and round-trips what it accepts.
 
 /// Length of the encapsulation header.
 pub const HEADER_LEN: usize = 4;

@@ -184,11 +184,7 @@ fn check(topic: RawTopic, bytes: &[u8]) -> Result<(), String> {
         RawTopic::CameraInfo => {
             CameraInfo::decode(bytes).map(drop).map_err(|e| format!("undecodable CameraInfo: {e}"))
         }
-        RawTopic::Trial => {
-            let s = StringMsg::decode(bytes).map_err(|e| format!("undecodable String: {e}"))?;
-            let a: TrialAnnotation = serde_json::from_str(&s.data).map_err(|e| format!("trial JSON: {e}"))?;
-            a.to_marker().map(drop)
-        }
+        RawTopic::Trial => TrialAnnotation::from_cdr(bytes)?.to_marker().map(drop),
     }
 }
 

@@ -278,7 +278,7 @@ pub fn write_scripted_dump(
     let origin = Timestamp::from_nanos(start_ns);
     let s = &config.sources.scripted;
     let torque_period = config.torque.period_ns();
-    let vision_period = (1e9 / config.vision.rate_hz).round() as u64;
+    let vision_period = config.vision.period_ns();
     let mut torque = ScriptedTorque::new(s, Pacer::unpaced(origin, torque_period), origin);
     let mut vision = ScriptedVision::new(s, Pacer::unpaced(origin, vision_period), origin);
     let never = AtomicBool::new(false);

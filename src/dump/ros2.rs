@@ -517,6 +517,22 @@ pub struct CameraInfo {
     pub roi: RegionOfInterest,
 }
 
+impl CameraInfo {
+    /// The pinhole intrinsics in `k`, for the live camera and replay alike;
+    /// `None` for an unset message (zero size or focal length).
+    pub fn intrinsics(&self) -> Option<crate::camera::Intrinsics> {
+        let k = &self.k;
+        (self.width > 0 && self.height > 0 && k[0] > 0.0 && k[4] > 0.0).then_some(crate::camera::Intrinsics {
+            width: self.width,
+            height: self.height,
+            fx: k[0],
+            fy: k[4],
+            cx: k[2],
+            cy: k[5],
+        })
+    }
+}
+
 impl CdrEncode for CameraInfo {
     fn encode_cdr(&self, w: &mut CdrWriter<'_>) -> Result<(), CdrEncodeError> {
         w.encode(&self.header)?;
@@ -740,6 +756,15 @@ mod tests {
             binning_y: 2,
             roi: RegionOfInterest { x_offset: 3, y_offset: 4, height: 5, width: 6, do_rectify: true },
         }
+    }
+
+    #[test]
+    fn camera_info_gives_the_intrinsics_and_an_unset_one_none() {
+        let k = camera_info().intrinsics().unwrap();
+        assert_eq!((k.width, k.height, k.fx, k.fy, k.cx, k.cy), (640, 480, 600.0, 600.0, 320.0, 240.0));
+        let unset = CameraInfo { k: [0.0; 9], ..camera_info() };
+        assert_eq!(unset.intrinsics(), None);
+        assert_eq!(CameraInfo { width: 0, ..camera_info() }.intrinsics(), None);
     }
 
     fn round_trip<M>(msg: &M) -> M

@@ -62,7 +62,7 @@ pub fn write_session_dump_with(
 ) -> Result<RecordSummary, SessionDumpError> {
     let mut w = SessionWriter::create(config, out, frames.is_some())?;
     let torque_period_ns = config.torque.period_ns();
-    let vision_period_ns = (1e9 / config.vision.rate_hz).round() as u64;
+    let vision_period_ns = config.vision.period_ns();
     let end_ns = (session.duration_s() * 1e9) as u64;
     let ns_s = |ns: u64| ns as f64 * 1e-9;
     let frame_count = if frames.is_some() { end_ns.div_ceil(vision_period_ns) as usize } else { 0 };

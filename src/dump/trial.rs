@@ -34,6 +34,18 @@ pub enum Expected {
 }
 
 impl TrialAnnotation {
+    /// Parses an annotation's JSON (unknown fields are refused).
+    pub fn from_json(text: &str) -> Result<Self, String> {
+        serde_json::from_str(text).map_err(|e| format!("trial JSON: {e}"))
+    }
+
+    /// Decodes a trial topic's message: a std_msgs/String (CDR) holding the JSON.
+    pub fn from_cdr(bytes: &[u8]) -> Result<Self, String> {
+        use crate::dump::ros2::{RosMessage, StringMsg};
+        let s = StringMsg::decode(bytes).map_err(|e| format!("undecodable String: {e}"))?;
+        Self::from_json(&s.data)
+    }
+
     pub fn from_marker(m: &TrialMarker, subject: &str, to_log_ns: impl Fn(Timestamp) -> u64) -> Self {
         TrialAnnotation {
             trial: m.trial,

@@ -24,12 +24,13 @@ use serde::Serialize;
 use crate::config::{Config, FusionMode};
 use crate::domain::{ActionClass, JOINTS};
 use crate::dump::file::{DumpError, DumpReader};
-use crate::dump::ros2::{JointState, RosMessage, StringMsg};
+use crate::dump::ros2::{JointState, RosMessage};
 use crate::dump::trial::TrialAnnotation;
 use crate::hand::Hand;
 use crate::runtime::decisions::{Decision, TrialTracker};
 use crate::runtime::lockstep::Lockstep;
 use crate::runtime::replay::{replay, ReplaySummary};
+use crate::stats::percentile;
 use crate::time::Timestamp;
 use crate::torque::TorqueClassifier;
 use crate::vision::VisionPipeline;
@@ -235,10 +236,7 @@ fn read_trials(
             Err(e) => return Err(e),
         };
         if m.topic() == config.topics.trial {
-            let s: StringMsg = RosMessage::decode(&m.data).map_err(|e| format(&m, e.to_string()))?;
-            let a: TrialAnnotation =
-                serde_json::from_str(&s.data).map_err(|e| format(&m, format!("trial annotation: {e}")))?;
-            annotations.push(a);
+            annotations.push(TrialAnnotation::from_cdr(&m.data).map_err(|e| format(&m, e))?);
         } else if m.topic() == config.topics.joint_states {
             let js: JointState = RosMessage::decode(&m.data).map_err(|e| format(&m, e.to_string()))?;
             if let Ok(r) = js.joints_by_name(&config.torque.joint_names) {
@@ -365,14 +363,6 @@ pub struct TrialSummary {
     pub action: &'static str,
     pub torque_class: Option<&'static str>,
     pub modes: BTreeMap<&'static str, TrialResult>,
-}
-
-fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
-    if sorted.is_empty() {
-        return None;
-    }
-    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-    Some(sorted[i])
 }
 
 impl Evaluation {

@@ -179,6 +179,6 @@ fn opt(v: Option<f64>) -> String {
     v.map_or("-".to_string(), |v| format!("{v:.0}"))
 }
 
-fn esc(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+fn esc(s: &str) -> std::borrow::Cow<'_, str> {
+    quick_xml::escape::partial_escape(s)
 }

@@ -312,7 +312,7 @@ fn dry_run_parts(config: &crate::config::Config, vision: bool) -> Result<EvalPar
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let classifier = TorqueClassifier::load(&root.join(&config.torque.model), 40, 40.0).unwrap();
     let pipeline = vision.then(|| VisionPipeline::load(config, root).unwrap());
-    let mut hand = crate::hand::LogHand::new(crate::hand::HandOptions::from_config(&config.hand)).unwrap();
+    let mut hand = crate::hand::DryRunHand::new(crate::hand::HandOptions::from_config(&config.hand)).unwrap();
     crate::hand::Hand::connect(&mut hand).unwrap();
     Ok((classifier, pipeline, Box::new(hand)))
 }

@@ -524,9 +524,88 @@ impl Drop for SimHandle {
     }
 }
 
+/// The firmware's end of a tty, watching for each release's first line
+/// (`p=`, the open targets): it notes when one arrives (the latency
+/// harness's "on the wire" time) and, for the HIL rig's vanishing hand,
+/// can end the stream there (the firmware thread returns and closes it).
+pub struct ReleaseWatch<S> {
+    inner: S,
+    seen: Option<Arc<Mutex<Vec<Instant>>>>,
+    vanish_on_release: bool,
+    gone: bool,
+}
+
+impl<S> ReleaseWatch<S> {
+    pub fn new(inner: S) -> Self {
+        ReleaseWatch { inner, seen: None, vanish_on_release: false, gone: false }
+    }
+
+    /// Pushes the arrival time of each read that carries a release line.
+    pub fn recording(mut self, seen: Arc<Mutex<Vec<Instant>>>) -> Self {
+        self.seen = Some(seen);
+        self
+    }
+
+    /// Ends the stream (reads return 0) from the first release line on.
+    pub fn vanishing(mut self, on_release: bool) -> Self {
+        self.vanish_on_release = on_release;
+        self
+    }
+}
+
+impl<S: Read> Read for ReleaseWatch<S> {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        if self.gone {
+            return Ok(0);
+        }
+        let n = self.inner.read(buf)?;
+        if !buf.get(..n).unwrap_or_default().windows(2).any(|w| w == b"p=") {
+            return Ok(n);
+        }
+        if let Some(seen) = &self.seen {
+            let now = Instant::now();
+            if let Ok(mut s) = seen.lock() {
+                s.push(now);
+            }
+        }
+        if self.vanish_on_release {
+            self.gone = true;
+            return Ok(0);
+        }
+        Ok(n)
+    }
+}
+
+impl<S: Write> Write for ReleaseWatch<S> {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        self.inner.write(buf)
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        self.inner.flush()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_release_watch_notes_each_release_line_and_can_vanish_on_it() {
+        let seen = Arc::new(Mutex::new(Vec::new()));
+        let lines: &[u8] = b"ver\r\n";
+        let mut w = ReleaseWatch::new(io::Cursor::new(lines.to_vec())).recording(seen.clone());
+        let mut buf = [0u8; 64];
+        assert_eq!(w.read(&mut buf).unwrap(), lines.len());
+        assert!(seen.lock().unwrap().is_empty(), "no release line yet");
+        let mut w =
+            ReleaseWatch::new(io::Cursor::new(b"p=10,0,0,0,0,0,0\r\n".to_vec())).recording(seen.clone());
+        assert_eq!(w.read(&mut buf).unwrap(), 18, "passed through");
+        assert_eq!(seen.lock().unwrap().len(), 1);
+        let mut w =
+            ReleaseWatch::new(io::Cursor::new(b"p=10,0,0,0,0,0,0\r\nver\r\n".to_vec())).vanishing(true);
+        assert_eq!(w.read(&mut buf[..4]).unwrap(), 0, "the stream ends on the release");
+        assert_eq!(w.read(&mut buf).unwrap(), 0, "and stays ended");
+    }
 
     fn run(sim: &mut SimulatedSdh, input: &str) -> String {
         let mut out = Vec::new();

@@ -8,7 +8,7 @@
 //! * [`transport`]: RS232 ([`SerialTransport`]) and CAN ([`CanTransport`]
 //!   over [`SocketCanBus`] or, in tests, [`InMemoryCanBus`]).
 //! * [`sdh`]: [`SdhHand`], the real hand over any [`Transport`].
-//! * [`log`]: [`LogHand`], a dry run that only logs what it would send.
+//! * [`log`]: [`DryRunHand`], a dry run that only logs what it would send.
 //! * [`firmware`]: [`SimulatedSdh`], an emulated SDH firmware for tests and
 //!   hardware-in-the-loop rigs.
 //!
@@ -16,8 +16,8 @@
 //! Hold is `stop`, which stops all axes but keeps the controllers on, so the
 //! current grip stays.
 
+pub mod dry_run;
 pub mod firmware;
-pub mod log;
 pub mod protocol;
 pub mod sdh;
 pub mod transport;
@@ -26,8 +26,8 @@ use std::time::Duration;
 
 use crate::domain::HandCommand;
 
+pub use dry_run::DryRunHand;
 pub use firmware::{SimHandle, SimulatedSdh};
-pub use log::LogHand;
 pub use protocol::AXES;
 pub use sdh::{FirmwareVersion, SdhHand};
 pub use transport::{

@@ -10,7 +10,7 @@ use crate::domain::{TorqueSample, VisionVerdict};
 use crate::fusion::{Event, Fsm, FsmConfig};
 use crate::hand::Hand;
 use crate::runtime::decisions::Decision;
-use crate::runtime::stages::{execute, step_fsm, Classify, Intake, SceneWatch};
+use crate::runtime::stages::{command_hand, step_fsm, Classify, Intake, SceneWatch};
 use crate::runtime::{Counters, RunReport};
 use crate::time::Timestamp;
 use crate::torque::{TorqueClassifier, TorqueRing};
@@ -137,7 +137,7 @@ impl Lockstep {
         let Some(command) = step_fsm(&mut self.fsm, event, now, &self.counters, &mut record) else {
             return;
         };
-        let (ok, ack) = execute(self.hand.as_mut(), command);
+        let (ok, ack) = command_hand(self.hand.as_mut(), command);
         (self.sink)(&Decision::HandResult { at: now, command, ok });
         if let Some(ack) = ack {
             self.step(ack);

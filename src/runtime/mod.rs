@@ -48,10 +48,10 @@ use crate::torque::{TorqueClassifier, TorqueRing};
 use decisions::Decision;
 use heartbeat::{Heartbeats, Worker};
 use latest::{latest, LatestSender};
-use stages::{execute, step_fsm, Classify, Intake};
+use stages::{command_hand, step_fsm, Classify, Intake};
 
 /// Everything a run needs, built by the caller (main.rs, tests, benches).
-pub struct Parts {
+pub struct Assembly {
     pub clock: Arc<dyn Clock>,
     pub torque: Box<dyn TorqueSource>,
     pub vision: Box<dyn VisionSource>,
@@ -181,8 +181,8 @@ impl Ctx {
 
 /// Runs the controller until `stop` is set or the torque source ends. The
 /// hand must already be connected; it is left holding when the run ends.
-pub fn run(config: &Config, parts: Parts, stop: Arc<AtomicBool>) -> Result<RunReport, RuntimeError> {
-    let Parts { clock, torque, vision, classifier, hand, on_decision, notify } = parts;
+pub fn run(config: &Config, parts: Assembly, stop: Arc<AtomicBool>) -> Result<RunReport, RuntimeError> {
+    let Assembly { clock, torque, vision, classifier, hand, on_decision, notify } = parts;
     let (vision_tx, vision_rx, vision_replaced) = latest::<VisionVerdict>();
     let counters = Arc::new(Counters { vision_replaced, ..Counters::default() });
     let (fsm_tx, fsm_rx) = bounded::<Input>(256);
@@ -583,7 +583,7 @@ fn hand_loop(
                 continue;
             }
         }
-        let (ok, ack) = execute(hand.as_mut(), command);
+        let (ok, ack) = command_hand(hand.as_mut(), command);
         let _ = dec.try_send(Decision::HandResult { at: ctx.clock.now(), command, ok });
         if let Some(event) = ack {
             ctx.to_fsm.critical(Input::Event(event));

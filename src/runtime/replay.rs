@@ -16,7 +16,8 @@ use crate::dump::trial::{TrialAnnotation, VisionRecord};
 use crate::fusion::FaultReason;
 use crate::runtime::lockstep::Lockstep;
 use crate::runtime::RunReport;
-use crate::sources::stamps::{Keep, StampDecimator};
+use crate::sources::pairing::{FramePairing, Half, Pairing};
+use crate::sources::stamps::{StampDecimator, StampDecision};
 use crate::time::Timestamp;
 use crate::vision::{ColorEncoding, ColorFrame, DepthEncoding, DepthFrame, VisionPipeline};
 
@@ -176,10 +177,10 @@ pub fn replay(
                         Ok(ns) => ns,
                     };
                     let time = match decimator.offer(stamp) {
-                        Keep::No => continue,
-                        Keep::Yes => at,
+                        StampDecision::Skip => continue,
+                        StampDecision::Take => at,
                         // As live: sent no later than the last sample, so the ring refuses it.
-                        Keep::Backwards => last_sent.map_or(at, |l| l.min(at)),
+                        StampDecision::Backwards => last_sent.map_or(at, |l| l.min(at)),
                     };
                     summary.torque_samples += 1;
                     last_sent = Some(time);
@@ -217,13 +218,16 @@ pub fn replay(
                         None => {}
                     }
                 }
+                // The camera's own intrinsics replace the configured ones, as live.
                 Role::CameraInfo => {
-                    let _: CameraInfo = decode(dump, &m)?;
+                    let info: CameraInfo = decode(dump, &m)?;
+                    if let (Some(k), Some(p)) = (info.intrinsics(), vision.as_deref_mut()) {
+                        p.set_intrinsics(k);
+                    }
                 }
                 Role::Trial => {
                     let s: StringMsg = decode(dump, &m)?;
-                    let a: TrialAnnotation = serde_json::from_str(&s.data)
-                        .map_err(|e| message_err(dump, &m, format!("trial JSON: {e}")))?;
+                    let a = TrialAnnotation::from_json(&s.data).map_err(|e| message_err(dump, &m, e))?;
                     let marker = a.to_marker().map_err(|e| message_err(dump, &m, e))?;
                     c.trial(marker, at);
                 }
@@ -261,14 +265,14 @@ pub fn replay(
     result.map(|()| summary)
 }
 
-/// The newest colour and depth image, paired by header stamp within the
-/// live source's tolerance (a camera may stamp its two streams apart): a
-/// verdict is made once both halves of one capture are in (their order in
-/// a dump is free). The verdict is stamped with the colour image's log time, the
-/// clock the replayed torque samples are on. Buffers are kept and refilled,
-/// so a long replay does not allocate per frame.
+/// The newest colour and depth image, paired by header stamp as the live
+/// source pairs them (`sources::pairing`: within its tolerance, either
+/// order, the older half of a mismatch dropped). The verdict is stamped with
+/// the colour image's log time, the clock the replayed torque samples are
+/// on. Buffers are kept and refilled, so a long replay does not allocate
+/// per frame.
 struct FramePair {
-    tolerance_ns: u64,
+    pairing: FramePairing,
     color: Vec<u8>,
     color_meta: Option<(Time, u32, u32, usize, ColorEncoding, u64)>,
     depth: Vec<u8>,
@@ -277,7 +281,8 @@ struct FramePair {
 
 impl FramePair {
     fn new(tolerance_ns: u64) -> Self {
-        FramePair { tolerance_ns, color: Vec::new(), color_meta: None, depth: Vec::new(), depth_meta: None }
+        let pairing = FramePairing::new(tolerance_ns);
+        FramePair { pairing, color: Vec::new(), color_meta: None, depth: Vec::new(), depth_meta: None }
     }
 
     fn offer(
@@ -304,12 +309,21 @@ impl FramePair {
             self.depth.extend_from_slice(img.data);
             self.depth_meta = Some((stamp, img.width, img.height, step, enc));
         }
-        let (Some(c), Some(d)) = (self.color_meta, self.depth_meta) else { return Ok(None) };
-        if c.0.as_nanos().abs_diff(d.0.as_nanos()) > self.tolerance_ns {
-            return Ok(None);
+        let half = if is_color { Half::Color } else { Half::Depth };
+        match self.pairing.offer(half, stamp.as_nanos()) {
+            Pairing::Incomplete => return Ok(None),
+            Pairing::Stale(Half::Color) => {
+                self.color_meta = None;
+                return Ok(None);
+            }
+            Pairing::Stale(Half::Depth) => {
+                self.depth_meta = None;
+                return Ok(None);
+            }
+            Pairing::Matched => {}
         }
         // Each capture is used once.
-        (self.color_meta, self.depth_meta) = (None, None);
+        let (Some(c), Some(d)) = (self.color_meta.take(), self.depth_meta.take()) else { return Ok(None) };
         let color = ColorFrame { width: c.1, height: c.2, step: c.3, encoding: c.4, data: &self.color };
         let depth = DepthFrame { width: d.1, height: d.2, step: d.3, encoding: d.4, data: &self.depth };
         match pipeline.process(&color, &depth, Timestamp::from_nanos(c.5)) {

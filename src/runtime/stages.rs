@@ -319,7 +319,7 @@ fn receiver_force(window: &TorqueWindow) -> [f32; 2] {
 /// Carries out a command on the hand (logging a failure) and returns
 /// whether it worked and the acknowledgement the FSM must hear: always for
 /// a release, only on failure for a hold.
-pub fn execute(hand: &mut dyn Hand, command: HandCommand) -> (bool, Option<Event>) {
+pub fn command_hand(hand: &mut dyn Hand, command: HandCommand) -> (bool, Option<Event>) {
     let result = match command {
         HandCommand::Release => hand.release().map(|_| ()),
         HandCommand::Hold => hand.hold(),

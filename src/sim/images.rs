@@ -20,6 +20,7 @@ use crate::sim::render::scene::{GroundTruth, ObjectKind, PixelBox, Renderer, FIN
 use crate::sim::render::Frame;
 use crate::sim::session::{Session, Trial};
 use crate::sim::subject_name;
+pub use crate::voc::{Voc, VocError, VocObject};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ImagesError {
@@ -33,8 +34,8 @@ pub enum ImagesError {
     Png { path: PathBuf, message: String },
     #[error("{}: folder is not empty; pass --force to write into it anyway", dir.display())]
     NotEmpty { dir: PathBuf },
-    #[error("VOC annotation: {0}")]
-    Voc(String),
+    #[error(transparent)]
+    Voc(#[from] VocError),
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ImagesError + '_ {
@@ -133,130 +134,17 @@ fn encode(w: u32, h: u32, c: png::ColorType, d: png::BitDepth, data: &[u8]) -> R
     Ok(out)
 }
 
-/// One VOC object.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct VocObject {
-    pub name: String,
-    pub truncated: bool,
-    pub difficult: bool,
-    /// 1-based inclusive pixels: xmin, ymin, xmax, ymax.
-    pub bndbox: [u32; 4],
-}
-
-/// One VOC annotation (the fields labelImg writes).
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Voc {
-    pub folder: String,
-    pub filename: String,
-    pub path: String,
-    pub width: u32,
-    pub height: u32,
-    pub depth: u32,
-    pub objects: Vec<VocObject>,
-}
-
-fn escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
-}
-
-fn unescape(s: &str) -> String {
-    s.replace("&lt;", "<").replace("&gt;", ">").replace("&amp;", "&")
-}
-
-impl Voc {
-    /// A box's object, with labelImg's `truncated` rule.
-    pub fn object(name: &str, b: &PixelBox, width: u32, height: u32) -> VocObject {
-        let bndbox = [b.xmin + 1, b.ymin + 1, b.xmax + 1, b.ymax + 1];
-        let truncated = bndbox[3] == height || bndbox[1] == 1 || bndbox[2] == width || bndbox[0] == 1;
-        VocObject { name: name.to_string(), truncated, difficult: false, bndbox }
-    }
-
-    /// The XML, byte for byte as labelImg's PascalVocWriter saves it: no
-    /// declaration, tab indentation, a trailing newline.
-    pub fn to_xml(&self) -> String {
-        let mut x = String::new();
-        let _ = writeln!(x, "<annotation>");
-        let _ = writeln!(x, "\t<folder>{}</folder>", escape(&self.folder));
-        let _ = writeln!(x, "\t<filename>{}</filename>", escape(&self.filename));
-        let _ = writeln!(x, "\t<path>{}</path>", escape(&self.path));
-        let _ = writeln!(x, "\t<source>\n\t\t<database>Unknown</database>\n\t</source>");
-        let _ = writeln!(
-            x,
-            "\t<size>\n\t\t<width>{}</width>\n\t\t<height>{}</height>\n\t\t<depth>{}</depth>\n\t</size>",
-            self.width, self.height, self.depth
-        );
-        let _ = writeln!(x, "\t<segmented>0</segmented>");
-        for o in &self.objects {
-            let [a, b, c, d] = o.bndbox;
-            let _ = writeln!(x, "\t<object>");
-            let _ = writeln!(x, "\t\t<name>{}</name>", escape(&o.name));
-            let _ = writeln!(x, "\t\t<pose>Unspecified</pose>");
-            let _ = writeln!(x, "\t\t<truncated>{}</truncated>", u8::from(o.truncated));
-            let _ = writeln!(x, "\t\t<difficult>{}</difficult>", u8::from(o.difficult));
-            let _ = writeln!(x, "\t\t<bndbox>");
-            let _ = writeln!(
-                x,
-                "\t\t\t<xmin>{a}</xmin>\n\t\t\t<ymin>{b}</ymin>\n\t\t\t<xmax>{c}</xmax>\n\t\t\t<ymax>{d}</ymax>"
-            );
-            let _ = writeln!(x, "\t\t</bndbox>");
-            let _ = writeln!(x, "\t</object>");
-        }
-        let _ = writeln!(x, "</annotation>");
-        x
-    }
-
-    /// Reads the fields back (the flat subset of XML labelImg writes).
-    pub fn parse(xml: &str) -> Result<Voc, ImagesError> {
-        let err = |m: &str| ImagesError::Voc(m.to_string());
-        fn tag<'a>(s: &'a str, name: &str) -> Option<&'a str> {
-            let (open, close) = (format!("<{name}>"), format!("</{name}>"));
-            let start = s.find(&open)? + open.len();
-            let end = start + s[start..].find(&close)?;
-            Some(&s[start..end])
-        }
-        let text =
-            |s: &str, name: &str| tag(s, name).map(unescape).ok_or_else(|| err(&format!("no <{name}>")));
-        let num = |s: &str, name: &str| -> Result<u32, ImagesError> {
-            text(s, name)?.trim().parse().map_err(|_| err(&format!("<{name}> is not a number")))
-        };
-        let root = tag(xml, "annotation").ok_or_else(|| err("no <annotation>"))?;
-        let size = tag(root, "size").ok_or_else(|| err("no <size>"))?;
-        let mut objects = Vec::new();
-        let mut rest = root;
-        while let Some(o) = tag(rest, "object") {
-            let b = tag(o, "bndbox").ok_or_else(|| err("object without <bndbox>"))?;
-            objects.push(VocObject {
-                name: text(o, "name")?,
-                truncated: num(o, "truncated")? != 0,
-                difficult: num(o, "difficult")? != 0,
-                bndbox: [num(b, "xmin")?, num(b, "ymin")?, num(b, "xmax")?, num(b, "ymax")?],
-            });
-            let end = rest.find("</object>").map_or(rest.len(), |i| i + "</object>".len());
-            rest = &rest[end..];
-        }
-        Ok(Voc {
-            folder: text(root, "folder")?,
-            filename: text(root, "filename")?,
-            path: text(root, "path")?,
-            width: num(size, "width")?,
-            height: num(size, "height")?,
-            depth: num(size, "depth")?,
-            objects,
-        })
-    }
-}
-
 /// The labelled boxes of a frame: thumb tip, visible finger tips, object.
 pub fn voc_objects(gt: &GroundTruth, width: u32, height: u32) -> Vec<VocObject> {
     let mut v = Vec::new();
     for t in &gt.tips {
         if let Some(b) = &t.bbox {
             let name = if t.digit == 0 { "thumb_tip" } else { "finger_tip" };
-            v.push(VocObject { difficult: t.difficult(), ..Voc::object(name, b, width, height) });
+            v.push(VocObject { difficult: t.difficult(), ..Voc::object(name, b.bounds(), width, height) });
         }
     }
     if let Some(b) = &gt.object_box {
-        v.push(Voc::object("object", b, width, height));
+        v.push(Voc::object("object", b.bounds(), width, height));
     }
     v
 }
@@ -488,37 +376,6 @@ mod tests {
     use crate::sim::receiver::{Group, Subject};
     use crate::sim::render::scene::ObjectChoice;
     use crate::sim::render::Camera;
-
-    const LABELIMG: &str = "<annotation>\n\t<folder>images</folder>\n\t<filename>a.png</filename>\n\t\
-        <path>/data/images/a.png</path>\n\t<source>\n\t\t<database>Unknown</database>\n\t</source>\n\t\
-        <size>\n\t\t<width>320</width>\n\t\t<height>180</height>\n\t\t<depth>3</depth>\n\t</size>\n\t\
-        <segmented>0</segmented>\n\t<object>\n\t\t<name>thumb_tip</name>\n\t\t<pose>Unspecified</pose>\n\t\t\
-        <truncated>0</truncated>\n\t\t<difficult>0</difficult>\n\t\t<bndbox>\n\t\t\t<xmin>10</xmin>\n\t\t\t\
-        <ymin>20</ymin>\n\t\t\t<xmax>30</xmax>\n\t\t\t<ymax>40</ymax>\n\t\t</bndbox>\n\t</object>\n\
-        </annotation>\n";
-
-    #[test]
-    fn voc_matches_labelimg_layout_and_parses_back() {
-        let b = PixelBox { xmin: 9, ymin: 19, xmax: 29, ymax: 39, pixels: 100 };
-        let voc = Voc {
-            folder: "images".into(),
-            filename: "a.png".into(),
-            path: "/data/images/a.png".into(),
-            width: 320,
-            height: 180,
-            depth: 3,
-            objects: vec![Voc::object("thumb_tip", &b, 320, 180)],
-        };
-        assert_eq!(voc.to_xml(), LABELIMG);
-        assert_eq!(Voc::parse(&voc.to_xml()).unwrap(), voc);
-        // labelImg's truncation rule: a box on the border.
-        let edge = PixelBox { xmin: 0, ymin: 5, xmax: 7, ymax: 9, pixels: 1 };
-        assert!(Voc::object("object", &edge, 320, 180).truncated);
-        let many =
-            Voc { objects: vec![voc.objects[0].clone(), Voc::object("object", &edge, 320, 180)], ..voc };
-        assert_eq!(Voc::parse(&many.to_xml()).unwrap(), many);
-        assert!(Voc::parse("<annotation></annotation>").is_err());
-    }
 
     #[test]
     fn in_order_is_the_same_on_any_thread_count() {

@@ -33,9 +33,5 @@ pub enum SimError {
 
 /// `collection-03`, `evaluation-17`: how trials name their subject.
 pub fn subject_name(s: &receiver::Subject) -> String {
-    let group = match s.group {
-        receiver::Group::Collection => "collection",
-        receiver::Group::Evaluation => "evaluation",
-    };
-    format!("{group}-{:02}", s.id)
+    format!("{}-{:02}", s.group.name(), s.id)
 }

@@ -28,14 +28,7 @@ use nalgebra::Vector3;
 use crate::domain::ActionClass;
 use crate::rng::SplitMix64;
 
-/// The two disjoint subject groups of the paper.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Group {
-    /// 10 subjects whose trials train the models.
-    Collection,
-    /// 30 subjects whose trials make the evaluation tables.
-    Evaluation,
-}
+pub use crate::config::SubjectGroup as Group;
 
 impl Group {
     pub fn size(self) -> u32 {

@@ -85,16 +85,19 @@ pub struct Setup {
 }
 
 /// A factor the training world can be restricted on.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Factor {
-    /// Objects to the robot's left only (y > 0) / right only.
+    /// Objects to the robot's left only (y > 0).
     PosesLeft,
+    /// Objects to the robot's right only.
     PosesRight,
-    /// Objects up to 0.6 kg / from 0.9 kg.
+    /// Objects up to 0.6 kg.
     Light,
+    /// Objects from 0.9 kg.
     Heavy,
-    /// Gaussian noise only / heavy tails, drift and resonance only.
+    /// Gaussian sensor noise only.
     CleanSensor,
+    /// Heavy-tailed noise, drift and resonance only.
     RoughSensor,
 }
 
@@ -109,19 +112,6 @@ impl Factor {
             Factor::RoughSensor => "rough-sensor",
         }
     }
-
-    pub fn from_name(s: &str) -> Option<Self> {
-        [
-            Factor::PosesLeft,
-            Factor::PosesRight,
-            Factor::Light,
-            Factor::Heavy,
-            Factor::CleanSensor,
-            Factor::RoughSensor,
-        ]
-        .into_iter()
-        .find(|f| f.name() == s)
-    }
 }
 
 /// Which world a session is drawn from.
@@ -130,6 +120,19 @@ pub enum World {
     Fixed { object_mass_kg: f64 },
     Training { only: Option<Factor> },
     Shifted,
+}
+
+impl World {
+    /// The world a configuration or command line names (`only` restricts
+    /// the training world; `object_mass_kg` is the fixed world's object).
+    pub fn configured(name: crate::config::SimWorld, only: Option<Factor>, object_mass_kg: f64) -> Self {
+        use crate::config::SimWorld;
+        match name {
+            SimWorld::Fixed => World::Fixed { object_mass_kg },
+            SimWorld::Training => World::Training { only },
+            SimWorld::Shifted => World::Shifted,
+        }
+    }
 }
 
 /// The ranges one world draws from.

@@ -6,6 +6,7 @@
 //! receiver actions (the physics simulator, dumps and ROS 2 come later).
 
 pub mod inject;
+pub mod pairing;
 pub mod ros2;
 pub mod scripted;
 pub mod sim;

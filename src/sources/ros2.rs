@@ -27,9 +27,10 @@ use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Q
 use crate::camera::Intrinsics;
 use crate::config::{Config, Discovery};
 use crate::domain::{TorqueSample, JOINTS};
-use crate::dump::ros2::{CameraInfo, Image, JointState, RosMessage, StringMsg};
+use crate::dump::ros2::{CameraInfo, Image, JointState, RosMessage};
 use crate::dump::trial::TrialAnnotation;
-use crate::sources::stamps::{EpochMap, Keep, StampDecimator};
+use crate::sources::pairing::{FramePairing, Half, Pairing};
+use crate::sources::stamps::{EpochMap, StampDecimator, StampDecision};
 use crate::sources::{TorqueItem, TorqueSource, TrialMarker, VisionItem, VisionSource};
 use crate::time::{Clock, Timestamp};
 use crate::vision::{ColorEncoding, ColorFrame, DepthEncoding, DepthFrame, VisionPipeline};
@@ -163,13 +164,13 @@ impl Ros2Link {
 
 /// Events counted between the first and the last one: a rate.
 #[derive(Clone, Copy, Debug, Default)]
-pub struct Span {
+pub struct RateCounter {
     pub count: u64,
     /// First and last event.
     pub times: Option<(Timestamp, Timestamp)>,
 }
 
-impl Span {
+impl RateCounter {
     pub fn observe(&mut self, at: Timestamp) {
         self.count += 1;
         self.times = Some((self.times.map_or(at, |s| s.0), at));
@@ -188,7 +189,7 @@ impl Span {
 #[derive(Clone, Debug, Default)]
 pub struct TopicStats {
     /// Arrivals (the rate the topic came in at).
-    pub received: Span,
+    pub received: RateCounter,
     /// Gaps in a writer's sequence numbers after its first sample.
     pub lost: u64,
     writers: Vec<(rustdds::GUID, i64)>,
@@ -311,11 +312,11 @@ pub fn sources(
         pipeline,
         epoch,
         clock,
-        tolerance_ns: config.sources.ros2.pair_tolerance_ms * 1_000_000,
+        pairing: FramePairing::new(config.sources.ros2.pair_tolerance_ms * 1_000_000),
         pending_color: None,
         pending_depth: None,
         intrinsics: None,
-        processed: Span::default(),
+        processed: RateCounter::default(),
         trouble: None,
         _link: link,
     };
@@ -426,8 +427,7 @@ pub struct Ros2Torque {
 impl Ros2Torque {
     /// A trial annotation (JSON in a std_msgs/String, times in ROS time).
     fn trial(&self, raw: &RawSample) -> Result<TrialMarker, String> {
-        let s = StringMsg::decode(&raw.bytes).map_err(|e| format!("undecodable String: {e}"))?;
-        let a: TrialAnnotation = serde_json::from_str(&s.data).map_err(|e| format!("trial JSON: {e}"))?;
+        let a = TrialAnnotation::from_cdr(&raw.bytes)?;
         let local = |ns: u64| {
             i64::try_from(ns)
                 .ok()
@@ -471,10 +471,10 @@ impl Ros2Torque {
             return None;
         };
         let time = match self.decimator.offer(stamp.as_nanos()) {
-            Keep::No => return None,
-            Keep::Yes => stamp,
+            StampDecision::Skip => return None,
+            StampDecision::Take => stamp,
             // Sent no later than the last sample, so the ring refuses it.
-            Keep::Backwards => self.last_sent.map_or(stamp, |l| l.min(stamp)),
+            StampDecision::Backwards => self.last_sent.map_or(stamp, |l| l.min(stamp)),
         };
         let (torques_nm, positions_rad) = match js.joints_by_name(&self.names) {
             Ok(r) => (r.torques_nm, r.positions_rad),
@@ -526,9 +526,8 @@ impl TorqueSource for Ros2Torque {
 impl Drop for Ros2Torque {
     fn drop(&mut self) {
         let s = &self.joints.stats;
-        let mut l = std::mem::take(&mut self.latency_us);
-        l.sort_by(f32::total_cmp);
-        let q = |p: f64| l.get(((l.len() as f64 - 1.0) * p).round() as usize).copied().unwrap_or(f32::NAN);
+        let l = crate::stats::sorted(self.latency_us.iter().map(|&us| f64::from(us)).collect());
+        let q = |p: f64| crate::stats::percentile(&l, p).unwrap_or(f64::NAN);
         tracing::info!(
             "ROS 2 {}: {} messages from {} writer(s), {} lost; {} samples to the ring; stamp-to-intake latency \
              p50 {:.0} us, p99 {:.0} us",
@@ -559,12 +558,12 @@ pub struct Ros2Vision {
     pipeline: VisionPipeline,
     epoch: EpochMap,
     clock: Arc<dyn Clock>,
-    tolerance_ns: u64,
+    pairing: FramePairing,
     pending_color: Option<Pending>,
     pending_depth: Option<Pending>,
     intrinsics: Option<Intrinsics>,
     /// Frames through the detector, by frame time.
-    processed: Span,
+    processed: RateCounter,
     trouble: Option<String>,
     _link: Arc<Ros2Link>,
 }
@@ -581,22 +580,13 @@ impl Ros2Vision {
     fn drain(&mut self) {
         while let Some(raw) = self.info.take() {
             match CameraInfo::decode(&raw.bytes) {
-                Ok(ci) if ci.width > 0 && ci.k[0] > 0.0 => {
-                    let k = Intrinsics {
-                        width: ci.width,
-                        height: ci.height,
-                        fx: ci.k[0],
-                        fy: ci.k[4],
-                        cx: ci.k[2],
-                        cy: ci.k[5],
-                    };
-                    if self.intrinsics != Some(k) {
+                Ok(ci) => {
+                    if let Some(k) = ci.intrinsics().filter(|&k| self.intrinsics != Some(k)) {
                         tracing::info!("ROS 2 {}: camera intrinsics {k:?}", self.info.topic);
                         self.pipeline.set_intrinsics(k);
                         self.intrinsics = Some(k);
                     }
                 }
-                Ok(_) => {}
                 Err(e) => tracing::warn!("ROS 2 {}: undecodable CameraInfo: {e}", self.info.topic),
             }
         }
@@ -614,23 +604,31 @@ impl Ros2Vision {
                     }
                 };
                 let Some(stamp) = stamp else { continue };
-                let slot = if is_color { &mut self.pending_color } else { &mut self.pending_depth };
+                let (slot, half) = if is_color {
+                    (&mut self.pending_color, Half::Color)
+                } else {
+                    (&mut self.pending_depth, Half::Depth)
+                };
                 *slot = Some(Pending { raw, stamp, arrival });
+                self.pairing.hold(half, stamp.as_nanos() as i64);
             }
         }
     }
 
-    /// The verdict of the pending pair, if their stamps match.
+    /// The verdict of the pending pair, if they are one capture
+    /// (`sources::pairing`, the policy replay follows too).
     fn process_pair(&mut self) -> Option<crate::domain::VisionVerdict> {
-        let (c, d) = (self.pending_color.as_ref()?, self.pending_depth.as_ref()?);
-        if c.stamp.abs_diff(d.stamp) > Duration::from_nanos(self.tolerance_ns) {
-            // Wait for the partner of the newer one; the older is stale.
-            if c.stamp < d.stamp {
+        match self.pairing.resolve() {
+            Pairing::Incomplete => return None,
+            Pairing::Stale(Half::Color) => {
                 self.pending_color = None;
-            } else {
-                self.pending_depth = None;
+                return None;
             }
-            return None;
+            Pairing::Stale(Half::Depth) => {
+                self.pending_depth = None;
+                return None;
+            }
+            Pairing::Matched => {}
         }
         let (c, d) = (self.pending_color.take()?, self.pending_depth.take()?);
         let topic = self.color.topic.clone();

@@ -8,9 +8,9 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use crate::arm::ArmError;
-use crate::config::{Config, SimWorld, SubjectGroup};
+use crate::config::Config;
 use crate::domain::{TorqueSample, VisionVerdict};
-use crate::sim::receiver::{Group, Subject};
+use crate::sim::receiver::Subject;
 use crate::sim::render::scene::Renderer;
 use crate::sim::session::Session;
 use crate::sim::world::World;
@@ -23,16 +23,8 @@ use crate::vision::{ColorFrame, DepthFrame, VisionPipeline};
 /// Builds the configured session, shared by the torque and camera sources.
 pub fn session(config: &Config) -> Result<Arc<Session>, ArmError> {
     let s = &config.sources.sim;
-    let group = match s.subjects {
-        SubjectGroup::Evaluation => Group::Evaluation,
-        SubjectGroup::Collection => Group::Collection,
-    };
-    let world = match s.world {
-        SimWorld::Fixed => World::Fixed { object_mass_kg: config.object.mass_kg },
-        SimWorld::Training => World::Training { only: None },
-        SimWorld::Shifted => World::Shifted,
-    };
-    Ok(Arc::new(Session::in_world(&Subject::group(group), s.repeats, world, s.seed)?))
+    let world = World::configured(s.world, None, config.object.mass_kg);
+    Ok(Arc::new(Session::in_world(&Subject::group(s.subjects), s.repeats, world, s.seed)?))
 }
 
 /// Seconds into the (repeating) session at `time`.
@@ -198,7 +190,7 @@ impl VisionSource for SimVision {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::{parse, DEFAULT_CONFIG_TOML};
+    use crate::config::{parse, SubjectGroup, DEFAULT_CONFIG_TOML};
 
     #[test]
     fn sim_source_streams_trials_and_torques_in_order() {

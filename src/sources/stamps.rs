@@ -48,11 +48,11 @@ pub struct StampDecimator {
 
 /// What to do with one message.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Keep {
+pub enum StampDecision {
     /// Its slot: pass it on.
-    Yes,
+    Take,
     /// Between slots: drop it.
-    No,
+    Skip,
     /// Older than the message before: a fault, whatever slot it fits.
     Backwards,
 }
@@ -68,12 +68,12 @@ impl StampDecimator {
         }
     }
 
-    pub fn offer(&mut self, stamp_ns: u64) -> Keep {
+    pub fn offer(&mut self, stamp_ns: u64) -> StampDecision {
         if let Some(last) = self.last_seen {
             if stamp_ns < last {
                 *self = StampDecimator::new(self.period_ns);
                 self.last_seen = Some(stamp_ns);
-                return Keep::Backwards;
+                return StampDecision::Backwards;
             }
             if stamp_ns > last {
                 self.interval_ns = Some(stamp_ns - last);
@@ -87,13 +87,13 @@ impl StampDecimator {
         let due = *self.next_due.get_or_insert(stamp_ns);
         let too_close = self.last_kept.is_some_and(|k| stamp_ns < k + self.period_ns / 2);
         if stamp_ns.saturating_add(early) < due || too_close {
-            return Keep::No;
+            return StampDecision::Skip;
         }
         // The next slot after this stamp's own (missed slots are skipped).
         let slots_past = (stamp_ns.saturating_add(early) - due) / self.period_ns;
         self.next_due = Some(due + (slots_past + 1) * self.period_ns);
         self.last_kept = Some(stamp_ns);
-        Keep::Yes
+        StampDecision::Take
     }
 }
 
@@ -105,7 +105,7 @@ mod tests {
     const MS: u64 = 1_000_000;
 
     fn kept(d: &mut StampDecimator, stamps: impl IntoIterator<Item = u64>) -> Vec<u64> {
-        stamps.into_iter().filter(|&s| d.offer(s) == Keep::Yes).collect()
+        stamps.into_iter().filter(|&s| d.offer(s) == StampDecision::Take).collect()
     }
 
     #[test]
@@ -140,14 +140,14 @@ mod tests {
     #[test]
     fn stalled_stamps_are_dropped_and_backwards_ones_reported() {
         let mut d = StampDecimator::new(25 * MS);
-        assert_eq!(d.offer(100 * MS), Keep::Yes);
+        assert_eq!(d.offer(100 * MS), StampDecision::Take);
         for _ in 0..10 {
-            assert_eq!(d.offer(100 * MS), Keep::No, "a stamp that stalls yields nothing");
+            assert_eq!(d.offer(100 * MS), StampDecision::Skip, "a stamp that stalls yields nothing");
         }
-        assert_eq!(d.offer(90 * MS), Keep::Backwards);
-        assert_eq!(d.offer(91 * MS), Keep::Yes, "the grid starts again");
-        assert_eq!(d.offer(100 * MS), Keep::No);
-        assert_eq!(d.offer(116 * MS), Keep::Yes);
+        assert_eq!(d.offer(90 * MS), StampDecision::Backwards);
+        assert_eq!(d.offer(91 * MS), StampDecision::Take, "the grid starts again");
+        assert_eq!(d.offer(100 * MS), StampDecision::Skip);
+        assert_eq!(d.offer(116 * MS), StampDecision::Take);
     }
 
     #[test]

@@ -10,9 +10,9 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 use tract_onnx::prelude::*;
-use tract_onnx::tract_hir::internal::{DimLike, Factoid};
 
 use crate::domain::{ActionClass, TorqueVerdict, JOINTS};
+use crate::model_file::{shape_text, ModelFile};
 use crate::torque::ring::TorqueWindow;
 
 /// The model card fields the controller relies on. Other fields (data,
@@ -74,44 +74,11 @@ pub struct Normalisation {
     pub std_nm: Vec<f64>,
 }
 
-/// A model that cannot be used, naming the file and what is wrong.
-#[derive(Debug, thiserror::Error)]
-pub enum ModelError {
-    #[error("{file}: cannot read model card: {source}")]
-    CardRead {
-        file: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("{file}:{line}:{column}: invalid model card: {message}")]
-    CardInvalid { file: PathBuf, line: usize, column: usize, message: String },
-    #[error("{file}: model refused: {message}")]
-    Refused { file: PathBuf, message: String },
-    #[error("{file}: cannot load ONNX model: {message}")]
-    Load { file: PathBuf, message: String },
-    #[error("torque model inference failed: {0}")]
-    Inference(String),
-    #[error("torque model returned invalid probabilities {0:?}")]
-    BadOutput([f32; ActionClass::COUNT]),
-}
-
-pub use crate::model_file::MISSING_MODEL;
-
-/// The card's path for a model: the same path with `.json`.
-pub fn card_path(model: &Path) -> PathBuf {
-    model.with_extension("json")
-}
+pub use crate::model_file::{card_path, file_sha256, ModelError, MISSING_MODEL};
 
 /// Reads and checks a model card against the expected window length.
 pub fn load_card(path: &Path, window: usize, rate_hz: f64) -> Result<ModelCard, ModelError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|source| ModelError::CardRead { file: path.to_path_buf(), source })?;
-    let card: ModelCard = serde_json::from_str(&text).map_err(|e| ModelError::CardInvalid {
-        file: path.to_path_buf(),
-        line: e.line(),
-        column: e.column(),
-        message: e.to_string(),
-    })?;
+    let card: ModelCard = crate::model_file::read_card(path)?;
     let refuse = |message: String| ModelError::Refused { file: path.to_path_buf(), message };
     if card.input.shape != [1, JOINTS, window] {
         return Err(refuse(format!(
@@ -157,8 +124,6 @@ pub fn load_card(path: &Path, window: usize, rate_hz: f64) -> Result<ModelCard, 
     Ok(card)
 }
 
-type Plan = TypedSimplePlan;
-
 /// The loaded torque CNN. One per classifier thread; `classify` reuses its
 /// state and input buffer.
 pub struct TorqueClassifier {
@@ -182,14 +147,11 @@ impl TorqueClassifier {
     /// Loads `model` (and its card), fixes the input to `[1, 7, window]` and
     /// checks the output is `[1, 6]`. Refuses anything else.
     pub fn load(model: &Path, window: usize, rate_hz: f64) -> Result<Self, ModelError> {
-        if !model.is_file() {
-            return Err(ModelError::Load { file: model.to_path_buf(), message: MISSING_MODEL.to_string() });
-        }
+        let file = ModelFile::new(model, "training/make_models.sh");
+        file.present(MISSING_MODEL)?;
         let card = load_card(&card_path(model), window, rate_hz)?;
-        check_sha256(model, &card.sha256)?;
-        let plan = load_plan(model, window)?;
-        let state = TypedSimpleState::new(&plan)
-            .map_err(|e| ModelError::Load { file: model.to_path_buf(), message: format!("{e:#}") })?;
+        file.verify(&card.sha256)?;
+        let state = file.state(checked_graph(&file, window)?)?;
         let mut scale = [0.0; JOINTS];
         let mut offset = [0.0; JOINTS];
         for j in 0..JOINTS {
@@ -226,11 +188,10 @@ impl TorqueClassifier {
     /// the caller treats it as a fault.
     pub fn classify(&mut self, window: &TorqueWindow) -> Result<TorqueVerdict, ModelError> {
         if window.len() != self.window {
-            return Err(ModelError::Inference(format!(
-                "window of {} samples given to a model of {}",
-                window.len(),
-                self.window
-            )));
+            return Err(ModelError::Inference {
+                model: "torque",
+                message: format!("window of {} samples given to a model of {}", window.len(), self.window),
+            });
         }
         let n = self.window;
         for j in 0..JOINTS {
@@ -239,18 +200,17 @@ impl TorqueClassifier {
                 *dst = src * a + b;
             }
         }
-        let tensor = Tensor::from_shape(&[1, JOINTS, n], &self.input)
-            .map_err(|e| ModelError::Inference(format!("{e:#}")))?;
-        let outputs =
-            self.state.run(tvec!(tensor.into())).map_err(|e| ModelError::Inference(format!("{e:#}")))?;
+        let err = |e| ModelError::inference("torque", e);
+        let tensor = Tensor::from_shape(&[1, JOINTS, n], &self.input).map_err(err)?;
+        let outputs = self.state.run(tvec!(tensor.into())).map_err(err)?;
         let view = outputs
             .first()
-            .ok_or_else(|| ModelError::Inference("model produced no output".to_string()))?
+            .ok_or_else(|| ModelError::inference("torque", "model produced no output"))?
             .to_plain_array_view::<f32>()
-            .map_err(|e| ModelError::Inference(format!("{e:#}")))?;
+            .map_err(err)?;
         let mut values = [0.0f32; ActionClass::COUNT];
         if view.len() != ActionClass::COUNT {
-            return Err(ModelError::Inference(format!("output has {} values", view.len())));
+            return Err(ModelError::inference("torque", format!("output has {} values", view.len())));
         }
         for (dst, &v) in values.iter_mut().zip(view.iter()) {
             *dst = v;
@@ -260,7 +220,7 @@ impl TorqueClassifier {
         }
         let verdict = TorqueVerdict::from_probabilities(values, window.end());
         if !verdict.is_well_formed() {
-            return Err(ModelError::BadOutput(values));
+            return Err(ModelError::inference("torque", format!("invalid probabilities {values:?}")));
         }
         Ok(verdict)
     }
@@ -278,71 +238,23 @@ fn softmax(v: &mut [f32; ActionClass::COUNT]) {
     }
 }
 
-pub use crate::model_file::file_sha256;
-
-/// Refuses a model whose bytes are not the ones its card describes.
-fn check_sha256(model: &Path, expected: &str) -> Result<(), ModelError> {
-    use crate::model_file::{verify_sha256, Mismatch};
-    let file = model.to_path_buf();
-    verify_sha256(model, expected, &card_path(model), "training/make_models.sh").map_err(|m| match m {
-        Mismatch::Unreadable(message) => ModelError::Load { file, message },
-        Mismatch::Differs(message) => ModelError::Refused { file, message },
-    })
-}
-
-/// Loads the ONNX file and checks its declared and optimised shapes.
-fn load_plan(model: &Path, window: usize) -> Result<std::sync::Arc<Plan>, ModelError> {
-    let load_err = |e: TractError| ModelError::Load { file: model.to_path_buf(), message: format!("{e:#}") };
-    let refuse = |message: String| ModelError::Refused { file: model.to_path_buf(), message };
-    if !model.is_file() {
-        return Err(ModelError::Load {
-            file: model.to_path_buf(),
-            message: "no such file (see training/ for the script that makes it)".to_string(),
-        });
-    }
-    let inference = tract_onnx::onnx().model_for_path(model).map_err(load_err)?;
-    if inference.inputs.len() != 1 || inference.outputs.len() != 1 {
-        return Err(refuse(format!(
-            "needs exactly one input and one output, has {} and {}",
-            inference.inputs.len(),
-            inference.outputs.len()
-        )));
-    }
-    // Compare what the file declares with what the configuration expects,
-    // dimension by dimension; symbolic dimensions (a batch "N") are fine.
+/// The ONNX graph with its declared input, fixed input and optimised
+/// output checked against the configuration.
+fn checked_graph(file: &ModelFile, window: usize) -> Result<TypedModel, ModelError> {
+    let graph = file.onnx(1..=1, "one output")?;
     let expected = [1usize, JOINTS, window];
-    let declared = inference.input_fact(0).map_err(load_err)?.clone();
-    let dims: Vec<Option<usize>> =
-        declared.shape.dims().map(|d| d.concretize().and_then(|d| d.to_usize().ok())).collect();
-    let matches =
-        dims.len() == expected.len() && dims.iter().zip(expected).all(|(d, e)| d.is_none_or(|d| d == e));
-    if !matches || declared.shape.is_open() {
-        return Err(refuse(format!(
-            "input shape {} does not match the configured [1, {JOINTS}, {window}] \
-             (torque.window_s x torque.rate_hz)",
-            shape_text(&dims)
-        )));
-    }
-    let typed = inference
-        .with_input_fact(0, f32::fact(expected).into())
-        .and_then(|m| m.into_optimized())
-        .map_err(load_err)?;
-    let out = typed.output_fact(0).map_err(load_err)?;
-    let out_dims: Vec<Option<usize>> = out.shape.iter().map(|d| d.to_usize().ok()).collect();
-    if out_dims != [Some(1), Some(ActionClass::COUNT)] || out.datum_type != f32::datum_type() {
-        return Err(refuse(format!(
-            "output {} {:?} must be [1, {}] f32 (one value per action class)",
-            shape_text(&out_dims),
-            out.datum_type,
+    let text = format!("the configured [1, {JOINTS}, {window}] (torque.window_s x torque.rate_hz)");
+    file.check_declared_input(&graph, &expected, &text)?;
+    let typed = file.optimised(graph, &expected)?;
+    let (dims, f32_out) = file.output(&typed, 0)?;
+    if dims != [Some(1), Some(ActionClass::COUNT)] || !f32_out {
+        return Err(file.refused(format!(
+            "output {} must be [1, {}] f32 (one value per action class)",
+            shape_text(&dims),
             ActionClass::COUNT
         )));
     }
-    typed.into_runnable().map_err(load_err)
-}
-
-fn shape_text(dims: &[Option<usize>]) -> String {
-    let parts: Vec<String> = dims.iter().map(|d| d.map_or("?".to_string(), |d| d.to_string())).collect();
-    format!("[{}]", parts.join(", "))
+    Ok(typed)
 }
 
 #[cfg(test)]

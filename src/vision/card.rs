@@ -3,11 +3,12 @@
 //! variances. Checked field by field at start-up; fields for people (data,
 //! metrics, speed, ...) are ignored.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::Deserialize;
 
-use super::{DetClass, VisionError};
+use super::DetClass;
+use crate::model_file::ModelError;
 
 #[derive(Clone, Debug, Deserialize)]
 pub struct SsdCard {
@@ -97,27 +98,19 @@ impl SsdCard {
     }
 }
 
-/// The card's path for a model: the same path with `.json`.
-pub fn card_path(model: &Path) -> PathBuf {
-    model.with_extension("json")
-}
+pub use crate::model_file::card_path;
 
 /// Reads and checks a card.
-pub fn load_card(path: &Path) -> Result<SsdCard, VisionError> {
+pub fn load_card(path: &Path) -> Result<SsdCard, ModelError> {
     let text = std::fs::read_to_string(path)
-        .map_err(|source| VisionError::CardRead { file: path.to_path_buf(), source })?;
+        .map_err(|source| ModelError::CardRead { file: path.to_path_buf(), source })?;
     parse_card(&text, path)
 }
 
 /// Parses and checks a card's text; `path` names it in errors.
-pub fn parse_card(text: &str, path: &Path) -> Result<SsdCard, VisionError> {
-    let card: SsdCard = serde_json::from_str(text).map_err(|e| VisionError::CardInvalid {
-        file: path.to_path_buf(),
-        line: e.line(),
-        column: e.column(),
-        message: e.to_string(),
-    })?;
-    check(&card).map_err(|(field, message)| VisionError::CardRefused {
+pub fn parse_card(text: &str, path: &Path) -> Result<SsdCard, ModelError> {
+    let card: SsdCard = crate::model_file::parse_card(text, path)?;
+    check(&card).map_err(|(field, message)| ModelError::CardRefused {
         file: path.to_path_buf(),
         field,
         message,

@@ -127,13 +127,14 @@ impl Decoder {
     ) -> Result<&[Detection], VisionError> {
         let a = self.anchors.len();
         if boxes.len() != a * 4 || scores.len() != a * CLASSES {
-            return Err(VisionError::Inference(format!(
+            let message = format!(
                 "outputs hold {} box and {} score values; the card's {a} anchors need {} and {}",
                 boxes.len(),
                 scores.len(),
                 a * 4,
                 a * CLASSES
-            )));
+            );
+            return Err(crate::model_file::ModelError::Inference { model: "vision", message }.into());
         }
         let (sw, sh) = (width as f32, height as f32);
         // p_c >= t needs exp(l_j - l_c) <= 1 / t for every class j, so a

@@ -7,12 +7,10 @@
 use std::path::{Path, PathBuf};
 
 use tract_onnx::prelude::*;
-use tract_onnx::tract_hir::internal::{DimLike, Factoid};
 
 use super::card::{card_path, load_card, SsdCard};
 use super::{DetClass, VisionError};
-
-type Plan = TypedSimplePlan;
+use crate::model_file::{shape_text, ModelError, ModelFile};
 
 /// The loaded detector. `run` copies the outputs into buffers owned since
 /// loading.
@@ -28,17 +26,13 @@ pub struct SsdDetector {
 impl SsdDetector {
     /// Loads `model` and its card (`model` with `.json`).
     pub fn load(model: &Path) -> Result<Self, VisionError> {
-        if !model.is_file() {
-            let message = crate::model_file::MISSING_MODEL.to_string();
-            return Err(VisionError::Load { file: model.to_path_buf(), message });
-        }
+        let file = ModelFile::new(model, "training/make_models.sh");
+        file.present(crate::model_file::MISSING_MODEL)?;
         let card = load_card(&card_path(model))?;
-        check_sha256(model, &card.sha256)?;
+        file.verify(&card.sha256)?;
         let (h, w) = card.input_hw();
         let shape = [1, 3, h, w];
-        let plan = load_plan(model, shape, card.anchor_count())?;
-        let state = TypedSimpleState::new(&plan)
-            .map_err(|e| VisionError::Load { file: model.to_path_buf(), message: format!("{e:#}") })?;
+        let state = file.state(checked_graph(&file, shape, card.anchor_count())?)?;
         let a = card.anchor_count();
         Ok(SsdDetector {
             state,
@@ -61,24 +55,23 @@ impl SsdDetector {
     /// Runs the network on one `[1, 3, H, W]` input; returns the raw
     /// `boxes` and `scores`, row-major.
     pub fn run(&mut self, input: &[f32]) -> Result<(&[f32], &[f32]), VisionError> {
-        let tensor =
-            Tensor::from_shape(&self.shape, input).map_err(|e| VisionError::Inference(format!("{e:#}")))?;
-        let outputs =
-            self.state.run(tvec!(tensor.into())).map_err(|e| VisionError::Inference(format!("{e:#}")))?;
+        let err = |e| ModelError::inference("vision", e);
+        let tensor = Tensor::from_shape(&self.shape, input).map_err(err)?;
+        let outputs = self.state.run(tvec!(tensor.into())).map_err(err)?;
         if outputs.len() != 2 {
-            return Err(VisionError::Inference(format!("model produced {} outputs, not 2", outputs.len())));
+            return Err(ModelError::inference(
+                "vision",
+                format!("model produced {} outputs, not 2", outputs.len()),
+            )
+            .into());
         }
         for (out, dst, name) in
             [(&outputs[0], &mut self.boxes, "boxes"), (&outputs[1], &mut self.scores, "scores")]
         {
-            let view =
-                out.to_plain_array_view::<f32>().map_err(|e| VisionError::Inference(format!("{e:#}")))?;
+            let view = out.to_plain_array_view::<f32>().map_err(err)?;
             if view.len() != dst.len() {
-                return Err(VisionError::Inference(format!(
-                    "output {name} has {} values, not {}",
-                    view.len(),
-                    dst.len()
-                )));
+                let message = format!("output {name} has {} values, not {}", view.len(), dst.len());
+                return Err(ModelError::Inference { model: "vision", message }.into());
             }
             for (d, &v) in dst.iter_mut().zip(view.iter()) {
                 *d = v;
@@ -88,64 +81,32 @@ impl SsdDetector {
     }
 }
 
-/// Refuses a model whose bytes are not the ones its card describes.
-fn check_sha256(model: &Path, expected: &str) -> Result<(), VisionError> {
-    use crate::model_file::{verify_sha256, Mismatch};
-    let file = model.to_path_buf();
-    verify_sha256(model, expected, &card_path(model), "training/make_models.sh").map_err(|m| match m {
-        Mismatch::Unreadable(message) => VisionError::Load { file, message },
-        Mismatch::Differs(message) => VisionError::Refused { file, message },
-    })
-}
-
-/// Loads the ONNX file and checks its declared and optimised shapes.
-fn load_plan(model: &Path, input: [usize; 4], anchors: usize) -> Result<std::sync::Arc<Plan>, VisionError> {
-    let load_err = |e: TractError| VisionError::Load { file: model.to_path_buf(), message: format!("{e:#}") };
-    let refuse = |message: String| VisionError::Refused { file: model.to_path_buf(), message };
-    let inference = tract_onnx::onnx().model_for_path(model).map_err(load_err)?;
-    if inference.inputs.len() != 1 || inference.outputs.len() != 2 {
-        return Err(refuse(format!(
-            "needs exactly one input and two outputs (boxes, scores), has {} and {}",
-            inference.inputs.len(),
-            inference.outputs.len()
-        )));
-    }
+/// The ONNX graph with its declared input, output names and optimised
+/// output shapes checked against the card.
+fn checked_graph(file: &ModelFile, input: [usize; 4], anchors: usize) -> Result<TypedModel, ModelError> {
+    let graph = file.onnx(2..=2, "two outputs (boxes, scores)")?;
     // "boxes" and "scores" have the same shape when C = 4: only the names
     // tell them apart, so a model that swaps them is refused here.
     for (i, name) in ["boxes", "scores"].into_iter().enumerate() {
-        if let Some(label) = inference.outlet_label(inference.outputs[i]) {
+        if let Some(label) = graph.outlet_label(graph.outputs[i]) {
             if label != name {
-                return Err(refuse(format!("output {i} is named {label:?}, the contract's is {name:?}")));
+                return Err(
+                    file.refused(format!("output {i} is named {label:?}, the contract's is {name:?}"))
+                );
             }
         }
     }
-    let declared = inference.input_fact(0).map_err(load_err)?.clone();
-    let dims: Vec<Option<usize>> =
-        declared.shape.dims().map(|d| d.concretize().and_then(|d| d.to_usize().ok())).collect();
-    let matches = dims.len() == input.len() && dims.iter().zip(input).all(|(d, e)| d.is_none_or(|d| d == e));
-    if !matches || declared.shape.is_open() {
-        return Err(refuse(format!("input shape {} does not match the card's {input:?}", shape_text(&dims))));
-    }
-    let typed = inference
-        .with_input_fact(0, f32::fact(input).into())
-        .and_then(|m| m.into_optimized())
-        .map_err(load_err)?;
+    file.check_declared_input(&graph, &input, &format!("the card's {input:?}"))?;
+    let typed = file.optimised(graph, &input)?;
     let classes = DetClass::COUNT_WITH_BACKGROUND;
     for (i, (name, last)) in [("boxes", 4), ("scores", classes)].into_iter().enumerate() {
-        let out = typed.output_fact(i).map_err(load_err)?;
-        let out_dims: Vec<Option<usize>> = out.shape.iter().map(|d| d.to_usize().ok()).collect();
-        if out_dims != [Some(1), Some(anchors), Some(last)] || out.datum_type != f32::datum_type() {
-            return Err(refuse(format!(
-                "output {name} {} {:?} must be [1, {anchors}, {last}] f32 (the card's anchors)",
-                shape_text(&out_dims),
-                out.datum_type
+        let (dims, f32_out) = file.output(&typed, i)?;
+        if dims != [Some(1), Some(anchors), Some(last)] || !f32_out {
+            return Err(file.refused(format!(
+                "output {name} {} must be [1, {anchors}, {last}] f32 (the card's anchors)",
+                shape_text(&dims)
             )));
         }
     }
-    typed.into_runnable().map_err(load_err)
-}
-
-fn shape_text(dims: &[Option<usize>]) -> String {
-    let parts: Vec<String> = dims.iter().map(|d| d.map_or("?".to_string(), |d| d.to_string())).collect();
-    format!("[{}]", parts.join(", "))
+    Ok(typed)
 }

@@ -1,7 +1,7 @@
 //! `handover label IMAGES_DIR`: pre-labels for a person to correct in
 //! labelImg before the SSD is trained on a lab's own images. The landmarks
 //! backend finds the fingertips; each image gets a Pascal VOC XML beside it,
-//! byte for byte as labelImg writes one (`sim::images::Voc`), with
+//! byte for byte as labelImg writes one (`voc::Voc`), with
 //! `thumb_tip`, `finger_tip` and, when the crop is the configured object
 //! box, `object`. An existing XML is never overwritten without `force`: it
 //! may hold a person's corrections.
@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 use crate::config::Config;
 use crate::domain::PixelBox;
-use crate::sim::images::{Voc, VocObject};
+use crate::voc::{Voc, VocObject};
 
 use super::landmarks::{Crop, LandmarkModel};
 use super::{ColorFrame, DetClass, VisionError};
@@ -119,14 +119,7 @@ fn voc_box(name: &str, b: &PixelBox, width: u32, height: u32) -> Option<VocObjec
     let clamp = |v: f32, hi: u32| v.round().clamp(0.0, hi as f32 - 1.0) as u32;
     let (x0, y0, x1, y1) =
         (clamp(b.x_min, width), clamp(b.y_min, height), clamp(b.x_max, width), clamp(b.y_max, height));
-    (x1 > x0 && y1 > y0).then(|| {
-        Voc::object(
-            name,
-            &crate::sim::render::scene::PixelBox { xmin: x0, ymin: y0, xmax: x1, ymax: y1, pixels: 0 },
-            width,
-            height,
-        )
-    })
+    (x1 > x0 && y1 > y0).then(|| Voc::object(name, [x0, y0, x1, y1], width, height))
 }
 
 /// Labels every image of `dir`; `progress(done, total)` after each.

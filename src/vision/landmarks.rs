@@ -13,13 +13,13 @@
 use std::path::{Path, PathBuf};
 
 use tract_onnx::prelude::*;
-use tract_onnx::tract_hir::internal::DimLike;
 
 use crate::config::LandmarksConfig;
 use crate::domain::PixelBox;
 
 use super::decode::Detection;
 use super::{ColorEncoding, ColorFrame, DetClass, VisionError};
+use crate::model_file::{ModelError, ModelFile};
 
 /// The model's input side (pixels).
 pub const SIDE: usize = 224;
@@ -133,54 +133,30 @@ impl LandmarkModel {
     /// Loads `model`, checking its bytes against its card (`.json` beside
     /// it, written by the setup script) and its interface.
     pub fn load(model: &Path) -> Result<Self, VisionError> {
-        let file = model.to_path_buf();
-        if !model.is_file() {
-            return Err(VisionError::Load { file, message: MISSING.to_string() });
-        }
-        let card = model.with_extension("json");
-        let text = std::fs::read_to_string(&card)
-            .map_err(|source| VisionError::CardRead { file: card.clone(), source })?;
-        let json: serde_json::Value = serde_json::from_str(&text).map_err(|e| VisionError::CardInvalid {
-            file: card.clone(),
-            line: e.line(),
-            column: e.column(),
-            message: e.to_string(),
-        })?;
-        let sha = json.get("sha256").and_then(|v| v.as_str()).ok_or_else(|| VisionError::CardRefused {
+        let file = ModelFile::new(model, "training/landmarks/setup.sh");
+        file.present(MISSING)?;
+        let card = crate::model_file::card_path(model);
+        let json: serde_json::Value = crate::model_file::read_card(&card)?;
+        let sha = json.get("sha256").and_then(|v| v.as_str()).ok_or_else(|| ModelError::CardRefused {
             file: card.clone(),
             field: "sha256".into(),
             message: "missing (re-run training/landmarks/setup.sh)".into(),
         })?;
-        use crate::model_file::{verify_sha256, Mismatch};
-        verify_sha256(model, sha, &card, "training/landmarks/setup.sh").map_err(|m| match m {
-            Mismatch::Unreadable(message) => VisionError::Load { file: file.clone(), message },
-            Mismatch::Differs(message) => VisionError::Refused { file: file.clone(), message },
-        })?;
-        let load_err = |e: TractError| VisionError::Load { file: file.clone(), message: format!("{e:#}") };
-        let refuse = |message: String| VisionError::Refused { file: file.clone(), message };
+        file.verify(sha)?;
         let shape = [1, 3, SIDE, SIDE];
-        let inference = tract_onnx::onnx().model_for_path(model).map_err(load_err)?;
-        if inference.inputs.len() != 1 || inference.outputs.len() < 2 {
-            return Err(refuse(format!(
-                "needs one input and at least two outputs (landmarks, presence), has {} and {}",
-                inference.inputs.len(),
-                inference.outputs.len()
-            )));
-        }
-        let typed = inference
-            .with_input_fact(0, f32::fact(shape).into())
-            .and_then(|m| m.into_optimized())
-            .map_err(load_err)?;
+        let graph = file.onnx(2..=usize::MAX, "at least two outputs (landmarks, presence)")?;
+        let typed = file.optimised(graph, &shape)?;
         for (i, want) in [LANDMARKS * 3, 1].into_iter().enumerate() {
-            let out = typed.output_fact(i).map_err(load_err)?;
-            let n: Option<usize> = out.shape.iter().map(|d| d.to_usize().ok()).product();
-            if n != Some(want) || out.datum_type != f32::datum_type() {
-                return Err(refuse(format!("output {i} must hold {want} f32 values, has {:?}", out.shape)));
+            let (dims, f32_out) = file.output(&typed, i)?;
+            let n: Option<usize> = dims.iter().copied().product();
+            if n != Some(want) || !f32_out {
+                return Err(file
+                    .refused(format!("output {i} must hold {want} f32 values, has {dims:?}"))
+                    .into());
             }
         }
-        let plan = typed.into_runnable().map_err(load_err)?;
-        let state = TypedSimpleState::new(&plan).map_err(load_err)?;
-        Ok(LandmarkModel { state, path: file, input: vec![0.0; 3 * SIDE * SIDE] })
+        let state = file.state(typed)?;
+        Ok(LandmarkModel { state, path: model.to_path_buf(), input: vec![0.0; 3 * SIDE * SIDE] })
     }
 
     pub fn path(&self) -> &Path {
@@ -191,11 +167,11 @@ impl LandmarkModel {
     pub fn run(&mut self, frame: &ColorFrame, crop: &Crop) -> Result<Hand, VisionError> {
         frame.check()?;
         sample_crop(frame, crop, &mut self.input);
-        let err = |e: TractError| VisionError::Inference(format!("{e:#}"));
+        let err = |e: TractError| ModelError::inference("vision", e);
         let tensor = Tensor::from_shape(&[1, 3, SIDE, SIDE], &self.input).map_err(err)?;
         let outputs = self.state.run(tvec!(tensor.into())).map_err(err)?;
         let view = |i: usize| {
-            outputs[i].to_plain_array_view::<f32>().map_err(|e| VisionError::Inference(format!("{e:#}")))
+            outputs[i].to_plain_array_view::<f32>().map_err(|e| ModelError::inference("vision", e))
         };
         let (points, presence) = (view(0)?, view(1)?);
         let presence = presence.iter().next().copied().unwrap_or(0.0);
@@ -209,7 +185,9 @@ impl LandmarkModel {
             *p = crop.to_image(u, v);
         }
         if !presence.is_finite() || hand.points.iter().any(|(x, y)| !x.is_finite() || !y.is_finite()) {
-            return Err(VisionError::Inference("hand-landmark model gave NaN or infinite values".into()));
+            return Err(
+                ModelError::inference("vision", "hand-landmark model gave NaN or infinite values").into()
+            );
         }
         Ok(hand)
     }

@@ -21,8 +21,6 @@ pub mod landmarks;
 pub mod pipeline;
 pub mod preprocess;
 
-use std::path::PathBuf;
-
 pub use card::SsdCard;
 pub use decode::{DecodeParams, Decoder, Detection};
 pub use depth::DepthEstimator;
@@ -215,26 +213,12 @@ fn check_layout(
     Ok(())
 }
 
-/// Why the vision stage cannot load or cannot process a frame, naming the
-/// file and the field, or the image and what is wrong with it.
+/// Why the vision stage cannot load its model (naming the file and the
+/// field) or cannot process a frame (naming the image and what is wrong).
 #[derive(Debug, thiserror::Error)]
 pub enum VisionError {
-    #[error("{file}: cannot read model card: {source}")]
-    CardRead {
-        file: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("{file}:{line}:{column}: invalid model card: {message}")]
-    CardInvalid { file: PathBuf, line: usize, column: usize, message: String },
-    #[error("{file}: {field}: {message}")]
-    CardRefused { file: PathBuf, field: String, message: String },
-    #[error("{file}: model refused: {message}")]
-    Refused { file: PathBuf, message: String },
-    #[error("{file}: cannot load ONNX model: {message}")]
-    Load { file: PathBuf, message: String },
-    #[error("vision model inference failed: {0}")]
-    Inference(String),
+    #[error(transparent)]
+    Model(#[from] crate::model_file::ModelError),
     #[error("{what}: {message}")]
     BadFrame { what: &'static str, message: String },
 }

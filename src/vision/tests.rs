@@ -12,6 +12,7 @@ use super::grasp::{tip_counts, LATERAL_MARGIN};
 use super::*;
 use crate::config::{parse, DEFAULT_CONFIG_NAME, DEFAULT_CONFIG_TOML};
 use crate::domain::{FingertipClass, PixelBox, SceneCondition, VisionVerdict};
+use crate::model_file::ModelError;
 use crate::sim::render::{Camera, Intrinsics, V3};
 use crate::time::Timestamp;
 
@@ -134,7 +135,10 @@ fn non_finite_outputs_drop_their_anchor_and_bad_lengths_are_errors() {
     boxes[4 + 2] = 1e30; // exp overflows: an infinite box
     let out = d.decode(&boxes, &scores, 10, 10).unwrap();
     assert_eq!(out.iter().map(|x| x.anchor).collect::<Vec<_>>(), [2]);
-    assert!(matches!(d.decode(&boxes[..8], &scores, 10, 10), Err(VisionError::Inference(_))));
+    assert!(matches!(
+        d.decode(&boxes[..8], &scores, 10, 10),
+        Err(VisionError::Model(ModelError::Inference { .. }))
+    ));
 }
 
 #[test]
@@ -241,7 +245,7 @@ fn card_json(anchors: usize) -> serde_json::Value {
 
 fn refused_field(card: &serde_json::Value) -> String {
     match parse_card(&card.to_string(), Path::new("m.json")) {
-        Err(VisionError::CardRefused { field, file, .. }) => {
+        Err(ModelError::CardRefused { field, file, .. }) => {
             assert_eq!(file, Path::new("m.json"));
             field
         }
@@ -285,14 +289,14 @@ fn card_refusals_name_the_field() {
 #[test]
 fn card_json_errors_carry_line_and_column() {
     let text = "{\n  \"name\": \"x\",\n  \"kind\": 7\n}";
-    let Err(VisionError::CardInvalid { line, column, .. }) = parse_card(text, Path::new("m.json")) else {
+    let Err(ModelError::CardInvalid { line, column, .. }) = parse_card(text, Path::new("m.json")) else {
         panic!("expected a located JSON error");
     };
     assert_eq!((line, column), (3, 11));
     let e = parse_card(text, Path::new("m.json")).unwrap_err().to_string();
     assert!(e.starts_with("m.json:3:11: invalid model card"), "{e}");
     let err = load_card(Path::new("/nonexistent/m.json")).unwrap_err();
-    assert!(matches!(err, VisionError::CardRead { .. }) && err.to_string().contains("/nonexistent/m.json"));
+    assert!(matches!(err, ModelError::CardRead { .. }) && err.to_string().contains("/nonexistent/m.json"));
 }
 
 // ---- detector loading ----------------------------------------------------
@@ -303,14 +307,18 @@ fn a_missing_model_is_named() {
     let model = dir.path().join("ssd.onnx");
     std::fs::write(dir.path().join("ssd.json"), card_json(3).to_string()).unwrap();
     let err = SsdDetector::load(&model).err().expect("refused");
-    assert!(matches!(err, VisionError::Load { .. }), "{err:?}");
+    assert!(matches!(err, VisionError::Model(ModelError::Load { .. })), "{err:?}");
     let shown = err.to_string();
     assert!(shown.contains("ssd.onnx") && shown.contains("no such file"), "{shown}");
     // A model without its card: the card is named.
     std::fs::remove_file(dir.path().join("ssd.json")).unwrap();
     std::fs::write(&model, b"placeholder").unwrap();
     let err = SsdDetector::load(&model).err().expect("refused");
-    assert!(matches!(err, VisionError::CardRead { .. }) && err.to_string().contains("ssd.json"), "{err}");
+    assert!(
+        matches!(err, VisionError::Model(ModelError::CardRead { .. }))
+            && err.to_string().contains("ssd.json"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -321,14 +329,20 @@ fn a_model_that_is_not_the_one_its_card_describes_is_refused() {
     std::fs::write(dir.path().join("ssd.json"), card_json(3).to_string()).unwrap();
     let err = SsdDetector::load(&model).err().expect("refused");
     let shown = err.to_string();
-    assert!(matches!(err, VisionError::Refused { .. }) && shown.contains("sha256"), "{shown}");
+    assert!(
+        matches!(err, VisionError::Model(ModelError::Refused { .. })) && shown.contains("sha256"),
+        "{shown}"
+    );
     // The right bytes, but a torque CNN is no SSD: refused by tract's check.
     let mut card = card_json(3);
     card["sha256"] = crate::torque::classifier::file_sha256(&model).unwrap().into();
     std::fs::write(dir.path().join("ssd.json"), card.to_string()).unwrap();
     let err = SsdDetector::load(&model).err().expect("refused");
     let shown = err.to_string();
-    assert!(matches!(err, VisionError::Refused { .. }) && shown.contains("two outputs"), "{shown}");
+    assert!(
+        matches!(err, VisionError::Model(ModelError::Refused { .. })) && shown.contains("two outputs"),
+        "{shown}"
+    );
 }
 
 const TRAINED: &str = "models/fingertip_ssd.onnx";

@@ -486,6 +486,13 @@ pub struct PixelBox {
     pub pixels: u32,
 }
 
+impl PixelBox {
+    /// `[xmin, ymin, xmax, ymax]`.
+    pub fn bounds(&self) -> [u32; 4] {
+        [self.xmin, self.ymin, self.xmax, self.ymax]
+    }
+}
+
 /// One fingertip's ground truth.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Fingertip {

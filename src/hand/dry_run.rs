@@ -1,4 +1,4 @@
-//! [`LogHand`]: the dry-run hand (`transport = "log"`). It encodes exactly
+//! [`DryRunHand`]: the dry-run hand (`transport = "dry-run"`). It encodes exactly
 //! the lines an [`SdhHand`](super::SdhHand) would send, logs them with
 //! `tracing::info!`, keeps the last ones for inspection, and reports
 //! success without any hardware.
@@ -11,14 +11,14 @@ use std::time::Duration;
 
 /// A hand that only logs.
 #[derive(Debug)]
-pub struct LogHand {
+pub struct DryRunHand {
     options: HandOptions,
     lines: Vec<String>,
     limit: usize,
     connected: bool,
 }
 
-impl LogHand {
+impl DryRunHand {
     /// Lines kept by default; older ones are dropped first.
     pub const DEFAULT_LINE_LIMIT: usize = 1024;
 
@@ -28,7 +28,7 @@ impl LogHand {
 
     pub fn with_line_limit(options: HandOptions, limit: usize) -> Result<Self, HandError> {
         options.validate()?;
-        Ok(LogHand { options, lines: Vec::new(), limit: limit.max(1), connected: false })
+        Ok(DryRunHand { options, lines: Vec::new(), limit: limit.max(1), connected: false })
     }
 
     /// The lines "sent" so far, oldest first, each without its `\r\n`
@@ -61,7 +61,7 @@ impl LogHand {
     }
 }
 
-impl Hand for LogHand {
+impl Hand for DryRunHand {
     fn connect(&mut self) -> Result<(), HandError> {
         self.record(Command::Flush)?;
         self.record(Command::Version)?;
@@ -95,7 +95,7 @@ impl Hand for LogHand {
     }
 
     fn name(&self) -> &'static str {
-        "log"
+        "dry-run"
     }
 }
 
@@ -108,7 +108,7 @@ mod tests {
     fn records_the_exact_protocol_lines() {
         let mut o = HandOptions::new([0.0, 10.5, -20.0, 0.0, 0.0, 0.0, 90.0]);
         o.velocity_deg_s = Some([40.0; 7]);
-        let mut h = LogHand::new(o).unwrap();
+        let mut h = DryRunHand::new(o).unwrap();
         assert!(matches!(h.release(), Err(HandError::NotConnected)));
         h.connect().unwrap();
         let r = h.execute(HandCommand::Release).unwrap().unwrap();
@@ -118,12 +118,12 @@ mod tests {
             h.sent_lines(),
             [" ", "ver", "con", "v=40,40,40,40,40,40,40", "p=0,10.5,-20,0,0,0,90", "m", "pos", "stop"]
         );
-        assert_eq!(h.name(), "log");
+        assert_eq!(h.name(), "dry-run");
     }
 
     #[test]
     fn keeps_only_the_newest_lines() {
-        let mut h = LogHand::with_line_limit(HandOptions::new([0.0; 7]), 3).unwrap();
+        let mut h = DryRunHand::with_line_limit(HandOptions::new([0.0; 7]), 3).unwrap();
         for _ in 0..5 {
             h.hold().unwrap();
         }
@@ -135,6 +135,6 @@ mod tests {
     fn refuses_invalid_options() {
         let mut o = HandOptions::new([0.0; 7]);
         o.open_angles_deg[0] = 120.0;
-        assert!(matches!(LogHand::new(o), Err(HandError::Options(_))));
+        assert!(matches!(DryRunHand::new(o), Err(HandError::Options(_))));
     }
 }
