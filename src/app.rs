@@ -12,7 +12,8 @@ use crate::hand::{
 use crate::runtime::decisions::Decision;
 use crate::runtime::Assembly;
 use crate::sources::inject::{CameraInjector, InjectTorque, Injection, InjectionError};
-use crate::sources::scripted::{Pacer, ScriptedTorque, ScriptedVision};
+use crate::sources::pacer::Pacer;
+use crate::sources::scripted::{ScriptedTorque, ScriptedVision};
 use crate::sources::stamps::EpochMap;
 use crate::time::{Clock, SystemClock};
 use crate::torque::{ModelError, TorqueClassifier};

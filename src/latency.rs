@@ -28,7 +28,7 @@ use crate::hand::firmware::{self, ReleaseWatch, SimulatedSdh};
 use crate::hand::{Hand, HandError, SdhHand, SerialTransport};
 use crate::runtime::decisions::Decision;
 use crate::runtime::{Assembly, RunReport};
-use crate::sources::scripted::Pacer;
+use crate::sources::pacer::Pacer;
 use crate::sources::sim::{SimTorque, SimVision};
 use crate::sources::{TorqueItem, TorqueSource, VisionItem, VisionSource};
 use crate::time::{Clock, Timestamp, VirtualClock};

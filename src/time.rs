@@ -66,6 +66,13 @@ pub fn duration_nanos(d: Duration) -> u64 {
 /// A monotonic source of [`Timestamp`]s. Shared by all runtime threads.
 pub trait Clock: Send + Sync {
     fn now(&self) -> Timestamp;
+
+    /// Waits `d` on this clock's time line: the thread sleeps on the
+    /// system clock; a virtual clock moves forward instead, so that a paced
+    /// source on it runs at once and deterministically.
+    fn sleep(&self, d: Duration) {
+        std::thread::sleep(d);
+    }
 }
 
 /// The process's monotonic clock (CLOCK_MONOTONIC through `Instant`), with
@@ -125,6 +132,10 @@ impl VirtualClock {
 impl Clock for VirtualClock {
     fn now(&self) -> Timestamp {
         Timestamp(self.now_ns.load(Ordering::Acquire))
+    }
+
+    fn sleep(&self, d: Duration) {
+        self.advance_by(d);
     }
 }
 

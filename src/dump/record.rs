@@ -274,7 +274,8 @@ pub fn write_scripted_dump(
     start_ns: u64,
     frames: Frames,
 ) -> Result<RecordSummary, DumpError> {
-    use crate::sources::scripted::{Pacer, ScriptedTorque, ScriptedVision};
+    use crate::sources::pacer::Pacer;
+    use crate::sources::scripted::{ScriptedTorque, ScriptedVision};
     let origin = Timestamp::from_nanos(start_ns);
     let s = &config.sources.scripted;
     let torque_period = config.torque.period_ns();

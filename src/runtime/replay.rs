@@ -6,20 +6,19 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use crate::config::Config;
-use crate::domain::TorqueSample;
 use crate::dump::cdr::CdrDecode;
 use crate::dump::file::{DumpError, DumpMessage, DumpReader};
 use crate::dump::ros2::{
-    CameraInfo, Image, JointState, RosMessage, StringMsg, Time, MESSAGE_ENCODING, SCHEMA_ENCODING,
+    CameraInfo, Image, JointState, RosMessage, StringMsg, MESSAGE_ENCODING, SCHEMA_ENCODING,
 };
 use crate::dump::trial::{TrialAnnotation, VisionRecord};
 use crate::fusion::FaultReason;
 use crate::runtime::lockstep::Lockstep;
 use crate::runtime::RunReport;
-use crate::sources::pairing::{FramePairing, Half, Pairing};
-use crate::sources::stamps::{StampDecimator, StampDecision};
+use crate::sources::ingest::{CameraIngest, JointIngest};
+use crate::sources::pairing::Half;
 use crate::time::Timestamp;
-use crate::vision::{ColorEncoding, ColorFrame, DepthEncoding, DepthFrame, VisionPipeline};
+use crate::vision::VisionPipeline;
 
 /// What one replay went through.
 #[derive(Debug, Default)]
@@ -136,9 +135,8 @@ pub fn replay(
     let mut make = Some(make);
     let wall_start = Instant::now();
     let mut images_noted = false;
-    let mut frames = FramePair::new(config.sources.ros2.pair_tolerance_ms * 1_000_000);
-    let mut decimator = StampDecimator::new(config.torque.period_ns());
-    let mut last_sent: Option<Timestamp> = None;
+    let mut camera = CameraIngest::new(config.sources.ros2.pair_tolerance_ms * 1_000_000);
+    let mut joints = JointIngest::new(config.torque.joint_names.clone(), config.torque.period_ns());
     let result = (|| -> Result<(), DumpError> {
         for m in messages.by_ref() {
             let m = match m {
@@ -176,22 +174,14 @@ pub fn replay(
                         Ok(0) | Err(_) => m.log_time_ns,
                         Ok(ns) => ns,
                     };
-                    let time = match decimator.offer(stamp) {
-                        StampDecision::Skip => continue,
-                        StampDecision::Take => at,
-                        // As live: sent no later than the last sample, so the ring refuses it.
-                        StampDecision::Backwards => last_sent.map_or(at, |l| l.min(at)),
-                    };
+                    // The live source's rules (`sources::ingest`), on log time.
+                    let Some(kept) = joints.offer(&js, stamp, at) else { continue };
                     summary.torque_samples += 1;
-                    last_sent = Some(time);
-                    match js.joints_by_name(&config.torque.joint_names) {
-                        Ok(r) => c.torque(
-                            &TorqueSample { time, torques_nm: r.torques_nm, positions_rad: r.positions_rad },
-                            at,
-                        ),
+                    match &kept.reading {
+                        Ok(_) => c.torque(&kept.sample(), at),
                         Err(why) => {
                             // As live: a message without our joints is bad data.
-                            tracing::error!("{}", message_err(dump, &m, why));
+                            tracing::error!("{}", message_err(dump, &m, why.clone()));
                             c.torque_fault(FaultReason::TorqueInvalid, at);
                         }
                     }
@@ -202,10 +192,21 @@ pub fn replay(
                     img.validate().map_err(|e| message_err(dump, &m, e.to_string()))?;
                     match vision.as_deref_mut() {
                         Some(p) => {
-                            let is_color = m.topic() == config.topics.color;
-                            if let Some(v) = frames.offer(p, is_color, &img, dump, &m)? {
-                                summary.frames_processed += 1;
-                                c.vision(v, at);
+                            // Paired as live (`sources::ingest`); the capture's
+                            // time is the colour image's log time, the clock
+                            // the replayed torque samples are on.
+                            let half =
+                                if m.topic() == config.topics.color { Half::Color } else { Half::Depth };
+                            camera.hold(half, &img, at, at).map_err(|e| message_err(dump, &m, e))?;
+                            match camera.resolve(p) {
+                                Some(Ok(v)) => {
+                                    summary.frames_processed += 1;
+                                    c.vision(v, at);
+                                }
+                                // A frame the detector cannot use gives no verdict: the
+                                // FSM sees vision go stale and holds, as live.
+                                Some(Err(e)) => tracing::error!("{}", message_err(dump, &m, e)),
+                                None => {}
                             }
                         }
                         None if !images_noted => {
@@ -221,8 +222,8 @@ pub fn replay(
                 // The camera's own intrinsics replace the configured ones, as live.
                 Role::CameraInfo => {
                     let info: CameraInfo = decode(dump, &m)?;
-                    if let (Some(k), Some(p)) = (info.intrinsics(), vision.as_deref_mut()) {
-                        p.set_intrinsics(k);
+                    if let Some(p) = vision.as_deref_mut() {
+                        camera.camera_info(&info, p);
                     }
                 }
                 Role::Trial => {
@@ -263,77 +264,4 @@ pub fn replay(
         summary.report = c.finish(Timestamp::from_nanos(summary.last_ns));
     }
     result.map(|()| summary)
-}
-
-/// The newest colour and depth image, paired by header stamp as the live
-/// source pairs them (`sources::pairing`: within its tolerance, either
-/// order, the older half of a mismatch dropped). The verdict is stamped with
-/// the colour image's log time, the clock the replayed torque samples are
-/// on. Buffers are kept and refilled, so a long replay does not allocate
-/// per frame.
-struct FramePair {
-    pairing: FramePairing,
-    color: Vec<u8>,
-    color_meta: Option<(Time, u32, u32, usize, ColorEncoding, u64)>,
-    depth: Vec<u8>,
-    depth_meta: Option<(Time, u32, u32, usize, DepthEncoding)>,
-}
-
-impl FramePair {
-    fn new(tolerance_ns: u64) -> Self {
-        let pairing = FramePairing::new(tolerance_ns);
-        FramePair { pairing, color: Vec::new(), color_meta: None, depth: Vec::new(), depth_meta: None }
-    }
-
-    fn offer(
-        &mut self,
-        pipeline: &mut VisionPipeline,
-        is_color: bool,
-        img: &Image<'_>,
-        dump: &Path,
-        m: &DumpMessage,
-    ) -> Result<Option<crate::domain::VisionVerdict>, DumpError> {
-        let (stamp, step) = (img.header.stamp, img.step as usize);
-        if is_color {
-            let enc = ColorEncoding::from_ros(img.encoding).ok_or_else(|| {
-                message_err(dump, m, format!("colour encoding {:?} (rgb8 or bgr8)", img.encoding))
-            })?;
-            self.color.clear();
-            self.color.extend_from_slice(img.data);
-            self.color_meta = Some((stamp, img.width, img.height, step, enc, m.log_time_ns));
-        } else {
-            let enc = DepthEncoding::from_ros(img.encoding).ok_or_else(|| {
-                message_err(dump, m, format!("depth encoding {:?} (16UC1 or 32FC1)", img.encoding))
-            })?;
-            self.depth.clear();
-            self.depth.extend_from_slice(img.data);
-            self.depth_meta = Some((stamp, img.width, img.height, step, enc));
-        }
-        let half = if is_color { Half::Color } else { Half::Depth };
-        match self.pairing.offer(half, stamp.as_nanos()) {
-            Pairing::Incomplete => return Ok(None),
-            Pairing::Stale(Half::Color) => {
-                self.color_meta = None;
-                return Ok(None);
-            }
-            Pairing::Stale(Half::Depth) => {
-                self.depth_meta = None;
-                return Ok(None);
-            }
-            Pairing::Matched => {}
-        }
-        // Each capture is used once.
-        let (Some(c), Some(d)) = (self.color_meta.take(), self.depth_meta.take()) else { return Ok(None) };
-        let color = ColorFrame { width: c.1, height: c.2, step: c.3, encoding: c.4, data: &self.color };
-        let depth = DepthFrame { width: d.1, height: d.2, step: d.3, encoding: d.4, data: &self.depth };
-        match pipeline.process(&color, &depth, Timestamp::from_nanos(c.5)) {
-            Ok(v) => Ok(Some(v)),
-            // A frame the detector cannot use gives no verdict: the FSM sees
-            // vision go stale and holds, as live.
-            Err(e) => {
-                tracing::error!("{}", message_err(dump, m, format!("vision stage: {e}")));
-                Ok(None)
-            }
-        }
-    }
 }

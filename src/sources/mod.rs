@@ -5,7 +5,9 @@
 //! one thread per source. Built in: [`scripted`], a repeating script of
 //! receiver actions (the physics simulator, dumps and ROS 2 come later).
 
+pub mod ingest;
 pub mod inject;
+pub mod pacer;
 pub mod pairing;
 pub mod ros2;
 pub mod scripted;

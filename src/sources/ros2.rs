@@ -24,16 +24,16 @@ use ros2_client::dds::rustdds::{
 use ros2_client::qos::{Durability, History, Reliability};
 use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, QosProfile};
 
-use crate::camera::Intrinsics;
 use crate::config::{Config, Discovery};
 use crate::domain::{TorqueSample, JOINTS};
 use crate::dump::ros2::{CameraInfo, Image, JointState, RosMessage};
 use crate::dump::trial::TrialAnnotation;
-use crate::sources::pairing::{FramePairing, Half, Pairing};
-use crate::sources::stamps::{EpochMap, StampDecimator, StampDecision};
+use crate::sources::ingest::{CameraIngest, JointIngest};
+use crate::sources::pairing::Half;
+use crate::sources::stamps::EpochMap;
 use crate::sources::{TorqueItem, TorqueSource, TrialMarker, VisionItem, VisionSource};
 use crate::time::{Clock, Timestamp};
-use crate::vision::{ColorEncoding, ColorFrame, DepthEncoding, DepthFrame, VisionPipeline};
+use crate::vision::VisionPipeline;
 
 /// A source that has heard nothing this long returns `Idle` (its thread
 /// beats; the FSM's stale limits decide what the silence means).
@@ -295,13 +295,8 @@ pub fn sources(
         joints,
         trials,
         wait: joint_wait,
-        names: config.torque.joint_names.clone(),
-        epoch,
-        decimator: StampDecimator::new(config.torque.period_ns()),
+        live: LiveJoints::new(config, epoch),
         clock: clock.clone(),
-        last_sent: None,
-        trouble: None,
-        latency_us: Vec::with_capacity(LATENCY_SAMPLES),
         _link: link.clone(),
     };
     let vision = Ros2Vision {
@@ -309,15 +304,8 @@ pub fn sources(
         depth,
         info,
         wait: camera_wait,
-        pipeline,
-        epoch,
+        live: LiveCamera::new(config, epoch, pipeline),
         clock,
-        pairing: FramePairing::new(config.sources.ros2.pair_tolerance_ms * 1_000_000),
-        pending_color: None,
-        pending_depth: None,
-        intrinsics: None,
-        processed: RateCounter::default(),
-        trouble: None,
         _link: link,
     };
     Ok((torque, vision))
@@ -414,20 +402,37 @@ pub struct Ros2Torque {
     joints: Reader,
     trials: Reader,
     wait: Waiter,
-    names: [String; JOINTS],
-    epoch: EpochMap,
-    decimator: StampDecimator,
+    live: LiveJoints,
     clock: Arc<dyn Clock>,
-    last_sent: Option<Timestamp>,
-    trouble: Option<String>,
-    latency_us: Vec<f32>,
     _link: Arc<Ros2Link>,
 }
 
-impl Ros2Torque {
+/// The live joint-state and trial path, one raw message at a time and
+/// without DDS: [`Ros2Torque`]'s readers feed it (and a test feeds it a
+/// dump's messages, to compare with replay).
+pub struct LiveJoints {
+    topic: String,
+    epoch: EpochMap,
+    ingest: JointIngest,
+    trouble: Option<String>,
+    latency_us: Vec<f32>,
+}
+
+impl LiveJoints {
+    /// `epoch`: ROS time onto the controller's clock.
+    pub fn new(config: &Config, epoch: EpochMap) -> Self {
+        LiveJoints {
+            topic: config.topics.joint_states.clone(),
+            epoch,
+            ingest: JointIngest::new(config.torque.joint_names.clone(), config.torque.period_ns()),
+            trouble: None,
+            latency_us: Vec::with_capacity(LATENCY_SAMPLES),
+        }
+    }
+
     /// A trial annotation (JSON in a std_msgs/String, times in ROS time).
-    fn trial(&self, raw: &RawSample) -> Result<TrialMarker, String> {
-        let a = TrialAnnotation::from_cdr(&raw.bytes)?;
+    pub fn trial(&self, bytes: &[u8]) -> Result<TrialMarker, String> {
+        let a = TrialAnnotation::from_cdr(bytes)?;
         let local = |ns: u64| {
             i64::try_from(ns)
                 .ok()
@@ -444,19 +449,15 @@ impl Ros2Torque {
         })
     }
 
-    /// The sample to send for one message, if any.
-    fn sample(&mut self, raw: &RawSample, arrival: Timestamp) -> Option<TorqueSample> {
-        let js = match JointState::decode(&raw.bytes) {
+    /// The sample to send for one JointState (CDR), arrived at `arrival`, if any.
+    pub fn sample(&mut self, bytes: &[u8], arrival: Timestamp) -> Option<TorqueSample> {
+        let js = match JointState::decode(bytes) {
             Ok(js) => js,
             Err(e) => {
-                note_trouble(
-                    &mut self.trouble,
-                    Some(format!("undecodable JointState: {e}")),
-                    &self.joints.topic,
-                );
+                note_trouble(&mut self.trouble, Some(format!("undecodable JointState: {e}")), &self.topic);
                 // Bad data is a fault, never a gap to wait out.
                 return Some(TorqueSample {
-                    time: self.last_sent.unwrap_or(arrival),
+                    time: self.ingest.last_sent().unwrap_or(arrival),
                     torques_nm: [f64::NAN; JOINTS],
                     positions_rad: None,
                 });
@@ -467,31 +468,16 @@ impl Ros2Torque {
                 "stamp {} s lies before the controller started",
                 js.header.stamp.as_nanos() as f64 * 1e-9
             );
-            note_trouble(&mut self.trouble, Some(m), &self.joints.topic);
+            note_trouble(&mut self.trouble, Some(m), &self.topic);
             return None;
         };
-        let time = match self.decimator.offer(stamp.as_nanos()) {
-            StampDecision::Skip => return None,
-            StampDecision::Take => stamp,
-            // Sent no later than the last sample, so the ring refuses it.
-            StampDecision::Backwards => self.last_sent.map_or(stamp, |l| l.min(stamp)),
-        };
-        let (torques_nm, positions_rad) = match js.joints_by_name(&self.names) {
-            Ok(r) => (r.torques_nm, r.positions_rad),
-            Err(e) => {
-                note_trouble(&mut self.trouble, Some(e), &self.joints.topic);
-                ([f64::NAN; JOINTS], None)
-            }
-        };
-        if torques_nm.iter().all(|v| !v.is_nan()) {
-            note_trouble(&mut self.trouble, None, &self.joints.topic);
-        }
+        let kept = self.ingest.offer(&js, stamp.as_nanos(), stamp)?;
+        note_trouble(&mut self.trouble, kept.reading.as_ref().err().cloned(), &self.topic);
         if self.latency_us.len() < LATENCY_SAMPLES {
             let ns = arrival.as_nanos() as i128 - stamp.as_nanos() as i128;
             self.latency_us.push(ns as f32 / 1e3);
         }
-        self.last_sent = Some(time);
-        Some(TorqueSample { time, torques_nm, positions_rad })
+        Some(kept.sample())
     }
 }
 
@@ -503,7 +489,7 @@ impl TorqueSource for Ros2Torque {
                 return None;
             }
             if let Some(raw) = self.trials.take() {
-                match self.trial(&raw) {
+                match self.live.trial(&raw.bytes) {
                     Ok(m) => return Some(TorqueItem::Trial(m)),
                     Err(e) => tracing::warn!("ROS 2 {}: {e}; ignored", self.trials.topic),
                 }
@@ -511,7 +497,7 @@ impl TorqueSource for Ros2Torque {
             }
             if let Some(raw) = self.joints.take() {
                 let arrival = self.clock.now();
-                if let Some(s) = self.sample(&raw, arrival) {
+                if let Some(s) = self.live.sample(&raw.bytes, arrival) {
                     return Some(TorqueItem::Sample(s));
                 }
                 continue;
@@ -526,7 +512,7 @@ impl TorqueSource for Ros2Torque {
 impl Drop for Ros2Torque {
     fn drop(&mut self) {
         let s = &self.joints.stats;
-        let l = crate::stats::sorted(self.latency_us.iter().map(|&us| f64::from(us)).collect());
+        let l = crate::stats::sorted(self.live.latency_us.iter().map(|&us| f64::from(us)).collect());
         let q = |p: f64| crate::stats::percentile(&l, p).unwrap_or(f64::NAN);
         tracing::info!(
             "ROS 2 {}: {} messages from {} writer(s), {} lost; {} samples to the ring; stamp-to-intake latency \
@@ -542,132 +528,101 @@ impl Drop for Ros2Torque {
     }
 }
 
-/// One image waiting for its partner.
-struct Pending {
-    raw: RawSample,
-    stamp: Timestamp,
-    arrival: Timestamp,
-}
-
 /// Colour and depth images, paired by stamp, through the vision pipeline.
 pub struct Ros2Vision {
     color: Reader,
     depth: Reader,
     info: Reader,
     wait: Waiter,
-    pipeline: VisionPipeline,
-    epoch: EpochMap,
+    live: LiveCamera,
     clock: Arc<dyn Clock>,
-    pairing: FramePairing,
-    pending_color: Option<Pending>,
-    pending_depth: Option<Pending>,
-    intrinsics: Option<Intrinsics>,
-    /// Frames through the detector, by frame time.
-    processed: RateCounter,
-    trouble: Option<String>,
     _link: Arc<Ros2Link>,
 }
 
-/// The stamp of an Image, without keeping the decoded borrow.
-fn image_stamp(raw: &RawSample) -> Result<i64, String> {
-    Image::decode(&raw.bytes)
-        .map(|i| i.header.stamp.as_nanos())
-        .map_err(|e| format!("undecodable Image: {e}"))
+/// The live camera path, one raw message at a time and without DDS:
+/// [`Ros2Vision`]'s readers feed it (and a test feeds it a dump's
+/// messages, to compare with replay).
+pub struct LiveCamera {
+    topics: [String; 3],
+    epoch: EpochMap,
+    ingest: CameraIngest,
+    pipeline: VisionPipeline,
+    /// Frames through the detector, by frame time.
+    processed: RateCounter,
+    trouble: Option<String>,
 }
 
-impl Ros2Vision {
-    /// Takes everything waiting; the newest image of each stream is kept.
-    fn drain(&mut self) {
-        while let Some(raw) = self.info.take() {
-            match CameraInfo::decode(&raw.bytes) {
-                Ok(ci) => {
-                    if let Some(k) = ci.intrinsics().filter(|&k| self.intrinsics != Some(k)) {
-                        tracing::info!("ROS 2 {}: camera intrinsics {k:?}", self.info.topic);
-                        self.pipeline.set_intrinsics(k);
-                        self.intrinsics = Some(k);
-                    }
-                }
-                Err(e) => tracing::warn!("ROS 2 {}: undecodable CameraInfo: {e}", self.info.topic),
-            }
-        }
-        for is_color in [true, false] {
-            loop {
-                let reader = if is_color { &mut self.color } else { &mut self.depth };
-                let Some(raw) = reader.take() else { break };
-                let arrival = self.clock.now();
-                let topic = reader.topic.clone();
-                let stamp = match image_stamp(&raw) {
-                    Ok(ns) => self.epoch.local(ns),
-                    Err(e) => {
-                        note_trouble(&mut self.trouble, Some(e), &topic);
-                        continue;
-                    }
-                };
-                let Some(stamp) = stamp else { continue };
-                let (slot, half) = if is_color {
-                    (&mut self.pending_color, Half::Color)
-                } else {
-                    (&mut self.pending_depth, Half::Depth)
-                };
-                *slot = Some(Pending { raw, stamp, arrival });
-                self.pairing.hold(half, stamp.as_nanos() as i64);
-            }
+impl LiveCamera {
+    pub fn new(config: &Config, epoch: EpochMap, pipeline: VisionPipeline) -> Self {
+        let t = &config.topics;
+        LiveCamera {
+            topics: [t.color.clone(), t.depth.clone(), t.camera_info.clone()],
+            epoch,
+            ingest: CameraIngest::new(config.sources.ros2.pair_tolerance_ms * 1_000_000),
+            pipeline,
+            processed: RateCounter::default(),
+            trouble: None,
         }
     }
 
-    /// The verdict of the pending pair, if they are one capture
-    /// (`sources::pairing`, the policy replay follows too).
-    fn process_pair(&mut self) -> Option<crate::domain::VisionVerdict> {
-        match self.pairing.resolve() {
-            Pairing::Incomplete => return None,
-            Pairing::Stale(Half::Color) => {
-                self.pending_color = None;
-                return None;
+    /// A CameraInfo (CDR): its intrinsics replace the configured ones.
+    pub fn camera_info(&mut self, bytes: &[u8]) {
+        match CameraInfo::decode(bytes) {
+            Ok(ci) => {
+                if let Some(k) = self.ingest.camera_info(&ci, &mut self.pipeline) {
+                    tracing::info!("ROS 2 {}: camera intrinsics {k:?}", self.topics[2]);
+                }
             }
-            Pairing::Stale(Half::Depth) => {
-                self.pending_depth = None;
-                return None;
-            }
-            Pairing::Matched => {}
+            Err(e) => tracing::warn!("ROS 2 {}: undecodable CameraInfo: {e}", self.topics[2]),
         }
-        let (c, d) = (self.pending_color.take()?, self.pending_depth.take()?);
-        let topic = self.color.topic.clone();
-        let result = (|| {
-            let ci = Image::decode(&c.raw.bytes).map_err(|e| format!("undecodable Image: {e}"))?;
-            let di = Image::decode(&d.raw.bytes).map_err(|e| format!("undecodable Image: {e}"))?;
-            let ce = ColorEncoding::from_ros(ci.encoding)
-                .ok_or_else(|| format!("colour encoding {:?} (rgb8 or bgr8)", ci.encoding))?;
-            let de = DepthEncoding::from_ros(di.encoding)
-                .ok_or_else(|| format!("depth encoding {:?} (16UC1 or 32FC1)", di.encoding))?;
-            if ci.is_bigendian != 0 || di.is_bigendian != 0 {
-                return Err("big-endian images are not supported".to_string());
+    }
+
+    /// Holds a colour or depth Image (CDR), arrived at `arrival`, as its
+    /// stream's newest; [`verdict`](Self::verdict) pairs what is held.
+    pub fn image(&mut self, half: Half, bytes: &[u8], arrival: Timestamp) {
+        let held = Image::decode(bytes).map_err(|e| format!("undecodable Image: {e}")).and_then(|img| {
+            // A stamp before the controller started is no capture of this run.
+            match self.epoch.local(img.header.stamp.as_nanos()) {
+                Some(stamp) => self.ingest.hold(half, &img, stamp, arrival),
+                None => Ok(()),
             }
-            let color = ColorFrame {
-                width: ci.width,
-                height: ci.height,
-                step: ci.step as usize,
-                encoding: ce,
-                data: ci.data,
-            };
-            let depth = DepthFrame {
-                width: di.width,
-                height: di.height,
-                step: di.step as usize,
-                encoding: de,
-                data: di.data,
-            };
-            self.pipeline.process(&color, &depth, c.stamp).map_err(|e| format!("vision stage: {e}"))
-        })();
-        match result {
+        });
+        if let Err(e) = held {
+            let topic = if half == Half::Color { &self.topics[0] } else { &self.topics[1] };
+            note_trouble(&mut self.trouble, Some(e), topic);
+        }
+    }
+
+    /// The verdict of the held pair, if they are one capture
+    /// (`sources::ingest`, as replay makes it).
+    pub fn verdict(&mut self) -> Option<crate::domain::VisionVerdict> {
+        match self.ingest.resolve(&mut self.pipeline)? {
             Ok(v) => {
-                note_trouble(&mut self.trouble, None, &topic);
-                self.processed.observe(c.stamp);
-                Some(v.received_at(c.arrival.max(d.arrival)))
+                note_trouble(&mut self.trouble, None, &self.topics[0]);
+                self.processed.observe(v.frame_time);
+                Some(v)
             }
             Err(m) => {
                 // No verdict: vision goes stale and the FSM holds.
-                note_trouble(&mut self.trouble, Some(m), &topic);
+                note_trouble(&mut self.trouble, Some(m), &self.topics[0]);
                 None
+            }
+        }
+    }
+}
+
+impl Ros2Vision {
+    /// Takes everything waiting: the camera's intrinsics, and the newest
+    /// image of each stream held for pairing.
+    fn drain(&mut self) {
+        while let Some(raw) = self.info.take() {
+            self.live.camera_info(&raw.bytes);
+        }
+        for half in [Half::Color, Half::Depth] {
+            loop {
+                let reader = if half == Half::Color { &mut self.color } else { &mut self.depth };
+                let Some(raw) = reader.take() else { break };
+                self.live.image(half, &raw.bytes, self.clock.now());
             }
         }
     }
@@ -681,7 +636,7 @@ impl VisionSource for Ros2Vision {
                 return None;
             }
             self.drain();
-            if let Some(v) = self.process_pair() {
+            if let Some(v) = self.live.verdict() {
                 return Some(VisionItem::Verdict(v));
             }
             if !self.wait.wait_until(idle_at) {
@@ -705,8 +660,8 @@ impl Drop for Ros2Vision {
             d.received.count,
             d.received.rate_hz(),
             d.lost,
-            self.processed.count,
-            self.processed.rate_hz()
+            self.live.processed.count,
+            self.live.processed.rate_hz()
         );
     }
 }

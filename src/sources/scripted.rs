@@ -11,13 +11,13 @@
 //! the same configuration produce the same stream. The physics simulator
 //! (src/sim/, a later issue) replaces this as the realistic source.
 
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 
 use crate::config::ScriptedConfig;
 use crate::domain::{ActionClass, TorqueSample, VisionVerdict, JOINTS};
+use crate::sources::pacer::Pacer;
 use crate::sources::{TorqueItem, TorqueSource, TrialMarker, VisionItem, VisionSource};
-use crate::time::{Clock, SystemClock, Timestamp};
+use crate::time::Timestamp;
 
 /// Per-joint torque baseline (N·m) and scale of the template directions.
 /// Equal to the fixture model's normalisation (training/make_fixture_models.py).
@@ -126,60 +126,6 @@ fn gaussian(seed: u64, index: u64, joint: u64) -> f64 {
     crate::rng::SplitMix64::at(seed, joint, index).gaussian()
 }
 
-/// Sleeps until each item's scheduled time on the system clock. Falling
-/// more than a period behind skips ahead (the skipped samples become a gap
-/// downstream) rather than bursting stale data.
-pub struct Pacer {
-    clock: Option<Arc<SystemClock>>,
-    start: Timestamp,
-    period_ns: u64,
-    index: u64,
-    pub overruns: u64,
-}
-
-impl Pacer {
-    /// Paced on `clock`, the first item at `start`.
-    pub fn realtime(clock: Arc<SystemClock>, start: Timestamp, period_ns: u64) -> Self {
-        Pacer { clock: Some(clock), start, period_ns, index: 0, overruns: 0 }
-    }
-
-    /// Not paced: items come as fast as they are asked for (tests, benches).
-    pub fn unpaced(start: Timestamp, period_ns: u64) -> Self {
-        Pacer { clock: None, start, period_ns, index: 0, overruns: 0 }
-    }
-
-    /// Waits for the next slot; returns its index and time, or `None` on stop.
-    pub fn wait_next(&mut self, stop: &AtomicBool) -> Option<(u64, Timestamp)> {
-        let mut due = Timestamp::from_nanos(self.start.as_nanos() + self.index * self.period_ns);
-        if let Some(clock) = &self.clock {
-            let now = clock.now();
-            if now.saturating_since(due).as_nanos() as u64 > self.period_ns {
-                let behind = (now.as_nanos() - self.start.as_nanos()) / self.period_ns;
-                self.overruns += behind - self.index;
-                self.index = behind;
-                due = Timestamp::from_nanos(self.start.as_nanos() + self.index * self.period_ns);
-            }
-            loop {
-                if stop.load(Ordering::Relaxed) {
-                    return None;
-                }
-                let now = clock.now();
-                if now >= due {
-                    break;
-                }
-                // Short naps so a stop request is seen within 20 ms.
-                let left = due.saturating_since(now).min(std::time::Duration::from_millis(20));
-                std::thread::sleep(left);
-            }
-        } else if stop.load(Ordering::Relaxed) {
-            return None;
-        }
-        let i = self.index;
-        self.index += 1;
-        Some((i, due))
-    }
-}
-
 /// The scripted arm: joint torques at the configured rate plus trial markers.
 pub struct ScriptedTorque {
     script: Script,
@@ -249,6 +195,7 @@ impl VisionSource for ScriptedVision {
 mod tests {
     use super::*;
     use crate::config::{parse, DEFAULT_CONFIG_TOML};
+    use std::sync::atomic::Ordering;
 
     fn cfg() -> ScriptedConfig {
         parse(DEFAULT_CONFIG_TOML, "default").unwrap().sources.scripted

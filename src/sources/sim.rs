@@ -15,7 +15,7 @@ use crate::sim::render::scene::Renderer;
 use crate::sim::session::Session;
 use crate::sim::world::World;
 use crate::sources::inject::CameraInjector;
-use crate::sources::scripted::Pacer;
+use crate::sources::pacer::Pacer;
 use crate::sources::{TorqueItem, TorqueSource, TrialMarker, VisionItem, VisionSource};
 use crate::time::Timestamp;
 use crate::vision::{ColorFrame, DepthFrame, VisionPipeline};
