@@ -11,6 +11,7 @@ use super::output::OutputForm;
 use crate::app::AppError;
 use crate::config::{SimWorld, SubjectGroup};
 use crate::domain::{ActionClass, FusionMode};
+use crate::sim::render::scene::HandLook;
 use crate::sim::world::Factor;
 
 /// Real-time robot-to-human object handover controller (Kinova Gen3 + Schunk SDH).
@@ -272,6 +273,9 @@ pub enum SimCommand {
         /// Short for --world shifted: an evaluation outside every training range.
         #[arg(long, conflicts_with = "world")]
         shifted: bool,
+        /// The receivers' hands in the rendered frames (with --frames).
+        #[arg(long, value_enum, default_value = "capsules")]
+        hands: HandLook,
     },
     /// Render image training sets: images/NAME.png (RGB), images/NAME.xml
     /// (Pascal VOC as labelImg writes it: thumb_tip, finger_tip, object),
@@ -297,6 +301,9 @@ pub enum SimCommand {
         /// Write into a folder that is not empty.
         #[arg(long)]
         force: bool,
+        /// The receivers' hands.
+        #[arg(long, value_enum, default_value = "capsules")]
+        hands: HandLook,
         /// Folder to write into.
         #[arg(long, short)]
         out: PathBuf,
@@ -473,13 +480,27 @@ pub fn dispatch(command: Command) -> Result<(), AppError> {
             trials,
             world,
             shifted,
+            hands,
         }) => {
             let world = if shifted { SimWorld::Shifted } else { world };
-            super::sim_session(config, subjects, repeats, seed, out, frames, trials, world)
+            super::sim_session(config, subjects, repeats, seed, out, frames, trials, world, hands)
         }
-        Command::Sim(SimCommand::Images { subjects, repeats, every, seed, sample, force, out, config }) => {
-            super::sim_images(config, subjects, super::ImageArgs { repeats, every, seed, sample, force }, out)
-        }
+        Command::Sim(SimCommand::Images {
+            subjects,
+            repeats,
+            every,
+            seed,
+            sample,
+            force,
+            hands,
+            out,
+            config,
+        }) => super::sim_images(
+            config,
+            subjects,
+            super::ImageArgs { repeats, every, seed, sample, force, hands },
+            out,
+        ),
         Command::Sim(SimCommand::Windows { subjects, repeats, seed, out, config, world, only, raw }) => {
             super::sim_windows(config, subjects, repeats, seed, out, (world, only, raw))
         }

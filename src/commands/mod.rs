@@ -261,6 +261,7 @@ pub fn sim_session(
     frames: bool,
     trials: Option<u32>,
     world_name: config::SimWorld,
+    hands: crate::sim::render::scene::HandLook,
 ) -> Result<(), AppError> {
     use crate::sim::receiver::Subject;
     use crate::sim::render::scene::{ObjectChoice, Renderer};
@@ -279,7 +280,8 @@ pub fn sim_session(
         session.trials.truncate(n as usize);
     }
     let camera = crate::sim::render::Camera::from_config(&c.camera);
-    let renderer = Renderer::new(camera, seed, ObjectChoice::PerTrial, c.object.mass_kg);
+    let renderer =
+        Renderer { hands, ..Renderer::new(camera, seed, ObjectChoice::PerTrial, c.object.mass_kg) };
     let dump_frames =
         frames.then_some(crate::dump::session::DumpFrames { renderer: &renderer, threads: RENDER_THREADS });
     let bar = frames.then(|| {
@@ -335,6 +337,7 @@ pub struct ImageArgs {
     pub seed: u64,
     pub sample: bool,
     pub force: bool,
+    pub hands: crate::sim::render::scene::HandLook,
 }
 
 /// `handover sim images`: a rendered image training set.
@@ -356,7 +359,10 @@ pub fn sim_images(
     let session = crate::sim::session::Session::new(&subjects, a.repeats, c.object.mass_kg, a.seed)
         .map_err(crate::sim::SimError::from)?;
     let camera = crate::sim::render::Camera::from_config(&c.camera);
-    let renderer = Renderer::new(camera, a.seed, ObjectChoice::PerTrial, c.object.mass_kg);
+    let renderer = Renderer {
+        hands: a.hands,
+        ..Renderer::new(camera, a.seed, ObjectChoice::PerTrial, c.object.mass_kg)
+    };
     let (frames, kinds) = if a.sample {
         let (f, k) = images::sample_frames(&session, c.vision.rate_hz);
         (f, Some(k))

@@ -16,6 +16,7 @@
 //! from. Every random draw comes from `SplitMix64::at(seed, stream, frame)`,
 //! so a frame can be reproduced alone.
 
+pub mod mesh;
 pub mod scene;
 
 use nalgebra::{Matrix3, Vector3};
@@ -51,6 +52,12 @@ pub enum Shape {
         c: V3,
         axes: Matrix3<f64>,
         half: V3,
+    },
+    /// One triangle of a mesh, with its vertices' normals (interpolated
+    /// over the face: smooth shading).
+    Triangle {
+        p: [V3; 3],
+        n: [V3; 3],
     },
 }
 
@@ -113,6 +120,7 @@ impl Shape {
                 }
                 (t0 <= t1 && t0 > T_MIN).then(|| (t0, axes.column(axis) * sign))
             }
+            Shape::Triangle { p, n } => triangle(o, d, &p, &n),
         }
     }
 
@@ -123,8 +131,42 @@ impl Shape {
             Shape::Capsule { a, b, r } => ((a + b) / 2.0, (b - a).norm() / 2.0 + r),
             Shape::Cylinder { a, b, r } => ((a + b) / 2.0, ((b - a).norm() / 2.0).hypot(r)),
             Shape::Cuboid { c, half, .. } => (c, half.norm()),
+            Shape::Triangle { p, .. } => {
+                let c = (p[0] + p[1] + p[2]) / 3.0;
+                (c, p.iter().map(|q| (q - c).norm()).fold(0.0, f64::max))
+            }
         }
     }
+}
+
+/// Möller-Trumbore: the ray's hit on the triangle, both faces, with the
+/// normal interpolated from the vertices' and turned toward the ray.
+fn triangle(o: &V3, d: &V3, p: &[V3; 3], n: &[V3; 3]) -> Option<(f64, V3)> {
+    let (e1, e2) = (p[1] - p[0], p[2] - p[0]);
+    let q = d.cross(&e2);
+    let det = e1.dot(&q);
+    if det.abs() < 1e-15 {
+        return None;
+    }
+    let inv = 1.0 / det;
+    let s = o - p[0];
+    let u = s.dot(&q) * inv;
+    if !(0.0..=1.0).contains(&u) {
+        return None;
+    }
+    let r = s.cross(&e1);
+    let v = d.dot(&r) * inv;
+    if v < 0.0 || u + v > 1.0 {
+        return None;
+    }
+    let t = e2.dot(&r) * inv;
+    if t <= T_MIN {
+        return None;
+    }
+    let normal = (n[0] * (1.0 - u - v) + n[1] * u + n[2] * v)
+        .try_normalize(1e-12)
+        .unwrap_or_else(|| e1.cross(&e2).normalize());
+    Some((t, if normal.dot(d) > 0.0 { -normal } else { normal }))
 }
 
 fn sphere(o: &V3, d: &V3, c: &V3, r: f64) -> Option<(f64, V3)> {
@@ -350,18 +392,23 @@ fn cast(k: &Intrinsics, prims: &[Primitive], normals: bool) -> Cast {
     c
 }
 
-/// How many of the image's pixels see `shape` when nothing else is in the
-/// way: the denominator of a label's visible fraction.
-pub fn silhouette_pixels(k: &Intrinsics, shape: &Shape) -> u32 {
-    let Some((i0, i1, j0, j1)) = screen_rect(k, shape) else { return 0 };
+/// How many of the image's pixels see any of `shapes` when nothing else is
+/// in the way: the denominator of a label's visible fraction (a label may
+/// be one solid or many triangles).
+pub fn silhouette_pixels(k: &Intrinsics, shapes: &[Shape]) -> u32 {
     let o = V3::zeros();
-    let mut n = 0;
-    for j in j0..j1 {
-        for i in i0..i1 {
-            n += u32::from(shape.intersect(&o, &k.ray(i, j)).is_some());
+    let mut seen = std::collections::BTreeSet::new();
+    for shape in shapes {
+        let Some((i0, i1, j0, j1)) = screen_rect(k, shape) else { continue };
+        for j in j0..j1 {
+            for i in i0..i1 {
+                if !seen.contains(&(j, i)) && shape.intersect(&o, &k.ray(i, j)).is_some() {
+                    seen.insert((j, i));
+                }
+            }
         }
     }
-    n
+    seen.len() as u32
 }
 
 /// Pixel range [i0, i1) x [j0, j1) that can see the shape: the projected
@@ -508,6 +555,21 @@ mod tests {
 
     fn close(a: f64, b: f64, tol: f64) -> bool {
         (a - b).abs() <= tol
+    }
+
+    #[test]
+    fn a_triangle_is_hit_inside_from_either_side_and_missed_outside() {
+        let p = [V3::new(-0.1, -0.1, 1.0), V3::new(0.1, -0.1, 1.0), V3::new(0.0, 0.1, 1.0)];
+        let n = [V3::new(0.0, 0.0, 1.0); 3];
+        let tri = Shape::Triangle { p, n };
+        let (t, nrm) = tri.intersect(&V3::zeros(), &V3::new(0.0, 0.0, 1.0)).unwrap();
+        assert!((t - 1.0).abs() < 1e-12);
+        assert!((nrm - V3::new(0.0, 0.0, -1.0)).norm() < 1e-12, "the normal faces the ray");
+        let (t, _) = tri.intersect(&V3::new(0.0, 0.0, 2.0), &V3::new(0.0, 0.0, -1.0)).unwrap();
+        assert!((t - 1.0).abs() < 1e-12, "the back face is hit too");
+        assert!(tri.intersect(&V3::zeros(), &V3::new(0.2, 0.0, 1.0)).is_none());
+        let (c, r) = tri.bounds();
+        assert!(p.iter().all(|q| (q - c).norm() <= r + 1e-12));
     }
 
     #[test]

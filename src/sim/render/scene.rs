@@ -23,6 +23,7 @@
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
+use super::mesh::{HandMesh, JointTarget, Side, DIGIT_JOINTS};
 use super::{
     render, Backdrop, Camera, Frame, Intrinsics, Light, Pattern, Primitive, Scene, Sensor, Shape, V3,
 };
@@ -192,6 +193,11 @@ pub struct HandModel {
     /// Phalanx lengths (proximal, middle, distal) and radius, thumb first
     /// (the thumb's are metacarpal, proximal, distal).
     pub fingers: [([f64; 3], f64); 5],
+    /// The subject's hand size relative to the nominal one.
+    pub scale: f64,
+    /// Receives with the right hand (drawn so with the mesh look; the
+    /// capsule hand is always the left one, as the shipped SSD learned).
+    pub right_handed: bool,
 }
 
 impl HandModel {
@@ -213,6 +219,8 @@ impl HandModel {
         let sleeve =
             (r.uniform() < 0.6).then(|| [r.range(0.05, 0.8), r.range(0.05, 0.8), r.range(0.05, 0.8)]);
         let f = |l: [f64; 3], rad: f64| (l.map(|x| x * s), rad * s);
+        // Drawn last, so that the looks drawn before keep their values.
+        let right_handed = r.uniform() < 0.5;
         HandModel {
             skin,
             sleeve,
@@ -226,6 +234,8 @@ impl HandModel {
                 f([0.043, 0.026, 0.021], 0.0088),
                 f([0.034, 0.019, 0.019], 0.0078),
             ],
+            scale: s,
+            right_handed,
         }
     }
 }
@@ -376,16 +386,51 @@ impl Curve {
     }
 }
 
+/// What the receiver's hand is made of in the picture.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum HandLook {
+    /// Capsule phalanges and a box palm: what the shipped SSD learned from.
+    #[default]
+    Capsules,
+    /// The WebXR generic hand, a skinned mesh (`render::mesh`), posed on
+    /// the same grasp.
+    Mesh,
+}
+
 /// The hand's solids (object frame, relative to the object's centre) and
 /// the five tip points (ends of the distal phalanges).
-fn hand_prims(m: &HandModel, style: &Style, kind: ObjectKind, st: &HandState) -> (Vec<Primitive>, [V3; 5]) {
+fn hand_prims(
+    m: &HandModel,
+    style: &Style,
+    kind: ObjectKind,
+    st: &HandState,
+    look: HandLook,
+) -> (Vec<Primitive>, [V3; 5]) {
     let (hx, hz, exp) = kind.section();
     let grow = (1.0 - st.closure) * 0.05;
     let open_by = |digit: usize| (1.0 - st.closure) * (50f64 + 10.0 * digit as f64).to_radians();
-    let spacing = m.palm_width / 4.0;
+    // The mesh's own bones, at the subject's size: the fingers are laid out
+    // with the lengths the mesh will have.
+    let mesh = match look {
+        HandLook::Mesh => HandMesh::get(Side::Left).ok(),
+        HandLook::Capsules => None,
+    };
+    let mut m = m.clone();
+    let mut spacing = m.palm_width / 4.0;
+    if let Some(mesh) = mesh {
+        let lengths = mesh.bone_lengths();
+        for (d, f) in m.fingers.iter_mut().enumerate() {
+            f.0 = lengths[d].map(|l| l * m.scale);
+        }
+        let knuckle = |d: usize| mesh.bind_position(mesh.joint(DIGIT_JOINTS[d][1]).unwrap_or(0));
+        spacing = (knuckle(1) - knuckle(4)).norm() / 3.0 * m.scale;
+    }
+    let m = &m;
     let mut prims = Vec::with_capacity(24);
     let mut tips = [V3::zeros(); 5];
     let mut knuckles = Vec::with_capacity(4);
+    // Each digit's joint points from the knuckle to the tip (the mesh's targets).
+    let mut chains: [Vec<V3>; 5] = Default::default();
     let cap =
         |a: V3, b: V3, r: f64, id: u16| Primitive { shape: Shape::Capsule { a, b, r }, albedo: m.skin, id };
     // Fingers: tip first, then back along the curve.
@@ -408,6 +453,7 @@ fn hand_prims(m: &HandModel, style: &Style, kind: ObjectKind, st: &HandState) ->
         prims.push(cap(p2, p3, r * 0.9, ID_FINGER_TIP + digit as u16 - 1));
         tips[digit] = p3;
         knuckles.push(p0);
+        chains[digit] = vec![p0, p1, p2, p3];
     }
     // Palm: behind the object, its distal edge at the knuckles, fingers along +x.
     let mean_k = knuckles.iter().sum::<V3>() / knuckles.len() as f64;
@@ -442,6 +488,13 @@ fn hand_prims(m: &HandModel, style: &Style, kind: ObjectKind, st: &HandState) ->
     prims.push(cap(p1, p2, r, ID_HAND));
     prims.push(cap(p2, p3, r * 0.92, ID_THUMB_TIP));
     tips[0] = p3;
+    chains[0] = vec![base, p1, p2, p3];
+    if let Some(mesh) = mesh {
+        // The skinned hand on the same joints, in place of the capsules and the box.
+        let side = if m.right_handed { Side::Right } else { Side::Left };
+        prims =
+            mesh_hand(HandMesh::get(side).unwrap_or(mesh), m, &chains, &Matrix3::from_columns(&[f, s, n]));
+    }
     // Forearm: from the wrist away from the camera, toward the receiver.
     let wrist = palm_c - f * (m.palm_len / 2.0);
     let along = V3::new(-0.55, 0.12, 0.83).normalize();
@@ -465,15 +518,82 @@ fn hand_prims(m: &HandModel, style: &Style, kind: ObjectKind, st: &HandState) ->
         let (x, z) = c.at(tip.x.atan2(tip.z));
         shift += V3::new(x - tip.x, 0.0, z - tip.z) * st.touch;
     }
-    let place = |p: V3| yaw * p + shift;
+    // A right hand is the left one's mirror image across the object's
+    // vertical plane (x = 0 in the object frame; the objects are symmetric).
+    let mirror = look == HandLook::Mesh && m.right_handed;
+    let flip = |p: V3| if mirror { V3::new(-p.x, p.y, p.z) } else { p };
+    let place = |p: V3| flip(yaw * p + shift);
+    let turn = |v: V3| flip(yaw * v);
     for p in &mut prims {
         p.shape = match p.shape {
             Shape::Capsule { a, b, r } => Shape::Capsule { a: place(a), b: place(b), r },
+            // Never mirrored: only the mesh look has right hands.
             Shape::Cuboid { c, axes, half } => Shape::Cuboid { c: place(c), axes: yaw.matrix() * axes, half },
+            Shape::Triangle { p, n } => Shape::Triangle { p: p.map(place), n: n.map(turn) },
             other => other,
         };
     }
     (prims, tips.map(place))
+}
+
+/// The mesh hand's triangles with its joints on `chains` (per digit, the
+/// knuckle to the tip; the thumb's metacarpal base first) and its palm
+/// turned to `palm` (columns: toward the fingers, toward the thumb, out of
+/// the palm). The wrist and the metacarpals' bases follow the palm rigidly.
+fn mesh_hand(mesh: &HandMesh, m: &HandModel, chains: &[Vec<V3>; 5], palm: &Matrix3<f64>) -> Vec<Primitive> {
+    if mesh.side == Side::Right {
+        // The scene lays out a left hand: the right mesh goes on its mirror
+        // image, and comes back mirrored (the caller mirrors the whole hand).
+        let x = Matrix3::from_diagonal(&V3::new(-1.0, 1.0, 1.0));
+        let chains = chains.clone().map(|c| c.into_iter().map(|p| x * p).collect());
+        let mut prims = mesh_hand_on(mesh, m, &chains, &(x * palm));
+        for p in &mut prims {
+            if let Shape::Triangle { p, n } = &mut p.shape {
+                *p = p.map(|q| x * q);
+                *n = n.map(|v| x * v);
+            }
+        }
+        return prims;
+    }
+    mesh_hand_on(mesh, m, chains, palm)
+}
+
+/// [`mesh_hand`] for a mesh whose palm frame has `palm`'s handedness.
+fn mesh_hand_on(
+    mesh: &HandMesh,
+    m: &HandModel,
+    chains: &[Vec<V3>; 5],
+    palm: &Matrix3<f64>,
+) -> Vec<Primitive> {
+    let (origin, bind_palm) = mesh.palm_frame();
+    let base = palm * bind_palm.transpose();
+    let knuckle_mean = chains[1..].iter().map(|c| c[0]).sum::<V3>() / 4.0;
+    let rigid = |p: V3| knuckle_mean + base * ((p - origin) * m.scale);
+    let mut targets: Vec<JointTarget> = (0..mesh.joint_count())
+        .map(|j| JointTarget { position: rigid(mesh.bind_position(j)), rotation: base })
+        .collect();
+    let mut ids = vec![ID_HAND; mesh.joint_count()];
+    for (d, chain) in chains.iter().enumerate() {
+        let names = DIGIT_JOINTS[d];
+        let idx: Vec<usize> = names.iter().map(|n| mesh.joint(n).unwrap_or(0)).collect();
+        // The joints the chain places: the last four (the fingers' metacarpal stays rigid).
+        let placed = &idx[idx.len() - 4..];
+        for (k, &j) in placed.iter().enumerate() {
+            targets[j].position = chain[k];
+        }
+        // Each bone aimed at its child's target, from the metacarpal on.
+        for w in idx.windows(2) {
+            let to = targets[w[1]].position - targets[w[0]].position;
+            targets[w[0]].rotation = mesh.aim(&base, w[0], w[1], &to);
+        }
+        let tip = idx[idx.len() - 1];
+        targets[tip].rotation = targets[idx[idx.len() - 2]].rotation;
+        let label = if d == 0 { ID_THUMB_TIP } else { ID_FINGER_TIP + d as u16 - 1 };
+        for &j in &idx[idx.len() - 2..] {
+            ids[j] = label;
+        }
+    }
+    mesh.triangles(&targets, m.scale, |j| ids[j], m.skin)
 }
 
 /// A pixel box, inclusive pixel indices (0-based).
@@ -564,6 +684,8 @@ pub struct Renderer {
     pub seed: u64,
     pub objects: ObjectChoice,
     pub weight_n: f64,
+    /// What the receivers' hands are made of.
+    pub hands: HandLook,
 }
 
 const STREAM_TRIAL: u64 = 0x7A1A;
@@ -571,7 +693,13 @@ const STREAM_LOOK: u64 = 0x100C;
 
 impl Renderer {
     pub fn new(camera: Camera, seed: u64, objects: ObjectChoice, object_mass_kg: f64) -> Renderer {
-        Renderer { camera, seed, objects, weight_n: object_mass_kg * crate::arm::GRAVITY_MPS2 }
+        Renderer {
+            camera,
+            seed,
+            objects,
+            weight_n: object_mass_kg * crate::arm::GRAVITY_MPS2,
+            hands: HandLook::Capsules,
+        }
     }
 
     pub fn object_kind(&self, trial: Option<&Trial>) -> ObjectKind {
@@ -598,7 +726,7 @@ impl Renderer {
             let tau = t_s - tr.start_s - tr.timeline.action_start_s();
             if let Some(st) = hand_state(tr, &style, tau, self.weight_n) {
                 let model = HandModel::of(&tr.subject);
-                let (hand, t) = hand_prims(&model, &style, kind, &st);
+                let (hand, t) = hand_prims(&model, &style, kind, &st, self.hands);
                 prims.extend(hand.into_iter().map(|mut p| {
                     p.shape = translate(p.shape, o);
                     p
@@ -607,15 +735,17 @@ impl Renderer {
             }
         }
         let grasped = trial.is_some_and(|tr| tr.grasped_at(t_s));
-        let mut tip_silhouettes = [0; 5];
+        // Each distal phalanx's solids (one capsule, or the mesh's triangles).
+        let mut tip_shapes: [Vec<Shape>; 5] = Default::default();
         for p in &prims {
             let digit = match p.id {
                 ID_THUMB_TIP => 0,
                 id if (ID_FINGER_TIP..ID_FINGER_TIP + 4).contains(&id) => usize::from(id - ID_FINGER_TIP) + 1,
                 _ => continue,
             };
-            tip_silhouettes[digit] = super::silhouette_pixels(&self.camera.color, &p.shape);
+            tip_shapes[digit].push(p.shape);
         }
+        let tip_silhouettes = tip_shapes.map(|s| super::silhouette_pixels(&self.camera.color, &s));
         let (backdrop, light, sensor) = self.look(index);
         let truth = Truth3d { grasped, object: kind, object_center: o, tips, tip_silhouettes };
         (Scene { prims, backdrop, light, sensor }, truth)
@@ -667,6 +797,7 @@ fn translate(s: Shape, by: V3) -> Shape {
         Shape::Capsule { a, b, r } => Shape::Capsule { a: a + by, b: b + by, r },
         Shape::Cylinder { a, b, r } => Shape::Cylinder { a: a + by, b: b + by, r },
         Shape::Cuboid { c, axes, half } => Shape::Cuboid { c: c + by, axes, half },
+        Shape::Triangle { p, n } => Shape::Triangle { p: p.map(|q| q + by), n },
     }
 }
 
@@ -784,8 +915,10 @@ mod tests {
     #[test]
     fn wrapping_hands_put_three_visible_tips_beside_the_object_and_no_action_none() {
         let s = session();
-        for kind in ObjectKind::ALL {
-            let r = renderer(ObjectChoice::Fixed(kind));
+        for (kind, hands) in
+            ObjectKind::ALL.into_iter().flat_map(|k| [(k, HandLook::Capsules), (k, HandLook::Mesh)])
+        {
+            let r = Renderer { hands, ..renderer(ObjectChoice::Fixed(kind)) };
             // One subject's six actions per object keeps the debug test short.
             for tr in &s.trials[..6] {
                 let t = mid_action(tr);
@@ -799,16 +932,59 @@ mod tests {
                     .map(|t| t.digit)
                     .collect();
                 match tr.action {
-                    ActionClass::NoAction => assert!(beside.is_empty(), "{kind:?} {beside:?}"),
+                    ActionClass::NoAction => assert!(beside.is_empty(), "{kind:?} {hands:?} {beside:?}"),
                     ActionClass::Bump => {}
                     _ => {
                         let both: Vec<usize> =
                             beside.iter().copied().filter(|d| visible.contains(d)).collect();
-                        assert!(both.len() >= 3 && both.contains(&0), "{kind:?} {}: {both:?}", tr.action);
+                        assert!(
+                            both.len() >= 3 && both.contains(&0),
+                            "{kind:?} {hands:?} {}: {both:?}",
+                            tr.action
+                        );
                     }
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_mesh_hand_is_drawn_where_its_tips_are_and_the_same_twice() {
+        let s = session();
+        let r = Renderer { hands: HandLook::Mesh, ..renderer(ObjectChoice::Fixed(ObjectKind::Box)) };
+        let tr = s.trials.iter().find(|t| t.action == ActionClass::Pull).unwrap();
+        let t = mid_action(tr);
+        let (scene, truth) = r.scene(Some(tr), t, 9);
+        let triangles = scene.prims.iter().filter(|p| matches!(p.shape, Shape::Triangle { .. })).count();
+        assert_eq!(triangles, 2314, "the whole mesh, no capsules");
+        let (frame, gt) = r.frame(Some(tr), t, 9);
+        assert_eq!(r.frame(Some(tr), t, 9).0, frame, "deterministic per (seed, frame)");
+        // Each visible tip's box holds the projection of its tip point, within a few pixels.
+        let k = r.camera.color;
+        for tip in gt.tips.iter().filter(|t| t.bbox.is_some()) {
+            let b = tip.bbox.unwrap();
+            let (u, v) = k.project(&tip.point).unwrap();
+            let near = |x: f64, lo: u32, hi: u32| x >= f64::from(lo) - 4.0 && x <= f64::from(hi) + 4.0;
+            assert!(
+                near(u, b.xmin, b.xmax) && near(v, b.ymin, b.ymax),
+                "digit {}: ({u:.0}, {v:.0}) {b:?}",
+                tip.digit
+            );
+            assert!(tip.silhouette_pixels >= b.pixels, "the unoccluded silhouette holds the visible pixels");
+        }
+        assert!(truth.tips.is_some());
+        // Right-handed receivers hold with the right mesh, mirrored: the
+        // thumb on the object's other side.
+        let thumb_x = |right: bool| {
+            let tr = s
+                .trials
+                .iter()
+                .find(|t| t.action == ActionClass::Hold && HandModel::of(&t.subject).right_handed == right);
+            let tr = tr.expect("both hands among the subjects");
+            let (_, truth) = r.scene(Some(tr), mid_action(tr), 1);
+            truth.tips.unwrap()[0].x - truth.object_center.x
+        };
+        assert!(thumb_x(false) < 0.0 && thumb_x(true) > 0.0, "{} {}", thumb_x(false), thumb_x(true));
     }
 
     #[test]
@@ -836,11 +1012,14 @@ mod tests {
         let disc = std::f64::consts::PI * (k.fx * r / z).powi(2);
         let n = f64::from(crate::sim::render::silhouette_pixels(
             &k,
-            &Shape::Sphere { c: V3::new(0.0, 0.0, z), r },
+            &[Shape::Sphere { c: V3::new(0.0, 0.0, z), r }],
         ));
         assert!((n - disc).abs() <= 0.1 * disc, "{n} pixels, the disc {disc:.1}");
         let behind_camera = Shape::Sphere { c: V3::new(0.0, 0.0, -1.0), r };
-        assert_eq!(crate::sim::render::silhouette_pixels(&k, &behind_camera), 0);
+        assert_eq!(crate::sim::render::silhouette_pixels(&k, &[behind_camera]), 0);
+        // Two overlapping solids of one label count their union once.
+        let near = Shape::Sphere { c: V3::new(0.0, 0.0, z), r };
+        assert_eq!(crate::sim::render::silhouette_pixels(&k, &[near, near]) as f64, n);
 
         // The same hold frame with nothing in front of a tip, then with the
         // tip's own silhouette almost covered.

@@ -1,0 +1,351 @@
+//! A real hand's mesh in the ray caster: the WebXR generic hand
+//! (`assets/hands/*.glb`, MIT, © 2019 Amazon), a skinned mesh of 1360
+//! vertices and 2314 triangles on WebXR's 25 hand joints, posed per frame
+//! by linear-blend skinning and drawn as triangles.
+//!
+//! Posing is retargeting: the scene says where each joint must be (the
+//! wrist, per finger the knuckle, the two finger joints and the tip) and
+//! the palm's frame; each bone is then turned from its bind direction onto
+//! the direction to its child's target and placed at its own target, and
+//! every vertex follows its joints by their weights. Bones keep their bind
+//! lengths times the hand's scale, so the scene lays the fingers out with
+//! [`HandMesh::bone_lengths`].
+//!
+//! Each triangle is one primitive of the caster (its screen rectangle is
+//! tested, so the caster rasterises the mesh: no BVH is needed for a few
+//! thousand small triangles). Its ID-buffer label is that of the joint
+//! that carries most of its weight: the distal phalanges are the
+//! fingertips' labels, as the capsule hand's distal capsules are.
+
+use std::sync::OnceLock;
+
+use nalgebra::{Matrix3, Matrix4, Rotation3};
+
+use super::{Primitive, Shape, V3};
+
+/// The two hands, as committed.
+const LEFT_GLB: &[u8] = include_bytes!("../../../assets/hands/left.glb");
+const RIGHT_GLB: &[u8] = include_bytes!("../../../assets/hands/right.glb");
+
+/// WebXR's joint names per digit, thumb first: the chain from the
+/// metacarpal's base to the tip (the thumb has no intermediate phalanx).
+pub const DIGIT_JOINTS: [&[&str]; 5] = [
+    &["thumb-metacarpal", "thumb-phalanx-proximal", "thumb-phalanx-distal", "thumb-tip"],
+    &[
+        "index-finger-metacarpal",
+        "index-finger-phalanx-proximal",
+        "index-finger-phalanx-intermediate",
+        "index-finger-phalanx-distal",
+        "index-finger-tip",
+    ],
+    &[
+        "middle-finger-metacarpal",
+        "middle-finger-phalanx-proximal",
+        "middle-finger-phalanx-intermediate",
+        "middle-finger-phalanx-distal",
+        "middle-finger-tip",
+    ],
+    &[
+        "ring-finger-metacarpal",
+        "ring-finger-phalanx-proximal",
+        "ring-finger-phalanx-intermediate",
+        "ring-finger-phalanx-distal",
+        "ring-finger-tip",
+    ],
+    &[
+        "pinky-finger-metacarpal",
+        "pinky-finger-phalanx-proximal",
+        "pinky-finger-phalanx-intermediate",
+        "pinky-finger-phalanx-distal",
+        "pinky-finger-tip",
+    ],
+];
+
+/// Which hand.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Side {
+    Left,
+    Right,
+}
+
+/// Why a hand asset cannot be used.
+#[derive(Debug, thiserror::Error)]
+#[error("hand mesh {side:?}: {message}")]
+pub struct MeshError {
+    pub side: Side,
+    pub message: String,
+}
+
+/// The bind-pose mesh and its skeleton.
+#[derive(Debug)]
+pub struct HandMesh {
+    pub side: Side,
+    positions: Vec<V3>,
+    normals: Vec<V3>,
+    joints: Vec<[usize; 4]>,
+    weights: Vec<[f64; 4]>,
+    triangles: Vec<[u32; 3]>,
+    /// Each joint's bind-pose position (the inverse bind matrices' inverse).
+    joint_pos: Vec<V3>,
+    joint_names: Vec<String>,
+    /// The joint carrying most of each triangle's weight.
+    triangle_joint: Vec<usize>,
+}
+
+/// Where the scene wants a posed joint, by joint index.
+#[derive(Clone, Copy, Debug)]
+pub struct JointTarget {
+    pub position: V3,
+    /// The bone's rotation from bind pose (world frame) and the hand's scale.
+    pub rotation: Matrix3<f64>,
+}
+
+impl HandMesh {
+    /// The committed hand of `side`, parsed once.
+    pub fn get(side: Side) -> Result<&'static HandMesh, &'static MeshError> {
+        static LEFT: OnceLock<Result<HandMesh, MeshError>> = OnceLock::new();
+        static RIGHT: OnceLock<Result<HandMesh, MeshError>> = OnceLock::new();
+        let (cell, bytes) = match side {
+            Side::Left => (&LEFT, LEFT_GLB),
+            Side::Right => (&RIGHT, RIGHT_GLB),
+        };
+        cell.get_or_init(|| HandMesh::parse(side, bytes)).as_ref()
+    }
+
+    /// Reads a GLB holding one skinned triangle mesh.
+    pub fn parse(side: Side, bytes: &[u8]) -> Result<HandMesh, MeshError> {
+        let err = |message: String| MeshError { side, message };
+        let g = gltf::Gltf::from_slice(bytes).map_err(|e| err(e.to_string()))?;
+        let blob = g.blob.as_deref().ok_or_else(|| err("no binary chunk".into()))?;
+        let node = g.nodes().find(|n| n.mesh().is_some() && n.skin().is_some());
+        let node = node.ok_or_else(|| err("no skinned mesh node".into()))?;
+        let (Some(mesh), Some(skin)) = (node.mesh(), node.skin()) else { unreachable!("found by both") };
+        let joint_names: Vec<String> =
+            skin.joints().map(|j| j.name().unwrap_or_default().to_string()).collect();
+        let inverse_bind: Vec<[[f32; 4]; 4]> = skin
+            .reader(|_| Some(blob))
+            .read_inverse_bind_matrices()
+            .ok_or_else(|| err("no inverse bind matrices".into()))?
+            .collect();
+        if inverse_bind.len() != joint_names.len() {
+            return Err(err("inverse bind matrices and joints differ in number".into()));
+        }
+        let joint_pos = inverse_bind
+            .iter()
+            .map(|m| {
+                let m = Matrix4::from_fn(|r, c| f64::from(m[c][r]));
+                let bind = m.try_inverse().ok_or_else(|| err("a singular inverse bind matrix".into()))?;
+                Ok(V3::new(bind[(0, 3)], bind[(1, 3)], bind[(2, 3)]))
+            })
+            .collect::<Result<Vec<_>, MeshError>>()?;
+        let prim = mesh.primitives().next().ok_or_else(|| err("an empty mesh".into()))?;
+        if prim.mode() != gltf::mesh::Mode::Triangles {
+            return Err(err(format!("mode {:?}, not triangles", prim.mode())));
+        }
+        let r = prim.reader(|_| Some(blob));
+        let v3 = |p: [f32; 3]| V3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+        let positions: Vec<V3> =
+            r.read_positions().ok_or_else(|| err("no positions".into()))?.map(v3).collect();
+        let normals: Vec<V3> = r.read_normals().ok_or_else(|| err("no normals".into()))?.map(v3).collect();
+        let joints: Vec<[usize; 4]> = r
+            .read_joints(0)
+            .ok_or_else(|| err("no JOINTS_0".into()))?
+            .into_u16()
+            .map(|j| j.map(usize::from))
+            .collect();
+        let weights: Vec<[f64; 4]> = r
+            .read_weights(0)
+            .ok_or_else(|| err("no WEIGHTS_0".into()))?
+            .into_f32()
+            .map(|w| w.map(f64::from))
+            .collect();
+        let indices: Vec<u32> =
+            r.read_indices().ok_or_else(|| err("no indices".into()))?.into_u32().collect();
+        let n = positions.len();
+        if normals.len() != n || joints.len() != n || weights.len() != n || !indices.len().is_multiple_of(3) {
+            return Err(err("vertex attributes of different lengths".into()));
+        }
+        if indices.iter().any(|&i| i as usize >= n)
+            || joints.iter().flatten().any(|&j| j >= joint_names.len())
+        {
+            return Err(err("an index out of range".into()));
+        }
+        let triangles: Vec<[u32; 3]> = indices.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect();
+        let triangle_joint = triangles
+            .iter()
+            .map(|t| {
+                let mut sum = vec![0.0; joint_names.len()];
+                for &v in t {
+                    for k in 0..4 {
+                        sum[joints[v as usize][k]] += weights[v as usize][k];
+                    }
+                }
+                (0..sum.len()).max_by(|&a, &b| sum[a].total_cmp(&sum[b])).unwrap_or(0)
+            })
+            .collect();
+        let mesh = HandMesh {
+            side,
+            positions,
+            normals,
+            joints,
+            weights,
+            triangles,
+            joint_pos,
+            joint_names,
+            triangle_joint,
+        };
+        for chain in DIGIT_JOINTS {
+            for name in chain.iter().chain(&["wrist"]) {
+                mesh.joint(name).ok_or_else(|| err(format!("no joint {name:?}")))?;
+            }
+        }
+        Ok(mesh)
+    }
+
+    pub fn joint(&self, name: &str) -> Option<usize> {
+        self.joint_names.iter().position(|n| n == name)
+    }
+
+    pub fn joint_count(&self) -> usize {
+        self.joint_names.len()
+    }
+
+    /// A joint's bind position (m).
+    pub fn bind_position(&self, joint: usize) -> V3 {
+        self.joint_pos[joint]
+    }
+
+    fn named(&self, name: &str) -> V3 {
+        self.joint(name).map_or_else(V3::zeros, |j| self.joint_pos[j])
+    }
+
+    /// The bind pose's palm frame: origin at the mean knuckle (the four
+    /// fingers' proximal joints), `f` from the wrist to it, `s` across the
+    /// knuckles toward the thumb, `n` out of the palm (the side the thumb
+    /// curls to).
+    pub fn palm_frame(&self) -> (V3, Matrix3<f64>) {
+        let knuckles: Vec<V3> = DIGIT_JOINTS[1..].iter().map(|c| self.named(c[1])).collect();
+        let origin = knuckles.iter().sum::<V3>() / 4.0;
+        let f = (origin - self.named("wrist")).normalize();
+        let across = knuckles[0] - knuckles[3];
+        let s = (across - f * across.dot(&f)).normalize();
+        let mut n = f.cross(&s);
+        if (self.named("thumb-tip") - self.named("wrist")).dot(&n) < 0.0 {
+            n = -n;
+        }
+        (origin, Matrix3::from_columns(&[f, s, n]))
+    }
+
+    /// Each digit's bone lengths in bind pose (m), from the knuckle on:
+    /// the fingers' proximal, intermediate and distal phalanges; the
+    /// thumb's metacarpal, proximal and distal.
+    pub fn bone_lengths(&self) -> [[f64; 3]; 5] {
+        std::array::from_fn(|d| {
+            let c = DIGIT_JOINTS[d];
+            let start = c.len() - 4;
+            std::array::from_fn(|k| (self.named(c[start + k + 1]) - self.named(c[start + k])).norm())
+        })
+    }
+
+    /// The rotation that turns the bone from `joint` to `child` (bind pose)
+    /// onto `to` after the hand's rotation `base`.
+    pub fn aim(&self, base: &Matrix3<f64>, joint: usize, child: usize, to: &V3) -> Matrix3<f64> {
+        let from = base * (self.joint_pos[child] - self.joint_pos[joint]);
+        let turn = Rotation3::rotation_between(&from, to).unwrap_or_else(Rotation3::identity);
+        turn.matrix() * base
+    }
+
+    /// The posed mesh as triangles: `targets[j]` places joint `j` (every
+    /// joint needs one), `scale` the hand's size, `id_of_joint` each
+    /// triangle's label, `albedo` its colour.
+    pub fn triangles(
+        &self,
+        targets: &[JointTarget],
+        scale: f64,
+        id_of_joint: impl Fn(usize) -> u16,
+        albedo: [f64; 3],
+    ) -> Vec<Primitive> {
+        assert_eq!(targets.len(), self.joint_names.len(), "one target per joint");
+        let posed: Vec<(V3, V3)> = (0..self.positions.len())
+            .map(|v| {
+                let (mut p, mut n) = (V3::zeros(), V3::zeros());
+                for k in 0..4 {
+                    let (j, w) = (self.joints[v][k], self.weights[v][k]);
+                    if w == 0.0 {
+                        continue;
+                    }
+                    let t = &targets[j];
+                    p += (t.position + t.rotation * ((self.positions[v] - self.joint_pos[j]) * scale)) * w;
+                    n += t.rotation * self.normals[v] * w;
+                }
+                (p, n.try_normalize(1e-12).unwrap_or_else(V3::z))
+            })
+            .collect();
+        self.triangles
+            .iter()
+            .zip(&self.triangle_joint)
+            .map(|(t, &j)| {
+                let [a, b, c] = t.map(|i| posed[i as usize]);
+                Primitive {
+                    shape: Shape::Triangle { p: [a.0, b.0, c.0], n: [a.1, b.1, c.1] },
+                    albedo,
+                    id: id_of_joint(j),
+                }
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn both_hands_load_with_every_webxr_joint() {
+        for side in [Side::Left, Side::Right] {
+            let m = HandMesh::get(side).unwrap();
+            assert_eq!((m.positions.len(), m.triangles.len(), m.joint_count()), (1360, 2314, 25), "{side:?}");
+            // A hand's size: the index finger 6-10 cm from knuckle to tip.
+            let l: f64 = m.bone_lengths()[1].iter().sum();
+            assert!((0.06..0.10).contains(&l), "{side:?} index {l}");
+            // The palm frame is right-handed for one hand and mirrored for the other.
+            let (_, axes) = m.palm_frame();
+            let handed = axes.column(0).cross(&axes.column(1)).dot(&axes.column(2));
+            assert!((handed.abs() - 1.0).abs() < 1e-9);
+            assert_eq!(handed > 0.0, side == Side::Left, "{side:?}");
+        }
+    }
+
+    #[test]
+    fn the_bind_pose_reproduces_the_mesh_and_a_moved_hand_moves_rigidly() {
+        let m = HandMesh::get(Side::Left).unwrap();
+        let rest: Vec<JointTarget> = (0..m.joint_count())
+            .map(|j| JointTarget { position: m.bind_position(j), rotation: Matrix3::identity() })
+            .collect();
+        let tris = m.triangles(&rest, 1.0, |_| 7, [1.0; 3]);
+        let Shape::Triangle { p, .. } = tris[0].shape else { panic!() };
+        let first = m.triangles[0].map(|i| m.positions[i as usize]);
+        for k in 0..3 {
+            assert!((p[k] - first[k]).norm() < 1e-9);
+        }
+        // Every joint turned and moved alike: the whole mesh is moved so.
+        let r = *Rotation3::from_axis_angle(&V3::y_axis(), 0.7).matrix();
+        let shift = V3::new(0.1, -0.2, 0.4);
+        let moved: Vec<JointTarget> = (0..m.joint_count())
+            .map(|j| JointTarget { position: r * m.bind_position(j) + shift, rotation: r })
+            .collect();
+        let tris = m.triangles(&moved, 1.0, |_| 7, [1.0; 3]);
+        let Shape::Triangle { p, .. } = tris[100].shape else { panic!() };
+        let want = m.triangles[100].map(|i| r * m.positions[i as usize] + shift);
+        for k in 0..3 {
+            assert!((p[k] - want[k]).norm() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn a_truncated_asset_is_an_error_not_a_panic() {
+        for n in [0, 11, 100, 5000] {
+            assert!(HandMesh::parse(Side::Left, &LEFT_GLB[..n]).is_err());
+        }
+    }
+}
