@@ -11,6 +11,7 @@ pub mod dump;
 pub mod eval;
 pub mod fusion;
 pub mod hand;
+pub mod hand_judge;
 pub mod hil;
 pub mod latency;
 pub mod model_file;

@@ -140,6 +140,7 @@ fn every_subcommand_has_help() {
         vec!["record", "--help"],
         vec!["check-config", "--help"],
         vec!["sim", "session", "--help"],
+        vec!["sim", "judge", "--help"],
     ] {
         let out = handover(&args);
         assert_eq!(out.status.code(), Some(0), "{args:?}");

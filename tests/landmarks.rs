@@ -214,3 +214,43 @@ fn run_with_the_landmarks_backend_decides_on_the_simulators_session() {
     assert!(!holds.is_empty() && holds.iter().all(|l| l.ends_with("expected hold: ok")), "{stdout}");
     assert!(std::fs::metadata(&log).unwrap().len() > 0);
 }
+
+#[test]
+fn mediapipe_judges_the_rendered_hands_against_the_ground_truth() {
+    use handover::hand_judge::{judge, JudgeOptions};
+    use handover::sim::render::scene::HandLook;
+    let model_path = root().join("models/hand_landmark_lite.onnx");
+    if !model_path.is_file() {
+        println!("skipped: {} absent (training/landmarks/setup.sh makes it)", model_path.display());
+        return;
+    }
+    let config = handover::config::parse(handover::config::DEFAULT_CONFIG_TOML, "default").unwrap();
+    let mut model = LandmarkModel::load(&model_path).unwrap();
+    for hands in [HandLook::Capsules, HandLook::Mesh] {
+        let options = JudgeOptions {
+            hands,
+            subjects: handover::config::SubjectGroup::Evaluation,
+            repeats: 1,
+            seed: 1,
+            every: 60,
+        };
+        let r = judge(&config, &mut model, &options).unwrap();
+        println!("{}", r.text());
+        assert!(r.unoccluded.frames >= 50, "{hands:?}: {} unoccluded frames", r.unoccluded.frames);
+        // The judge sees some hands, not every one (README: the figures).
+        let share = r.unoccluded.presence_share();
+        assert!(share > 0.0 && share < 1.0, "{hands:?}: presence share {share}");
+        // Where it sees a hand, its fingertips land near the renderer's:
+        // the crop, its turn and the projection agree with the ground truth.
+        let err = r.in_view.median_tip_error_px().unwrap();
+        assert!(err < 15.0, "{hands:?}: median tip error {err:.1} px");
+        // Both receiving hands are judged on the mesh look.
+        if hands == HandLook::Mesh {
+            assert!(
+                r.per_hand.contains_key("left") && r.per_hand.contains_key("right"),
+                "{:?}",
+                r.per_hand.keys()
+            );
+        }
+    }
+}

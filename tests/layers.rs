@@ -63,6 +63,7 @@ fn layer_of(module: &str) -> Layer {
         ("runtime", Runtime),
         ("eval", Tools),
         ("hil", Tools),
+        ("hand_judge", Tools),
         ("latency", Tools),
         ("training_windows", Tools),
         ("app", Tools),

@@ -311,6 +311,34 @@ pub enum SimCommand {
         #[arg(long, short)]
         config: Option<PathBuf>,
     },
+    /// MediaPipe as the judge of the rendered hands: its hand-landmark model
+    /// ([vision.landmarks]; training/landmarks/setup.sh makes it) on the
+    /// frames of a simulated session, cropped round the hand: the share of
+    /// frames it sees a hand in (presence >= 0.5) and its fingertips' median
+    /// pixel error against the ground truth, per action and skin tone.
+    Judge {
+        /// The receivers' hands.
+        #[arg(long, value_enum, default_value = "mesh")]
+        hands: HandLook,
+        /// Which subjects.
+        #[arg(long, value_enum, default_value = "evaluation")]
+        subjects: SubjectGroup,
+        /// Trials per subject and action.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
+        repeats: u32,
+        /// Seed of the trial order and the looks.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Judge every K-th frame at the vision rate.
+        #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..=100_000))]
+        every: u64,
+        /// Write the figures as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Configuration file (default: the embedded config.toml).
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+    },
     /// Write labelled torque windows for training: one window per trial inside
     /// the action (the paper's) plus context windows through each trial
     /// (windows.npy, float32 [N, 7, window] in N·m; labels.csv).
@@ -501,6 +529,10 @@ pub fn dispatch(command: Command) -> Result<(), AppError> {
             super::ImageArgs { repeats, every, seed, sample, force, hands },
             out,
         ),
+        Command::Sim(SimCommand::Judge { hands, subjects, repeats, seed, every, json, config }) => {
+            let options = crate::hand_judge::JudgeOptions { hands, subjects, repeats, seed, every };
+            super::sim_judge(config, options, json)
+        }
         Command::Sim(SimCommand::Windows { subjects, repeats, seed, out, config, world, only, raw }) => {
             super::sim_windows(config, subjects, repeats, seed, out, (world, only, raw))
         }

@@ -508,6 +508,32 @@ fn record_ros2(
     Ok(())
 }
 
+/// `handover sim judge`: MediaPipe's hand-landmark model on the simulator's hands.
+pub fn sim_judge(
+    path: Option<PathBuf>,
+    options: crate::hand_judge::JudgeOptions,
+    json: Option<PathBuf>,
+) -> Result<(), AppError> {
+    use crate::hand_judge::{judge, JudgeError};
+    let loaded = config::load(path.as_deref())?;
+    let model_path = loaded.resolve(&loaded.config.vision.landmarks.model);
+    let mut model = crate::vision::landmarks::LandmarkModel::load(&model_path)?;
+    let t0 = Instant::now();
+    let report = judge(&loaded.config, &mut model, &options).map_err(|e| match e {
+        JudgeError::Sim(e) => AppError::Sim(e),
+        JudgeError::Vision(e) => AppError::Vision(e),
+    })?;
+    print!("{}", report.text());
+    println!("handover: judged {} frames in {:.1} s", report.in_view.frames, t0.elapsed().as_secs_f64());
+    if let Some(out) = json {
+        let text = serde_json::to_string_pretty(&report).unwrap_or_default();
+        std::fs::write(&out, text + "\n").map_err(|source| {
+            AppError::Dump(crate::dump::file::DumpError::Io { file: out.clone(), source })
+        })?;
+    }
+    Ok(())
+}
+
 /// `handover label`: pre-labels (VOC XML) for a folder of images, fingertips from the hand-landmark model.
 pub fn label(
     path: Option<PathBuf>,

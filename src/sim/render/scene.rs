@@ -186,6 +186,8 @@ pub const FINGERS: [&str; 5] = ["thumb", "index", "middle", "ring", "little"];
 #[derive(Clone, Debug, PartialEq)]
 pub struct HandModel {
     pub skin: [f64; 3],
+    /// Which of the six base tones, light (0) to dark (5), the skin is.
+    pub tone: usize,
     pub sleeve: Option<[f64; 3]>,
     pub palm_len: f64,
     pub palm_width: f64,
@@ -212,9 +214,9 @@ impl HandModel {
             [0.48, 0.32, 0.22],
             [0.34, 0.23, 0.16],
         ];
-        let tone = TONES[(r.next_u64() % TONES.len() as u64) as usize];
+        let tone_index = (r.next_u64() % TONES.len() as u64) as usize;
         let shade = r.range(0.92, 1.06);
-        let skin = tone.map(|c| (c * shade).min(1.0));
+        let skin = TONES[tone_index].map(|c| (c * shade).min(1.0));
         let s = r.range(0.88, 1.12);
         let sleeve =
             (r.uniform() < 0.6).then(|| [r.range(0.05, 0.8), r.range(0.05, 0.8), r.range(0.05, 0.8)]);
@@ -223,6 +225,7 @@ impl HandModel {
         let right_handed = r.uniform() < 0.5;
         HandModel {
             skin,
+            tone: tone_index,
             sleeve,
             palm_len: 0.095 * s,
             palm_width: 0.084 * s,

@@ -1,0 +1,231 @@
+//! MediaPipe as the judge of the rendered hands' realism (`handover sim
+//! judge`): its hand-landmark model (trained on photographs of real hands,
+//! `vision::landmarks`) looks at the simulator's frames, cropped around the
+//! hand as its palm detector would crop them (a square 1.5 times the hand's
+//! box, turned so that the fingers point up), and says whether it sees a
+//! hand (presence) and where the five fingertips are. Scored against the
+//! renderer's ground truth: the share of frames with presence >= 0.5 and
+//! the median pixel error of the visible fingertips, over frames whose hand
+//! is unoccluded (four or more tips visible, none of them difficult), per
+//! action and per skin tone. A tool: it joins the simulator and a model.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+
+use crate::config::{Config, SubjectGroup};
+use crate::domain::PixelBox;
+use crate::sim::images::session_frames;
+use crate::sim::receiver::Subject;
+use crate::sim::render::scene::{
+    GroundTruth, HandLook, HandModel, ObjectChoice, Renderer, ID_FINGER_TIP, ID_HAND, ID_THUMB_TIP,
+};
+use crate::sim::render::{Camera, Frame};
+use crate::sim::session::Session;
+use crate::vision::landmarks::{Crop, LandmarkModel, TIPS};
+use crate::vision::{ColorFrame, VisionError};
+
+/// Presence at or above this is "a hand" (MediaPipe's own default).
+pub const PRESENCE: f32 = 0.5;
+
+/// Which frames to judge.
+#[derive(Clone, Copy, Debug)]
+pub struct JudgeOptions {
+    pub hands: HandLook,
+    pub subjects: SubjectGroup,
+    pub repeats: u32,
+    pub seed: u64,
+    /// Every K-th frame of the session at the vision rate.
+    pub every: u64,
+}
+
+/// Frames judged and what the model said of them.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Tally {
+    pub frames: u32,
+    pub present: u32,
+    /// Pixel errors of the visible fingertips on frames with a hand present.
+    #[serde(skip)]
+    pub tip_errors_px: Vec<f64>,
+}
+
+impl Tally {
+    fn add(&mut self, present: bool, errors: &[f64]) {
+        self.frames += 1;
+        if present {
+            self.present += 1;
+            self.tip_errors_px.extend_from_slice(errors);
+        }
+    }
+
+    /// Share of frames with presence >= 0.5.
+    pub fn presence_share(&self) -> f64 {
+        if self.frames == 0 {
+            0.0
+        } else {
+            f64::from(self.present) / f64::from(self.frames)
+        }
+    }
+
+    pub fn median_tip_error_px(&self) -> Option<f64> {
+        crate::stats::percentile(&crate::stats::sorted(self.tip_errors_px.clone()), 0.5)
+    }
+}
+
+/// The judge's figures.
+#[derive(Clone, Debug, Serialize)]
+pub struct JudgeReport {
+    pub hands: &'static str,
+    /// Every frame with a hand in view (any occlusion).
+    pub in_view: Tally,
+    /// Frames whose hand is unoccluded: the targets' denominator.
+    pub unoccluded: Tally,
+    pub per_action: BTreeMap<&'static str, Tally>,
+    /// By skin tone, 0 (lightest) to 5 (darkest).
+    pub per_tone: BTreeMap<usize, Tally>,
+    /// By the receiving hand: "left", "right".
+    pub per_hand: BTreeMap<&'static str, Tally>,
+}
+
+impl JudgeReport {
+    /// The table `handover sim judge` prints.
+    pub fn text(&self) -> String {
+        let row = |name: &str, t: &Tally| {
+            let err = t.median_tip_error_px().map_or("-".to_string(), |e| format!("{e:.1}"));
+            format!("{name:<22} {:>6} {:>8.1}% {:>10}\n", t.frames, 100.0 * t.presence_share(), err)
+        };
+        let mut s = format!(
+            "MediaPipe hand_landmark_lite on {} hands (presence >= {PRESENCE}; tip error: median px, visible tips)\n",
+            self.hands
+        );
+        s += &format!("{:<22} {:>6} {:>9} {:>10}\n", "frames", "n", "presence", "tip error");
+        s += &row("hand in view", &self.in_view);
+        s += &row("hand unoccluded", &self.unoccluded);
+        for (a, t) in &self.per_action {
+            s += &row(&format!("  action {a}"), t);
+        }
+        for (tone, t) in &self.per_tone {
+            s += &row(&format!("  skin tone {tone}"), t);
+        }
+        for (side, t) in &self.per_hand {
+            s += &row(&format!("  {side} hand"), t);
+        }
+        s
+    }
+}
+
+/// The bounding box of the hand's pixels (palm, fingers, thumb; not the
+/// forearm) in the ID buffer.
+fn hand_box(frame: &Frame) -> Option<PixelBox> {
+    let w = frame.camera.color.width as usize;
+    let hand =
+        |id: u16| id == ID_HAND || id == ID_THUMB_TIP || (ID_FINGER_TIP..ID_FINGER_TIP + 4).contains(&id);
+    let mut b: Option<PixelBox> = None;
+    for (px, _) in frame.ids.iter().enumerate().filter(|(_, &id)| hand(id)) {
+        let (x, y) = ((px % w) as f32, (px / w) as f32);
+        let e = b.get_or_insert(PixelBox { x_min: x, y_min: y, x_max: x, y_max: y });
+        (e.x_min, e.y_min, e.x_max, e.y_max) =
+            (e.x_min.min(x), e.y_min.min(y), e.x_max.max(x), e.y_max.max(y));
+    }
+    b
+}
+
+/// The crop a palm detector would hand the landmark model: 1.5 times the
+/// hand's box, turned so that the fingers (box centre to the tips' mean)
+/// point up.
+pub fn hand_crop(frame: &Frame, gt: &GroundTruth) -> Option<Crop> {
+    let b = hand_box(frame)?;
+    let k = frame.camera.color;
+    let tips: Vec<(f64, f64)> = gt.tips.iter().filter_map(|t| k.project(&t.point)).collect();
+    if tips.is_empty() {
+        return None;
+    }
+    let n = tips.len() as f64;
+    let (tx, ty) = (tips.iter().map(|t| t.0).sum::<f64>() / n, tips.iter().map(|t| t.1).sum::<f64>() / n);
+    let (dx, dy) = (tx - f64::from(b.x_min + b.x_max) / 2.0, ty - f64::from(b.y_min + b.y_max) / 2.0);
+    // Quarter turns counter-clockwise that bring the fingers' direction up.
+    let rotation = if dx.abs() > dy.abs() {
+        if dx > 0.0 {
+            90
+        } else {
+            270
+        }
+    } else if dy < 0.0 {
+        0
+    } else {
+        180
+    };
+    // 1.5 and fingers up were the best of 1.2/1.5/2.0/2.6 and the four
+    // quarter turns on the mesh hands (2026-12-18, every 30th frame).
+    Some(Crop::around(&b, 1.5, rotation))
+}
+
+/// Why the judge could not judge.
+#[derive(Debug, thiserror::Error)]
+pub enum JudgeError {
+    #[error(transparent)]
+    Sim(#[from] crate::sim::SimError),
+    #[error(transparent)]
+    Vision(#[from] VisionError),
+}
+
+/// Judges the frames of a simulated session with `model`.
+pub fn judge(
+    config: &Config,
+    model: &mut LandmarkModel,
+    o: &JudgeOptions,
+) -> Result<JudgeReport, JudgeError> {
+    let subjects = Subject::group(o.subjects);
+    let session = Session::new(&subjects, o.repeats, config.object.mass_kg, o.seed)
+        .map_err(crate::sim::SimError::from)?;
+    let camera = Camera::from_config(&config.camera);
+    let renderer = Renderer {
+        hands: o.hands,
+        ..Renderer::new(camera, o.seed, ObjectChoice::PerTrial, config.object.mass_kg)
+    };
+    let hands = match o.hands {
+        HandLook::Capsules => "capsule",
+        HandLook::Mesh => "mesh",
+    };
+    let mut report = JudgeReport {
+        hands,
+        in_view: Tally::default(),
+        unoccluded: Tally::default(),
+        per_action: BTreeMap::new(),
+        per_tone: BTreeMap::new(),
+        per_hand: BTreeMap::new(),
+    };
+    for f in session_frames(&session, config.vision.rate_hz, o.every) {
+        let Some(trial) = f.trial else { continue };
+        let (frame, gt) = renderer.frame(Some(trial), f.t_s, f.index);
+        let visible: Vec<_> = gt.tips.iter().filter(|t| t.bbox.is_some()).collect();
+        if visible.len() < 3 {
+            continue;
+        }
+        let Some(crop) = hand_crop(&frame, &gt) else { continue };
+        let k = frame.camera.color;
+        let image = ColorFrame::rgb8(k.width, k.height, &frame.rgb);
+        let hand = model.run(&image, &crop)?;
+        let present = hand.presence >= PRESENCE;
+        let errors: Vec<f64> = visible
+            .iter()
+            .filter_map(|t| {
+                let (u, v) = k.project(&t.point)?;
+                let (x, y) = hand.points[TIPS[t.digit].0];
+                Some((f64::from(x) - u).hypot(f64::from(y) - v))
+            })
+            .collect();
+        report.in_view.add(present, &errors);
+        let unoccluded = visible.len() >= 4 && visible.iter().all(|t| !t.difficult());
+        if unoccluded {
+            report.unoccluded.add(present, &errors);
+            report.per_action.entry(trial.action.name()).or_default().add(present, &errors);
+            let model = HandModel::of(&trial.subject);
+            report.per_tone.entry(model.tone).or_default().add(present, &errors);
+            // Only the mesh look draws right hands.
+            let side = if o.hands == HandLook::Mesh && model.right_handed { "right" } else { "left" };
+            report.per_hand.entry(side).or_default().add(present, &errors);
+        }
+    }
+    Ok(report)
+}
