@@ -11,7 +11,9 @@ use handover::config::{parse, DEFAULT_CONFIG_TOML};
 use handover::domain::ActionClass;
 use handover::rng::SplitMix64;
 use handover::sim::receiver::{Group, Subject};
-use handover::sim::render::scene::{GroundTruth, ObjectChoice, ObjectKind, PixelBox as TruthBox, Renderer};
+use handover::sim::render::scene::{
+    GroundTruth, LabelRegion as TruthBox, ObjectChoice, ObjectKind, Renderer,
+};
 use handover::sim::render::{Camera, Frame};
 use handover::sim::session::Session;
 use handover::time::Timestamp;

@@ -21,21 +21,26 @@ fn photo() -> Option<PathBuf> {
     candidates.into_iter().flatten().find(|p| p.is_file())
 }
 
+/// The converted model, or `None` after saying it is missing ("skipped: why").
+fn model() -> Option<PathBuf> {
+    let model_path = root().join("models/hand_landmark_lite.onnx");
+    if !model_path.is_file() {
+        println!("skipped: {} absent (training/landmarks/setup.sh makes it)", model_path.display());
+        return None;
+    }
+    Some(model_path)
+}
+
 /// The converted model and the photograph, or `None` after saying which is
 /// missing ("skipped: why").
 fn model_and_photo() -> Option<(PathBuf, PathBuf)> {
-    let model_path = root().join("models/hand_landmark_lite.onnx");
     let Some(photo) = photo() else {
         println!(
             "skipped: handSrc.jpg not found (apt's opencv-doc; .ci/run caches it in target/landmarks-cache)"
         );
         return None;
     };
-    if !model_path.is_file() {
-        println!("skipped: {} absent (training/landmarks/setup.sh makes it)", model_path.display());
-        return None;
-    }
-    Some((model_path, photo))
+    Some((model()?, photo))
 }
 
 /// Kovac et al.'s RGB skin rule (uniform daylight): the photo's hand is
@@ -173,9 +178,7 @@ fn label_keeps_existing_xml_unless_forced() {
 
 #[test]
 fn run_with_the_landmarks_backend_decides_on_the_simulators_session() {
-    let model_path = root().join("models/hand_landmark_lite.onnx");
-    if !model_path.is_file() {
-        println!("skipped: {} absent (training/landmarks/setup.sh makes it)", model_path.display());
+    if model().is_none() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
@@ -219,11 +222,7 @@ fn run_with_the_landmarks_backend_decides_on_the_simulators_session() {
 fn mediapipe_judges_the_rendered_hands_against_the_ground_truth() {
     use handover::hand_judge::{judge, JudgeOptions};
     use handover::sim::render::scene::HandLook;
-    let model_path = root().join("models/hand_landmark_lite.onnx");
-    if !model_path.is_file() {
-        println!("skipped: {} absent (training/landmarks/setup.sh makes it)", model_path.display());
-        return;
-    }
+    let Some(model_path) = model() else { return };
     let config = handover::config::parse(handover::config::DEFAULT_CONFIG_TOML, "default").unwrap();
     let mut model = LandmarkModel::load(&model_path).unwrap();
     for hands in [HandLook::Capsules, HandLook::Mesh] {

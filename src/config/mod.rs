@@ -135,6 +135,52 @@ pub struct Ros2SourceConfig {
     pub pair_tolerance_ms: u64,
 }
 
+/// The arm's Kortex API, read directly (`sources::kortex`): where, as whom,
+/// how fast. The password is never in the configuration: it is read from
+/// `password_file` (its first line) or, when that is empty, from the
+/// environment variable `password_env`, and never logged.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct KortexConfig {
+    /// The arm's address (Kinova's default 192.168.1.10).
+    pub address: String,
+    pub tcp_port: u16,
+    pub udp_port: u16,
+    pub username: String,
+    pub password_file: PathBuf,
+    pub password_env: String,
+    /// Feedback polls per second (40..=1000).
+    pub rate_hz: f64,
+    /// How long a poll waits for its feedback (ms, 1..=100).
+    pub reply_timeout_ms: u64,
+    /// TCP connect and session reply timeout (ms, 10..=10000).
+    pub connect_timeout_ms: u64,
+    /// The session's inactivity timeout given to the arm (ms, 100..=60000).
+    pub session_timeout_ms: u64,
+    /// `BaseFeedback.active_state` values that mean the arm is in fault
+    /// (4, ARMSTATE_IN_FAULT in Kortex's public Base.proto: not confirmed on
+    /// an arm here).
+    pub fault_states: Vec<u32>,
+}
+
+impl Default for KortexConfig {
+    fn default() -> Self {
+        KortexConfig {
+            address: "192.168.1.10".into(),
+            tcp_port: 10000,
+            udp_port: 10001,
+            username: "admin".into(),
+            password_file: PathBuf::new(),
+            password_env: "HANDOVER_KORTEX_PASSWORD".into(),
+            rate_hz: 1000.0,
+            reply_timeout_ms: 5,
+            connect_timeout_ms: 1000,
+            session_timeout_ms: 2000,
+            fault_states: vec![4],
+        }
+    }
+}
+
 /// Where vision verdicts come from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -206,6 +252,9 @@ pub struct SourcesConfig {
     pub scripted: ScriptedConfig,
     pub sim: SimSourceConfig,
     pub ros2: Ros2SourceConfig,
+    /// Absent in older configurations: the defaults.
+    #[serde(default)]
+    pub kortex: KortexConfig,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -549,6 +598,12 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     // ROS 2's own limit: ports for higher domains overflow 65535.
     v.range_u64("sources.ros2.domain_id", u64::from(r.domain_id), 0, 232);
     v.range_u64("sources.ros2.pair_tolerance_ms", r.pair_tolerance_ms, 0, 100);
+    let k = &c.sources.kortex;
+    v.range_f64("sources.kortex.rate_hz", k.rate_hz, 40.0, 1000.0);
+    v.range_u64("sources.kortex.reply_timeout_ms", k.reply_timeout_ms, 1, 100);
+    v.range_u64("sources.kortex.connect_timeout_ms", k.connect_timeout_ms, 10, 10_000);
+    v.range_u64("sources.kortex.session_timeout_ms", k.session_timeout_ms, 100, 60_000);
+    v.check("sources.kortex.address", !k.address.trim().is_empty(), "must name the arm");
     if c.sources.kind == SourceKind::Ros2 {
         // Live frames have no ground truth: the detector must look at them.
         v.check(

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use crate::domain::ActionClass;
-use crate::sim::render::scene::{GroundTruth, ObjectKind, PixelBox, Renderer, FINGERS};
+use crate::sim::render::scene::{GroundTruth, LabelRegion, ObjectKind, Renderer, FINGERS};
 use crate::sim::render::Frame;
 use crate::sim::session::{Session, Trial};
 use crate::sim::subject_name;
@@ -344,7 +344,7 @@ pub fn contact_sheet(frames: &[(Frame, GroundTruth)], cols: usize) -> Option<(u3
             let dst = ((oy + y) * sw + ox) * 3;
             sheet[dst..dst + w * 3].copy_from_slice(src);
         }
-        let mut rect = |b: &PixelBox, c: [u8; 3]| {
+        let mut rect = |b: &LabelRegion, c: [u8; 3]| {
             let mut put = |x: u32, y: u32| {
                 let i = ((oy + y as usize) * sw + ox + x as usize) * 3;
                 sheet[i..i + 3].copy_from_slice(&c);

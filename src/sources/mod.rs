@@ -7,6 +7,7 @@
 
 pub mod ingest;
 pub mod inject;
+pub mod kortex;
 pub mod pacer;
 pub mod pairing;
 pub mod ros2;

@@ -805,7 +805,7 @@ fn sim_frame(kind: ObjectKind, action: ActionClass) -> (Frame, GroundTruth) {
 
 /// The ground truth's boxes as a perfect detector would give them.
 fn truth_detections(gt: &GroundTruth) -> Vec<Detection> {
-    let px = |b: &crate::sim::render::scene::PixelBox| {
+    let px = |b: &crate::sim::render::scene::LabelRegion| {
         [b.xmin as f32, b.ymin as f32, b.xmax as f32 + 1.0, b.ymax as f32 + 1.0]
     };
     let mut d: Vec<Detection> = gt.object_box.iter().map(|b| det(DetClass::Object, 1.0, px(b))).collect();

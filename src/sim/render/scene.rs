@@ -599,9 +599,11 @@ fn mesh_hand_on(
     mesh.triangles(&targets, m.scale, |j| ids[j], m.skin)
 }
 
-/// A pixel box, inclusive pixel indices (0-based).
+/// One label's pixels in the ID buffer: their bounds (inclusive pixel
+/// indices, 0-based) and how many there are. (A detection's box, in
+/// sub-pixel image coordinates, is `domain::PixelBox`.)
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct PixelBox {
+pub struct LabelRegion {
     pub xmin: u32,
     pub ymin: u32,
     pub xmax: u32,
@@ -609,7 +611,7 @@ pub struct PixelBox {
     pub pixels: u32,
 }
 
-impl PixelBox {
+impl LabelRegion {
     /// `[xmin, ymin, xmax, ymax]`.
     pub fn bounds(&self) -> [u32; 4] {
         [self.xmin, self.ymin, self.xmax, self.ymax]
@@ -624,7 +626,7 @@ pub struct Fingertip {
     /// The distal phalanx's end, camera frame (m).
     pub point: V3,
     /// Its pixels in the ID buffer, when it has enough to count.
-    pub bbox: Option<PixelBox>,
+    pub bbox: Option<LabelRegion>,
     /// The pixels its distal phalanx would cover with nothing in front of
     /// it (inside the image).
     pub silhouette_pixels: u32,
@@ -663,7 +665,7 @@ pub struct GroundTruth {
     /// Depth of the object's front and back planes (m).
     pub front_z: f64,
     pub back_z: f64,
-    pub object_box: Option<PixelBox>,
+    pub object_box: Option<LabelRegion>,
     /// Empty when no hand is near (present phase).
     pub tips: Vec<Fingertip>,
 }
@@ -805,13 +807,13 @@ fn translate(s: Shape, by: V3) -> Shape {
 }
 
 /// Boxes of every label in the ID buffer.
-fn label_boxes(frame: &Frame) -> [Option<PixelBox>; 9] {
+fn label_boxes(frame: &Frame) -> [Option<LabelRegion>; 9] {
     let w = frame.camera.color.width;
-    let mut boxes: [Option<PixelBox>; 9] = [None; 9];
+    let mut boxes: [Option<LabelRegion>; 9] = [None; 9];
     for (px, &id) in frame.ids.iter().enumerate() {
         let Some(slot) = boxes.get_mut(id as usize) else { continue };
         let (x, y) = (px as u32 % w, px as u32 / w);
-        let b = slot.get_or_insert(PixelBox { xmin: x, ymin: y, xmax: x, ymax: y, pixels: 0 });
+        let b = slot.get_or_insert(LabelRegion { xmin: x, ymin: y, xmax: x, ymax: y, pixels: 0 });
         (b.xmin, b.ymin, b.xmax, b.ymax) = (b.xmin.min(x), b.ymin.min(y), b.xmax.max(x), b.ymax.max(y));
         b.pixels += 1;
     }
@@ -1038,7 +1040,7 @@ mod tests {
         }
         let clear = gt.tips.iter().find(|t| t.visible_fraction() > 0.9).expect("a tip in full view");
         let covered = Fingertip {
-            bbox: clear.bbox.map(|b| PixelBox { pixels: clear.silhouette_pixels / 5, ..b }),
+            bbox: clear.bbox.map(|b| LabelRegion { pixels: clear.silhouette_pixels / 5, ..b }),
             ..*clear
         };
         assert!(!clear.difficult() && covered.difficult());

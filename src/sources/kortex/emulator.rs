@@ -1,0 +1,282 @@
+//! A Kortex base emulator (the idea of `hand::firmware`, for the arm): TCP
+//! and UDP on loopback, CreateSession / CloseSession / KeepAlive on TCP and
+//! BaseCyclic.RefreshFeedback on UDP, serving the joint torques and angles
+//! a function of time gives (the simulator's, in the rig), with fault
+//! injection: dropped, delayed, duplicated, reordered, truncated and
+//! garbage datagrams, fault banks raised for a while, sessions that
+//! expire. What the real arm answers where FACTS.md is silent (the error
+//! code of refused credentials, silence to an unknown session) is this
+//! emulator's choice, said where it is made.
+
+use std::io::{Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use prost::Message;
+
+use super::wire::{
+    decode_frame, decode_payload, encode_frame, stream_bytes, ActuatorFeedback, BaseFeedback,
+    CreateSessionInfo, Feedback, FrameType, HeaderFields, StreamDecoder, CLOSE_SESSION, CREATE_SESSION,
+    KEEP_ALIVE, REFRESH_FEEDBACK,
+};
+use crate::domain::JOINTS;
+use crate::rng::SplitMix64;
+
+/// The emulator's answer to refused credentials (the real arm's code is
+/// not known publicly).
+pub const REFUSED_ERROR_CODE: u8 = 1;
+
+/// Joint torques (N·m) and angles (deg) at `t` seconds since the start.
+pub type Joints = Arc<dyn Fn(f64) -> ([f64; JOINTS], [f64; JOINTS]) + Send + Sync>;
+
+/// Faults to inject; probabilities per reply.
+#[derive(Clone, Debug, Default)]
+pub struct Faults {
+    pub drop: f64,
+    pub duplicate: f64,
+    /// Hold a reply back and send it after the next one.
+    pub reorder: f64,
+    /// Send only the first half of the reply.
+    pub truncate: f64,
+    /// Send random bytes instead of the reply.
+    pub garbage: f64,
+    /// Every reply this late.
+    pub delay: Duration,
+    /// Seconds since the start during which actuator 4 reports fault bank A
+    /// bit 0 and the base is in fault (`active_state` [`FAULT_STATE`]).
+    pub fault_bank: Option<(f64, f64)>,
+    /// Sessions end this long after they were opened (the TCP side closes).
+    pub session_expiry: Option<Duration>,
+    /// No reply at all during these seconds since the start.
+    pub silence: Option<(f64, f64)>,
+}
+
+/// `active_state` of an arm in fault, as the emulator reports it
+/// (ARMSTATE_IN_FAULT in Kortex's Base.proto, from the public protos: not
+/// in FACTS.md; the source's `fault_states` is configurable).
+pub const FAULT_STATE: u32 = 4;
+/// `active_state` of a servoing arm.
+pub const SERVOING_STATE: u32 = 7;
+
+/// What the emulator has served.
+#[derive(Debug, Default)]
+pub struct Served {
+    pub sessions_opened: AtomicU64,
+    pub sessions_refused: AtomicU64,
+    pub feedbacks: AtomicU64,
+    pub dropped: AtomicU64,
+}
+
+/// A running emulator; stops when dropped.
+pub struct Emulator {
+    pub tcp: SocketAddr,
+    pub udp: SocketAddr,
+    pub served: Arc<Served>,
+    stop: Arc<AtomicBool>,
+    threads: Vec<JoinHandle<()>>,
+}
+
+struct Shared {
+    username: String,
+    password: String,
+    faults: Faults,
+    start: Instant,
+    /// Open sessions: id and when they were opened.
+    sessions: Mutex<Vec<(u16, Instant)>>,
+    served: Arc<Served>,
+}
+
+impl Emulator {
+    /// Binds TCP and UDP on 127.0.0.1 (ephemeral ports) and serves `joints`.
+    pub fn spawn(
+        username: &str,
+        password: &str,
+        faults: Faults,
+        joints: Joints,
+    ) -> std::io::Result<Emulator> {
+        let listener = TcpListener::bind("127.0.0.1:0")?;
+        listener.set_nonblocking(true)?;
+        let udp = UdpSocket::bind("127.0.0.1:0")?;
+        udp.set_read_timeout(Some(Duration::from_millis(20)))?;
+        let (tcp_addr, udp_addr) = (listener.local_addr()?, udp.local_addr()?);
+        let served = Arc::new(Served::default());
+        let shared = Arc::new(Shared {
+            username: username.to_string(),
+            password: password.to_string(),
+            faults,
+            start: Instant::now(),
+            sessions: Mutex::new(Vec::new()),
+            served: served.clone(),
+        });
+        let stop = Arc::new(AtomicBool::new(false));
+        let (s1, st1) = (shared.clone(), stop.clone());
+        let tcp_thread = std::thread::Builder::new()
+            .name("kortex-emu-tcp".into())
+            .spawn(move || serve_tcp(&listener, &s1, &st1))?;
+        let (s2, st2) = (shared, stop.clone());
+        let udp_thread = std::thread::Builder::new()
+            .name("kortex-emu-udp".into())
+            .spawn(move || serve_udp(&udp, &s2, &st2, &joints))?;
+        Ok(Emulator { tcp: tcp_addr, udp: udp_addr, served, stop, threads: vec![tcp_thread, udp_thread] })
+    }
+}
+
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+fn session_alive(shared: &Shared, id: u16) -> bool {
+    let Ok(sessions) = shared.sessions.lock() else { return false };
+    sessions
+        .iter()
+        .any(|&(s, opened)| s == id && shared.faults.session_expiry.is_none_or(|e| opened.elapsed() < e))
+}
+
+fn serve_tcp(listener: &TcpListener, shared: &Shared, stop: &AtomicBool) {
+    let mut next_session: u16 = 1;
+    while !stop.load(Ordering::Relaxed) {
+        match listener.accept() {
+            Ok((stream, _)) => serve_connection(stream, shared, stop, &mut next_session),
+            Err(_) => std::thread::sleep(Duration::from_millis(5)),
+        }
+    }
+}
+
+/// One client at a time, until it closes, its session expires or stop.
+fn serve_connection(mut stream: TcpStream, shared: &Shared, stop: &AtomicBool, next_session: &mut u16) {
+    let _ = stream.set_read_timeout(Some(Duration::from_millis(20)));
+    let _ = stream.set_nodelay(true);
+    let mut decoder = StreamDecoder::default();
+    let mut mine: Option<u16> = None;
+    let mut buf = [0u8; 4096];
+    while !stop.load(Ordering::Relaxed) {
+        if let Some(id) = mine {
+            if !session_alive(shared, id) {
+                // Expired: the arm ends the connection.
+                return;
+            }
+        }
+        match stream.read(&mut buf) {
+            Ok(0) => return,
+            Ok(n) => decoder.push(&buf[..n]),
+            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
+                continue
+            }
+            Err(_) => return,
+        }
+        loop {
+            let bytes = match decoder.next_frame() {
+                Ok(Some(b)) => b,
+                Ok(None) => break,
+                Err(_) => return,
+            };
+            let Ok((h, payload)) = decode_frame(&bytes) else { return };
+            let mut reply =
+                HeaderFields::new(FrameType::Response, h.function_uid, h.session_id, h.message_id);
+            match h.function_uid {
+                CREATE_SESSION => {
+                    let ok = decode_payload::<CreateSessionInfo>("CreateSessionInfo", &payload)
+                        .is_ok_and(|i| i.username == shared.username && i.password == shared.password);
+                    if ok {
+                        let id = *next_session;
+                        *next_session = next_session.wrapping_add(1).max(1);
+                        if let Ok(mut s) = shared.sessions.lock() {
+                            s.push((id, Instant::now()));
+                        }
+                        shared.served.sessions_opened.fetch_add(1, Ordering::Relaxed);
+                        mine = Some(id);
+                        reply.session_id = id;
+                    } else {
+                        shared.served.sessions_refused.fetch_add(1, Ordering::Relaxed);
+                        reply.error_code = REFUSED_ERROR_CODE;
+                    }
+                }
+                KEEP_ALIVE => {}
+                CLOSE_SESSION => {
+                    if let Ok(mut s) = shared.sessions.lock() {
+                        s.retain(|&(id, _)| id != h.session_id);
+                    }
+                    let _ = stream.write_all(&stream_bytes(&encode_frame(reply, Vec::new())));
+                    return;
+                }
+                _ => reply.error_code = 2,
+            }
+            if stream.write_all(&stream_bytes(&encode_frame(reply, Vec::new()))).is_err() {
+                return;
+            }
+        }
+    }
+}
+
+fn serve_udp(udp: &UdpSocket, shared: &Shared, stop: &AtomicBool, joints: &Joints) {
+    let f = &shared.faults;
+    let mut r = SplitMix64::new(0x0C0DE);
+    let mut held: Option<(Vec<u8>, SocketAddr)> = None;
+    let mut frame_id: u32 = 0;
+    let mut buf = [0u8; 2048];
+    while !stop.load(Ordering::Relaxed) {
+        let Ok((n, from)) = udp.recv_from(&mut buf) else { continue };
+        let Ok((h, _)) = decode_frame(&buf[..n]) else { continue };
+        // An unknown or expired session gets no answer (the emulator's choice).
+        if h.function_uid != REFRESH_FEEDBACK || !session_alive(shared, h.session_id) {
+            continue;
+        }
+        let t = shared.start.elapsed().as_secs_f64();
+        if f.silence.is_some_and(|(a, b)| (a..b).contains(&t)) {
+            continue;
+        }
+        let (torques, degrees) = joints(t);
+        let faulted = f.fault_bank.is_some_and(|(a, b)| (a..b).contains(&t));
+        frame_id = frame_id.wrapping_add(1);
+        let feedback = Feedback {
+            frame_id,
+            base: Some(BaseFeedback {
+                active_state: if faulted { FAULT_STATE } else { SERVOING_STATE },
+                ..Default::default()
+            }),
+            actuators: (0..JOINTS)
+                .map(|j| ActuatorFeedback {
+                    position: degrees[j] as f32,
+                    torque: torques[j] as f32,
+                    fault_bank_a: u32::from(faulted && j == 3),
+                    ..Default::default()
+                })
+                .collect(),
+        };
+        let reply = HeaderFields::new(FrameType::Response, REFRESH_FEEDBACK, h.session_id, h.message_id);
+        let mut bytes = encode_frame(reply, feedback.encode_to_vec());
+        shared.served.feedbacks.fetch_add(1, Ordering::Relaxed);
+        if r.uniform() < f.drop {
+            shared.served.dropped.fetch_add(1, Ordering::Relaxed);
+            continue;
+        }
+        if r.uniform() < f.truncate {
+            bytes.truncate(bytes.len() / 2);
+        }
+        if r.uniform() < f.garbage {
+            bytes = (0..bytes.len()).map(|_| r.next_u64() as u8).collect();
+        }
+        if !f.delay.is_zero() {
+            std::thread::sleep(f.delay);
+        }
+        if r.uniform() < f.reorder && held.is_none() {
+            held = Some((bytes, from));
+            continue;
+        }
+        let _ = udp.send_to(&bytes, from);
+        if r.uniform() < f.duplicate {
+            let _ = udp.send_to(&bytes, from);
+        }
+        if let Some((late, to)) = held.take() {
+            let _ = udp.send_to(&late, to);
+        }
+    }
+}
