@@ -18,7 +18,8 @@ use crate::domain::PixelBox;
 use crate::sim::images::session_frames;
 use crate::sim::receiver::Subject;
 use crate::sim::render::scene::{
-    GroundTruth, HandLook, HandModel, ObjectChoice, Renderer, ID_FINGER_TIP, ID_HAND, ID_THUMB_TIP,
+    label_regions, GroundTruth, HandLook, HandModel, ObjectChoice, Renderer, ID_FINGER_TIP, ID_HAND,
+    ID_THUMB_TIP,
 };
 use crate::sim::render::{Camera, Frame};
 use crate::sim::session::Session;
@@ -117,17 +118,11 @@ impl JudgeReport {
 /// The bounding box of the hand's pixels (palm, fingers, thumb; not the
 /// forearm) in the ID buffer.
 fn hand_box(frame: &Frame) -> Option<PixelBox> {
-    let w = frame.camera.color.width as usize;
-    let hand =
-        |id: u16| id == ID_HAND || id == ID_THUMB_TIP || (ID_FINGER_TIP..ID_FINGER_TIP + 4).contains(&id);
-    let mut b: Option<PixelBox> = None;
-    for (px, _) in frame.ids.iter().enumerate().filter(|(_, &id)| hand(id)) {
-        let (x, y) = ((px % w) as f32, (px / w) as f32);
-        let e = b.get_or_insert(PixelBox { x_min: x, y_min: y, x_max: x, y_max: y });
-        (e.x_min, e.y_min, e.x_max, e.y_max) =
-            (e.x_min.min(x), e.y_min.min(y), e.x_max.max(x), e.y_max.max(y));
-    }
-    b
+    let regions = label_regions(frame);
+    let hand = [ID_HAND, ID_THUMB_TIP].into_iter().chain(ID_FINGER_TIP..ID_FINGER_TIP + 4);
+    let r = hand.filter_map(|id| regions[usize::from(id)]).reduce(|a, b| a.union(&b))?;
+    let f = |v: u32| v as f32;
+    Some(PixelBox { x_min: f(r.xmin), y_min: f(r.ymin), x_max: f(r.xmax), y_max: f(r.ymax) })
 }
 
 /// The crop a palm detector would hand the landmark model: 1.5 times the

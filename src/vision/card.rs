@@ -102,14 +102,16 @@ pub use crate::model_file::card_path;
 
 /// Reads and checks a card.
 pub fn load_card(path: &Path) -> Result<SsdCard, ModelError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|source| ModelError::CardRead { file: path.to_path_buf(), source })?;
-    parse_card(&text, path)
+    checked(crate::model_file::read_card(path)?, path)
 }
 
 /// Parses and checks a card's text; `path` names it in errors.
 pub fn parse_card(text: &str, path: &Path) -> Result<SsdCard, ModelError> {
-    let card: SsdCard = crate::model_file::parse_card(text, path)?;
+    checked(crate::model_file::parse_card(text, path)?, path)
+}
+
+/// The card if it keeps the contract's rules, else the first it breaks.
+fn checked(card: SsdCard, path: &Path) -> Result<SsdCard, ModelError> {
     check(&card).map_err(|(field, message)| ModelError::CardRefused {
         file: path.to_path_buf(),
         field,

@@ -612,6 +612,17 @@ pub struct LabelRegion {
 }
 
 impl LabelRegion {
+    /// The region covering both.
+    pub fn union(&self, o: &LabelRegion) -> LabelRegion {
+        LabelRegion {
+            xmin: self.xmin.min(o.xmin),
+            ymin: self.ymin.min(o.ymin),
+            xmax: self.xmax.max(o.xmax),
+            ymax: self.ymax.max(o.ymax),
+            pixels: self.pixels + o.pixels,
+        }
+    }
+
     /// `[xmin, ymin, xmax, ymax]`.
     pub fn bounds(&self) -> [u32; 4] {
         [self.xmin, self.ymin, self.xmax, self.ymax]
@@ -806,8 +817,8 @@ fn translate(s: Shape, by: V3) -> Shape {
     }
 }
 
-/// Boxes of every label in the ID buffer.
-fn label_boxes(frame: &Frame) -> [Option<LabelRegion>; 9] {
+/// The region of every label in the ID buffer, by label.
+pub fn label_regions(frame: &Frame) -> [Option<LabelRegion>; 9] {
     let w = frame.camera.color.width;
     let mut boxes: [Option<LabelRegion>; 9] = [None; 9];
     for (px, &id) in frame.ids.iter().enumerate() {
@@ -828,7 +839,7 @@ pub fn min_tip_pixels(k: &Intrinsics) -> u32 {
 
 /// Ground truth of a rendered frame.
 pub fn ground_truth(frame: &Frame, truth: &Truth3d) -> GroundTruth {
-    let boxes = label_boxes(frame);
+    let boxes = label_regions(frame);
     let min = min_tip_pixels(&frame.camera.color);
     let half = truth.object.depth_extent_m() / 2.0;
     let tips = truth.tips.map_or(Vec::new(), |t| {

@@ -370,13 +370,12 @@ mod tests {
     #[test]
     fn hostile_bytes_never_panic() {
         let mut r = crate::rng::SplitMix64::new(7);
-        for n in 0..2000 {
+        for _ in 0..2000 {
             let len = (r.next_u64() % 64) as usize;
             let bytes: Vec<u8> = (0..len).map(|_| r.next_u64() as u8).collect();
             let _ = decode_frame(&bytes);
             let _ = decode_payload::<Feedback>("Feedback", &bytes);
             let _ = decode_payload::<CreateSessionInfo>("CreateSessionInfo", &bytes);
-            let _ = n;
         }
     }
 }
