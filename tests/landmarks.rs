@@ -2,7 +2,8 @@
 //! Debian's opencv-doc ships handSrc.jpg (an open left hand, 640x480,
 //! fingers pointing right, thumb up). `.ci/run` fetches it with apt and
 //! makes the model with training/landmarks/setup.sh, both cached under
-//! target/; without them this test says "skipped" and why.
+//! target/; without them these tests say "skipped" and why (and fail
+//! under `.ci/run`, which sets HANDOVER_CI).
 
 mod common;
 use common::root;
@@ -25,7 +26,7 @@ fn photo() -> Option<PathBuf> {
 fn model() -> Option<PathBuf> {
     let model_path = root().join("models/hand_landmark_lite.onnx");
     if !model_path.is_file() {
-        println!("skipped: {} absent (training/landmarks/setup.sh makes it)", model_path.display());
+        common::skip(&format!("{} absent (training/landmarks/setup.sh makes it)", model_path.display()));
         return None;
     }
     Some(model_path)
@@ -35,8 +36,8 @@ fn model() -> Option<PathBuf> {
 /// missing ("skipped: why").
 fn model_and_photo() -> Option<(PathBuf, PathBuf)> {
     let Some(photo) = photo() else {
-        println!(
-            "skipped: handSrc.jpg not found (apt's opencv-doc; .ci/run caches it in target/landmarks-cache)"
+        common::skip(
+            "handSrc.jpg not found (apt's opencv-doc; .ci/landmarks.sh caches it in target/landmarks-cache)",
         );
         return None;
     };
@@ -252,4 +253,167 @@ fn mediapipe_judges_the_rendered_hands_against_the_ground_truth() {
             );
         }
     }
+}
+
+/// opencv-doc's photographs that show no hand (.ci/landmarks.sh).
+fn no_hand_photos() -> Vec<PathBuf> {
+    let dir = root().join("target/landmarks-cache/no-hand");
+    let mut photos: Vec<_> = std::fs::read_dir(&dir)
+        .map(|d| {
+            d.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|e| e == "jpg")).collect()
+        })
+        .unwrap_or_default();
+    photos.sort();
+    photos
+}
+
+/// A config for `backend` with `object_from`, models from the repository.
+fn vision_config(backend: &str, object_from: &str) -> handover::config::Config {
+    let text = handover::config::DEFAULT_CONFIG_TOML
+        .replace("\ndetector = \"ssd\"\n", &format!("\ndetector = \"{backend}\"\n"))
+        .replace("\nobject_from = \"ssd\"\n", &format!("\nobject_from = \"{object_from}\"\n"));
+    handover::config::parse(&text, "test").unwrap()
+}
+
+#[test]
+fn photographs_without_a_hand_give_no_hand_no_grasp_and_no_release() {
+    use handover::domain::{ActionClass, HandCommand, TorqueVerdict, VisionVerdict};
+    use handover::fusion::{Event, Fsm, FsmConfig};
+    // A sure pull with a firm force behind it.
+    let pull = |t| {
+        let mut p = [0.0; ActionClass::COUNT];
+        p[ActionClass::ALL.iter().position(|a| *a == ActionClass::Pull).unwrap()] = 1.0;
+        let mut v = TorqueVerdict::from_probabilities(p, t);
+        v.receiver_force_n = Some([8.0, 0.0]);
+        v
+    };
+    use handover::time::Timestamp;
+    use handover::vision::{DepthFrame, VisionPipeline};
+    let photos = no_hand_photos();
+    if photos.len() < 8 {
+        common::skip("opencv-doc's photographs without a hand (.ci/landmarks.sh caches them)");
+        return;
+    }
+    let Some(model_path) = model() else { return };
+    let mut model = LandmarkModel::load(&model_path).unwrap();
+    // Both backends; the landmarks one with its object from the SSD and
+    // from the configured box (which is always "seen": the harder case).
+    let backends = [("ssd", "ssd"), ("landmarks", "ssd"), ("landmarks", "object-box")];
+    let mut pipelines: Vec<_> = backends
+        .iter()
+        .map(|&(b, o)| {
+            let config = vision_config(b, o);
+            (format!("{b}/{o}"), config.clone(), VisionPipeline::load(&config, root()).unwrap())
+        })
+        .collect();
+    for photo in &photos {
+        let name = photo.file_name().unwrap().to_string_lossy().into_owned();
+        let img = read_rgb(photo).unwrap();
+        // The whole photograph in each of the four turns: no hand.
+        for turn in [0, 90, 180, 270] {
+            let hand = model.run(&img.frame(), &Crop::whole(img.width, img.height, turn)).unwrap();
+            println!("{name} turned {turn}: presence {:.3}", hand.presence);
+            assert!(hand.presence < 0.5, "{name} turned {turn}: presence {:.3}", hand.presence);
+        }
+        // Depth flat at the distance an object is held at, with a
+        // millimetre of noise that differs frame to frame (an unchanging
+        // camera is a frozen one, a fault): every fingertip found would lie
+        // between the object's planes, so only the detections decide.
+        let pixels = (img.width * img.height) as usize;
+        let depth_at = |k: u64| -> Vec<u8> {
+            (0..pixels).flat_map(|i| (450 + ((i as u64 * 7 + k) % 3) as u16).to_le_bytes()).collect()
+        };
+        for (label, config, pipeline) in pipelines.iter_mut() {
+            let mut fsm = Fsm::new(FsmConfig::new(config.runtime.mode, config), Timestamp::ZERO);
+            let mut released = false;
+            let mut seen = (0, 0);
+            // Ten frames at 30 fps, each beside a sure "pull" on a whole
+            // window after the FSM's start (2 s on): the torque branch says
+            // release, so only vision stands between.
+            for k in 1..=10u64 {
+                let t = Timestamp::from_nanos(2_000_000_000 + k * 33_333_333);
+                let depth = depth_at(k);
+                let depth = DepthFrame::mono16_le(img.width, img.height, &depth);
+                let v = pipeline.process(&img.frame(), &depth, t).unwrap();
+                assert!(v.camera_fault.is_none(), "{name} through {label}: {v:?}");
+                seen = (seen.0 + usize::from(v.object_seen), seen.1.max(v.fingertips().count()));
+                assert!(!v.grasped, "{name} through {label}: grasped");
+                if label.starts_with("ssd") {
+                    assert!(
+                        v.fingertips().count() < 3,
+                        "{name} through {label}: {} fingertips",
+                        v.fingertips().count()
+                    );
+                }
+                for event in [Event::Torque(pull(t)), Event::Vision(v)] {
+                    released |= fsm.step(event, t) == Some(HandCommand::Release);
+                }
+            }
+            assert!(!released, "{name} through {label}: released");
+            // The same FSM releases once vision says grasped: it was vision
+            // that held.
+            for k in 11..=20u64 {
+                let t = Timestamp::from_nanos(2_000_000_000 + k * 33_333_333);
+                for event in [Event::Torque(pull(t)), Event::Vision(VisionVerdict::new(t, true, true))] {
+                    released |= fsm.step(event, t) == Some(HandCommand::Release);
+                }
+            }
+            assert!(released, "{name} through {label}: a grasp and a pull did not release");
+            println!(
+                "{name} through {label}: object in {}/10 frames, at most {} fingertips; no grasp, no release",
+                seen.0, seen.1
+            );
+        }
+    }
+}
+
+#[test]
+fn without_an_object_box_from_the_ssd_there_is_no_object() {
+    use handover::time::Timestamp;
+    use handover::vision::{ColorFrame, DepthFrame, VisionPipeline};
+    if model().is_none() {
+        return;
+    }
+    // A plain grey frame at the camera's size: nothing for the SSD.
+    let (w, h) = (320u32, 180u32);
+    let grey = vec![128u8; (w * h * 3) as usize];
+    let depth: Vec<u8> = std::iter::repeat_n(450u16.to_le_bytes(), (w * h) as usize).flatten().collect();
+    let (frame, depth) = (ColorFrame::rgb8(w, h, &grey), DepthFrame::mono16_le(w, h, &depth));
+    let mut from_ssd = VisionPipeline::load(&vision_config("landmarks", "ssd"), root()).unwrap();
+    let v = from_ssd.process(&frame, &depth, Timestamp::ZERO).unwrap();
+    assert!(!v.object_seen && !v.grasped, "{v:?}");
+    // The configured box is there whatever the frame shows.
+    let mut from_box = VisionPipeline::load(&vision_config("landmarks", "object-box"), root()).unwrap();
+    let v = from_box.process(&frame, &depth, Timestamp::ZERO).unwrap();
+    assert!(v.object_seen && !v.grasped, "{v:?}");
+}
+
+/// The shipped SSD learned the renderer's hands only; on the real hand it
+/// finds some fingertips, not all (README: 2 fingers, no thumb, and the palm
+/// taken for an object). What it does find lies on the hand.
+#[test]
+fn the_ssd_on_the_real_hand_photograph_finds_tips_on_skin_only() {
+    use handover::vision::{DetClass, VisionPipeline};
+    let Some((_, photo)) = model_and_photo() else { return };
+    let img = read_rgb(&photo).unwrap();
+    let mut p = VisionPipeline::load(&vision_config("ssd", "ssd"), root()).unwrap();
+    let (pre, det, dec, _) = p.stages().unwrap();
+    let input = pre.run(&img.frame()).unwrap();
+    let (boxes, scores) = det.run(input).unwrap();
+    let mut tips = 0;
+    for d in dec.decode(boxes, scores, img.width, img.height).unwrap() {
+        let (x, y) = ((d.bbox.x_min + d.bbox.x_max) / 2.0, (d.bbox.y_min + d.bbox.y_max) / 2.0);
+        let on = skin_fraction(&img, x, y, 2);
+        println!(
+            "SSD on handSrc.jpg: {} {:.2} at ({x:.0}, {y:.0}), {:.0}% skin",
+            d.class.name(),
+            d.score,
+            on * 100.0
+        );
+        if d.class != DetClass::Object {
+            tips += 1;
+            assert!(on >= 0.6, "a {} off the hand at ({x:.0}, {y:.0})", d.class.name());
+        }
+    }
+    assert!(tips >= 1, "the SSD found no fingertip on the real hand");
 }

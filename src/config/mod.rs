@@ -380,14 +380,33 @@ pub enum FingertipBackend {
     Landmarks,
 }
 
+/// Where the `landmarks` backend finds the held object around which it
+/// crops.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ObjectFrom {
+    /// The SSD's object box (`vision.detector_model`), frame by frame; a
+    /// frame without one is "no object" (no grasp).
+    #[default]
+    Ssd,
+    /// `object_box`, fixed: the fallback where the SSD does not know the
+    /// lab's object yet. The object then always counts as seen.
+    ObjectBox,
+}
+
 /// The `landmarks` backend.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LandmarksConfig {
     /// hand_landmark_lite converted to ONNX (training/landmarks/setup.sh).
     pub model: PathBuf,
+    /// Where the crop's object comes from. Configs older than the choice
+    /// read as `ssd`.
+    #[serde(default)]
+    pub object_from: ObjectFrom,
     /// Where the held object sits in the colour image (pixels: x_min,
-    /// y_min, x_max, y_max): fixed, as the object is in the gripper.
+    /// y_min, x_max, y_max): fixed, as the object is in the gripper. Used
+    /// with `object_from = "object-box"`, and by the labeller.
     pub object_box: [f32; 4],
     /// Side of the square crop the model sees, in object-box sizes (the
     /// box's larger side).

@@ -3,8 +3,10 @@
 //! TensorFlow Lite by training/landmarks/setup.sh) on a square crop around
 //! the held object. It predicts 21 landmarks of one hand and a presence
 //! score; the five fingertips (thumb 4; index, middle, ring, little 8, 12,
-//! 16, 20) become fingertip detections in image pixels, and the configured
-//! object box the object, so the grasp test downstream is the SSD path's.
+//! 16, 20) become fingertip detections in image pixels. The object is the
+//! SSD's object box (`vision.landmarks.object_from = "ssd"`, the crop
+//! follows it; no box, no object) or a configured fixed box, so the grasp
+//! test downstream is the SSD path's.
 //!
 //! The crop is sampled bilinearly straight from the camera image into the
 //! model's input buffer (black outside the image, as MediaPipe pads), turned
@@ -224,10 +226,12 @@ fn sample_crop(frame: &ColorFrame, crop: &Crop, out: &mut [f32]) {
     }
 }
 
-/// The backend as the pipeline runs it: model, crop, threshold.
+/// The backend as the pipeline runs it: model, crop, threshold. The
+/// object around which it crops is the caller's: the SSD's box frame by
+/// frame, or the configured one ([`LandmarkFinder::configured_object`]).
 pub struct LandmarkFinder {
     model: LandmarkModel,
-    object: PixelBox,
+    object_box: PixelBox,
     crop_scale: f32,
     rotation_deg: u32,
     presence_threshold: f32,
@@ -241,7 +245,7 @@ impl LandmarkFinder {
         let [x_min, y_min, x_max, y_max] = config.object_box;
         Ok(LandmarkFinder {
             model: LandmarkModel::load(&path)?,
-            object: PixelBox { x_min, y_min, x_max, y_max },
+            object_box: PixelBox { x_min, y_min, x_max, y_max },
             crop_scale: config.crop_scale,
             rotation_deg: config.rotation_deg,
             presence_threshold: config.presence_threshold,
@@ -253,25 +257,29 @@ impl LandmarkFinder {
         &self.model
     }
 
-    /// The object (always: it is in the gripper) and, when a hand is
-    /// present, its five fingertips. The object box is given at the
-    /// configured camera size and scaled to `frame`'s.
+    /// The configured object box (given at the configured camera size),
+    /// scaled to `frame`'s size, as a detection that is always there.
+    pub fn configured_object(&self, frame: &ColorFrame, configured: (u32, u32)) -> Detection {
+        let (sx, sy) = (frame.width as f32 / configured.0 as f32, frame.height as f32 / configured.1 as f32);
+        let b = &self.object_box;
+        let bbox =
+            PixelBox { x_min: b.x_min * sx, y_min: b.y_min * sy, x_max: b.x_max * sx, y_max: b.y_max * sy };
+        Detection { class: DetClass::Object, score: 1.0, bbox, anchor: 0 }
+    }
+
+    /// The object and, when a hand is present in the crop around it, its
+    /// five fingertips. No object: no detections, and the model is not run
+    /// (the grasp test says "object not seen").
     pub fn detect(
         &mut self,
         frame: &ColorFrame,
-        configured: (u32, u32),
+        object: Option<Detection>,
     ) -> Result<&[Detection], VisionError> {
-        let (sx, sy) = (frame.width as f32 / configured.0 as f32, frame.height as f32 / configured.1 as f32);
-        let object = PixelBox {
-            x_min: self.object.x_min * sx,
-            y_min: self.object.y_min * sy,
-            x_max: self.object.x_max * sx,
-            y_max: self.object.y_max * sy,
-        };
-        let crop = Crop::around(&object, self.crop_scale, self.rotation_deg);
-        let hand = self.model.run(frame, &crop)?;
         self.detections.clear();
-        self.detections.push(Detection { class: DetClass::Object, score: 1.0, bbox: object, anchor: 0 });
+        let Some(object) = object else { return Ok(&self.detections) };
+        let crop = Crop::around(&object.bbox, self.crop_scale, self.rotation_deg);
+        let hand = self.model.run(frame, &crop)?;
+        self.detections.push(object);
         if hand.presence >= self.presence_threshold {
             self.detections.extend(hand.tip_detections());
         }

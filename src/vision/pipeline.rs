@@ -8,17 +8,17 @@ use std::path::Path;
 use std::time::Duration;
 
 use crate::camera::{Camera, Intrinsics};
-use crate::config::{Config, FingertipBackend};
+use crate::config::{Config, FingertipBackend, ObjectFrom};
 use crate::domain::VisionVerdict;
 use crate::time::{Clock, Timestamp};
 
-use super::decode::{DecodeParams, Decoder};
+use super::decode::{DecodeParams, Decoder, Detection};
 use super::detector::SsdDetector;
 use super::grasp::{GraspParams, GraspStage};
 use super::health::CameraHealth;
 use super::landmarks::LandmarkFinder;
 use super::preprocess::Preprocessor;
-use super::{ColorFrame, DepthFrame, VisionError};
+use super::{ColorFrame, DepthFrame, DetClass, VisionError};
 
 /// How long each stage of one frame took, by the caller's clock.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -48,8 +48,83 @@ pub struct VisionPipeline {
 /// once: the size difference costs nothing.
 #[allow(clippy::large_enum_variant)]
 enum Fingertips {
-    Ssd { pre: Preprocessor, detector: SsdDetector, decoder: Decoder },
-    Landmarks(LandmarkFinder),
+    Ssd(Ssd),
+    /// With the SSD when it gives the object (`object_from = "ssd"`).
+    Landmarks {
+        finder: LandmarkFinder,
+        objects: Option<Ssd>,
+    },
+}
+
+impl Fingertips {
+    /// The backend's detections; with a clock, the stages' times.
+    fn detect(
+        &mut self,
+        frame: &ColorFrame,
+        camera_size: (u32, u32),
+        clock: Option<&dyn Clock>,
+    ) -> Result<(&[Detection], StageTimings), VisionError> {
+        let mut timings = StageTimings::default();
+        let detections = match self {
+            Fingertips::Ssd(ssd) => ssd.detect(frame, clock, &mut timings)?,
+            Fingertips::Landmarks { finder, objects } => {
+                let object = match objects {
+                    Some(ssd) => best_object(ssd.detect(frame, clock, &mut timings)?),
+                    None => Some(finder.configured_object(frame, camera_size)),
+                };
+                // The landmark model (and its crop, sampled into its
+                // input) counts as inference, beside the SSD's.
+                let t = clock.map(|c| c.now());
+                let d = finder.detect(frame, object)?;
+                if let (Some(c), Some(t)) = (clock, t) {
+                    timings.inference += c.now().saturating_since(t);
+                }
+                d
+            }
+        };
+        Ok((detections, timings))
+    }
+}
+
+/// The SSD's three stages.
+struct Ssd {
+    pre: Preprocessor,
+    detector: SsdDetector,
+    decoder: Decoder,
+}
+
+impl Ssd {
+    /// The frame's detections; with a clock, each stage's time into
+    /// `timings`.
+    fn detect(
+        &mut self,
+        frame: &ColorFrame,
+        clock: Option<&dyn Clock>,
+        timings: &mut StageTimings,
+    ) -> Result<&[Detection], VisionError> {
+        let now = || clock.map(|c| c.now());
+        let t0 = now();
+        let input = self.pre.run(frame)?;
+        let t1 = now();
+        let (boxes, scores) = self.detector.run(input)?;
+        let t2 = now();
+        let d = self.decoder.decode(boxes, scores, frame.width, frame.height)?;
+        if let (Some(t0), Some(t1), Some(t2), Some(t3)) = (t0, t1, t2, now()) {
+            timings.preprocess = t1.saturating_since(t0);
+            timings.inference = t2.saturating_since(t1);
+            timings.decode = t3.saturating_since(t2);
+        }
+        Ok(d)
+    }
+}
+
+/// The surest object box among `detections`.
+fn best_object(detections: &[Detection]) -> Option<Detection> {
+    detections
+        .iter()
+        .filter(|d| d.class == DetClass::Object)
+        .max_by(|a, b| a.score.total_cmp(&b.score))
+        .copied()
 }
 
 impl VisionPipeline {
@@ -64,10 +139,14 @@ impl VisionPipeline {
         let capacity = camera.color.width as usize * camera.color.height as usize;
         let grasp = GraspStage::new(GraspParams::from_config(&config.object), camera.color, capacity);
         let fingertips = match v.detector {
-            FingertipBackend::Ssd => Self::load_ssd(config, base_dir)?,
-            FingertipBackend::Landmarks => {
-                Fingertips::Landmarks(LandmarkFinder::load(&v.landmarks, base_dir)?)
-            }
+            FingertipBackend::Ssd => Fingertips::Ssd(Self::load_ssd(config, base_dir)?),
+            FingertipBackend::Landmarks => Fingertips::Landmarks {
+                finder: LandmarkFinder::load(&v.landmarks, base_dir)?,
+                objects: match v.landmarks.object_from {
+                    ObjectFrom::Ssd => Some(Self::load_ssd(config, base_dir)?),
+                    ObjectFrom::ObjectBox => None,
+                },
+            },
         };
         Ok(VisionPipeline {
             fingertips,
@@ -77,7 +156,7 @@ impl VisionPipeline {
         })
     }
 
-    fn load_ssd(config: &Config, base_dir: &Path) -> Result<Fingertips, VisionError> {
+    fn load_ssd(config: &Config, base_dir: &Path) -> Result<Ssd, VisionError> {
         let v = &config.vision;
         let model = if v.detector_model.is_absolute() {
             v.detector_model.clone()
@@ -93,7 +172,7 @@ impl VisionPipeline {
         };
         let decoder = Decoder::new(card.anchor_rows(), card.variance_array(), params);
         let pre = Preprocessor::new(card);
-        Ok(Fingertips::Ssd { pre, detector, decoder })
+        Ok(Ssd { pre, detector, decoder })
     }
 
     /// Replaces the colour camera's intrinsics (from its `CameraInfo`).
@@ -111,14 +190,7 @@ impl VisionPipeline {
         if let Some(faulty) = self.camera_fault(frame, depth, frame_time)? {
             return Ok(faulty);
         }
-        let detections = match &mut self.fingertips {
-            Fingertips::Ssd { pre, detector, decoder } => {
-                let input = pre.run(frame)?;
-                let (boxes, scores) = detector.run(input)?;
-                decoder.decode(boxes, scores, frame.width, frame.height)?
-            }
-            Fingertips::Landmarks(l) => l.detect(frame, self.camera_size)?,
-        };
+        let (detections, _) = self.fingertips.detect(frame, self.camera_size, None)?;
         self.grasp.verdict(detections, frame.width, frame.height, depth, frame_time)
     }
 
@@ -133,30 +205,10 @@ impl VisionPipeline {
         if let Some(faulty) = self.camera_fault(frame, depth, frame_time)? {
             return Ok((faulty, StageTimings::default()));
         }
-        let t0 = clock.now();
-        let (t1, t2, detections) = match &mut self.fingertips {
-            Fingertips::Ssd { pre, detector, decoder } => {
-                let input = pre.run(frame)?;
-                let t1 = clock.now();
-                let (boxes, scores) = detector.run(input)?;
-                let t2 = clock.now();
-                (t1, t2, decoder.decode(boxes, scores, frame.width, frame.height)?)
-            }
-            // Cropping rides in the model's time: it samples into the input.
-            Fingertips::Landmarks(l) => {
-                let d = l.detect(frame, self.camera_size)?;
-                (t0, clock.now(), d)
-            }
-        };
-        let t3 = clock.now();
+        let (detections, mut timings) = self.fingertips.detect(frame, self.camera_size, Some(clock))?;
+        let t = clock.now();
         let verdict = self.grasp.verdict(detections, frame.width, frame.height, depth, frame_time)?;
-        let t4 = clock.now();
-        let timings = StageTimings {
-            preprocess: t1.saturating_since(t0),
-            inference: t2.saturating_since(t1),
-            decode: t3.saturating_since(t2),
-            depth_grasp: t4.saturating_since(t3),
-        };
+        timings.depth_grasp = clock.now().saturating_since(t);
         Ok((verdict, timings))
     }
 
@@ -176,16 +228,16 @@ impl VisionPipeline {
     /// The SSD, when it is the fingertip backend.
     pub fn detector(&self) -> Option<&SsdDetector> {
         match &self.fingertips {
-            Fingertips::Ssd { detector, .. } => Some(detector),
-            Fingertips::Landmarks(_) => None,
+            Fingertips::Ssd(ssd) => Some(&ssd.detector),
+            Fingertips::Landmarks { .. } => None,
         }
     }
 
     /// The fingertip model's file, whichever backend.
     pub fn model_path(&self) -> &Path {
         match &self.fingertips {
-            Fingertips::Ssd { detector, .. } => detector.model_path(),
-            Fingertips::Landmarks(l) => l.model().path(),
+            Fingertips::Ssd(ssd) => ssd.detector.model_path(),
+            Fingertips::Landmarks { finder, .. } => finder.model().path(),
         }
     }
 
@@ -194,8 +246,10 @@ impl VisionPipeline {
     #[allow(clippy::type_complexity)]
     pub fn stages(&mut self) -> Option<(&mut Preprocessor, &mut SsdDetector, &mut Decoder, &mut GraspStage)> {
         match &mut self.fingertips {
-            Fingertips::Ssd { pre, detector, decoder } => Some((pre, detector, decoder, &mut self.grasp)),
-            Fingertips::Landmarks(_) => None,
+            Fingertips::Ssd(Ssd { pre, detector, decoder }) => {
+                Some((pre, detector, decoder, &mut self.grasp))
+            }
+            Fingertips::Landmarks { .. } => None,
         }
     }
 }

@@ -18,6 +18,16 @@ pub fn handover(args: &[&str]) -> Output {
         .expect("binary runs")
 }
 
+/// A test that cannot do its real check (a model or photograph missing)
+/// says "skipped: why" on a developer's machine; under `.ci/run`, which
+/// sets `HANDOVER_CI` and makes those files first, it fails instead.
+pub fn skip(why: &str) {
+    if std::env::var_os("HANDOVER_CI").is_some() {
+        panic!("HANDOVER_CI is set and this test cannot do its check: {why}");
+    }
+    println!("skipped: {why}");
+}
+
 pub fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
 }
