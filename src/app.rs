@@ -5,17 +5,18 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
-use crate::config::{HandTransport, LoadedConfig, SourceKind};
+use crate::config::{HandTransport, KortexCamera, LoadedConfig, SourceKind};
 use crate::hand::{
     CanIds, CanTransport, DryRunHand, Hand, HandError, HandOptions, SdhHand, SerialTransport, SocketCanBus,
 };
 use crate::runtime::decisions::Decision;
 use crate::runtime::Assembly;
 use crate::sources::inject::{CameraInjector, InjectTorque, Injection, InjectionError};
+use crate::sources::kortex::{KortexOptions, KortexTorque};
 use crate::sources::pacer::Pacer;
 use crate::sources::scripted::{ScriptedTorque, ScriptedVision};
 use crate::sources::stamps::EpochMap;
-use crate::time::{Clock, SystemClock};
+use crate::time::{Clock, SystemClock, Timestamp};
 use crate::torque::{ModelError, TorqueClassifier};
 
 /// Why a run could not start or finish; each maps to an exit code.
@@ -51,6 +52,8 @@ pub enum AppError {
     Injection(#[from] crate::sources::inject::InjectionError),
     #[error(transparent)]
     Ros2(#[from] crate::sources::ros2::Ros2Error),
+    #[error("arm (Kortex): {0}")]
+    Arm(#[from] crate::sources::kortex::client::KortexError),
     #[error(transparent)]
     Label(#[from] crate::vision::label::LabelError),
     #[error(transparent)]
@@ -72,7 +75,8 @@ pub mod exit {
     pub const CONFIG: i32 = 3;
     /// The model or its card is missing, malformed or does not match.
     pub const MODEL: i32 = 4;
-    /// The hand could not be opened or did not answer.
+    /// The hand could not be opened or did not answer, or the arm's Kortex
+    /// session could not be opened (refused, unreachable).
     pub const HAND: i32 = 5;
     /// A dump or decision log could not be read or written.
     pub const DUMP: i32 = 6;
@@ -108,6 +112,7 @@ impl AppError {
             AppError::Label(crate::vision::label::LabelError::Model(_)) => exit::MODEL,
             AppError::Label(_) => exit::DUMP,
             AppError::Ros2(_) => exit::RUNTIME,
+            AppError::Arm(_) => exit::HAND,
             AppError::Calibration(_) => exit::DUMP,
         }
     }
@@ -252,7 +257,28 @@ pub type LiveSources =
 
 /// The configured sources on the system clock, starting shortly from now.
 pub fn live_sources(loaded: &LoadedConfig) -> Result<LiveSources, AppError> {
-    live_sources_with(loaded, load_vision(loaded)?, &[])
+    let pipeline = load_vision(loaded)?;
+    let clock = Arc::new(SystemClock::new());
+    let arm = open_arm(loaded, &clock)?;
+    live_sources_with(loaded, clock, arm, pipeline, &[])
+}
+
+/// With `sources.kind = "kortex"`, the arm's session, opened now: a refused
+/// login is an error (exit 5) before the hand is touched.
+fn open_arm(loaded: &LoadedConfig, clock: &Arc<SystemClock>) -> Result<Option<KortexTorque>, AppError> {
+    if loaded.config.sources.kind != SourceKind::Kortex {
+        return Ok(None);
+    }
+    let options = KortexOptions::from_config(&loaded.config, &loaded.base_dir).map_err(|message| {
+        crate::config::ConfigError::Invalid {
+            file: loaded.source_name.clone(),
+            key: "sources.kortex".into(),
+            line: 0,
+            column: 0,
+            message,
+        }
+    })?;
+    Ok(Some(KortexTorque::connect(options, clock.clone() as Arc<dyn Clock>)?))
 }
 
 /// Refuses injected faults the configured sources cannot apply: camera
@@ -272,14 +298,17 @@ pub fn check_injections(config: &crate::config::Config, faults: &[Injection]) ->
 }
 
 /// [`live_sources`] with the vision pipeline already loaded (`None`: the
-/// ground-truth verdicts) and the injected faults applied.
+/// ground-truth verdicts), the arm's session (Kortex) open, and the
+/// injected faults applied.
 fn live_sources_with(
     loaded: &LoadedConfig,
+    clock: Arc<SystemClock>,
+    arm: Option<KortexTorque>,
     pipeline: Option<crate::vision::VisionPipeline>,
     faults: &[Injection],
 ) -> Result<LiveSources, AppError> {
     check_injections(&loaded.config, faults)?;
-    let (clock, torque, vision) = plain_sources(loaded, pipeline, faults)?;
+    let (clock, torque, vision) = plain_sources(loaded, clock, arm, pipeline, faults)?;
     if faults.is_empty() {
         return Ok((clock, torque, vision));
     }
@@ -288,13 +317,64 @@ fn live_sources_with(
     Ok((clock, Box::new(InjectTorque::new(torque, faults)), vision))
 }
 
+/// The simulator's camera on `session` from `origin`: ground-truth verdicts,
+/// or rendered frames through `pipeline`; camera faults injected.
+fn sim_camera(
+    config: &crate::config::Config,
+    session: Arc<crate::sim::session::Session>,
+    pacer: Pacer,
+    origin: Timestamp,
+    pipeline: Option<crate::vision::VisionPipeline>,
+    faults: &[Injection],
+) -> crate::sources::sim::SimVision {
+    use crate::sources::sim::SimVision;
+    let vision = match pipeline {
+        None => SimVision::new(session, pacer, origin),
+        Some(pipeline) => {
+            use crate::sim::render::{scene::ObjectChoice, scene::Renderer, Camera};
+            let camera = Camera::from_config(&config.camera);
+            let seed = config.sources.sim.seed;
+            let renderer = Renderer::new(camera, seed, ObjectChoice::PerTrial, config.object.mass_kg);
+            SimVision::with_detector(session, pacer, origin, renderer, pipeline)
+        }
+    };
+    match faults.iter().any(|i| !i.fault.is_torque()) {
+        true => vision.with_faults(CameraInjector::new(faults)),
+        false => vision,
+    }
+}
+
+/// The ROS 2 camera needs the detector (validate() refuses otherwise); kept
+/// as an error, not a panic.
+fn ros2_pipeline(
+    loaded: &LoadedConfig,
+    pipeline: Option<crate::vision::VisionPipeline>,
+) -> Result<crate::vision::VisionPipeline, AppError> {
+    Ok(pipeline.ok_or_else(|| crate::config::ConfigError::Invalid {
+        file: loaded.source_name.clone(),
+        key: "vision.verdicts".into(),
+        line: 0,
+        column: 0,
+        message: "a ROS 2 camera needs \"detector\"".into(),
+    })?)
+}
+
+/// ROS time is the Unix epoch; the controller's clock starts at zero.
+fn ros_epoch(clock: &SystemClock) -> EpochMap {
+    let epoch_now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as i128);
+    EpochMap::new(epoch_now - clock.now().as_nanos() as i128)
+}
+
 fn plain_sources(
     loaded: &LoadedConfig,
+    clock: Arc<SystemClock>,
+    arm: Option<KortexTorque>,
     pipeline: Option<crate::vision::VisionPipeline>,
     faults: &[Injection],
 ) -> Result<LiveSources, AppError> {
     let config = &loaded.config;
-    let clock = Arc::new(SystemClock::new());
     // Stream time zero a little after start-up, so the first sample is not late.
     let origin = clock.now().saturating_add(Duration::from_millis(50));
     let tp = Pacer::realtime(clock.clone(), origin, config.torque.period_ns());
@@ -309,43 +389,47 @@ fn plain_sources(
             ))
         }
         SourceKind::Sim => {
-            use crate::sources::sim::{session, SimTorque, SimVision};
+            use crate::sources::sim::{session, SimTorque};
             let session = session(config).map_err(crate::sim::SimError::from)?;
-            let vision = match pipeline {
-                None => SimVision::new(session.clone(), vp, origin),
-                Some(pipeline) => {
-                    use crate::sim::render::{scene::ObjectChoice, scene::Renderer, Camera};
-                    let camera = Camera::from_config(&config.camera);
-                    let seed = config.sources.sim.seed;
-                    let renderer = Renderer::new(camera, seed, ObjectChoice::PerTrial, config.object.mass_kg);
-                    SimVision::with_detector(session.clone(), vp, origin, renderer, pipeline)
-                }
-            };
-            let vision = match faults.iter().any(|i| !i.fault.is_torque()) {
-                true => vision.with_faults(CameraInjector::new(faults)),
-                false => vision,
-            };
+            let vision = sim_camera(config, session.clone(), vp, origin, pipeline, faults);
             Ok((clock, Box::new(SimTorque::new(session, tp, origin)), Box::new(vision)))
         }
         SourceKind::Ros2 => {
-            let pipeline = pipeline.ok_or_else(|| {
-                // validate() refuses this combination; kept as an error, not a panic.
-                crate::config::ConfigError::Invalid {
-                    file: loaded.source_name.clone(),
-                    key: "vision.verdicts".into(),
-                    line: 0,
-                    column: 0,
-                    message: "sources.kind = \"ros2\" needs \"detector\"".into(),
-                }
-            })?;
-            // ROS time is the Unix epoch; the controller's clock starts at zero.
-            let epoch_now = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.as_nanos() as i128);
-            let epoch = EpochMap::new(epoch_now - clock.now().as_nanos() as i128);
+            let pipeline = ros2_pipeline(loaded, pipeline)?;
+            let epoch = ros_epoch(&clock);
             let (torque, vision) =
                 crate::sources::ros2::sources(config, clock.clone() as Arc<dyn Clock>, epoch, pipeline)?;
             Ok((clock, Box::new(torque), Box::new(vision)))
+        }
+        SourceKind::Kortex => {
+            let arm = match arm {
+                Some(arm) => arm,
+                None => open_arm(loaded, &clock)?.ok_or_else(|| AppError::Usage("no Kortex arm".into()))?,
+            };
+            match config.sources.kortex.camera {
+                KortexCamera::Sim => {
+                    use crate::sources::sim::{session, WithTrialMarks};
+                    // The simulator's clock starts when the arm's session
+                    // opened, as the emulator's did.
+                    let origin = arm.opened_at().unwrap_or_else(|| clock.now());
+                    let vp = Pacer::realtime(clock.clone(), origin, config.vision.period_ns());
+                    let session = session(config).map_err(crate::sim::SimError::from)?;
+                    let vision = sim_camera(config, session.clone(), vp, origin, pipeline, faults);
+                    Ok((clock, Box::new(WithTrialMarks::new(arm, session, origin)), Box::new(vision)))
+                }
+                KortexCamera::Ros2 => {
+                    let pipeline = ros2_pipeline(loaded, pipeline)?;
+                    let epoch = ros_epoch(&clock);
+                    // The camera's topics; the joints come from the arm.
+                    let (_joints, vision) = crate::sources::ros2::sources(
+                        config,
+                        clock.clone() as Arc<dyn Clock>,
+                        epoch,
+                        pipeline,
+                    )?;
+                    Ok((clock, Box::new(arm), Box::new(vision)))
+                }
+            }
         }
     }
 }
@@ -362,8 +446,11 @@ pub fn live_parts(
     check_injections(&loaded.config, faults)?;
     let classifier = TorqueClassifier::load_configured(loaded)?;
     let pipeline = load_vision(loaded)?;
+    // The arm before the hand: a refused login leaves the hand untouched.
+    let clock = Arc::new(SystemClock::new());
+    let arm = open_arm(loaded, &clock)?;
     let hand = connect()?;
-    let (clock, torque, vision) = live_sources_with(loaded, pipeline, faults)?;
+    let (clock, torque, vision) = live_sources_with(loaded, clock, arm, pipeline, faults)?;
     let notify = crate::runtime::service::Notifier::from_env();
     Ok(Assembly { clock: clock as Arc<dyn Clock>, torque, vision, classifier, hand, on_decision, notify })
 }

@@ -339,6 +339,31 @@ pub enum SimCommand {
         #[arg(long, short)]
         config: Option<PathBuf>,
     },
+    /// A stand-in Kinova base on this machine: the Kortex API's session (TCP)
+    /// and BaseCyclic feedback (UDP), serving the configured simulated
+    /// session's joint torques and angles from its first login, with faults
+    /// on request. `run` with sources.kind = "kortex", sources.kortex.camera =
+    /// "sim" and this address decides the simulator's trials over the wire.
+    Kortex {
+        /// TCP address of the session service.
+        #[arg(long, default_value = "127.0.0.1:10000")]
+        tcp: std::net::SocketAddr,
+        /// UDP address of the feedback service.
+        #[arg(long, default_value = "127.0.0.1:10001")]
+        udp: std::net::SocketAddr,
+        /// Serve this long (seconds), then stop; default: until interrupted.
+        #[arg(long, value_parser = parse_seconds)]
+        duration: Option<std::time::Duration>,
+        /// A fault, repeatable: drop=P, duplicate=P, reorder=P, truncate=P,
+        /// garbage=P (probabilities per reply), delay-ms=N, fault-bank=A..B,
+        /// silence=A..B (seconds since the first login), session-expiry=S.
+        #[arg(long = "fault", value_name = "FAULT")]
+        faults: Vec<String>,
+        /// Configuration file (default: the embedded config.toml): the user and
+        /// password of [sources.kortex], the session of [sources.sim].
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+    },
     /// Write labelled torque windows for training: one window per trial inside
     /// the action (the paper's) plus context windows through each trial
     /// (windows.npy, float32 [N, 7, window] in N·m; labels.csv).
@@ -532,6 +557,9 @@ pub fn dispatch(command: Command) -> Result<(), AppError> {
         Command::Sim(SimCommand::Judge { hands, subjects, repeats, seed, every, json, config }) => {
             let options = crate::hand_judge::JudgeOptions { hands, subjects, repeats, seed, every };
             super::sim_judge(config, options, json)
+        }
+        Command::Sim(SimCommand::Kortex { tcp, udp, duration, faults, config }) => {
+            super::sim_kortex(config, (tcp, udp), duration, &faults)
         }
         Command::Sim(SimCommand::Windows { subjects, repeats, seed, out, config, world, only, raw }) => {
             super::sim_windows(config, subjects, repeats, seed, out, (world, only, raw))

@@ -508,6 +508,62 @@ fn record_ros2(
     Ok(())
 }
 
+/// `handover sim kortex`: a stand-in Kinova base serving the simulator's joints over the Kortex API.
+pub fn sim_kortex(
+    path: Option<PathBuf>,
+    (tcp, udp): (std::net::SocketAddr, std::net::SocketAddr),
+    duration: Option<Duration>,
+    fault_specs: &[String],
+) -> Result<(), AppError> {
+    use crate::sources::kortex::{emulator, KortexOptions};
+    let loaded = config::load(path.as_deref())?;
+    let c = &loaded.config;
+    let mut faults = emulator::Faults::default();
+    for spec in fault_specs {
+        faults.add(spec).map_err(|e| AppError::Usage(format!("--fault {e}")))?;
+    }
+    // The credentials the controller will log in with (the password from the
+    // same file or environment variable).
+    let options =
+        KortexOptions::from_config(c, &loaded.base_dir).map_err(|message| config::ConfigError::Invalid {
+            file: loaded.source_name.clone(),
+            key: "sources.kortex".into(),
+            line: 0,
+            column: 0,
+            message,
+        })?;
+    let session = crate::sources::sim::session(c).map_err(crate::sim::SimError::from)?;
+    let trials = session.trials.len();
+    let joints = crate::sources::sim::kortex_joints(session, 1e9 / c.torque.period_ns() as f64);
+    let io = |source| AppError::Usage(format!("cannot serve on {tcp} / {udp}: {source}"));
+    let emu = emulator::Emulator::spawn_on(
+        tcp,
+        udp,
+        &options.login.username,
+        &options.login.password,
+        faults.clone(),
+        joints,
+    )
+    .map_err(io)?;
+    println!(
+        "handover: Kortex base emulator on TCP {} and UDP {}: {trials} simulated trials from the first login (faults: {faults:?})",
+        emu.tcp, emu.udp
+    );
+    let stop = stop_flag(duration);
+    while !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let s = &emu.served;
+    println!(
+        "handover: served {} feedbacks ({} dropped), {} sessions opened, {} refused",
+        s.feedbacks.load(Ordering::Relaxed),
+        s.dropped.load(Ordering::Relaxed),
+        s.sessions_opened.load(Ordering::Relaxed),
+        s.sessions_refused.load(Ordering::Relaxed)
+    );
+    Ok(())
+}
+
 /// `handover sim judge`: MediaPipe's hand-landmark model on the simulator's hands.
 pub fn sim_judge(
     path: Option<PathBuf>,

@@ -101,6 +101,23 @@ pub enum SourceKind {
     Sim,
     /// The arm's and camera's ROS 2 topics over DDS (`[sources.ros2]`).
     Ros2,
+    /// The arm over the Kortex API without ROS (`[sources.kortex]`), the
+    /// camera as `sources.kortex.camera` says.
+    Kortex,
+}
+
+/// Where the camera comes from beside a Kortex arm.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum KortexCamera {
+    /// The camera's ROS 2 topics over DDS (`[topics]`, `[sources.ros2]`).
+    #[default]
+    Ros2,
+    /// The simulator's camera and trials (`[sources.sim]`), its clock
+    /// started when the arm's session opens: for a bench against the
+    /// Kortex base emulator (`handover sim kortex`), which serves the same
+    /// session's joints from then.
+    Sim,
 }
 
 /// Which peers DDS discovery reaches.
@@ -161,6 +178,8 @@ pub struct KortexConfig {
     /// (4, ARMSTATE_IN_FAULT in Kortex's public Base.proto: not confirmed on
     /// an arm here).
     pub fault_states: Vec<u32>,
+    /// The camera beside the arm.
+    pub camera: KortexCamera,
 }
 
 impl Default for KortexConfig {
@@ -177,6 +196,7 @@ impl Default for KortexConfig {
             connect_timeout_ms: 1000,
             session_timeout_ms: 2000,
             fault_states: vec![4],
+            camera: KortexCamera::Ros2,
         }
     }
 }
@@ -623,12 +643,14 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     v.range_u64("sources.kortex.connect_timeout_ms", k.connect_timeout_ms, 10, 10_000);
     v.range_u64("sources.kortex.session_timeout_ms", k.session_timeout_ms, 100, 60_000);
     v.check("sources.kortex.address", !k.address.trim().is_empty(), "must name the arm");
-    if c.sources.kind == SourceKind::Ros2 {
+    let ros2_camera = c.sources.kind == SourceKind::Ros2
+        || (c.sources.kind == SourceKind::Kortex && k.camera == KortexCamera::Ros2);
+    if ros2_camera {
         // Live frames have no ground truth: the detector must look at them.
         v.check(
             "vision.verdicts",
             c.vision.verdicts == VisionVerdicts::Detector,
-            "sources.kind = \"ros2\" needs \"detector\": live camera frames have no ground truth",
+            "a ROS 2 camera needs \"detector\": live camera frames have no ground truth",
         );
     }
 

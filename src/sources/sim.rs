@@ -38,18 +38,62 @@ fn session_time(session: &Session, origin: Timestamp, time: Timestamp) -> f64 {
     }
 }
 
+/// The session's trial boundaries on the stream clock: a marker each time
+/// a sample's time enters a new trial.
+pub struct TrialMarks {
+    session: Arc<Session>,
+    origin: Timestamp,
+    current: Option<usize>,
+}
+
+impl TrialMarks {
+    pub fn new(session: Arc<Session>, origin: Timestamp) -> Self {
+        TrialMarks { session, origin, current: None }
+    }
+
+    /// The marker of the trial a sample at `time` opens, if it opens one.
+    /// Between set-ups (a changeover) no trial runs: no marker.
+    pub fn entering(&mut self, time: Timestamp) -> Option<TrialMarker> {
+        let t = session_time(&self.session, self.origin, time);
+        let trial = self.session.trial_at(t)?;
+        if self.current == Some(trial.index as usize) {
+            return None;
+        }
+        self.current = Some(trial.index as usize);
+        // Session seconds to stream time, relative to this sample.
+        let offset = |s: f64| {
+            let d = s - t;
+            if d >= 0.0 {
+                time.saturating_add(Duration::from_secs_f64(d))
+            } else {
+                Timestamp::from_nanos(time.as_nanos().saturating_sub((-d * 1e9) as u64))
+            }
+        };
+        let tl = trial.timeline;
+        Some(TrialMarker {
+            trial: trial.index,
+            action: trial.action,
+            start: offset(trial.start_s),
+            action_start: offset(trial.start_s + tl.action_start_s()),
+            end: offset(trial.start_s + tl.len_s()),
+            contact: trial.contact_s().map(|c| offset(trial.start_s + c)),
+        })
+    }
+}
+
 /// Joint torques from the session, with trial markers.
 pub struct SimTorque {
     session: Arc<Session>,
     pacer: Pacer,
     origin: Timestamp,
-    next_trial: Option<usize>,
+    marks: TrialMarks,
     pending: Option<TorqueSample>,
 }
 
 impl SimTorque {
     pub fn new(session: Arc<Session>, pacer: Pacer, origin: Timestamp) -> Self {
-        SimTorque { session, pacer, origin, next_trial: None, pending: None }
+        let marks = TrialMarks::new(session.clone(), origin);
+        SimTorque { session, pacer, origin, marks, pending: None }
     }
 }
 
@@ -71,32 +115,61 @@ impl TorqueSource for SimTorque {
         };
         let positions_rad = Some(self.session.measured_positions(t, index));
         let sample = TorqueSample { time, torques_nm, positions_rad };
-        // Between set-ups (a changeover) no trial runs: samples only.
-        let Some(trial) = self.session.trial_at(t) else { return Some(TorqueItem::Sample(sample)) };
-        if self.next_trial != Some(trial.index as usize) {
-            self.next_trial = Some(trial.index as usize);
-            self.pending = Some(sample);
-            // Session seconds to stream time, relative to this sample.
-            let offset = |s: f64| {
-                let d = s - t;
-                if d >= 0.0 {
-                    time.saturating_add(Duration::from_secs_f64(d))
-                } else {
-                    Timestamp::from_nanos(time.as_nanos().saturating_sub((-d * 1e9) as u64))
-                }
-            };
-            let tl = trial.timeline;
-            return Some(TorqueItem::Trial(TrialMarker {
-                trial: trial.index,
-                action: trial.action,
-                start: offset(trial.start_s),
-                action_start: offset(trial.start_s + tl.action_start_s()),
-                end: offset(trial.start_s + tl.len_s()),
-                contact: trial.contact_s().map(|c| offset(trial.start_s + c)),
-            }));
+        match self.marks.entering(time) {
+            Some(marker) => {
+                self.pending = Some(sample);
+                Some(TorqueItem::Trial(marker))
+            }
+            None => Some(TorqueItem::Sample(sample)),
         }
-        Some(TorqueItem::Sample(sample))
     }
+}
+
+/// Another torque source (a Kortex arm serving the same session) with the
+/// session's trial markers put in before the samples that open trials.
+pub struct WithTrialMarks<S> {
+    inner: S,
+    marks: TrialMarks,
+    pending: Option<TorqueItem>,
+}
+
+impl<S: TorqueSource> WithTrialMarks<S> {
+    pub fn new(inner: S, session: Arc<Session>, origin: Timestamp) -> Self {
+        WithTrialMarks { inner, marks: TrialMarks::new(session, origin), pending: None }
+    }
+}
+
+impl<S: TorqueSource> TorqueSource for WithTrialMarks<S> {
+    fn next(&mut self, stop: &AtomicBool) -> Option<TorqueItem> {
+        if let Some(item) = self.pending.take() {
+            return Some(item);
+        }
+        let item = self.inner.next(stop)?;
+        let TorqueItem::Sample(sample) = item else { return Some(item) };
+        match self.marks.entering(sample.time) {
+            Some(marker) => {
+                self.pending = Some(item);
+                Some(TorqueItem::Trial(marker))
+            }
+            None => Some(item),
+        }
+    }
+}
+
+/// The session's joints as a Kortex arm reports them at `t` seconds since
+/// `handover sim kortex`'s first session: the 40 Hz stream held between
+/// its samples (the same noise draw per sample), torques in N·m, angles in
+/// degrees 0..360.
+pub fn kortex_joints(session: Arc<Session>, rate_hz: f64) -> crate::sources::kortex::emulator::Joints {
+    Arc::new(move |t: f64| {
+        let len = session.duration_s();
+        let index = (t.max(0.0) * rate_hz).floor();
+        let ts = if len > 0.0 { (index / rate_hz) % len } else { 0.0 };
+        let torques = session.measured_torques(ts, index as u64).unwrap_or([f64::NAN; 7]);
+        let positions =
+            session.measured_positions(ts, index as u64).map(|a| a.to_degrees().rem_euclid(360.0));
+        (torques, positions)
+    })
 }
 
 /// The simulated camera: each frame either reports the timeline's

@@ -47,7 +47,7 @@ pub fn report(
     // Longest run whose every pose stays within still_rad of its first.
     let (mut best, mut start) = ((0, 0), 0);
     for i in 0..posed.len() {
-        let moved = posed[i].1.iter().zip(&posed[start].1).any(|(a, b)| (a - b).abs() > cfg.still_rad);
+        let moved = crate::torque::features::far(&posed[i].1, &posed[start].1, cfg.still_rad);
         if moved || i - start >= max {
             start = i;
         }

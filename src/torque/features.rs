@@ -415,7 +415,9 @@ impl FeatureStage {
         for (j, (&t, &a)) in sample.torques_nm.iter().zip(&q).enumerate() {
             settle.sum_tau[j] += t;
             settle.sum_tau2[j] += t * t;
-            settle.sum_q[j] += a;
+            // Offsets from the first pose, the short way round: +pi and -pi
+            // average to pi, not 0.
+            settle.sum_q[j] += wrap_pi(a - settle.q0[j]);
         }
         if settle.n < self.cfg.baseline_samples.max(1) {
             if matches!(self.evidence, Evidence::Moving) && settle.n >= 2 {
@@ -426,7 +428,8 @@ impl FeatureStage {
         let s = *settle;
         self.settle = None;
         let n = f64::from(s.n);
-        let (tau, qm) = (s.sum_tau.map(|v| v / n), s.sum_q.map(|v| v / n));
+        let tau = s.sum_tau.map(|v| v / n);
+        let qm: [f64; DOF] = std::array::from_fn(|j| s.q0[j] + s.sum_q[j] / n);
         let var: [f64; DOF] = std::array::from_fn(|j| (s.sum_tau2[j] / n - tau[j] * tau[j]).max(0.0));
         match calibrate(&self.arm, &self.cfg, &qm, &tau).and_then(|fit| self.baseline_at(&qm, &tau, fit)) {
             Ok((baseline, fit)) => {
@@ -518,8 +521,17 @@ impl Settle {
     }
 }
 
-fn far(a: &[f64; DOF], b: &[f64; DOF], tol: f64) -> bool {
-    a.iter().zip(b).any(|(x, y)| (x - y).abs() > tol)
+/// An angle difference in [-pi, pi).
+fn wrap_pi(d: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    (d + PI).rem_euclid(TAU) - PI
+}
+
+/// Whether any joint of `a` is more than `tol` from `b`'s, the short way
+/// round: a joint at 180 degrees (the Gen3's joint 3 at home) reads +pi and
+/// -pi by turns in its noise, as a Kortex arm's 0..360 angles wrapped do.
+pub fn far(a: &[f64; DOF], b: &[f64; DOF], tol: f64) -> bool {
+    a.iter().zip(b).any(|(x, y)| wrap_pi(x - y).abs() > tol)
 }
 
 // The configuration's view of this stage; defined here, not in config/, so

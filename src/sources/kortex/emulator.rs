@@ -29,7 +29,8 @@ use crate::rng::SplitMix64;
 /// not known publicly).
 pub const REFUSED_ERROR_CODE: u8 = 1;
 
-/// Joint torques (N·m) and angles (deg) at `t` seconds since the start.
+/// Joint torques (N·m) and angles (deg) at `t` seconds since the start
+/// (the first session's opening).
 pub type Joints = Arc<dyn Fn(f64) -> ([f64; JOINTS], [f64; JOINTS]) + Send + Sync>;
 
 /// Faults to inject; probabilities per reply.
@@ -52,6 +53,51 @@ pub struct Faults {
     pub session_expiry: Option<Duration>,
     /// No reply at all during these seconds since the start.
     pub silence: Option<(f64, f64)>,
+}
+
+impl Faults {
+    /// Adds one fault given as `key=value` (`handover sim kortex --fault`):
+    /// drop, duplicate, reorder, truncate, garbage (probabilities 0..=1),
+    /// delay-ms, fault-bank and silence (`A..B`, seconds since the first
+    /// login), session-expiry (seconds). The error says what is wrong.
+    pub fn add(&mut self, spec: &str) -> Result<(), String> {
+        let (key, value) = spec.split_once('=').ok_or_else(|| format!("{spec:?}: expected KEY=VALUE"))?;
+        let number = |v: &str| -> Result<f64, String> {
+            v.trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite() && *x >= 0.0)
+                .ok_or_else(|| format!("{spec:?}: {v:?} is not a non-negative number"))
+        };
+        let probability = |v: &str| {
+            number(v)
+                .and_then(|p| if p <= 1.0 { Ok(p) } else { Err(format!("{spec:?}: {p} is not in 0..=1")) })
+        };
+        let window = |v: &str| -> Result<(f64, f64), String> {
+            let (a, b) = v.split_once("..").ok_or_else(|| format!("{spec:?}: expected A..B (seconds)"))?;
+            let (a, b) = (number(a)?, number(b)?);
+            if b <= a {
+                return Err(format!("{spec:?}: the window ends before it begins"));
+            }
+            Ok((a, b))
+        };
+        match key.trim() {
+            "drop" => self.drop = probability(value)?,
+            "duplicate" => self.duplicate = probability(value)?,
+            "reorder" => self.reorder = probability(value)?,
+            "truncate" => self.truncate = probability(value)?,
+            "garbage" => self.garbage = probability(value)?,
+            "delay-ms" => self.delay = Duration::from_secs_f64(number(value)? / 1e3),
+            "fault-bank" => self.fault_bank = Some(window(value)?),
+            "silence" => self.silence = Some(window(value)?),
+            "session-expiry" => self.session_expiry = Some(Duration::from_secs_f64(number(value)?)),
+            other => return Err(format!(
+                "{spec:?}: unknown fault {other:?} (drop, duplicate, reorder, truncate, garbage, delay-ms, \
+                     fault-bank, silence, session-expiry)"
+            )),
+        }
+        Ok(())
+    }
 }
 
 /// `active_state` of an arm in fault, as the emulator reports it
@@ -83,7 +129,10 @@ struct Shared {
     username: String,
     password: String,
     faults: Faults,
-    start: Instant,
+    /// When the first session opened: time zero of the joints and of the
+    /// fault windows, so that a controller's clock started at its login
+    /// lines up with them.
+    start: std::sync::OnceLock<Instant>,
     /// Open sessions: id and when they were opened.
     sessions: Mutex<Vec<(u16, Instant)>>,
     served: Arc<Served>,
@@ -97,9 +146,22 @@ impl Emulator {
         faults: Faults,
         joints: Joints,
     ) -> std::io::Result<Emulator> {
-        let listener = TcpListener::bind("127.0.0.1:0")?;
+        let any = SocketAddr::from(([127, 0, 0, 1], 0));
+        Self::spawn_on(any, any, username, password, faults, joints)
+    }
+
+    /// As [`Emulator::spawn`], on the given addresses (`handover sim kortex`).
+    pub fn spawn_on(
+        tcp: SocketAddr,
+        udp: SocketAddr,
+        username: &str,
+        password: &str,
+        faults: Faults,
+        joints: Joints,
+    ) -> std::io::Result<Emulator> {
+        let listener = TcpListener::bind(tcp)?;
         listener.set_nonblocking(true)?;
-        let udp = UdpSocket::bind("127.0.0.1:0")?;
+        let udp = UdpSocket::bind(udp)?;
         udp.set_read_timeout(Some(Duration::from_millis(20)))?;
         let (tcp_addr, udp_addr) = (listener.local_addr()?, udp.local_addr()?);
         let served = Arc::new(Served::default());
@@ -107,7 +169,7 @@ impl Emulator {
             username: username.to_string(),
             password: password.to_string(),
             faults,
-            start: Instant::now(),
+            start: std::sync::OnceLock::new(),
             sessions: Mutex::new(Vec::new()),
             served: served.clone(),
         });
@@ -192,6 +254,7 @@ fn serve_connection(mut stream: TcpStream, shared: &Shared, stop: &AtomicBool, n
                             s.push((id, Instant::now()));
                         }
                         shared.served.sessions_opened.fetch_add(1, Ordering::Relaxed);
+                        shared.start.get_or_init(Instant::now);
                         mine = Some(id);
                         reply.session_id = id;
                     } else {
@@ -229,7 +292,7 @@ fn serve_udp(udp: &UdpSocket, shared: &Shared, stop: &AtomicBool, joints: &Joint
         if h.function_uid != REFRESH_FEEDBACK || !session_alive(shared, h.session_id) {
             continue;
         }
-        let t = shared.start.elapsed().as_secs_f64();
+        let t = shared.start.get().map_or(0.0, |s| s.elapsed().as_secs_f64());
         if f.silence.is_some_and(|(a, b)| (a..b).contains(&t)) {
             continue;
         }

@@ -147,6 +147,9 @@ pub struct KortexTorque {
     decimator: StampDecimator,
     last_sent: Option<Timestamp>,
     missed: u32,
+    /// When [`KortexTorque::connect`] opened the first session, on the
+    /// source's clock.
+    opened: Option<Timestamp>,
     /// Feedbacks received and polls made, for the loss figure.
     pub received: u64,
     pub polls: u64,
@@ -168,6 +171,7 @@ impl KortexTorque {
             decimator,
             last_sent: None,
             missed: 0,
+            opened: None,
             received: 0,
             polls: 0,
         }
@@ -178,8 +182,14 @@ impl KortexTorque {
     pub fn connect(o: KortexOptions, clock: Arc<dyn Clock>) -> Result<Self, KortexError> {
         let mut s = KortexTorque::new(o, clock);
         s.session = Some(Session::open(&s.o.login)?);
+        s.opened = Some(s.clock.now());
         s.set_link(Link::Up);
         Ok(s)
+    }
+
+    /// When `connect` opened the session (the emulator's time zero).
+    pub fn opened_at(&self) -> Option<Timestamp> {
+        self.opened
     }
 
     fn set_link(&mut self, link: Link) {

@@ -183,3 +183,23 @@ fn the_baselines_force_noise_is_the_scatter_of_the_force_it_reads() {
         }
     }
 }
+
+#[test]
+fn a_joint_at_180_degrees_reading_plus_and_minus_pi_is_still() {
+    // Home has joint 3 at 180 degrees; a Kortex arm's 0..360 readings,
+    // wrapped, give +pi and -pi by turns in the sensor's noise.
+    let q = HOME_DEG.map(f64::to_radians);
+    let object = Payload { mass_kg: 0.5, com_ee: Vector3::new(0.0, 0.0, 0.12) };
+    let still = measured(&q, object, Vector3::zeros());
+    let mut stage = FeatureStage::new(cfg());
+    let mut last = None;
+    for k in 0..16 {
+        let mut read = q;
+        read[2] = if k % 2 == 0 { std::f64::consts::PI - 1e-4 } else { -std::f64::consts::PI + 1e-4 };
+        last = stage.push(&sample(k, read, still)).changed.or(last);
+    }
+    // A baseline, with the payload of the true pose (averaging +pi and -pi
+    // to 0 would put joint 3 half a turn off and misfit it).
+    let Some(Evidence::Trusted { fit, .. }) = last else { panic!("{last:?}") };
+    assert!((fit.payload_kg - object.mass_kg).abs() < 0.05, "{fit:?}");
+}
