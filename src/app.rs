@@ -236,7 +236,7 @@ pub fn calibration_samples(
             }
         }
         None => {
-            let (_, mut torque, _) = live_sources(loaded)?;
+            let (_, mut torque, _) = live_sources(loaded, false)?;
             let stop = std::sync::atomic::AtomicBool::new(false);
             let start = std::time::Instant::now();
             while out.len() < max && start.elapsed().as_secs_f64() < seconds * 2.0 + 1.0 {
@@ -256,20 +256,26 @@ pub type LiveSources =
     (Arc<SystemClock>, Box<dyn crate::sources::TorqueSource>, Box<dyn crate::sources::VisionSource>);
 
 /// The configured sources on the system clock, starting shortly from now.
-pub fn live_sources(loaded: &LoadedConfig) -> Result<LiveSources, AppError> {
+/// `polled_rate`: a Kortex arm's every feedback, not reduced to the model's
+/// rate (`record`: a replay reduces them by stamp as the live source does).
+pub fn live_sources(loaded: &LoadedConfig, polled_rate: bool) -> Result<LiveSources, AppError> {
     let pipeline = load_vision(loaded)?;
     let clock = Arc::new(SystemClock::new());
-    let arm = open_arm(loaded, &clock)?;
+    let arm = open_arm(loaded, &clock, polled_rate)?;
     live_sources_with(loaded, clock, arm, pipeline, &[])
 }
 
 /// With `sources.kind = "kortex"`, the arm's session, opened now: a refused
 /// login is an error (exit 5) before the hand is touched.
-fn open_arm(loaded: &LoadedConfig, clock: &Arc<SystemClock>) -> Result<Option<KortexTorque>, AppError> {
+fn open_arm(
+    loaded: &LoadedConfig,
+    clock: &Arc<SystemClock>,
+    polled_rate: bool,
+) -> Result<Option<KortexTorque>, AppError> {
     if loaded.config.sources.kind != SourceKind::Kortex {
         return Ok(None);
     }
-    let options = KortexOptions::from_config(&loaded.config, &loaded.base_dir).map_err(|message| {
+    let mut options = KortexOptions::from_config(&loaded.config, &loaded.base_dir).map_err(|message| {
         crate::config::ConfigError::Invalid {
             file: loaded.source_name.clone(),
             key: "sources.kortex".into(),
@@ -278,6 +284,10 @@ fn open_arm(loaded: &LoadedConfig, clock: &Arc<SystemClock>) -> Result<Option<Ko
             message,
         }
     })?;
+    if polled_rate {
+        // A 1 ns "model period": every feedback is kept.
+        options.model_period_ns = 1;
+    }
     Ok(Some(KortexTorque::connect(options, clock.clone() as Arc<dyn Clock>)?))
 }
 
@@ -404,7 +414,7 @@ fn plain_sources(
         SourceKind::Kortex => {
             let arm = match arm {
                 Some(arm) => arm,
-                None => open_arm(loaded, &clock)?.ok_or_else(|| AppError::Usage("no Kortex arm".into()))?,
+                None => open_arm(loaded, &clock, false)?.ok_or_else(|| AppError::Usage("no Kortex arm".into()))?,
             };
             match config.sources.kortex.camera {
                 KortexCamera::Sim => {
@@ -448,7 +458,7 @@ pub fn live_parts(
     let pipeline = load_vision(loaded)?;
     // The arm before the hand: a refused login leaves the hand untouched.
     let clock = Arc::new(SystemClock::new());
-    let arm = open_arm(loaded, &clock)?;
+    let arm = open_arm(loaded, &clock, false)?;
     let hand = connect()?;
     let (clock, torque, vision) = live_sources_with(loaded, clock, arm, pipeline, faults)?;
     let notify = crate::runtime::service::Notifier::from_env();

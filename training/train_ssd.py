@@ -11,8 +11,11 @@ Data: folders of images with labelImg's Pascal VOC XML beside them (as
 `handover sim images` writes them: DIR/images/NAME.png + NAME.xml, plus
 DIR/index.csv naming each frame's subject; a lab's labelImg folder trains the
 same way, held-out images then chosen by file name). Training uses the
---train folders except the --val-subjects (model selection); --eval (subjects
-never trained on) is only scored.
+--train folders (one, or several separated by commas: a mixed set, e.g. two
+hand looks) except the --val-subjects (model selection); --eval (subjects
+never trained on) and each --extra-eval NAME=DIR are only scored.
+--score-only MODEL.onnx scores an exported model (ONNX Runtime) on --eval and
+the --extra-eval sets without training.
 
 Network (tract-friendly: Conv, BatchNorm folded into Conv at export, ReLU,
 Add, Resize (nearest, integer scale), Slice, Transpose, Reshape, Concat): a 16..128-channel depthwise-separable
@@ -102,6 +105,16 @@ def load_set(folder, width, height):
         names.append(name)
         subj.append(subjects.get(name, ""))
     return np.stack(imgs), targets, names, np.array(subj)
+
+
+def load_sets(folders, width, height):
+    """load_set over comma-separated folders (a mixed set). With several, each name gets its folder's
+    index ("0/NAME", "1/NAME"): two renders of the same trials share frame names."""
+    parts = [load_set(f, width, height) for f in folders.split(",")]
+    if len(parts) == 1:
+        return parts[0]
+    return (np.concatenate([p[0] for p in parts]), [t for p in parts for t in p[1]],
+            [f"{k}/{n}" for k, p in enumerate(parts) for n in p[2]], np.concatenate([p[3] for p in parts]))
 
 
 # ---------------------------------------------------------------- network
@@ -473,8 +486,14 @@ def run_torch(net, x_u8, batch=64):
     return np.concatenate(locs), np.concatenate(confs)
 
 
-def evaluate(net, x_u8, targets, anchors, src_w, src_h):
-    locs, confs = run_torch(net, x_u8)
+def run_onnx(sess, x_u8):
+    """The exported model (batch 1) in ONNX Runtime: raw deltas [N, A, 4] and logits [N, A, C]."""
+    outs = [sess.run(None, {"image": normalise_u8(x_u8[i : i + 1])}) for i in range(len(x_u8))]
+    return np.concatenate([o[0] for o in outs]), np.concatenate([o[1] for o in outs])
+
+
+def evaluate(net, x_u8, targets, anchors, src_w, src_h, run=run_torch):
+    locs, confs = run(net, x_u8)
     dets = [detect(l, c, anchors, EVAL_SCORE, src_w, src_h) for l, c in zip(locs, confs)]
     res = {}
     for thr, key in ((0.5, "mAP@0.5"), (0.7, "mAP@0.7")):
@@ -515,14 +534,57 @@ def evaluate(net, x_u8, targets, anchors, src_w, src_h):
     return res
 
 
+def summary(name, r):
+    """One line of a set's scores: mAP@0.5 and @0.7 per class, and with the difficult boxes counted."""
+    def per_class(m):
+        return f"{m['mean']:.4f} (" + ", ".join(f"{c} {m[c]:.4f}" for c in CLASSES[1:]) + ")"
+    return (f"{name}: {r['images']} images, mAP@0.5 {per_class(r['mAP@0.5'])}, mAP@0.7 {per_class(r['mAP@0.7'])}; "
+            f"difficult boxes {json.dumps(r['difficult_boxes'])}, "
+            f"counted: mAP@0.5 {per_class(r['mAP@0.5_difficult_counted'])}")
+
+
+def score_only(a, extra):
+    """--score-only: an exported model on --eval and the --extra-eval sets, no training (anchors from the
+    card beside the .onnx, or this script's layout without one); the scores as a JSON line last."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = min(2, a.threads)
+    so.inter_op_num_threads = 1
+    sess = ort.InferenceSession(a.score_only, so, providers=["CPUExecutionProvider"])
+    card = os.path.splitext(a.score_only)[0] + ".json"
+    if os.path.isfile(card):
+        with open(card) as f:
+            anchors = np.array(json.load(f)["anchors"], np.float32)
+    else:
+        anchors = make_anchors(feature_sizes(FingertipSSD(), a.height, a.width), a.height, a.width)
+    shapes = [o.shape for o in sess.get_outputs()]
+    if shapes != [[1, len(anchors), 4], [1, len(anchors), len(CLASSES)]]:
+        sys.exit(f"{a.score_only}: outputs {shapes}, expected {len(anchors)} anchors and {len(CLASSES)} classes")
+    report = {}
+    for name, folder in [("evaluation_subjects", a.eval)] + extra:
+        xs, ts, _, _ = load_set(folder, a.width, a.height)
+        report[name] = evaluate(sess, xs, ts, anchors, 320, 180, run=run_onnx)
+        print(summary(name, report[name]), flush=True)
+    sha = hashlib.sha256(open(a.score_only, "rb").read()).hexdigest()
+    print(json.dumps({"model": os.path.relpath(a.score_only), "sha256": sha, "onnxruntime": ort.__version__,
+                      "sets": {n: os.path.relpath(f) for n, f in [("evaluation_subjects", a.eval)] + extra},
+                      "metrics": report}))
+
+
 # ---------------------------------------------------------------- main
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--train", required=True, help="image set folder (VOC XML beside the images)")
+    ap.add_argument("--train", help="image set folder (VOC XML beside the images); several, comma-separated, "
+                    "make a mixed set")
     ap.add_argument("--eval", required=True, help="evaluation image set (scored only)")
-    ap.add_argument("--out", required=True, help="models/NAME.onnx")
-    ap.add_argument("--golden", required=True, help="tests/fixtures/NAME_golden.json")
+    ap.add_argument("--extra-eval", action="append", default=[], metavar="NAME=DIR",
+                    help="another evaluation image set, scored with the final model, in the card's metrics as NAME")
+    ap.add_argument("--out", help="models/NAME.onnx")
+    ap.add_argument("--golden", help="tests/fixtures/NAME_golden.json")
+    ap.add_argument("--score-only", metavar="MODEL.onnx",
+                    help="no training: score this exported model on --eval and each --extra-eval")
     ap.add_argument("--val-subjects", default="collection-08,collection-09")
     ap.add_argument("--val-fraction", type=float, default=0.15, help="without subjects: held-out share by name")
     ap.add_argument("--width", type=int, default=320)
@@ -537,6 +599,17 @@ def main():
     ap.add_argument("--val-every", type=int, default=3, help="epochs between held-out mAP checks")
     ap.add_argument("--command", default="", help="the command that made the data (for the card)")
     a = ap.parse_args()
+    extra = [tuple(s.split("=", 1)) for s in a.extra_eval]
+    for spec, e in zip(a.extra_eval, extra):
+        if len(e) != 2 or not e[0] or e[0] in ("held_out_collection_subjects", "evaluation_subjects"):
+            ap.error(f"--extra-eval {spec}: NAME=DIR, NAME not held_out_collection_subjects or evaluation_subjects")
+        if not os.path.isdir(e[1]):
+            ap.error(f"--extra-eval {spec}: {e[1]} is not a folder")
+    if a.score_only:
+        return score_only(a, extra)
+    missing = [f"--{k}" for k in ("train", "out", "golden") if not getattr(a, k)]
+    if missing:
+        ap.error("the following arguments are required: " + ", ".join(missing))
 
     torch.manual_seed(a.seed)
     np.random.seed(a.seed)
@@ -544,13 +617,15 @@ def main():
     t0 = time.time()
     W, H = a.width, a.height
 
-    x, targets, names, subject = load_set(a.train, W, H)
+    x, targets, names, subject = load_sets(a.train, W, H)
     ex, etargets, enames, _ = load_set(a.eval, W, H)
     val_subjects = set(a.val_subjects.split(",")) if a.val_subjects else set()
     if (subject != "").all() and val_subjects:
         val = np.isin(subject, list(val_subjects))
     else:  # a lab's labelImg folder: held-out images by a hash of the file name
-        val = np.array([int(hashlib.sha256(n.encode()).hexdigest()[:8], 16) / 2**32 < a.val_fraction for n in names])
+        # (by the bare name: a frame's other look, in another --train folder, stays on its side)
+        val = np.array([int(hashlib.sha256(n.split("/")[-1].encode()).hexdigest()[:8], 16) / 2**32 < a.val_fraction
+                        for n in names])
         val_subjects = set()
     if not val.any() or val.all():
         sys.exit("held-out split: must hold out some but not all images")
@@ -626,8 +701,14 @@ def main():
         "held_out_collection_subjects": evaluate(net, x[vi], vtargets, anchors, src_w, src_h),
         "evaluation_subjects": evaluate(net, ex, etargets, anchors, src_w, src_h),
     }
+    for name, folder in extra:
+        xx, xt, _, _ = load_set(folder, W, H)
+        report[name] = evaluate(net, xx, xt, anchors, src_w, src_h)
+        del xx
     e = report["evaluation_subjects"]
     print("evaluation: mAP@0.5 " + json.dumps(e["mAP@0.5"]) + ", mAP@0.7 " + json.dumps(e["mAP@0.7"]))
+    for name, r in report.items():
+        print(summary(name, r))
 
     # ---- export
     out = a.out
@@ -739,7 +820,9 @@ def main():
         },
         "postprocess": {"softmax": True, "score_threshold": GOLDEN_SCORE, "nms_iou": NMS_IOU, "per_class": True,
                         "top_k_per_class": TOP_K},
-        "data": {"train": os.path.relpath(a.train), "evaluation": os.path.relpath(a.eval), "command": a.command,
+        "data": {"train": ",".join(os.path.relpath(t) for t in a.train.split(",")), "evaluation": os.path.relpath(a.eval),
+                 **({"extra_evaluation": {n: os.path.relpath(f) for n, f in extra}} if extra else {}),
+                 "command": a.command,
                  "format": "Pascal VOC XML beside each image (labelImg)",
                  "train_images": int(len(ti)), "held_out_images": int(len(vi)),
                  "held_out_subjects": sorted(val_subjects), "evaluation_images": int(len(ex))},
@@ -826,6 +909,13 @@ def write_markdown(path, card):
                   "penalise, in training (their anchors are ignored) and in scoring: on the evaluation subjects "
                   + ", ".join(f"{n} {c}" for c, n in hard.items() if n) + " boxes. Counted as any other box: mAP@0.5 "
                   f"{every['mean']:.4f} (" + ", ".join(f"{c} {every[c]:.4f}" for c in card["classes"][1:]) + ")."]
+    for k, folder in card["data"].get("extra_evaluation", {}).items():
+        v = m[k]
+        lines += ["", f"Further evaluation set {k} (`{folder}`): difficult boxes "
+                  + (", ".join(f"{n} {c}" for c, n in v["difficult_boxes"].items() if n) or "none")
+                  + "; counted as any other box: "
+                  f"mAP@0.5 {v['mAP@0.5_difficult_counted']['mean']:.4f} ("
+                  + ", ".join(f"{c} {v['mAP@0.5_difficult_counted'][c]:.4f}" for c in card["classes"][1:]) + ")."]
     lines += ["", "tract's time for this file on one core, beside ONNX Runtime's in the same run: "
               "`interop/engine_ratio.py` (BENCHMARKS.md has the figures)."]
     lines += ["", f"Golden fixture: `{card['golden']['file']}` (ONNX Runtime outputs of three evaluation images; "

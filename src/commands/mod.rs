@@ -424,7 +424,7 @@ pub fn record(
     }
     println!("handover: recording {:?} sources into {}", loaded.config.sources.kind, out.display());
     let stop = stop_flag(duration);
-    let (clock, torque, vision) = app::live_sources(&loaded)?;
+    let (clock, torque, vision) = app::live_sources(&loaded, true)?;
     let to_log = crate::dump::record::unix_log_time(clock.as_ref());
     let s = crate::dump::record::record(&loaded.config, &out, torque, vision, to_log, stop)?;
     println!(

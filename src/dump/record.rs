@@ -223,6 +223,8 @@ pub fn record(
                 }
                 Item::Vision(v) => session.vision(&VisionRecord::from_verdict(&v, |t| to_log_ns(t)))?,
                 Item::Torque(TorqueItem::Idle) => {}
+                // Not recorded as a joint state: a replay would take it for data.
+                Item::Torque(TorqueItem::ArmFault(_)) => {}
             }
         }
         Ok(())
@@ -293,7 +295,7 @@ pub fn write_scripted_dump(
         let t_torque = match &next_torque {
             Some(TorqueItem::Sample(s)) => s.time.as_nanos(),
             Some(TorqueItem::Trial(m)) => m.start.as_nanos(),
-            Some(TorqueItem::Idle) | None => u64::MAX,
+            Some(TorqueItem::Idle | TorqueItem::ArmFault(_)) | None => u64::MAX,
         };
         let t_vision = next_vision.as_ref().map_or(u64::MAX, |v| v.frame_time.as_nanos());
         if t_torque.min(t_vision) >= end_ns {
@@ -305,7 +307,7 @@ pub fn write_scripted_dump(
                 Some(TorqueItem::Trial(m)) => {
                     session.trial(&TrialAnnotation::from_marker(&m, "scripted", |t| t.as_nanos()))?
                 }
-                Some(TorqueItem::Idle) | None => {}
+                Some(TorqueItem::Idle | TorqueItem::ArmFault(_)) | None => {}
             }
             next_torque = next_torque_data(&mut torque, &never);
         } else if let Some(v) = next_vision.take() {

@@ -97,6 +97,9 @@ pub enum FaultReason {
     /// which also stamps torques) differ by more than `sync_tolerance`: the
     /// clocks have drifted apart, so no pairing can be trusted.
     ClockSkew,
+    /// The arm itself reports a fault (a Kortex feedback's arm state or
+    /// actuator fault banks).
+    ArmFault,
 }
 
 impl FaultReason {
@@ -118,6 +121,7 @@ impl FaultReason {
             FaultReason::TorqueCalibration => "torque-calibration",
             FaultReason::DepthInvalid => "depth-invalid",
             FaultReason::ClockSkew => "clock-skew",
+            FaultReason::ArmFault => "arm-fault",
         }
     }
 

@@ -424,6 +424,11 @@ fn intake_loop(ctx: Ctx, mut source: Box<dyn TorqueSource>, mut intake: Intake, 
             }
             TorqueItem::Sample(s) => s,
             TorqueItem::Idle => continue,
+            TorqueItem::ArmFault(_) => {
+                // Each one renews the fault, so recovery waits for the arm.
+                ctx.to_fsm.critical(Input::Event(Event::Fault(FaultReason::ArmFault)));
+                continue;
+            }
         };
         let accepted = intake.accept(&sample, &ctx.counters);
         if let Some(e) = accepted.evidence {

@@ -32,6 +32,10 @@ pub enum TorqueItem {
     /// check sees the silence). A source blocked without returning this
     /// is a stalled thread.
     Idle,
+    /// The arm reports itself in fault (a Kortex feedback's arm state or
+    /// fault banks), at this time on the controller's clock: no data to
+    /// trust, a fault of its own (`arm-fault`), not a gap to wait out.
+    ArmFault(crate::time::Timestamp),
 }
 
 /// One item of a camera stream.

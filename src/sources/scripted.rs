@@ -277,7 +277,7 @@ mod tests {
                     assert_eq!(s.time.as_nanos(), samples * period);
                     samples += 1;
                 }
-                TorqueItem::Idle => panic!("a scripted source never idles"),
+                TorqueItem::Idle | TorqueItem::ArmFault(_) => panic!("a scripted source never idles"),
             }
         }
         assert_eq!(

@@ -284,7 +284,7 @@ mod tests {
                     last = Some(s.time);
                     samples += 1;
                 }
-                TorqueItem::Idle => panic!("the simulator never idles"),
+                TorqueItem::Idle | TorqueItem::ArmFault(_) => panic!("the simulator never idles"),
             }
         }
         assert_eq!(trials.len(), 60);

@@ -91,10 +91,12 @@ impl Faults {
             "fault-bank" => self.fault_bank = Some(window(value)?),
             "silence" => self.silence = Some(window(value)?),
             "session-expiry" => self.session_expiry = Some(Duration::from_secs_f64(number(value)?)),
-            other => return Err(format!(
+            other => {
+                return Err(format!(
                 "{spec:?}: unknown fault {other:?} (drop, duplicate, reorder, truncate, garbage, delay-ms, \
                      fault-bank, silence, session-expiry)"
-            )),
+            ))
+            }
         }
         Ok(())
     }

@@ -84,27 +84,55 @@ impl KortexOptions {
     }
 }
 
+/// Why a feedback is not a torque sample.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Refused {
+    /// The arm says it is in fault (its state or a fault bank).
+    ArmFault(String),
+    /// The feedback cannot be read as the 7-joint arm's.
+    Malformed(String),
+}
+
+impl std::fmt::Display for Refused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Refused::ArmFault(why) | Refused::Malformed(why) => f.write_str(why),
+        }
+    }
+}
+
 /// A feedback as a torque sample, or why it cannot be one.
-pub fn feedback_sample(fb: &Feedback, time: Timestamp, fault_states: &[u32]) -> Result<TorqueSample, String> {
+pub fn feedback_sample(
+    fb: &Feedback,
+    time: Timestamp,
+    fault_states: &[u32],
+) -> Result<TorqueSample, Refused> {
     if fb.actuators.len() != JOINTS {
-        return Err(format!("feedback {} has {} actuators, not {JOINTS}", fb.frame_id, fb.actuators.len()));
+        return Err(Refused::Malformed(format!(
+            "feedback {} has {} actuators, not {JOINTS}",
+            fb.frame_id,
+            fb.actuators.len()
+        )));
     }
     let base = fb.base.clone().unwrap_or_default();
     if fault_states.contains(&base.active_state) {
-        return Err(format!("the arm is in fault (active_state {})", base.active_state));
+        return Err(Refused::ArmFault(format!("the arm is in fault (active_state {})", base.active_state)));
     }
     if base.fault_bank_a != 0 || base.fault_bank_b != 0 {
-        return Err(format!("base fault banks A {:#x} B {:#x}", base.fault_bank_a, base.fault_bank_b));
+        return Err(Refused::ArmFault(format!(
+            "base fault banks A {:#x} B {:#x}",
+            base.fault_bank_a, base.fault_bank_b
+        )));
     }
     if let Some((j, a)) =
         fb.actuators.iter().enumerate().find(|(_, a)| a.fault_bank_a != 0 || a.fault_bank_b != 0)
     {
-        return Err(format!(
+        return Err(Refused::ArmFault(format!(
             "actuator {} fault banks A {:#x} B {:#x}",
             j + 1,
             a.fault_bank_a,
             a.fault_bank_b
-        ));
+        )));
     }
     let torques_nm = std::array::from_fn(|j| f64::from(fb.actuators[j].torque));
     let positions_rad = std::array::from_fn(|j| wrap_pi(f64::from(fb.actuators[j].position).to_radians()));
@@ -296,9 +324,14 @@ impl TorqueSource for KortexTorque {
                     self.set_link(Link::Up);
                     s
                 }
-                Err(why) => {
+                Err(Refused::ArmFault(why)) => {
                     self.set_link(Link::Bad(why));
-                    // Bad data is a fault, never a gap to wait out.
+                    // A fault, never a gap to wait out.
+                    return Some(TorqueItem::ArmFault(time));
+                }
+                Err(Refused::Malformed(why)) => {
+                    self.set_link(Link::Bad(why));
+                    // Bad data: the intake refuses it (torque-invalid).
                     TorqueSample { time, torques_nm: [f64::NAN; JOINTS], positions_rad: None }
                 }
             };

@@ -31,16 +31,24 @@ fn options(emu: &Emulator, password: &str) -> KortexOptions {
     }
 }
 
-fn samples(src: &mut KortexTorque, n: usize, limit: Duration) -> Vec<TorqueSample> {
+/// Up to `n` samples (`Err`: the arm in fault at that time).
+fn items(src: &mut KortexTorque, n: usize, limit: Duration) -> Vec<Result<TorqueSample, Timestamp>> {
     let stop = AtomicBool::new(false);
     let end = Instant::now() + limit;
     let mut out = Vec::new();
     while out.len() < n && Instant::now() < end {
-        if let Some(TorqueItem::Sample(s)) = src.next(&stop) {
-            out.push(s);
+        match src.next(&stop) {
+            Some(TorqueItem::Sample(s)) => out.push(Ok(s)),
+            Some(TorqueItem::ArmFault(t)) => out.push(Err(t)),
+            _ => {}
         }
     }
     out
+}
+
+/// Up to `n` samples; the arm is never in fault.
+fn samples(src: &mut KortexTorque, n: usize, limit: Duration) -> Vec<TorqueSample> {
+    items(src, n, limit).into_iter().map(|i| i.expect("no arm fault")).collect()
 }
 
 #[test]
@@ -87,12 +95,14 @@ fn a_feedback_becomes_a_sample_with_wrapped_angles_and_faults_are_refused() {
     assert!((q - (-10f64).to_radians()).abs() < 1e-6, "350 deg is -10 deg: {q}");
     let faulted =
         Feedback { base: Some(BaseFeedback { active_state: 4, ..Default::default() }), ..fb.clone() };
-    assert!(feedback_sample(&faulted, Timestamp::ZERO, &[4]).unwrap_err().contains("in fault"));
+    let err = feedback_sample(&faulted, Timestamp::ZERO, &[4]).unwrap_err();
+    assert!(matches!(&err, Refused::ArmFault(w) if w.contains("in fault")), "{err:?}");
     let mut bank = fb.clone();
     bank.actuators[2].fault_bank_b = 0x8;
-    assert!(feedback_sample(&bank, Timestamp::ZERO, &[4]).unwrap_err().contains("actuator 3"));
+    let err = feedback_sample(&bank, Timestamp::ZERO, &[4]).unwrap_err();
+    assert!(matches!(&err, Refused::ArmFault(w) if w.contains("actuator 3")), "{err:?}");
     let short = Feedback { actuators: fb.actuators[..6].to_vec(), ..fb };
-    assert!(feedback_sample(&short, Timestamp::ZERO, &[4]).is_err());
+    assert!(matches!(feedback_sample(&short, Timestamp::ZERO, &[4]), Err(Refused::Malformed(_))));
     for a in [-7.0, -3.2, 0.0, 3.2, 7.0, std::f64::consts::PI, -std::f64::consts::PI] {
         let w = wrap_pi(a);
         assert!(w > -std::f64::consts::PI - 1e-12 && w <= std::f64::consts::PI, "{a} -> {w}");
@@ -134,13 +144,13 @@ fn a_wrong_password_is_refused_at_start_up_and_not_repeated() {
 }
 
 #[test]
-fn fault_banks_give_bad_samples_while_they_last() {
+fn fault_banks_give_arm_faults_while_they_last() {
     let faults = Faults { fault_bank: Some((0.2, 0.5)), ..Faults::default() };
     let emu = Emulator::spawn("admin", "admin", faults, joints()).unwrap();
     let clock: Arc<dyn Clock> = Arc::new(SystemClock::new());
     let mut src = KortexTorque::connect(options(&emu, "admin"), clock).unwrap();
-    let got = samples(&mut src, 40, Duration::from_secs(5));
-    let bad: Vec<bool> = got.iter().map(|s| s.torques_nm[0].is_nan()).collect();
+    let got = items(&mut src, 40, Duration::from_secs(5));
+    let bad: Vec<bool> = got.iter().map(|s| s.is_err()).collect();
     let first_bad = bad.iter().position(|&b| b).expect("some samples in fault");
     let last_bad = bad.iter().rposition(|&b| b).unwrap();
     assert!(first_bad > 0 && last_bad < bad.len() - 1, "good, then bad, then good again: {bad:?}");
@@ -161,7 +171,8 @@ fn hostile_datagrams_and_expiring_sessions_never_give_a_wrong_sample() {
     let emu = Emulator::spawn("admin", "admin", faults, joints()).unwrap();
     let clock: Arc<dyn Clock> = Arc::new(SystemClock::new());
     let mut src = KortexTorque::connect(options(&emu, "admin"), clock).unwrap();
-    let got = samples(&mut src, 40, Duration::from_secs(10));
+    let got: Vec<TorqueSample> =
+        items(&mut src, 40, Duration::from_secs(10)).into_iter().filter_map(Result::ok).collect();
     assert!(got.len() >= 30, "{} samples", got.len());
     for s in got.iter().filter(|s| !s.torques_nm[0].is_nan()) {
         assert!((s.torques_nm[6] - s.torques_nm[0] - 6.0).abs() < 1e-3, "{:?}", s.torques_nm);
