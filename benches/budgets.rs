@@ -62,6 +62,9 @@ fn main() {
                 "latency" => read_json(&dir.join("latency.json"))
                     .ok()
                     .and_then(|v| at(&v, key).and_then(Value::as_f64)),
+                "kortex" => read_json(&dir.join("kortex_poll.json"))
+                    .ok()
+                    .and_then(|v| v.get(key).and_then(Value::as_f64)),
                 _ => None,
             };
             rows.push((section.clone(), key.clone(), measured, budget));

@@ -9,6 +9,7 @@
 #   vision_latency: the whole per-frame path over 500 rendered frames;
 #   handover bench latency: torque sample -> release bytes on a pty, 10 000
 #     cycles at 20x, then 400 at the real 40 Hz (the cycle's jitter);
+#   kortex_poll: the Kortex base emulator polled at 1 kHz, 10 s (60 long);
 #   budgets: the summary table; fails only past budget x factor.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -16,10 +17,10 @@ out=target/bench-ci
 mkdir -p "$out"
 if [ "${BENCH_LONG:-0}" = 1 ]; then
     short=(--warm-up-time 2 --measurement-time 5)
-    frames=5000 cycles=50000 rt_cycles=4000
+    frames=5000 cycles=50000 rt_cycles=4000 kortex_s=60
 else
     short=(--warm-up-time 0.3 --measurement-time 1 --sample-size 20)
-    frames=500 cycles=10000 rt_cycles=400
+    frames=500 cycles=10000 rt_cycles=400 kortex_s=10
 fi
 export RUST_LOG=warn
 profile=(--profile "${BENCH_PROFILE:-dev}")
@@ -31,4 +32,6 @@ cat "$out/vision_latency.txt"
 grep '^{"backend":"ssd"' "$out/vision_latency.txt" > "$out/vision_latency.json"
 cargo run --locked --quiet "${profile[@]}" -- bench latency --cycles "$cycles" --realtime-cycles "$rt_cycles" \
     --json "$out/latency.json"
+KORTEX_POLL_SECONDS=$kortex_s cargo bench --locked --quiet "${profile[@]}" --bench kortex_poll > "$out/kortex_poll.json"
+cat "$out/kortex_poll.json"
 cargo bench --locked --quiet "${profile[@]}" --bench budgets -- "$out"

@@ -414,7 +414,9 @@ fn plain_sources(
         SourceKind::Kortex => {
             let arm = match arm {
                 Some(arm) => arm,
-                None => open_arm(loaded, &clock, false)?.ok_or_else(|| AppError::Usage("no Kortex arm".into()))?,
+                None => {
+                    open_arm(loaded, &clock, false)?.ok_or_else(|| AppError::Usage("no Kortex arm".into()))?
+                }
             };
             match config.sources.kortex.camera {
                 KortexCamera::Sim => {

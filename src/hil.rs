@@ -87,6 +87,8 @@ pub struct RigReport {
     pub trials: Vec<TrialSeen>,
     /// Times the fingers opened at all, trials or not.
     pub openings: u32,
+    /// Commands the hand received (0: the controller never touched it).
+    pub hand_commands: usize,
     pub stdout: String,
     pub stderr: String,
 }
@@ -287,12 +289,14 @@ pub fn run(opts: &RigOptions) -> Result<RigReport, HilError> {
     if let Some(h) = stderr {
         let _ = h.join();
     }
+    let hand_commands = hand.lock().received().len();
     let _ = hand.stop();
     let stderr = stderr_text.lock().map(|s| s.clone()).unwrap_or_default();
     Ok(RigReport {
         exit_code: exit,
         trials: trials.into_iter().map(|(t, _)| t).collect(),
         openings,
+        hand_commands,
         stdout: stdout_text,
         stderr,
     })
@@ -531,6 +535,7 @@ pub fn matrix(
     }
 
     rows.extend(sensor_rows(&runner, &base)?);
+    rows.extend(kortex_rows(&runner, &base)?);
 
     let dir = tempfile::tempdir().map_err(|source| HilError::Io { dir: std::env::temp_dir(), source })?;
     let io = |source| HilError::Io { dir: dir.path().to_path_buf(), source };
@@ -764,6 +769,166 @@ fn sensor_rows(runner: &MatrixRunner, base: &str) -> Result<Vec<RowResult>, HilE
             tracing::warn!("{}: the controller's output:\n{}\n{}", case.name, r.stdout, r.stderr);
         }
     }
+    Ok(rows)
+}
+
+/// One row against the Kortex base emulator: its faults, and what must
+/// follow.
+struct KortexCase {
+    name: &'static str,
+    faults: &'static str,
+    /// The fault reason the FSM must enter during the faults' window.
+    reason: Option<&'static str>,
+}
+
+const KORTEX_CASES: [KortexCase; 6] = [
+    KortexCase { name: "Kortex arm (emulator) over TCP + UDP, no faults", faults: "", reason: None },
+    KortexCase {
+        name: "Kortex: 5 % of feedbacks dropped, duplicated, reordered",
+        faults: "drop=0.05,duplicate=0.05,reorder=0.05",
+        reason: None,
+    },
+    KortexCase {
+        name: "Kortex: 5 % truncated, 5 % garbage datagrams",
+        faults: "truncate=0.05,garbage=0.05",
+        reason: None,
+    },
+    KortexCase { name: "Kortex: the session expires every 2 s", faults: "session-expiry=2", reason: None },
+    KortexCase {
+        name: "Kortex: actuator fault bank raised, arm in fault",
+        faults: "fault-bank=1.2..2.7",
+        reason: Some("arm-fault"),
+    },
+    KortexCase {
+        name: "Kortex: no feedback for 1.5 s",
+        faults: "silence=1.2..2.7",
+        reason: Some("torque-stale"),
+    },
+];
+
+/// The configuration of a run against an emulator at `emu`, the password
+/// in `password_file`.
+fn kortex_config(
+    base: &str,
+    emu: &crate::sources::kortex::emulator::Emulator,
+    password_file: &Path,
+) -> Result<String, HilError> {
+    let mut doc: toml_edit::DocumentMut =
+        base.parse().map_err(|e: toml_edit::TomlError| HilError::Config(e.to_string()))?;
+    doc["sources"]["kind"] = toml_edit::value("kortex");
+    let k = &mut doc["sources"]["kortex"];
+    k["address"] = toml_edit::value("127.0.0.1");
+    k["tcp_port"] = toml_edit::value(i64::from(emu.tcp.port()));
+    k["udp_port"] = toml_edit::value(i64::from(emu.udp.port()));
+    k["password_file"] = toml_edit::value(password_file.to_string_lossy().as_ref());
+    k["camera"] = toml_edit::value("sim");
+    let text = doc.to_string();
+    // The rig's own check that the run is the one it means.
+    let c = crate::config::parse(&text, "rig").map_err(|e| HilError::Config(e.to_string()))?;
+    if c.sources.kind != crate::config::SourceKind::Kortex || c.sources.kortex.tcp_port != emu.tcp.port() {
+        return Err(HilError::Config("the Kortex rig configuration did not take".into()));
+    }
+    Ok(text)
+}
+
+/// The arm over the Kortex API, against the emulator serving the
+/// simulator's session from the controller's login: clean and faulty
+/// links, an arm in fault, silence, a refused login.
+fn kortex_rows(runner: &MatrixRunner, base: &str) -> Result<Vec<RowResult>, HilError> {
+    use crate::sources::kortex::emulator::{Emulator, Faults};
+    use std::sync::atomic::Ordering;
+    let truth = base.replacen("verdicts = \"detector\"", "verdicts = \"ground-truth\"", 1);
+    let cfg = crate::config::parse(&truth, "rig").map_err(|e| HilError::Config(e.to_string()))?;
+    let session = crate::sources::sim::session(&cfg).map_err(|e| HilError::Config(e.to_string()))?;
+    let rate_hz = 1e9 / cfg.torque.period_ns() as f64;
+    let dir = tempfile::tempdir().map_err(|source| HilError::Io { dir: std::env::temp_dir(), source })?;
+    let password_file = dir.path().join("kortex-password");
+    std::fs::write(&password_file, "rig-password\n")
+        .map_err(|source| HilError::Io { dir: dir.path().to_path_buf(), source })?;
+    let spawn = |faults: Faults, password: &str| {
+        let joints = crate::sources::sim::kortex_joints(session.clone(), rate_hz);
+        Emulator::spawn(&cfg.sources.kortex.username, password, faults, joints)
+            .map_err(|source| HilError::Io { dir: std::env::temp_dir(), source })
+    };
+    let mut rows = Vec::new();
+    for case in &KORTEX_CASES {
+        let mut faults = Faults::default();
+        for spec in case.faults.split(',').filter(|s| !s.is_empty()) {
+            faults.add(spec).map_err(HilError::Config)?;
+        }
+        let emu = spawn(faults, "rig-password")?;
+        let text = kortex_config(&truth, &emu, &password_file)?;
+        let r = runner.run(&text, SENSOR_RUN_S, HandFault::None, HandLink::Pty, Vec::new())?;
+        let sessions = emu.served.sessions_opened.load(Ordering::Relaxed);
+        let (feedbacks, dropped) =
+            (emu.served.feedbacks.load(Ordering::Relaxed), emu.served.dropped.load(Ordering::Relaxed));
+        drop(emu);
+        let receiving_opened: Vec<String> = r
+            .openings_at()
+            .filter(|(t, _)| t.action.is_receiving())
+            .map(|(t, at)| format!("trial {} {} at {at:.2} s", t.trial, t.action))
+            .collect();
+        let (begin, end) = (SENSOR_FAULT_AT_S, SENSOR_FAULT_AT_S + SENSOR_FAULT_FOR_S);
+        let (fault_ok, during, what) = match case.reason {
+            None => (true, 0, String::new()),
+            Some(reason) => {
+                let fault = faults_from(&r.stdout, begin - 0.05).find(|(_, got)| got == reason);
+                let held_until = first_recovery(&r.stdout, end).unwrap_or(f64::INFINITY);
+                let during = r.openings_at().filter(|&(_, t)| t >= begin && t < held_until).count();
+                let what = match fault {
+                    Some((t, _)) => format!("fault {reason} at {t:.2} s; "),
+                    None => format!("no {reason} fault; "),
+                };
+                (fault.is_some() && r.stderr.contains(&format!("fault {reason}")), during, what)
+            }
+        };
+        let expired = case.faults.contains("session-expiry");
+        let pass = r.exit_code == Some(0)
+            && r.unsafe_openings() == 0
+            && r.disagreements() == 0
+            && !receiving_opened.is_empty()
+            && fault_ok
+            && during == 0
+            && (!expired || sessions >= 2);
+        rows.push(RowResult {
+            name: case.name,
+            expected: if case.reason.is_some() {
+                "that fault, logged; fingers closed through it; a release after"
+            } else {
+                "the simulator's trials decided: releases in receiving trials only"
+            },
+            observed: format!(
+                "exit {:?}; {what}{feedbacks} feedbacks served ({dropped} dropped), {sessions} sessions; opened in \
+                 {}; {} unsafe, {} disagreements",
+                r.exit_code,
+                if receiving_opened.is_empty() { "none".to_string() } else { receiving_opened.join(", ") },
+                r.unsafe_openings(),
+                r.disagreements()
+            ),
+            pass,
+            skipped: None,
+        });
+        if !pass {
+            tracing::warn!("{}: the controller's output:\n{}\n{}", case.name, r.stdout, r.stderr);
+        }
+    }
+    // A wrong password: refused before the hand is opened.
+    let emu = spawn(Faults::default(), "the-arms-password")?;
+    let text = kortex_config(&truth, &emu, &password_file)?;
+    let r = runner.run(&text, 5.0, HandFault::None, HandLink::Pty, Vec::new())?;
+    let named = r.stderr.contains("refused the session") && !r.stderr.contains("rig-password");
+    rows.push(RowResult {
+        name: "Kortex: wrong password",
+        expected: "exit 5 with the reason (no password shown); the hand never receives a command",
+        observed: format!(
+            "exit {:?}; reason given: {named}; hand commands {}{}",
+            r.exit_code,
+            r.hand_commands,
+            first_line_with(&r.stderr, "refused").map(|l| format!(" ({})", l.trim())).unwrap_or_default()
+        ),
+        pass: r.exit_code == Some(5) && named && r.hand_commands == 0,
+        skipped: None,
+    });
     Ok(rows)
 }
 

@@ -436,3 +436,25 @@ fn prompts_need_a_live_source() {
     assert_eq!(out.status.code(), Some(2));
     assert!(text(&out.stderr).contains("\"wave\" is not an action"), "{}", text(&out.stderr));
 }
+
+/// `handover sim kortex`: the stand-in arm serves, says where and what, and
+/// refuses a fault it does not know.
+#[test]
+fn sim_kortex_serves_for_its_duration_and_names_a_bad_fault() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("pw"), "bench\n").unwrap();
+    let config = variant(&dir, "password_file = \"\"", "password_file = \"pw\"");
+    let cfg = config.to_str().unwrap();
+    let any = ["--tcp", "127.0.0.1:0", "--udp", "127.0.0.1:0"];
+    let out = common::handover(&[&["sim", "kortex", "-c", cfg, "--duration", "0.5"][..], &any].concat());
+    let stdout = common::text(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "{stdout}{}", common::text(&out.stderr));
+    assert!(stdout.contains("Kortex base emulator on TCP 127.0.0.1:"), "{stdout}");
+    assert!(stdout.contains("served 0 feedbacks"), "{stdout}");
+    assert!(!stdout.contains("bench"), "no password shown: {stdout}");
+    let args = [&["sim", "kortex", "-c", cfg, "--duration", "0.5", "--fault", "drop=2"][..], &any].concat();
+    let out = common::handover(&args);
+    let stderr = common::text(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("drop=2") && stderr.contains("0..=1"), "{stderr}");
+}

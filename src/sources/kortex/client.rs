@@ -86,6 +86,9 @@ impl Session {
             if login.udp.is_ipv4() { "0.0.0.0:0" } else { "[::]:0" }.parse().unwrap_or(login.udp);
         let udp = UdpSocket::bind(bind).map_err(io("UDP bind", login.udp))?;
         udp.connect(login.udp).map_err(io("UDP connect", login.udp))?;
+        // Waits are `wait_readable`'s: a socket read timeout is counted in
+        // kernel ticks (4 ms at HZ=250), which doubles a 5 ms reply timeout.
+        udp.set_nonblocking(true).map_err(io("UDP non-blocking", login.udp))?;
         let mut s = Session {
             login: login.clone(),
             tcp,
@@ -165,6 +168,11 @@ impl Session {
         if self.last_tcp_send.elapsed() < KEEP_ALIVE_AFTER {
             return Ok(());
         }
+        self.keep_alive()
+    }
+
+    /// A KeepAlive now: is the session still open?
+    pub fn keep_alive(&mut self) -> Result<(), KortexError> {
         let reply = self.tcp_request(KEEP_ALIVE, Vec::new(), "KeepAlive")?;
         if reply.error_code != 0 {
             return Err(KortexError::Refused {
@@ -194,15 +202,14 @@ impl Session {
             if left.is_zero() {
                 return Ok(None);
             }
-            self.udp
-                .set_read_timeout(Some(left.max(Duration::from_micros(50))))
-                .map_err(|source| KortexError::Io { addr, what: "UDP timeout", source })?;
             let n = match self.udp.recv(&mut buf) {
                 Ok(n) => n,
-                Err(e)
-                    if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) =>
-                {
-                    return Ok(None)
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                    match wait_readable(&self.udp, left) {
+                        Ok(true) => continue,
+                        Ok(false) => return Ok(None),
+                        Err(source) => return Err(KortexError::Io { addr, what: "UDP wait", source }),
+                    }
                 }
                 // A refused port (ICMP) on loopback shows as an error: silence.
                 Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => return Ok(None),
@@ -226,5 +233,32 @@ impl Session {
     /// Closes the session (best effort: the arm may already be gone).
     pub fn close(mut self) {
         let _ = self.tcp_request(CLOSE_SESSION, Vec::new(), "CloseSession");
+    }
+}
+
+/// Whether `socket` has a datagram within `timeout`, waited with ppoll's
+/// nanosecond timeout (a socket read timeout rounds up to kernel ticks).
+fn wait_readable(socket: &UdpSocket, timeout: Duration) -> std::io::Result<bool> {
+    use std::os::fd::AsRawFd;
+    let mut fd = libc::pollfd { fd: socket.as_raw_fd(), events: libc::POLLIN, revents: 0 };
+    let ts = libc::timespec {
+        tv_sec: timeout.as_secs() as libc::time_t,
+        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+    };
+    // SAFETY: one valid pollfd for the call's duration, a valid timespec,
+    // no signal mask.
+    let n = unsafe { libc::ppoll(&mut fd, 1, &ts, std::ptr::null()) };
+    match n {
+        n if n > 0 => Ok(true),
+        0 => Ok(false),
+        _ => {
+            let e = std::io::Error::last_os_error();
+            // A signal: the caller's deadline decides whether to wait again.
+            if e.kind() == std::io::ErrorKind::Interrupted {
+                Ok(true)
+            } else {
+                Err(e)
+            }
+        }
     }
 }

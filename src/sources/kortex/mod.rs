@@ -171,6 +171,8 @@ pub struct KortexTorque {
     link: Link,
     retry_at: Instant,
     backoff: Duration,
+    /// When the current session opened.
+    session_since: Option<Instant>,
     next_poll: Instant,
     decimator: StampDecimator,
     last_sent: Option<Timestamp>,
@@ -194,7 +196,8 @@ impl KortexTorque {
             session: None,
             link: Link::Down("not connected yet".into()),
             retry_at: Instant::now(),
-            backoff: Duration::from_millis(100),
+            backoff: Duration::ZERO,
+            session_since: None,
             next_poll: Instant::now(),
             decimator,
             last_sent: None,
@@ -210,6 +213,7 @@ impl KortexTorque {
     pub fn connect(o: KortexOptions, clock: Arc<dyn Clock>) -> Result<Self, KortexError> {
         let mut s = KortexTorque::new(o, clock);
         s.session = Some(Session::open(&s.o.login)?);
+        s.session_since = Some(Instant::now());
         s.opened = Some(s.clock.now());
         s.set_link(Link::Up);
         Ok(s)
@@ -234,11 +238,19 @@ impl KortexTorque {
         }
     }
 
+    /// A session that lasted a second or more is reopened at once (one that
+    /// expired is back within a poll or two); after that, and after a
+    /// session that did not last, retries wait 100 ms doubling to 2 s, so a
+    /// flapping link is never retried (or logged) at the poll rate.
     fn drop_session(&mut self, why: String) {
+        if self.session_since.is_some_and(|t| t.elapsed() >= Duration::from_secs(1)) {
+            self.backoff = Duration::ZERO;
+        }
         self.session = None;
+        self.session_since = None;
         self.set_link(Link::Down(why));
         self.retry_at = Instant::now() + self.backoff;
-        self.backoff = (self.backoff * 2).min(Duration::from_secs(2));
+        self.backoff = (self.backoff * 2).clamp(Duration::from_millis(100), Duration::from_secs(2));
     }
 
     fn period(&self) -> Duration {
@@ -276,7 +288,7 @@ impl TorqueSource for KortexTorque {
                 match Session::open(&self.o.login) {
                     Ok(s) => {
                         self.session = Some(s);
-                        self.backoff = Duration::from_millis(100);
+                        self.session_since = Some(Instant::now());
                         self.set_link(Link::Up);
                     }
                     Err(e) => {
@@ -298,6 +310,12 @@ impl TorqueSource for KortexTorque {
                 Ok(None) => {
                     self.missed += 1;
                     if self.missed == MISSED_BEFORE_IDLE {
+                        // An expired session stops answering on UDP first:
+                        // ask on TCP now rather than at the next KeepAlive.
+                        if let Err(e) = session.keep_alive() {
+                            self.drop_session(e.to_string());
+                            continue;
+                        }
                         self.set_link(Link::Bad(format!("no feedback for {MISSED_BEFORE_IDLE} polls")));
                     }
                     if self.missed >= MISSED_BEFORE_IDLE {
