@@ -22,6 +22,7 @@ fn ring(c: &mut Criterion) {
                 time: Timestamp::from_nanos(i * PERIOD_NS),
                 torques_nm: [1.0; JOINTS],
                 positions_rad: None,
+                tool_wrench: None,
             }))
         })
     });
@@ -36,6 +37,7 @@ fn classifier(c: &mut Criterion) {
             time: Timestamp::from_nanos(i * PERIOD_NS),
             torques_nm: [0.5; JOINTS],
             positions_rad: None,
+            tool_wrench: None,
         });
     }
     let mut win = TorqueWindow::new(40);
@@ -66,7 +68,12 @@ fn features(c: &mut Criterion) {
     let mut sample = move || {
         i += 1;
         let torques_nm = std::array::from_fn(|j| -g[j] + 0.01 * ((i + j as u64) % 7) as f64);
-        TorqueSample { time: Timestamp::from_nanos(i * PERIOD_NS), torques_nm, positions_rad: Some(q) }
+        TorqueSample {
+            time: Timestamp::from_nanos(i * PERIOD_NS),
+            torques_nm,
+            positions_rad: Some(q),
+            tool_wrench: None,
+        }
     };
     for _ in 0..32 {
         stage.push(&sample());

@@ -223,7 +223,12 @@ pub fn calibration_samples(
                 let js = JointState::decode(&m.data).map_err(|e| bad(e.to_string()))?;
                 let r = js.joints_by_name(&c.torque.joint_names).map_err(bad)?;
                 let time = crate::time::Timestamp::from_nanos(m.log_time_ns);
-                out.push(TorqueSample { time, torques_nm: r.torques_nm, positions_rad: r.positions_rad });
+                out.push(TorqueSample {
+                    time,
+                    torques_nm: r.torques_nm,
+                    positions_rad: r.positions_rad,
+                    tool_wrench: None,
+                });
                 // Ten seconds of a 1 kHz stream is plenty as well.
                 if out.len() >= max.max(1) * 25 {
                     break;

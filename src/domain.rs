@@ -17,6 +17,11 @@ pub struct TorqueSample {
     /// Without them the arm model needs a configured fixed pose
     /// (`torque.fixed_pose_deg`).
     pub positions_rad: Option<[f64; JOINTS]>,
+    /// The arm's own estimate of the external wrench at the tool (N, then
+    /// N·m; Kortex's BaseFeedback `tool_external_wrench_*`), where the source
+    /// has it: carried for comparison with the features' force, never read
+    /// by a decision.
+    pub tool_wrench: Option<[f64; 6]>,
 }
 
 /// Why a torque sample cannot be used.
@@ -340,7 +345,12 @@ mod tests {
     #[test]
     fn sample_validation_rejects_nan_inf_and_range() {
         let range = [39.0, 39.0, 39.0, 39.0, 9.0, 9.0, 9.0];
-        let mut s = TorqueSample { time: Timestamp::ZERO, torques_nm: [0.0; JOINTS], positions_rad: None };
+        let mut s = TorqueSample {
+            time: Timestamp::ZERO,
+            torques_nm: [0.0; JOINTS],
+            positions_rad: None,
+            tool_wrench: None,
+        };
         assert!(s.validate(&range).is_ok());
         s.torques_nm[2] = f64::NAN;
         assert!(matches!(s.validate(&range), Err(SampleError::NotFinite { joint: 2, .. })));

@@ -129,7 +129,8 @@ pub fn cut(
                 Some(stage) => {
                     let positions_rad = Some(session.measured_positions(t, index));
                     let time = Timestamp::from_nanos((t * 1e9).round() as u64);
-                    let step = stage.push(&TorqueSample { time, torques_nm, positions_rad });
+                    let step =
+                        stage.push(&TorqueSample { time, torques_nm, positions_rad, tool_wrench: None });
                     trusted |= stage.evidence().trusted_since().is_some();
                     step.features
                 }

@@ -69,6 +69,7 @@ fn ring_push_and_window_read_do_not_allocate() {
             time: Timestamp::from_nanos(i * PERIOD_NS + late),
             torques_nm: torques,
             positions_rad: None,
+            tool_wrench: None,
         });
         if reader.read_into(&mut window).is_ok() {
             read += 1;
@@ -154,6 +155,7 @@ fn a_torque_cycle_allocates_only_inside_the_model_call() {
             time: Timestamp::from_nanos(i * PERIOD_NS),
             torques_nm: [0.5; JOINTS],
             positions_rad: None,
+            tool_wrench: None,
         });
     }
     let mut window = TorqueWindow::new(40);
@@ -184,7 +186,7 @@ fn a_torque_cycle_allocates_only_inside_the_model_call() {
         let mut torques_nm: [f64; JOINTS] =
             std::array::from_fn(|j| -still[j] + 0.01 * ((i * 7 + j as u64) % 5) as f64);
         torques_nm[1] += (i % 160) as f64 * 0.005;
-        let sample = TorqueSample { time: now, torques_nm, positions_rad: Some(home) };
+        let sample = TorqueSample { time: now, torques_nm, positions_rad: Some(home), tool_wrench: None };
         let accepted = intake.accept(&sample, &counters);
         assert!(accepted.stored && accepted.fault.is_none(), "{accepted:?}");
         if let Some(e) = accepted.evidence {

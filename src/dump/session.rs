@@ -101,6 +101,7 @@ pub fn write_session_dump_with(
                     time: Timestamp::from_nanos(start_ns + t),
                     torques_nm: session.measured_torques(ns_s(t), index)?,
                     positions_rad: Some(session.measured_positions(ns_s(t), index)),
+                    tool_wrench: None,
                 };
                 w.torque(start_ns + t, &sample)?;
                 index += 1;

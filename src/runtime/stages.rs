@@ -417,6 +417,7 @@ mod tests {
             time: Timestamp::from_millis(25 * k),
             torques_nm: [v; JOINTS],
             positions_rad: None,
+            tool_wrench: None,
         };
         let mut faults = Vec::new();
         let log = logged(|| {

@@ -44,10 +44,18 @@ impl JointIngested {
     /// which the intake refuses as bad data.
     pub fn sample(&self) -> TorqueSample {
         match &self.reading {
-            Ok(r) => {
-                TorqueSample { time: self.time, torques_nm: r.torques_nm, positions_rad: r.positions_rad }
-            }
-            Err(_) => TorqueSample { time: self.time, torques_nm: [f64::NAN; JOINTS], positions_rad: None },
+            Ok(r) => TorqueSample {
+                time: self.time,
+                torques_nm: r.torques_nm,
+                positions_rad: r.positions_rad,
+                tool_wrench: None,
+            },
+            Err(_) => TorqueSample {
+                time: self.time,
+                torques_nm: [f64::NAN; JOINTS],
+                positions_rad: None,
+                tool_wrench: None,
+            },
         }
     }
 }

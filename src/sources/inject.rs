@@ -300,6 +300,7 @@ mod tests {
                 time: Timestamp::from_millis(self.0 * 25),
                 torques_nm: [self.0 as f64; JOINTS],
                 positions_rad: None,
+                tool_wrench: None,
             }))
         }
     }

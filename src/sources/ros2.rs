@@ -460,6 +460,7 @@ impl LiveJoints {
                     time: self.ingest.last_sent().unwrap_or(arrival),
                     torques_nm: [f64::NAN; JOINTS],
                     positions_rad: None,
+                    tool_wrench: None,
                 });
             }
         };

@@ -149,7 +149,12 @@ impl TorqueSource for ScriptedTorque {
         }
         let (index, time) = self.pacer.wait_next(stop)?;
         let t_s = time.saturating_since(self.origin).as_secs_f64();
-        let sample = TorqueSample { time, torques_nm: self.script.torques(t_s, index), positions_rad: None };
+        let sample = TorqueSample {
+            time,
+            torques_nm: self.script.torques(t_s, index),
+            positions_rad: None,
+            tool_wrench: None,
+        };
         let phase = self.script.phase(t_s);
         if self.last_trial != Some(phase.trial) {
             self.last_trial = Some(phase.trial);

@@ -114,7 +114,7 @@ impl TorqueSource for SimTorque {
             }
         };
         let positions_rad = Some(self.session.measured_positions(t, index));
-        let sample = TorqueSample { time, torques_nm, positions_rad };
+        let sample = TorqueSample { time, torques_nm, positions_rad, tool_wrench: None };
         match self.marks.entering(time) {
             Some(marker) => {
                 self.pending = Some(sample);

@@ -142,6 +142,7 @@ mod tests {
                 torques_nm: std::array::from_fn(|j| -g[j] + 0.1 * ((k as f64) + j as f64).sin()),
                 // The arm moves for the first 2 s, then stands.
                 positions_rad: Some(if k < 80 { q.map(|v| v + 0.01 * k as f64) } else { q }),
+                tool_wrench: None,
             })
             .collect();
         let r = report(&cfg(), &samples, 200, 400).unwrap();

@@ -256,6 +256,7 @@ mod tests {
             time: Timestamp::from_nanos(i * PERIOD),
             torques_nm: [value; JOINTS],
             positions_rad: None,
+            tool_wrench: None,
         }
     }
 
@@ -308,20 +309,35 @@ mod tests {
         // 1.4 periods later: still one run.
         let t = Timestamp::from_nanos(2 * PERIOD + PERIOD * 14 / 10);
         assert_eq!(
-            w.push(&TorqueSample { time: t, torques_nm: [1.0; JOINTS], positions_rad: None }),
+            w.push(&TorqueSample {
+                time: t,
+                torques_nm: [1.0; JOINTS],
+                positions_rad: None,
+                tool_wrench: None
+            }),
             PushOutcome::Stored
         );
         assert!(r.read_into(&mut win).is_ok());
         // Then a 1.6-period gap.
         let t2 = Timestamp::from_nanos(t.as_nanos() + PERIOD * 16 / 10);
         assert!(matches!(
-            w.push(&TorqueSample { time: t2, torques_nm: [2.0; JOINTS], positions_rad: None }),
+            w.push(&TorqueSample {
+                time: t2,
+                torques_nm: [2.0; JOINTS],
+                positions_rad: None,
+                tool_wrench: None
+            }),
             PushOutcome::StoredAfterGap { .. }
         ));
         assert_eq!(r.read_into(&mut win), Err(WindowError::Filling { have: 1, need: 3 }));
         for k in 1..3 {
             let tk = Timestamp::from_nanos(t2.as_nanos() + k * PERIOD);
-            w.push(&TorqueSample { time: tk, torques_nm: [2.0; JOINTS], positions_rad: None });
+            w.push(&TorqueSample {
+                time: tk,
+                torques_nm: [2.0; JOINTS],
+                positions_rad: None,
+                tool_wrench: None,
+            });
         }
         r.read_into(&mut win).unwrap();
         assert_eq!(win.joint(3), &[2.0, 2.0, 2.0], "only samples after the gap");

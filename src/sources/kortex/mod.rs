@@ -136,7 +136,16 @@ pub fn feedback_sample(
     }
     let torques_nm = std::array::from_fn(|j| f64::from(fb.actuators[j].torque));
     let positions_rad = std::array::from_fn(|j| wrap_pi(f64::from(fb.actuators[j].position).to_radians()));
-    Ok(TorqueSample { time, torques_nm, positions_rad: Some(positions_rad) })
+    let tool_wrench = [
+        base.tool_external_wrench_force_x,
+        base.tool_external_wrench_force_y,
+        base.tool_external_wrench_force_z,
+        base.tool_external_wrench_torque_x,
+        base.tool_external_wrench_torque_y,
+        base.tool_external_wrench_torque_z,
+    ]
+    .map(f64::from);
+    Ok(TorqueSample { time, torques_nm, positions_rad: Some(positions_rad), tool_wrench: Some(tool_wrench) })
 }
 
 /// An angle in (-pi, pi] (Kortex reports 0..360 degrees).
@@ -350,7 +359,12 @@ impl TorqueSource for KortexTorque {
                 Err(Refused::Malformed(why)) => {
                     self.set_link(Link::Bad(why));
                     // Bad data: the intake refuses it (torque-invalid).
-                    TorqueSample { time, torques_nm: [f64::NAN; JOINTS], positions_rad: None }
+                    TorqueSample {
+                        time,
+                        torques_nm: [f64::NAN; JOINTS],
+                        positions_rad: None,
+                        tool_wrench: None,
+                    }
                 }
             };
             return Some(TorqueItem::Sample(sample));

@@ -84,13 +84,20 @@ fn options_come_from_the_configuration_and_the_password_is_never_shown() {
 fn a_feedback_becomes_a_sample_with_wrapped_angles_and_faults_are_refused() {
     let fb = Feedback {
         frame_id: 3,
-        base: Some(BaseFeedback { active_state: emulator::SERVOING_STATE, ..Default::default() }),
+        base: Some(BaseFeedback {
+            active_state: emulator::SERVOING_STATE,
+            tool_external_wrench_force_z: -4.5,
+            tool_external_wrench_torque_x: 0.25,
+            ..Default::default()
+        }),
         actuators: (0..JOINTS)
             .map(|j| ActuatorFeedback { position: 350.0, torque: j as f32 * 0.5, ..Default::default() })
             .collect(),
     };
     let s = feedback_sample(&fb, Timestamp::from_nanos(9), &[4]).unwrap();
     assert_eq!(s.torques_nm[6], 3.0);
+    // The arm's own wrench at the tool rides along (force, then torque).
+    assert_eq!(s.tool_wrench, Some([0.0, 0.0, -4.5, 0.25, 0.0, 0.0]));
     let q = s.positions_rad.unwrap()[0];
     assert!((q - (-10f64).to_radians()).abs() < 1e-6, "350 deg is -10 deg: {q}");
     let faulted =

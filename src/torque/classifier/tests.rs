@@ -33,6 +33,7 @@ fn window_of(torques: [f64; JOINTS]) -> TorqueWindow {
             time: Timestamp::from_nanos(i * 25_000_000),
             torques_nm: torques,
             positions_rad: None,
+            tool_wrench: None,
         });
     }
     let mut win = TorqueWindow::new(40);
@@ -191,6 +192,7 @@ fn trained_model_matches_onnx_runtime_on_the_golden_windows() {
                 time: Timestamp::from_nanos(k as u64 * 25_000_000),
                 torques_nm,
                 positions_rad: None,
+                tool_wrench: None,
             });
         }
         let mut window = TorqueWindow::new(40);

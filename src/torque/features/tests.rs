@@ -27,7 +27,12 @@ fn measured(q: &[f64; DOF], object: Payload, force: Vector3<f64>) -> [f64; DOF] 
 }
 
 fn sample(k: u64, q: [f64; DOF], torques_nm: [f64; DOF]) -> TorqueSample {
-    TorqueSample { time: Timestamp::from_millis(25 * k), torques_nm, positions_rad: Some(q) }
+    TorqueSample {
+        time: Timestamp::from_millis(25 * k),
+        torques_nm,
+        positions_rad: Some(q),
+        tool_wrench: None,
+    }
 }
 
 /// Poses around the workspace: home with every joint moved a little.
