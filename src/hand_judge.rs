@@ -38,6 +38,22 @@ pub struct JudgeOptions {
     pub seed: u64,
     /// Every K-th frame of the session at the vision rate.
     pub every: u64,
+    /// Frames kept for the contact sheet (0: none): unoccluded ones, the
+    /// first of each action.
+    pub sheet: usize,
+}
+
+/// A judged frame kept for the contact sheet.
+#[derive(Clone, Debug)]
+pub struct SheetFrame {
+    pub width: u32,
+    pub height: u32,
+    pub rgb: Vec<u8>,
+    /// The visible fingertips' true points (pixels), thumb flagged.
+    pub truth: Vec<(f64, f64, bool)>,
+    /// MediaPipe's five fingertips (thumb first) and its presence.
+    pub judged: [(f32, f32); 5],
+    pub presence: f32,
 }
 
 /// Frames judged and what the model said of them.
@@ -86,6 +102,9 @@ pub struct JudgeReport {
     pub per_tone: BTreeMap<usize, Tally>,
     /// By the receiving hand: "left", "right".
     pub per_hand: BTreeMap<&'static str, Tally>,
+    /// Frames for [`contact_sheet`].
+    #[serde(skip)]
+    pub sheet: Vec<SheetFrame>,
 }
 
 impl JudgeReport {
@@ -189,7 +208,10 @@ pub fn judge(
         per_action: BTreeMap::new(),
         per_tone: BTreeMap::new(),
         per_hand: BTreeMap::new(),
+        sheet: Vec::new(),
     };
+    // Which actions the sheet holds already.
+    let mut sheet_seen = std::collections::BTreeSet::new();
     for f in session_frames(&session, config.vision.rate_hz, o.every) {
         let Some(trial) = f.trial else { continue };
         let (frame, gt) = renderer.frame(Some(trial), f.t_s, f.index);
@@ -220,7 +242,71 @@ pub fn judge(
             // Only the mesh look draws right hands.
             let side = if o.hands == HandLook::Mesh && model.right_handed { "right" } else { "left" };
             report.per_hand.entry(side).or_default().add(present, &errors);
+            if report.sheet.len() < o.sheet && sheet_seen.insert(trial.action.name()) {
+                report.sheet.push(SheetFrame {
+                    width: k.width,
+                    height: k.height,
+                    rgb: frame.rgb.clone(),
+                    truth: visible
+                        .iter()
+                        .filter_map(|t| k.project(&t.point).map(|(u, v)| (u, v, t.digit == 0)))
+                        .collect(),
+                    judged: std::array::from_fn(|i| hand.points[TIPS[i].0]),
+                    presence: hand.presence,
+                });
+            }
         }
     }
     Ok(report)
+}
+
+/// The kept frames as a grid, each drawn at twice its size, `cols` wide:
+/// the true fingertips as crosses (thumb red, fingers green), MediaPipe's
+/// as rings (yellow where it saw a hand, presence >= 0.5; magenta where it
+/// did not, its guess all the same). RGB bytes, width, height.
+pub fn contact_sheet(frames: &[SheetFrame], cols: usize) -> Option<(u32, u32, Vec<u8>)> {
+    const SCALE: usize = 2;
+    let first = frames.first()?;
+    let (w, h) = (first.width as usize * SCALE, first.height as usize * SCALE);
+    let cols = cols.max(1);
+    let rows = frames.len().div_ceil(cols);
+    let gap = 6;
+    let (sw, sh) = (cols * (w + gap) + gap, rows * (h + gap) + gap);
+    let mut sheet = vec![255u8; sw * sh * 3];
+    for (n, f) in frames.iter().enumerate() {
+        if f.width as usize * SCALE != w || f.height as usize * SCALE != h {
+            continue;
+        }
+        let (ox, oy) = (gap + (n % cols) * (w + gap), gap + (n / cols) * (h + gap));
+        for y in 0..h {
+            for x in 0..w {
+                let s = ((y / SCALE) * f.width as usize + x / SCALE) * 3;
+                let d = ((oy + y) * sw + ox + x) * 3;
+                sheet[d..d + 3].copy_from_slice(&f.rgb[s..s + 3]);
+            }
+        }
+        let mut put = |x: f64, y: f64, c: [u8; 3]| {
+            let (x, y) = (x.round() as i64, y.round() as i64);
+            if x >= 0 && y >= 0 && (x as usize) < w && (y as usize) < h {
+                let d = ((oy + y as usize) * sw + ox + x as usize) * 3;
+                sheet[d..d + 3].copy_from_slice(&c);
+            }
+        };
+        let s = SCALE as f64;
+        for &(u, v, thumb) in &f.truth {
+            let c = if thumb { [255, 30, 30] } else { [30, 230, 30] };
+            for d in -5..=5 {
+                put(u * s + f64::from(d), v * s, c);
+                put(u * s, v * s + f64::from(d), c);
+            }
+        }
+        let ring = if f.presence >= PRESENCE { [255, 230, 0] } else { [230, 0, 230] };
+        for &(x, y) in &f.judged {
+            for k in 0..32 {
+                let a = f64::from(k) * std::f64::consts::TAU / 32.0;
+                put(f64::from(x) * s + 5.0 * a.cos(), f64::from(y) * s + 5.0 * a.sin(), ring);
+            }
+        }
+    }
+    Some((sw as u32, sh as u32, sheet))
 }

@@ -233,9 +233,14 @@ fn mediapipe_judges_the_rendered_hands_against_the_ground_truth() {
             repeats: 1,
             seed: 1,
             every: 60,
+            sheet: 6,
         };
         let r = judge(&config, &mut model, &options).unwrap();
         println!("{}", r.text());
+        // The contact sheet: the first unoccluded frame of each action.
+        assert_eq!(r.sheet.len(), 6, "{hands:?}");
+        let (w, h, rgb) = handover::hand_judge::contact_sheet(&r.sheet, 3).unwrap();
+        assert_eq!((w, h, rgb.len()), (3 * (640 + 6) + 6, 2 * (360 + 6) + 6, (w * h * 3) as usize));
         assert!(r.unoccluded.frames >= 50, "{hands:?}: {} unoccluded frames", r.unoccluded.frames);
         // The judge sees some hands, not every one (README: the figures).
         let share = r.unoccluded.presence_share();

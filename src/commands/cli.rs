@@ -335,6 +335,11 @@ pub enum SimCommand {
         /// Write the figures as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Write a contact sheet (PNG) of judged frames here: the true
+        /// fingertips as crosses (thumb red, fingers green), MediaPipe's as
+        /// rings (yellow: a hand seen; magenta: presence under 0.5).
+        #[arg(long)]
+        sheet: Option<PathBuf>,
         /// Configuration file (default: the embedded config.toml).
         #[arg(long, short)]
         config: Option<PathBuf>,
@@ -554,9 +559,11 @@ pub fn dispatch(command: Command) -> Result<(), AppError> {
             super::ImageArgs { repeats, every, seed, sample, force, hands },
             out,
         ),
-        Command::Sim(SimCommand::Judge { hands, subjects, repeats, seed, every, json, config }) => {
-            let options = crate::hand_judge::JudgeOptions { hands, subjects, repeats, seed, every };
-            super::sim_judge(config, options, json)
+        Command::Sim(SimCommand::Judge { hands, subjects, repeats, seed, every, json, sheet, config }) => {
+            let frames = if sheet.is_some() { 6 } else { 0 };
+            let options =
+                crate::hand_judge::JudgeOptions { hands, subjects, repeats, seed, every, sheet: frames };
+            super::sim_judge(config, options, json, sheet)
         }
         Command::Sim(SimCommand::Kortex { tcp, udp, duration, faults, config }) => {
             super::sim_kortex(config, (tcp, udp), duration, &faults)

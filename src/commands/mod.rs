@@ -569,6 +569,7 @@ pub fn sim_judge(
     path: Option<PathBuf>,
     options: crate::hand_judge::JudgeOptions,
     json: Option<PathBuf>,
+    sheet: Option<PathBuf>,
 ) -> Result<(), AppError> {
     use crate::hand_judge::{judge, JudgeError};
     let loaded = config::load(path.as_deref())?;
@@ -581,6 +582,21 @@ pub fn sim_judge(
     })?;
     print!("{}", report.text());
     println!("handover: judged {} frames in {:.1} s", report.in_view.frames, t0.elapsed().as_secs_f64());
+    if let Some(out) = sheet {
+        let dump_err = |message: String| {
+            AppError::Dump(crate::dump::file::DumpError::Io {
+                file: out.clone(),
+                source: std::io::Error::other(message),
+            })
+        };
+        let (w, h, rgb) = crate::hand_judge::contact_sheet(&report.sheet, 3)
+            .ok_or_else(|| dump_err("no unoccluded frame to draw".into()))?;
+        let png = crate::sim::images::png_rgb(w, h, &rgb).map_err(|e| dump_err(e.to_string()))?;
+        std::fs::write(&out, png).map_err(|source| {
+            AppError::Dump(crate::dump::file::DumpError::Io { file: out.clone(), source })
+        })?;
+        println!("handover: contact sheet of {} frames in {}", report.sheet.len(), out.display());
+    }
     if let Some(out) = json {
         let text = serde_json::to_string_pretty(&report).unwrap_or_default();
         std::fs::write(&out, text + "\n").map_err(|source| {
