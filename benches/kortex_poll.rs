@@ -98,11 +98,12 @@ fn main() {
     let covered = 100.0 * received / slots.max(1.0);
     println!(
         "{{\"seconds\":{elapsed:.1},\"rate_hz\":{rate_hz},\"scheduling\":{scheduling:?},\"slots\":{slots},\
-         \"polls\":{},\"received\":{received},\"answered_percent\":{answered:.3},\
+         \"polls\":{},\"received\":{received},\"frames_skipped\":{},\"answered_percent\":{answered:.3},\
          \"unanswered_percent\":{:.3},\"slots_covered_percent\":{covered:.3},\"slots_missed_percent\":{:.3},\
          \"jitter_p50_us\":{:.1},\"jitter_p99_us\":{:.1},\"intake_samples\":{},\
          \"intake_latency_p50_us\":{:.1},\"intake_latency_p99_us\":{:.1}}}",
         source.polls,
+        source.frames_skipped,
         (100.0 - answered).max(0.0),
         (100.0 - covered).max(0.0),
         p(&jitter, 0.5),

@@ -192,6 +192,11 @@ pub struct KortexTorque {
     /// Feedbacks received and polls made, for the loss figure.
     pub received: u64,
     pub polls: u64,
+    /// Feedback frame ids skipped between two received feedbacks (the
+    /// arm's count of what was not received); a frame id that does not
+    /// advance (a repeat, or the arm restarted) counts nothing.
+    pub frames_skipped: u64,
+    last_frame_id: Option<u32>,
 }
 
 impl KortexTorque {
@@ -212,6 +217,8 @@ impl KortexTorque {
             last_sent: None,
             missed: 0,
             opened: None,
+            frames_skipped: 0,
+            last_frame_id: None,
             received: 0,
             polls: 0,
         }
@@ -339,6 +346,15 @@ impl TorqueSource for KortexTorque {
             };
             self.received += 1;
             self.missed = 0;
+            if let Some(last) = self.last_frame_id {
+                let ahead = fb.frame_id.wrapping_sub(last);
+                // Less than half the id space ahead: skipped frames; else a
+                // repeat or a restart.
+                if (1..u32::MAX / 2).contains(&ahead) {
+                    self.frames_skipped += u64::from(ahead - 1);
+                }
+            }
+            self.last_frame_id = Some(fb.frame_id);
             let arrival = self.clock.now();
             let time = match self.decimator.offer(arrival.as_nanos()) {
                 StampDecision::Skip => continue,

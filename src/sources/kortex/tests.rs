@@ -181,6 +181,8 @@ fn hostile_datagrams_and_expiring_sessions_never_give_a_wrong_sample() {
     let got: Vec<TorqueSample> =
         items(&mut src, 40, Duration::from_secs(10)).into_iter().filter_map(Result::ok).collect();
     assert!(got.len() >= 30, "{} samples", got.len());
+    // Dropped replies show as skipped frame ids (the emulator numbers each reply).
+    assert!(src.frames_skipped > 0, "{} skipped", src.frames_skipped);
     for s in got.iter().filter(|s| !s.torques_nm[0].is_nan()) {
         assert!((s.torques_nm[6] - s.torques_nm[0] - 6.0).abs() < 1e-3, "{:?}", s.torques_nm);
     }
