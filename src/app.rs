@@ -270,6 +270,20 @@ pub fn live_sources(loaded: &LoadedConfig, polled_rate: bool) -> Result<LiveSour
     live_sources_with(loaded, clock, arm, pipeline, &[])
 }
 
+/// `[sources.kortex]` with its password read; an error names the setting
+/// and the configuration file.
+pub fn kortex_options(loaded: &LoadedConfig) -> Result<KortexOptions, AppError> {
+    KortexOptions::from_config(&loaded.config, &loaded.base_dir).map_err(|message| {
+        AppError::Config(crate::config::ConfigError::Invalid {
+            file: loaded.source_name.clone(),
+            key: "sources.kortex".into(),
+            line: 0,
+            column: 0,
+            message,
+        })
+    })
+}
+
 /// With `sources.kind = "kortex"`, the arm's session, opened now: a refused
 /// login is an error (exit 5) before the hand is touched.
 fn open_arm(
@@ -280,15 +294,7 @@ fn open_arm(
     if loaded.config.sources.kind != SourceKind::Kortex {
         return Ok(None);
     }
-    let mut options = KortexOptions::from_config(&loaded.config, &loaded.base_dir).map_err(|message| {
-        crate::config::ConfigError::Invalid {
-            file: loaded.source_name.clone(),
-            key: "sources.kortex".into(),
-            line: 0,
-            column: 0,
-            message,
-        }
-    })?;
+    let mut options = kortex_options(loaded)?;
     if polled_rate {
         // A 1 ns "model period": every feedback is kept.
         options.model_period_ns = 1;

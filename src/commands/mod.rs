@@ -515,7 +515,7 @@ pub fn sim_kortex(
     duration: Option<Duration>,
     fault_specs: &[String],
 ) -> Result<(), AppError> {
-    use crate::sources::kortex::{emulator, KortexOptions};
+    use crate::sources::kortex::emulator;
     let loaded = config::load(path.as_deref())?;
     let c = &loaded.config;
     let mut faults = emulator::Faults::default();
@@ -524,18 +524,18 @@ pub fn sim_kortex(
     }
     // The credentials the controller will log in with (the password from the
     // same file or environment variable).
-    let options =
-        KortexOptions::from_config(c, &loaded.base_dir).map_err(|message| config::ConfigError::Invalid {
-            file: loaded.source_name.clone(),
-            key: "sources.kortex".into(),
-            line: 0,
-            column: 0,
-            message,
-        })?;
+    let options = app::kortex_options(&loaded)?;
     let session = crate::sources::sim::session(c).map_err(crate::sim::SimError::from)?;
     let trials = session.trials.len();
     let joints = crate::sources::sim::kortex_joints(session, 1e9 / c.torque.period_ns() as f64);
-    let io = |source| AppError::Usage(format!("cannot serve on {tcp} / {udp}: {source}"));
+    // The stand-in arm that cannot bind its ports is an arm that cannot be reached (exit 5).
+    let io = |source| {
+        AppError::Arm(crate::sources::kortex::client::KortexError::Io {
+            addr: tcp,
+            what: "emulator bind",
+            source,
+        })
+    };
     let emu = emulator::Emulator::spawn_on(
         tcp,
         udp,
