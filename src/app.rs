@@ -423,12 +423,9 @@ fn plain_sources(
             Ok((clock, Box::new(torque), Box::new(vision)))
         }
         SourceKind::Kortex => {
-            let arm = match arm {
-                Some(arm) => arm,
-                None => {
-                    open_arm(loaded, &clock, false)?.ok_or_else(|| AppError::Usage("no Kortex arm".into()))?
-                }
-            };
+            // Both callers open the arm first (before the hand).
+            let arm =
+                arm.ok_or_else(|| AppError::Usage("sources.kind = \"kortex\": no arm session".into()))?;
             match config.sources.kortex.camera {
                 KortexCamera::Sim => {
                     use crate::sources::sim::{session, WithTrialMarks};

@@ -15,7 +15,7 @@ use serde::Serialize;
 
 use crate::config::{Config, SubjectGroup};
 use crate::domain::PixelBox;
-use crate::sim::images::session_frames;
+use crate::sim::images::{session_frames, Sheet};
 use crate::sim::receiver::Subject;
 use crate::sim::render::scene::{
     label_regions, GroundTruth, HandLook, HandModel, ObjectChoice, Renderer, ID_FINGER_TIP, ID_HAND,
@@ -267,32 +267,15 @@ pub fn judge(
 pub fn contact_sheet(frames: &[SheetFrame], cols: usize) -> Option<(u32, u32, Vec<u8>)> {
     const SCALE: usize = 2;
     let first = frames.first()?;
-    let (w, h) = (first.width as usize * SCALE, first.height as usize * SCALE);
-    let cols = cols.max(1);
-    let rows = frames.len().div_ceil(cols);
-    let gap = 6;
-    let (sw, sh) = (cols * (w + gap) + gap, rows * (h + gap) + gap);
-    let mut sheet = vec![255u8; sw * sh * 3];
+    let (w, h) = (first.width, first.height);
+    let mut sheet = Sheet::new(w as usize * SCALE, h as usize * SCALE, frames.len(), cols, 6);
+    let s = SCALE as f64;
     for (n, f) in frames.iter().enumerate() {
-        if f.width as usize * SCALE != w || f.height as usize * SCALE != h {
+        if (f.width, f.height) != (w, h) {
             continue;
         }
-        let (ox, oy) = (gap + (n % cols) * (w + gap), gap + (n / cols) * (h + gap));
-        for y in 0..h {
-            for x in 0..w {
-                let s = ((y / SCALE) * f.width as usize + x / SCALE) * 3;
-                let d = ((oy + y) * sw + ox + x) * 3;
-                sheet[d..d + 3].copy_from_slice(&f.rgb[s..s + 3]);
-            }
-        }
-        let mut put = |x: f64, y: f64, c: [u8; 3]| {
-            let (x, y) = (x.round() as i64, y.round() as i64);
-            if x >= 0 && y >= 0 && (x as usize) < w && (y as usize) < h {
-                let d = ((oy + y as usize) * sw + ox + x as usize) * 3;
-                sheet[d..d + 3].copy_from_slice(&c);
-            }
-        };
-        let s = SCALE as f64;
+        sheet.blit(n, &f.rgb, SCALE);
+        let mut put = |x: f64, y: f64, c: [u8; 3]| sheet.put(n, x.round() as i64, y.round() as i64, c);
         for &(u, v, thumb) in &f.truth {
             let c = if thumb { [255, 30, 30] } else { [30, 230, 30] };
             for d in -5..=5 {
@@ -308,5 +291,5 @@ pub fn contact_sheet(frames: &[SheetFrame], cols: usize) -> Option<(u32, u32, Ve
             }
         }
     }
-    Some((sw as u32, sh as u32, sheet))
+    Some(sheet.into_parts())
 }

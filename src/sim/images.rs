@@ -324,31 +324,73 @@ pub fn write_set(
     Ok(summary)
 }
 
+/// A white grid of equal tiles, `cols` wide and `gap` pixels apart: the
+/// canvas of the contact sheets (this one, and `hand_judge`'s).
+pub struct Sheet {
+    tile: (usize, usize),
+    cols: usize,
+    gap: usize,
+    width: usize,
+    rgb: Vec<u8>,
+}
+
+impl Sheet {
+    /// Room for `tiles` tiles of `tile_w` x `tile_h` pixels.
+    pub fn new(tile_w: usize, tile_h: usize, tiles: usize, cols: usize, gap: usize) -> Sheet {
+        let cols = cols.max(1);
+        let rows = tiles.div_ceil(cols);
+        let (width, height) = (cols * (tile_w + gap) + gap, rows * (tile_h + gap) + gap);
+        Sheet { tile: (tile_w, tile_h), cols, gap, width, rgb: vec![255u8; width * height * 3] }
+    }
+
+    fn origin(&self, n: usize) -> (usize, usize) {
+        let (w, h) = self.tile;
+        (self.gap + (n % self.cols) * (w + self.gap), self.gap + (n / self.cols) * (h + self.gap))
+    }
+
+    /// Tile `n` filled with `rgb`, an image of the tile's size divided by
+    /// `scale`, each of its pixels drawn `scale` x `scale`.
+    pub fn blit(&mut self, n: usize, rgb: &[u8], scale: usize) {
+        let ((w, h), (ox, oy), scale) = (self.tile, self.origin(n), scale.max(1));
+        let src_w = w / scale;
+        for y in 0..h {
+            for x in 0..w {
+                let s = ((y / scale) * src_w + x / scale) * 3;
+                let d = ((oy + y) * self.width + ox + x) * 3;
+                self.rgb[d..d + 3].copy_from_slice(&rgb[s..s + 3]);
+            }
+        }
+    }
+
+    /// Pixel (x, y) of tile `n` in colour `c`; nothing outside the tile.
+    pub fn put(&mut self, n: usize, x: i64, y: i64, c: [u8; 3]) {
+        let ((w, h), (ox, oy)) = (self.tile, self.origin(n));
+        if x >= 0 && y >= 0 && (x as usize) < w && (y as usize) < h {
+            let d = ((oy + y as usize) * self.width + ox + x as usize) * 3;
+            self.rgb[d..d + 3].copy_from_slice(&c);
+        }
+    }
+
+    /// Width, height and RGB bytes.
+    pub fn into_parts(self) -> (u32, u32, Vec<u8>) {
+        let height = self.rgb.len() / 3 / self.width;
+        (self.width as u32, height as u32, self.rgb)
+    }
+}
+
 /// A grid of frames with their ground-truth boxes drawn (thumb tips red,
 /// finger tips green, the object blue), `cols` wide.
 pub fn contact_sheet(frames: &[(Frame, GroundTruth)], cols: usize) -> Option<(u32, u32, Vec<u8>)> {
     let first = frames.first()?;
-    let (w, h) = (first.0.camera.color.width as usize, first.0.camera.color.height as usize);
-    let cols = cols.max(1);
-    let rows = frames.len().div_ceil(cols);
-    let gap = 4;
-    let (sw, sh) = (cols * (w + gap) + gap, rows * (h + gap) + gap);
-    let mut sheet = vec![255u8; sw * sh * 3];
+    let (w, h) = (first.0.camera.color.width, first.0.camera.color.height);
+    let mut sheet = Sheet::new(w as usize, h as usize, frames.len(), cols, 4);
     for (n, (frame, gt)) in frames.iter().enumerate() {
-        if frame.camera.color.width as usize != w || frame.camera.color.height as usize != h {
+        if frame.camera.color.width != w || frame.camera.color.height != h {
             continue;
         }
-        let (ox, oy) = (gap + (n % cols) * (w + gap), gap + (n / cols) * (h + gap));
-        for y in 0..h {
-            let src = &frame.rgb[y * w * 3..(y + 1) * w * 3];
-            let dst = ((oy + y) * sw + ox) * 3;
-            sheet[dst..dst + w * 3].copy_from_slice(src);
-        }
+        sheet.blit(n, &frame.rgb, 1);
         let mut rect = |b: &LabelRegion, c: [u8; 3]| {
-            let mut put = |x: u32, y: u32| {
-                let i = ((oy + y as usize) * sw + ox + x as usize) * 3;
-                sheet[i..i + 3].copy_from_slice(&c);
-            };
+            let mut put = |x: u32, y: u32| sheet.put(n, i64::from(x), i64::from(y), c);
             for x in b.xmin..=b.xmax {
                 put(x, b.ymin);
                 put(x, b.ymax);
@@ -367,7 +409,7 @@ pub fn contact_sheet(frames: &[(Frame, GroundTruth)], cols: usize) -> Option<(u3
             }
         }
     }
-    Some((sw as u32, sh as u32, sheet))
+    Some(sheet.into_parts())
 }
 
 #[cfg(test)]
