@@ -247,12 +247,91 @@ impl HandMesh {
         })
     }
 
+    /// Each vertex's dominant joint (the one carrying most of its weight).
+    fn dominant_joint(&self, v: usize) -> usize {
+        let (j, w) = (self.joints[v], self.weights[v]);
+        (0..4).max_by(|&a, &b| w[a].total_cmp(&w[b])).map_or(0, |k| j[k])
+    }
+
+    /// Each digit's bones as capsules, in bind pose (m, before the hand's
+    /// scale), from the knuckle on as [`bone_lengths`](Self::bone_lengths):
+    /// the 80th percentile of the bone's own vertices' distances from its
+    /// axis, so that a bone laid at this distance from a surface touches it
+    /// with its pad and hardly sinks in.
+    pub fn bone_radii(&self) -> [[f64; 3]; 5] {
+        std::array::from_fn(|d| {
+            let c = DIGIT_JOINTS[d];
+            let start = c.len() - 4;
+            std::array::from_fn(|k| {
+                let (Some(j), Some(child)) = (self.joint(c[start + k]), self.joint(c[start + k + 1])) else {
+                    return 0.0;
+                };
+                // The distal bone's vertices belong to its tip joint too.
+                let tip = (k == 2).then(|| self.joint(c[start + 3]).unwrap_or(j));
+                let (a, b) = (self.joint_pos[j], self.joint_pos[child]);
+                let mut dist: Vec<f64> = (0..self.positions.len())
+                    .filter(|&v| {
+                        let dj = self.dominant_joint(v);
+                        dj == j || Some(dj) == tip
+                    })
+                    .map(|v| distance_to_segment(&self.positions[v], &a, &b))
+                    .collect();
+                dist.sort_by(f64::total_cmp);
+                dist.get(dist.len() * 4 / 5).copied().unwrap_or(0.0)
+            })
+        })
+    }
+
+    /// The bind positions of the vertices that move with the palm (their
+    /// dominant joint the wrist or a finger's metacarpal; the thumb's
+    /// metacarpal moves with the thumb).
+    pub fn palm_vertices(&self) -> Vec<V3> {
+        let palm: Vec<usize> = std::iter::once("wrist")
+            .chain(DIGIT_JOINTS[1..].iter().map(|c| c[0]))
+            .filter_map(|n| self.joint(n))
+            .collect();
+        (0..self.positions.len())
+            .filter(|&v| palm.contains(&self.dominant_joint(v)))
+            .map(|v| self.positions[v])
+            .collect()
+    }
+
     /// The rotation that turns the bone from `joint` to `child` (bind pose)
     /// onto `to` after the hand's rotation `base`.
     pub fn aim(&self, base: &Matrix3<f64>, joint: usize, child: usize, to: &V3) -> Matrix3<f64> {
         let from = base * (self.joint_pos[child] - self.joint_pos[joint]);
         let turn = Rotation3::rotation_between(&from, to).unwrap_or_else(Rotation3::identity);
         turn.matrix() * base
+    }
+
+    /// Each vertex's dominant joint, by vertex.
+    pub fn vertex_joints(&self) -> Vec<usize> {
+        (0..self.positions.len()).map(|v| self.dominant_joint(v)).collect()
+    }
+
+    /// The bind-pose vertices' positions, by vertex.
+    pub fn bind_vertices(&self) -> &[V3] {
+        &self.positions
+    }
+
+    /// The posed vertices' positions (linear-blend skinning), by vertex.
+    pub fn posed_positions(&self, targets: &[JointTarget], scale: f64) -> Vec<V3> {
+        (0..self.positions.len()).map(|v| self.pose_vertex(targets, scale, v).0).collect()
+    }
+
+    /// One vertex posed: position and unit normal.
+    fn pose_vertex(&self, targets: &[JointTarget], scale: f64, v: usize) -> (V3, V3) {
+        let (mut p, mut n) = (V3::zeros(), V3::zeros());
+        for k in 0..4 {
+            let (j, w) = (self.joints[v][k], self.weights[v][k]);
+            if w == 0.0 {
+                continue;
+            }
+            let t = &targets[j];
+            p += (t.position + t.rotation * ((self.positions[v] - self.joint_pos[j]) * scale)) * w;
+            n += t.rotation * self.normals[v] * w;
+        }
+        (p, n.try_normalize(1e-12).unwrap_or_else(V3::z))
     }
 
     /// The posed mesh as triangles: `targets[j]` places joint `j` (every
@@ -266,21 +345,8 @@ impl HandMesh {
         albedo: [f64; 3],
     ) -> Vec<Primitive> {
         assert_eq!(targets.len(), self.joint_names.len(), "one target per joint");
-        let posed: Vec<(V3, V3)> = (0..self.positions.len())
-            .map(|v| {
-                let (mut p, mut n) = (V3::zeros(), V3::zeros());
-                for k in 0..4 {
-                    let (j, w) = (self.joints[v][k], self.weights[v][k]);
-                    if w == 0.0 {
-                        continue;
-                    }
-                    let t = &targets[j];
-                    p += (t.position + t.rotation * ((self.positions[v] - self.joint_pos[j]) * scale)) * w;
-                    n += t.rotation * self.normals[v] * w;
-                }
-                (p, n.try_normalize(1e-12).unwrap_or_else(V3::z))
-            })
-            .collect();
+        let posed: Vec<(V3, V3)> =
+            (0..self.positions.len()).map(|v| self.pose_vertex(targets, scale, v)).collect();
         self.triangles
             .iter()
             .zip(&self.triangle_joint)
@@ -294,6 +360,14 @@ impl HandMesh {
             })
             .collect()
     }
+}
+
+/// Distance from `p` to the segment `a`-`b`.
+fn distance_to_segment(p: &V3, a: &V3, b: &V3) -> f64 {
+    let ab = b - a;
+    let t =
+        if ab.norm_squared() > 0.0 { ((p - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0) } else { 0.0 };
+    (p - (a + ab * t)).norm()
 }
 
 #[cfg(test)]

@@ -16,6 +16,7 @@
 //! from. Every random draw comes from `SplitMix64::at(seed, stream, frame)`,
 //! so a frame can be reproduced alone.
 
+pub mod grasp;
 pub mod mesh;
 pub mod scene;
 
@@ -397,18 +398,22 @@ fn cast(k: &Intrinsics, prims: &[Primitive], normals: bool) -> Cast {
 /// be one solid or many triangles).
 pub fn silhouette_pixels(k: &Intrinsics, shapes: &[Shape]) -> u32 {
     let o = V3::zeros();
-    let mut seen = std::collections::BTreeSet::new();
+    // One flag per pixel: a whole hand's thousands of triangles overlap.
+    let mut seen = vec![false; k.width as usize * k.height as usize];
+    let mut count = 0;
     for shape in shapes {
         let Some((i0, i1, j0, j1)) = screen_rect(k, shape) else { continue };
         for j in j0..j1 {
             for i in i0..i1 {
-                if !seen.contains(&(j, i)) && shape.intersect(&o, &k.ray(i, j)).is_some() {
-                    seen.insert((j, i));
+                let px = j as usize * k.width as usize + i as usize;
+                if !seen[px] && shape.intersect(&o, &k.ray(i, j)).is_some() {
+                    seen[px] = true;
+                    count += 1;
                 }
             }
         }
     }
-    seen.len() as u32
+    count
 }
 
 /// Pixel range [i0, i1) x [j0, j1) that can see the shape: the projected

@@ -16,13 +16,18 @@
 //! The object is held square to the camera, its axis along image -y
 //! (upright). The receiver faces the robot: their hand comes from the far
 //! side (greater depth), palm toward the camera, fingers wrapping round the
-//! object's right side and the thumb round its left. Fingers are chains of
-//! three capsules laid on a curve around the object (a circle for the
-//! bottle and the can, a superellipse for the box) grown by the hand's
-//! opening, so a closing hand keeps its phalanx lengths.
+//! object's right side and the thumb round its left. The capsule hand's
+//! fingers are chains of three capsules laid on a curve around the object
+//! (a circle for the bottle and the can, a superellipse for the box) grown
+//! by the hand's opening, so a closing hand keeps its phalanx lengths. The
+//! mesh hand's palm lies against the object's back and each digit closes
+//! joint by joint until its bones touch the object's exact section
+//! (`grasp.rs`), measured by the mesh's own vertices; open hands (bump,
+//! no-action, the approach) are relaxed, a little flexed.
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
+use super::grasp::{Digit, Section};
 use super::mesh::{HandMesh, JointTarget, Side, DIGIT_JOINTS};
 use super::{
     render, Backdrop, Camera, Frame, Intrinsics, Light, Pattern, Primitive, Scene, Sensor, Shape, V3,
@@ -116,6 +121,16 @@ impl ObjectKind {
             ObjectKind::Bottle => (0.035, 0.035, 2.0),
             ObjectKind::Box => (0.0375, 0.0325, 4.0),
             ObjectKind::Can => (0.033, 0.033, 2.0),
+        }
+    }
+
+    /// The exact cross-section at the grasp's height, for grasps that
+    /// touch (the bottle's body is a cylinder there).
+    pub fn exact_section(self) -> Section {
+        match self {
+            ObjectKind::Bottle => Section::Round { r: 0.035 },
+            ObjectKind::Box => Section::Rect { hx: 0.0375, hz: 0.0325 },
+            ObjectKind::Can => Section::Round { r: 0.033 },
         }
     }
 
@@ -257,6 +272,11 @@ struct Style {
     far: V3,
     /// Hover place of no-action and bump (object frame, m).
     hover: V3,
+    /// The mesh hand's grasp: its mean knuckle's x as a share of the
+    /// object's half width (the palm lies against the object's back).
+    knuckle_x: f64,
+    /// The mesh hand's relaxed flexion of the open hand (rad per joint).
+    relaxed: f64,
 }
 
 impl Style {
@@ -274,13 +294,12 @@ impl Style {
         } else {
             V3::new(r.range(0.0, 0.03), r.range(-0.02, 0.02), r.range(0.05, 0.08))
         };
-        Style {
-            height: r.range(0.0, 0.03),
-            tips,
-            yaw: deg(r.range(-8.0, 8.0)),
-            far: V3::new(r.range(0.05, 0.2), r.range(-0.05, 0.1), r.range(0.4, 0.6)),
-            hover,
-        }
+        let (height, yaw) = (r.range(0.0, 0.03), deg(r.range(-8.0, 8.0)));
+        let far = V3::new(r.range(0.05, 0.2), r.range(-0.05, 0.1), r.range(0.4, 0.6));
+        // Drawn last, so that the capsule look keeps its values.
+        let knuckle_x = r.range(-0.1, 0.5);
+        let relaxed = deg(r.range(5.0, 20.0));
+        Style { height, tips, yaw, far, hover, knuckle_x, relaxed }
     }
 }
 
@@ -395,8 +414,8 @@ pub enum HandLook {
     /// Capsule phalanges and a box palm: what the shipped SSD learned from.
     #[default]
     Capsules,
-    /// The WebXR generic hand, a skinned mesh (`render::mesh`), posed on
-    /// the same grasp.
+    /// The WebXR generic hand, a skinned mesh (`render::mesh`), its
+    /// digits closed on the object until they touch (`render::grasp`).
     Mesh,
 }
 
@@ -409,31 +428,25 @@ fn hand_prims(
     st: &HandState,
     look: HandLook,
 ) -> (Vec<Primitive>, [V3; 5]) {
+    if look == HandLook::Mesh {
+        let side = if m.right_handed { Side::Right } else { Side::Left };
+        if let Ok(mesh) = HandMesh::get(side) {
+            // Laid out as a left hand; a right hand's mesh (the left one's
+            // mirror image, near enough) lays out so too, and is mirrored
+            // back by place_hand.
+            let grasp = mesh_grasp(mesh, m, style, kind, st);
+            let prims = mesh_hand(mesh, m, &grasp.chains, &grasp.palm);
+            let tips = grasp.chains.clone().map(|c| c[3]);
+            return place_hand(m, style, kind, st, look, prims, tips, grasp.wrist, grasp.radii[1][2]);
+        }
+    }
     let (hx, hz, exp) = kind.section();
     let grow = (1.0 - st.closure) * 0.05;
     let open_by = |digit: usize| (1.0 - st.closure) * (50f64 + 10.0 * digit as f64).to_radians();
-    // The mesh's own bones, at the subject's size: the fingers are laid out
-    // with the lengths the mesh will have.
-    let mesh = match look {
-        HandLook::Mesh => HandMesh::get(Side::Left).ok(),
-        HandLook::Capsules => None,
-    };
-    let mut m = m.clone();
-    let mut spacing = m.palm_width / 4.0;
-    if let Some(mesh) = mesh {
-        let lengths = mesh.bone_lengths();
-        for (d, f) in m.fingers.iter_mut().enumerate() {
-            f.0 = lengths[d].map(|l| l * m.scale);
-        }
-        let knuckle = |d: usize| mesh.bind_position(mesh.joint(DIGIT_JOINTS[d][1]).unwrap_or(0));
-        spacing = (knuckle(1) - knuckle(4)).norm() / 3.0 * m.scale;
-    }
-    let m = &m;
+    let spacing = m.palm_width / 4.0;
     let mut prims = Vec::with_capacity(24);
     let mut tips = [V3::zeros(); 5];
     let mut knuckles = Vec::with_capacity(4);
-    // Each digit's joint points from the knuckle to the tip (the mesh's targets).
-    let mut chains: [Vec<V3>; 5] = Default::default();
     let cap =
         |a: V3, b: V3, r: f64, id: u16| Primitive { shape: Shape::Capsule { a, b, r }, albedo: m.skin, id };
     // Fingers: tip first, then back along the curve.
@@ -456,7 +469,6 @@ fn hand_prims(
         prims.push(cap(p2, p3, r * 0.9, ID_FINGER_TIP + digit as u16 - 1));
         tips[digit] = p3;
         knuckles.push(p0);
-        chains[digit] = vec![p0, p1, p2, p3];
     }
     // Palm: behind the object, its distal edge at the knuckles, fingers along +x.
     let mean_k = knuckles.iter().sum::<V3>() / knuckles.len() as f64;
@@ -491,15 +503,28 @@ fn hand_prims(
     prims.push(cap(p1, p2, r, ID_HAND));
     prims.push(cap(p2, p3, r * 0.92, ID_THUMB_TIP));
     tips[0] = p3;
-    chains[0] = vec![base, p1, p2, p3];
-    if let Some(mesh) = mesh {
-        // The skinned hand on the same joints, in place of the capsules and the box.
-        let side = if m.right_handed { Side::Right } else { Side::Left };
-        prims =
-            mesh_hand(HandMesh::get(side).unwrap_or(mesh), m, &chains, &Matrix3::from_columns(&[f, s, n]));
-    }
-    // Forearm: from the wrist away from the camera, toward the receiver.
     let wrist = palm_c - f * (m.palm_len / 2.0);
+    place_hand(m, style, kind, st, look, prims, tips, wrist, m.fingers[1].1)
+}
+
+/// Adds the forearm and puts the hand where the trial has it: turned by the
+/// style's yaw about the object's axis, moved by the state's offset and the
+/// bump's touch (which brings the index tip, of pad radius `index_r`, onto
+/// the object), and mirrored for a right hand.
+#[allow(clippy::too_many_arguments)] // the hand's parts, laid out by either look
+fn place_hand(
+    m: &HandModel,
+    style: &Style,
+    kind: ObjectKind,
+    st: &HandState,
+    look: HandLook,
+    mut prims: Vec<Primitive>,
+    tips: [V3; 5],
+    wrist: V3,
+    index_r: f64,
+) -> (Vec<Primitive>, [V3; 5]) {
+    let (hx, hz, exp) = kind.section();
+    // Forearm: from the wrist away from the camera, toward the receiver.
     let along = V3::new(-0.55, 0.12, 0.83).normalize();
     prims.push(Primitive {
         shape: Shape::Capsule {
@@ -516,10 +541,18 @@ fn hand_prims(
     let mut shift = st.offset;
     if st.touch > 0.0 {
         let tip = yaw * tips[1] + st.offset;
-        let (_, r) = m.fingers[1];
-        let c = Curve { ax: hx + r, az: hz + r, exp };
-        let (x, z) = c.at(tip.x.atan2(tip.z));
-        shift += V3::new(x - tip.x, 0.0, z - tip.z) * st.touch;
+        let to = if look == HandLook::Mesh {
+            // Along the surface's normal, to the pad's radius off it.
+            let section = kind.exact_section();
+            let (nx, nz) = section.normal(tip.x, tip.z);
+            let d = section.distance(tip.x, tip.z) - index_r;
+            V3::new(-nx * d, 0.0, -nz * d)
+        } else {
+            let c = Curve { ax: hx + index_r, az: hz + index_r, exp };
+            let (x, z) = c.at(tip.x.atan2(tip.z));
+            V3::new(x - tip.x, 0.0, z - tip.z)
+        };
+        shift += to * st.touch;
     }
     // A right hand is the left one's mirror image across the object's
     // vertical plane (x = 0 in the object frame; the objects are symmetric).
@@ -537,6 +570,194 @@ fn hand_prims(
         };
     }
     (prims, tips.map(place))
+}
+
+/// The mesh hand's joints for one instant, laid out for a left hand in the
+/// object frame (before the style's yaw and the state's offset).
+struct MeshGrasp {
+    /// Per digit, the knuckle (the thumb's base) to the tip.
+    chains: [Vec<V3>; 5],
+    /// Columns: toward the fingers, toward the thumb, out of the palm.
+    palm: Matrix3<f64>,
+    wrist: V3,
+    /// The bones' pad radii at the subject's scale (m).
+    radii: [[f64; 3]; 5],
+}
+
+/// One bone of a digit for the grasp search.
+struct MeshBone {
+    joint: usize,
+    /// Its bind direction (joint to child) turned by the palm.
+    direction: V3,
+    /// Its own vertices relative to its joint, turned by the palm and scaled.
+    vertices: Vec<V3>,
+}
+
+/// Gap (m) the palm keeps from the object's back.
+const PALM_GAP_M: f64 = 0.002;
+
+/// How deep (m) the posed mesh may sink into the object where the search's
+/// rigid bones do not see it (a bent joint's crease, skinning's blend).
+const CREASE_SINK_M: f64 = 0.0005;
+
+/// How far the thumb's metacarpal stays turned toward the object from the
+/// thumb's straight heading (rad): the search closes only its phalanges.
+const THUMB_OPPOSITION_RAD: f64 = 0.44;
+
+/// The mesh hand's grasp: the palm against the object's back (fingers
+/// along +x, the palm toward the camera), each digit closed on the object
+/// until contact ([`Digit::close_with`]) in the plane through its base,
+/// and flexed to `closure` of that from the relaxed open hand. A bone's
+/// clearance is measured by the mesh's own vertices of that bone, moved as
+/// the posed mesh moves them, so the mesh's pads touch. The hand is turned
+/// by the style's yaw afterwards, so the search sees the object turned
+/// back by it.
+fn mesh_grasp(mesh: &HandMesh, m: &HandModel, style: &Style, kind: ObjectKind, st: &HandState) -> MeshGrasp {
+    let section = kind.exact_section();
+    // A hand point p ends up at yaw * p (place_hand): the search measures there.
+    let yaw = Rotation3::from_axis_angle(&V3::y_axis(), style.yaw);
+    let distance = move |x: f64, z: f64| {
+        let p = yaw * V3::new(x, 0.0, z);
+        section.distance(p.x, p.z)
+    };
+    let palm = Matrix3::from_columns(&[V3::x(), -V3::y(), -V3::z()]);
+    let (origin, bind_palm) = mesh.palm_frame();
+    let base = palm * bind_palm.transpose();
+    let lengths = mesh.bone_lengths().map(|l| l.map(|x| x * m.scale));
+    let radii = mesh.bone_radii().map(|r| r.map(|x| x * m.scale));
+    let (hx, hz) = match section {
+        Section::Round { r } => (r, r),
+        Section::Rect { hx, hz } => (hx, hz),
+    };
+    let joint = |name: &str| mesh.joint(name).unwrap_or(0);
+    let rigid = |knuckles: V3, j: usize| knuckles + base * ((mesh.bind_position(j) - origin) * m.scale);
+    // Per digit, its three bones (first joint, child joint) and each bone's
+    // vertices relative to its joint, turned by the palm and scaled.
+    let vertex_joints = mesh.vertex_joints();
+    let bind_vertices = mesh.bind_vertices();
+    let bones: [[MeshBone; 3]; 5] = std::array::from_fn(|d| {
+        let names = DIGIT_JOINTS[d];
+        let start = names.len() - 4;
+        let tip = joint(names[names.len() - 1]);
+        std::array::from_fn(|k| {
+            let (j, child) = (joint(names[start + k]), joint(names[start + k + 1]));
+            let own = |v: usize| vertex_joints[v] == j || (k == 2 && vertex_joints[v] == tip);
+            let vertices = (0..bind_vertices.len())
+                .filter(|&v| own(v))
+                .map(|v| base * ((bind_vertices[v] - mesh.bind_position(j)) * m.scale))
+                .collect();
+            MeshBone {
+                joint: j,
+                direction: base * (mesh.bind_position(child) - mesh.bind_position(j)),
+                vertices,
+            }
+        })
+    });
+    let deg = f64::to_radians;
+    let digit = |d: usize, knuckles: V3| {
+        let first = rigid(knuckles, bones[d][0].joint);
+        if d == 0 {
+            // The thumb's metacarpal is not searched: it stays turned
+            // toward the object, and its phalanges close round its left side.
+            Digit {
+                base: (first.x, first.z),
+                heading: deg(205.0),
+                sense: 1.0,
+                lengths: lengths[0],
+                radii: radii[0],
+                limits: [THUMB_OPPOSITION_RAD, deg(70.0), deg(80.0)],
+                rates: [0.0, 1.0, 1.0],
+            }
+        } else {
+            Digit {
+                base: (first.x, first.z),
+                heading: 0.0,
+                sense: -1.0,
+                lengths: lengths[d],
+                radii: radii[d],
+                limits: [deg(95.0), deg(110.0), deg(90.0)],
+                rates: [1.0, 1.0, 0.8],
+            }
+        }
+    };
+    // Bone k of digit d at joint points p: its vertices' least distance to
+    // the object, the bone turned as mesh_targets turns it.
+    let clearance = |d: usize, p: &[(f64, f64); 4], k: usize| -> f64 {
+        let bone = &bones[d][k];
+        let to = V3::new(p[k + 1].0 - p[k].0, 0.0, p[k + 1].1 - p[k].1);
+        let turn = Rotation3::rotation_between(&bone.direction, &to).unwrap_or_else(Rotation3::identity);
+        bone.vertices
+            .iter()
+            .map(|u| {
+                let v = turn * u;
+                distance(p[k].0 + v.x, p[k].1 + v.z)
+            })
+            .fold(f64::INFINITY, f64::min)
+    };
+    let open = |relax: f64| -> [[f64; 3]; 5] {
+        let r = style.relaxed * relax;
+        std::array::from_fn(|d| if d == 0 { [THUMB_OPPOSITION_RAD, r, r] } else { [r, r * 1.2, r * 0.8] })
+    };
+    // The mean knuckle at the grasp's height, over the object's back; then
+    // moved back until neither the palm's vertices nor the straight
+    // digits' are nearer the object than the gap.
+    let mut knuckles = V3::new(style.knuckle_x * hx, style.height, hz + radii[1][0] + PALM_GAP_M);
+    let palm_vertices: Vec<V3> =
+        mesh.palm_vertices().iter().map(|p| base * ((p - origin) * m.scale)).collect();
+    let straight = open(0.0);
+    for _ in 0..6 {
+        let digits = (0..5).flat_map(|d| {
+            let p = digit(d, knuckles).points(&straight[d]);
+            (0..3).map(move |k| clearance(d, &p, k))
+        });
+        let nearest = palm_vertices
+            .iter()
+            .map(|v| distance(knuckles.x + v.x, knuckles.z + v.z))
+            .chain(digits)
+            .fold(f64::INFINITY, f64::min);
+        if nearest >= PALM_GAP_M - 1e-5 {
+            break;
+        }
+        knuckles.z += PALM_GAP_M - nearest;
+    }
+    let chains_at = |knuckles: V3, q: &[[f64; 3]; 5]| -> [Vec<V3>; 5] {
+        std::array::from_fn(|d| {
+            let y = rigid(knuckles, bones[d][0].joint).y;
+            digit(d, knuckles).points(&q[d]).into_iter().map(|(x, z)| V3::new(x, y, z)).collect()
+        })
+    };
+    let relaxed = open(1.0);
+    let q: [[f64; 3]; 5] = if st.closure > 0.0 {
+        let close = |knuckles: V3| -> [[f64; 3]; 5] {
+            std::array::from_fn(|d| {
+                let g = digit(d, knuckles);
+                g.close_with(&|p: &[(f64, f64); 4], k: usize| clearance(d, p, k), straight[d]).0
+            })
+        };
+        let mut shut = close(knuckles);
+        // Skinning blends a bent joint's crease inward, past either bone:
+        // where the posed mesh sinks in all the same, the hand moves back
+        // by as much and closes again.
+        for _ in 0..3 {
+            let (targets, _) = mesh_targets(mesh, m, &chains_at(knuckles, &shut), &palm);
+            let least = mesh
+                .posed_positions(&targets, m.scale)
+                .iter()
+                .map(|v| distance(v.x, v.z))
+                .fold(f64::INFINITY, f64::min);
+            if least >= -CREASE_SINK_M {
+                break;
+            }
+            knuckles.z -= least;
+            shut = close(knuckles);
+        }
+        std::array::from_fn(|d| {
+            std::array::from_fn(|k| relaxed[d][k] + (shut[d][k] - relaxed[d][k]) * st.closure)
+        })
+    } else {
+        relaxed
+    };
+    MeshGrasp { chains: chains_at(knuckles, &q), palm, wrist: rigid(knuckles, joint("wrist")), radii }
 }
 
 /// The mesh hand's triangles with its joints on `chains` (per digit, the
@@ -568,6 +789,17 @@ fn mesh_hand_on(
     chains: &[Vec<V3>; 5],
     palm: &Matrix3<f64>,
 ) -> Vec<Primitive> {
+    let (targets, ids) = mesh_targets(mesh, m, chains, palm);
+    mesh.triangles(&targets, m.scale, |j| ids[j], m.skin)
+}
+
+/// Every joint's target for [`mesh_hand_on`], and each joint's label.
+fn mesh_targets(
+    mesh: &HandMesh,
+    m: &HandModel,
+    chains: &[Vec<V3>; 5],
+    palm: &Matrix3<f64>,
+) -> (Vec<JointTarget>, Vec<u16>) {
     let (origin, bind_palm) = mesh.palm_frame();
     let base = palm * bind_palm.transpose();
     let knuckle_mean = chains[1..].iter().map(|c| c[0]).sum::<V3>() / 4.0;
@@ -596,7 +828,7 @@ fn mesh_hand_on(
             ids[j] = label;
         }
     }
-    mesh.triangles(&targets, m.scale, |j| ids[j], m.skin)
+    (targets, ids)
 }
 
 /// One label's pixels in the ID buffer: their bounds (inclusive pixel
@@ -928,6 +1160,70 @@ mod tests {
             .collect()
     }
 
+    /// Per digit (thumb first), the mesh hand's least distance to the
+    /// object's side (m, negative: sunk in) over the digit's distal
+    /// triangles' corners, and the least over every hand corner.
+    fn mesh_contact(r: &Renderer, tr: &Trial, t: f64) -> ([f64; 5], f64, [V3; 5]) {
+        let (scene, truth) = r.scene(Some(tr), t, 0);
+        let section = truth.object.exact_section();
+        let mut tips = [f64::INFINITY; 5];
+        let mut all = f64::INFINITY;
+        for p in &scene.prims {
+            let Shape::Triangle { p: corners, .. } = p.shape else { continue };
+            for c in corners {
+                let q = c - truth.object_center;
+                // The side only: the can's and box's straight walls, the bottle's body.
+                if !(-0.04..0.055).contains(&q.y) {
+                    continue;
+                }
+                let d = section.distance(q.x, q.z);
+                all = all.min(d);
+                let digit = match p.id {
+                    ID_THUMB_TIP => 0,
+                    id if (ID_FINGER_TIP..ID_FINGER_TIP + 4).contains(&id) => {
+                        usize::from(id - ID_FINGER_TIP) + 1
+                    }
+                    _ => continue,
+                };
+                tips[digit] = tips[digit].min(d);
+            }
+        }
+        let points = truth.tips.unwrap().map(|p| p - truth.object_center);
+        (tips, all, points)
+    }
+
+    #[test]
+    fn a_mesh_grasp_touches_the_object_with_every_pad_and_the_thumb_opposed() {
+        let s = session();
+        for kind in ObjectKind::ALL {
+            let r = Renderer { hands: HandLook::Mesh, ..renderer(ObjectChoice::Fixed(kind)) };
+            let wraps = |a| {
+                matches!(a, ActionClass::Pull | ActionClass::PullUp | ActionClass::Push | ActionClass::Hold)
+            };
+            for tr in s.trials.iter().filter(|t| wraps(t.action)) {
+                // Closed (grasped_at is true), before the action's force slides the fingers.
+                let t = tr.start_s + tr.timeline.action_start_s() - 0.05;
+                assert!(tr.grasped_at(t));
+                let (pads, least, tips) = mesh_contact(&r, tr, t);
+                let what =
+                    format!("{kind:?} trial {} {}: pads {pads:?} least {least}", tr.index, tr.action.name());
+                // Nothing sinks in more than a skin's give (1 mm).
+                assert!(least > -0.001, "{what}");
+                // Every pad rests on the object: within 1 mm (the search's
+                // step is 0.25 degree); the little finger, the shortest, may
+                // end at its joints' limits a little off (within 3 mm).
+                for (d, pad) in pads.iter().enumerate() {
+                    let within = if d == 4 { 0.003 } else { 0.001 };
+                    assert!(*pad < within, "{what}: digit {d}");
+                }
+                // The thumb opposes the fingers: on the object's other side.
+                let right = HandModel::of(&tr.subject).right_handed;
+                let side = if right { -1.0 } else { 1.0 };
+                assert!(tips[0].x * side < 0.0 && tips[1].x * side > 0.0, "{what}: tips {tips:?}");
+            }
+        }
+    }
+
     #[test]
     fn wrapping_hands_put_three_visible_tips_beside_the_object_and_no_action_none() {
         let s = session();
@@ -941,10 +1237,14 @@ mod tests {
                 let (_, gt) = r.frame(Some(tr), t, (t * 30.0) as u64);
                 assert_eq!(gt.grasped, tr.grasped_at(t));
                 let beside = between_planes(&gt, 0.01);
+                // Capsule tips show at least 7x7 px; the mesh's finger pads
+                // rest on the box's side, seen nearly edge-on, so there a
+                // labelled tip (10 px or more, as the image sets count) is enough.
+                let side = if hands == HandLook::Mesh { 1 } else { 7 };
                 let visible: Vec<usize> = gt
                     .tips
                     .iter()
-                    .filter(|t| t.bbox.is_some_and(|b| b.xmax - b.xmin >= 7 && b.ymax - b.ymin >= 7))
+                    .filter(|t| t.bbox.is_some_and(|b| b.xmax - b.xmin >= side && b.ymax - b.ymin >= side))
                     .map(|t| t.digit)
                     .collect();
                 match tr.action {
