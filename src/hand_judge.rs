@@ -6,22 +6,24 @@
 //! hand (presence) and where the five fingertips are. Scored against the
 //! renderer's ground truth: the share of frames with presence >= 0.5 and
 //! the median pixel error of the visible fingertips, over frames whose hand
-//! is unoccluded (four or more tips visible, none of them difficult), per
-//! action and per skin tone. A tool: it joins the simulator and a model.
+//! is unoccluded (80 % or more of its silhouette shows: the receiving hand
+//! comes from beyond the object, which often hides the palm while every
+//! fingertip shows), per action and per skin tone. A tool: it joins the
+//! simulator and a model.
 
 use std::collections::BTreeMap;
 
 use serde::Serialize;
 
 use crate::config::{Config, SubjectGroup};
-use crate::domain::PixelBox;
+use crate::domain::{ActionClass, PixelBox};
 use crate::sim::images::{session_frames, Sheet};
 use crate::sim::receiver::Subject;
 use crate::sim::render::scene::{
-    label_regions, GroundTruth, HandLook, HandModel, ObjectChoice, Renderer, ID_FINGER_TIP, ID_HAND,
-    ID_THUMB_TIP,
+    ground_truth, label_regions, GroundTruth, HandLook, HandModel, ObjectChoice, Renderer, ID_FINGER_TIP,
+    ID_HAND, ID_OBJECT, ID_THUMB_TIP,
 };
-use crate::sim::render::{Camera, Frame};
+use crate::sim::render::{render, silhouette_pixels, Camera, Frame, Scene, Shape};
 use crate::sim::session::Session;
 use crate::vision::landmarks::{Crop, LandmarkModel, TIPS};
 use crate::vision::{ColorFrame, VisionError};
@@ -38,8 +40,12 @@ pub struct JudgeOptions {
     pub seed: u64,
     /// Every K-th frame of the session at the vision rate.
     pub every: u64,
-    /// Frames kept for the contact sheet (0: none): unoccluded ones, the
-    /// first of each action.
+    /// Leave the object out of the rendered frames (the hand as posed,
+    /// nothing in front of it).
+    pub without_object: bool,
+    /// Frames kept for the contact sheet (0: none): the first of each
+    /// action with four or more tips clear (for pull, pull-up, push and
+    /// hold, once the hand holds the object).
     pub sheet: usize,
 }
 
@@ -93,15 +99,26 @@ impl Tally {
 #[derive(Clone, Debug, Serialize)]
 pub struct JudgeReport {
     pub hands: &'static str,
-    /// Every frame with a hand in view (any occlusion).
+    /// Rendered without the object.
+    pub without_object: bool,
+    /// Every frame with a hand in view (three or more tips visible, any occlusion).
     pub in_view: Tally,
-    /// Frames whose hand is unoccluded: the targets' denominator.
+    /// Frames with four or more tips visible, none difficult (the hand's
+    /// palm may still be hidden behind the object).
+    pub tips_clear: Tally,
+    /// Frames whose hand shows less than [`UNOCCLUDED_SHOWN`] of itself.
+    pub occluded: Tally,
+    /// Frames whose hand shows at least [`UNOCCLUDED_SHOWN`] of its
+    /// silhouette: the targets' denominator; the rows below split it.
     pub unoccluded: Tally,
     pub per_action: BTreeMap<&'static str, Tally>,
     /// By skin tone, 0 (lightest) to 5 (darkest).
     pub per_tone: BTreeMap<usize, Tally>,
     /// By the receiving hand: "left", "right".
     pub per_hand: BTreeMap<&'static str, Tally>,
+    /// Every frame in view by the share of the hand shown, in fifths:
+    /// 0 (under 20 %) to 4 (80 % or more).
+    pub per_shown: BTreeMap<u8, Tally>,
     /// Frames for [`contact_sheet`].
     #[serde(skip)]
     pub sheet: Vec<SheetFrame>,
@@ -115,11 +132,14 @@ impl JudgeReport {
             format!("{name:<22} {:>6} {:>8.1}% {:>10}\n", t.frames, 100.0 * t.presence_share(), err)
         };
         let mut s = format!(
-            "MediaPipe hand_landmark_lite on {} hands (presence >= {PRESENCE}; tip error: median px, visible tips)\n",
-            self.hands
+            "MediaPipe hand_landmark_lite on {} hands{} (presence >= {PRESENCE}; tip error: median px, visible tips)\n",
+            self.hands,
+            if self.without_object { ", the object left out" } else { "" }
         );
         s += &format!("{:<22} {:>6} {:>9} {:>10}\n", "frames", "n", "presence", "tip error");
         s += &row("hand in view", &self.in_view);
+        s += &row("4+ tips clear", &self.tips_clear);
+        s += &row("hand < 80% shown", &self.occluded);
         s += &row("hand unoccluded", &self.unoccluded);
         for (a, t) in &self.per_action {
             s += &row(&format!("  action {a}"), t);
@@ -130,7 +150,35 @@ impl JudgeReport {
         for (side, t) in &self.per_hand {
             s += &row(&format!("  {side} hand"), t);
         }
+        for (fifth, t) in &self.per_shown {
+            let (lo, hi) = (20 * u32::from(*fifth), 20 * u32::from(*fifth) + 20);
+            s += &row(&format!("hand {lo}-{}% shown", hi.min(100)), t);
+        }
         s
+    }
+}
+
+/// A hand is unoccluded when the frame shows at least this share of its
+/// silhouette (palm, fingers and thumb).
+pub const UNOCCLUDED_SHOWN: f64 = 0.8;
+
+/// The labels of the hand's own pixels (palm, fingers, thumb; not the forearm).
+fn is_hand(id: u16) -> bool {
+    id == ID_HAND || id == ID_THUMB_TIP || (ID_FINGER_TIP..ID_FINGER_TIP + 4).contains(&id)
+}
+
+/// The share of the hand's silhouette that the frame shows: its visible
+/// pixels in the ID buffer over the pixels it would cover with nothing in
+/// the way. The receiving hand comes from beyond the object, so the object
+/// often hides its palm while every fingertip shows.
+pub fn hand_shown(scene: &Scene, frame: &Frame) -> f64 {
+    let shapes: Vec<Shape> = scene.prims.iter().filter(|p| is_hand(p.id)).map(|p| p.shape).collect();
+    let whole = silhouette_pixels(&frame.camera.color, &shapes);
+    let seen = frame.ids.iter().filter(|&&id| is_hand(id)).count();
+    if whole == 0 {
+        0.0
+    } else {
+        (seen as f64 / f64::from(whole)).min(1.0)
     }
 }
 
@@ -203,22 +251,32 @@ pub fn judge(
     };
     let mut report = JudgeReport {
         hands,
+        without_object: o.without_object,
         in_view: Tally::default(),
+        tips_clear: Tally::default(),
+        occluded: Tally::default(),
         unoccluded: Tally::default(),
         per_action: BTreeMap::new(),
         per_tone: BTreeMap::new(),
         per_hand: BTreeMap::new(),
+        per_shown: BTreeMap::new(),
         sheet: Vec::new(),
     };
     // Which actions the sheet holds already.
     let mut sheet_seen = std::collections::BTreeSet::new();
     for f in session_frames(&session, config.vision.rate_hz, o.every) {
         let Some(trial) = f.trial else { continue };
-        let (frame, gt) = renderer.frame(Some(trial), f.t_s, f.index);
+        let (mut scene, truth) = renderer.scene(Some(trial), f.t_s, f.index);
+        if o.without_object {
+            scene.prims.retain(|p| p.id != ID_OBJECT);
+        }
+        let frame = render(&scene, &renderer.camera, renderer.seed, f.index);
+        let gt = ground_truth(&frame, &truth);
         let visible: Vec<_> = gt.tips.iter().filter(|t| t.bbox.is_some()).collect();
         if visible.len() < 3 {
             continue;
         }
+        let shown = hand_shown(&scene, &frame);
         let Some(crop) = hand_crop(&frame, &gt) else { continue };
         let k = frame.camera.color;
         let image = ColorFrame::rgb8(k.width, k.height, &frame.rgb);
@@ -233,16 +291,14 @@ pub fn judge(
             })
             .collect();
         report.in_view.add(present, &errors);
-        let unoccluded = visible.len() >= 4 && visible.iter().all(|t| !t.difficult());
-        if unoccluded {
-            report.unoccluded.add(present, &errors);
-            report.per_action.entry(trial.action.name()).or_default().add(present, &errors);
-            let model = HandModel::of(&trial.subject);
-            report.per_tone.entry(model.tone).or_default().add(present, &errors);
-            // Only the mesh look draws right hands.
-            let side = if o.hands == HandLook::Mesh && model.right_handed { "right" } else { "left" };
-            report.per_hand.entry(side).or_default().add(present, &errors);
-            if report.sheet.len() < o.sheet && sheet_seen.insert(trial.action.name()) {
+        report.per_shown.entry((shown * 5.0).floor().min(4.0) as u8).or_default().add(present, &errors);
+        let tips_clear = visible.len() >= 4 && visible.iter().all(|t| !t.difficult());
+        if tips_clear {
+            report.tips_clear.add(present, &errors);
+            // A grasping action's frame once the hand holds the object.
+            let grasping = trial.action.is_receiving() || trial.action == ActionClass::Push;
+            let wanted = !grasping || gt.grasped;
+            if wanted && report.sheet.len() < o.sheet && sheet_seen.insert(trial.action.name()) {
                 report.sheet.push(SheetFrame {
                     width: k.width,
                     height: k.height,
@@ -255,6 +311,17 @@ pub fn judge(
                     presence: hand.presence,
                 });
             }
+        }
+        if shown < UNOCCLUDED_SHOWN {
+            report.occluded.add(present, &errors);
+        } else {
+            report.unoccluded.add(present, &errors);
+            report.per_action.entry(trial.action.name()).or_default().add(present, &errors);
+            let model = HandModel::of(&trial.subject);
+            report.per_tone.entry(model.tone).or_default().add(present, &errors);
+            // Only the mesh look draws right hands.
+            let side = if o.hands == HandLook::Mesh && model.right_handed { "right" } else { "left" };
+            report.per_hand.entry(side).or_default().add(present, &errors);
         }
     }
     Ok(report)

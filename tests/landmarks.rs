@@ -233,18 +233,25 @@ fn mediapipe_judges_the_rendered_hands_against_the_ground_truth() {
             repeats: 1,
             seed: 1,
             every: 60,
+            without_object: false,
             sheet: 6,
         };
         let r = judge(&config, &mut model, &options).unwrap();
         println!("{}", r.text());
-        // The contact sheet: the first unoccluded frame of each action.
+        // The contact sheet: the first frame of each action with four tips clear.
         assert_eq!(r.sheet.len(), 6, "{hands:?}");
         let (w, h, rgb) = handover::hand_judge::contact_sheet(&r.sheet, 3).unwrap();
         assert_eq!((w, h, rgb.len()), (3 * (640 + 6) + 6, 2 * (360 + 6) + 6, (w * h * 3) as usize));
-        assert!(r.unoccluded.frames >= 50, "{hands:?}: {} unoccluded frames", r.unoccluded.frames);
+        assert!(r.tips_clear.frames >= 50, "{hands:?}: {} frames with tips clear", r.tips_clear.frames);
         // The judge sees some hands, not every one (README: the figures).
-        let share = r.unoccluded.presence_share();
+        let share = r.in_view.presence_share();
         assert!(share > 0.0 && share < 1.0, "{hands:?}: presence share {share}");
+        // Every frame is in one fifth of "how much of the hand shows", and
+        // the object hides most of most hands.
+        let fifths: u32 = r.per_shown.values().map(|t| t.frames).sum();
+        assert_eq!(fifths, r.in_view.frames);
+        assert_eq!(r.occluded.frames + r.unoccluded.frames, r.in_view.frames);
+        assert!(r.occluded.frames > r.unoccluded.frames, "{hands:?}");
         // Where it sees a hand, its fingertips land near the renderer's:
         // the crop, its turn and the projection agree with the ground truth.
         let err = r.in_view.median_tip_error_px().unwrap();
@@ -258,6 +265,42 @@ fn mediapipe_judges_the_rendered_hands_against_the_ground_truth() {
             );
         }
     }
+}
+
+#[test]
+fn with_nothing_in_front_mediapipe_sees_the_mesh_hands_to_the_issues_targets() {
+    use handover::hand_judge::{judge, JudgeOptions};
+    use handover::sim::render::scene::HandLook;
+    let Some(model_path) = model() else { return };
+    let config = handover::config::parse(handover::config::DEFAULT_CONFIG_TOML, "default").unwrap();
+    let mut model = LandmarkModel::load(&model_path).unwrap();
+    let options = JudgeOptions {
+        hands: HandLook::Mesh,
+        subjects: handover::config::SubjectGroup::Evaluation,
+        repeats: 1,
+        seed: 1,
+        every: 60,
+        without_object: true,
+        sheet: 0,
+    };
+    let r = judge(&config, &mut model, &options).unwrap();
+    println!("{}", r.text());
+    // The same poses, backdrops and light with the object left out: nothing
+    // hides the hand, and MediaPipe's model (trained on photographs) takes
+    // it for a hand (issue 20's targets: presence in 90 % of unoccluded
+    // frames, median tip error 4 px at 320x180; README has the full run).
+    assert!(r.unoccluded.frames >= 200, "{} unoccluded frames", r.unoccluded.frames);
+    let share = r.unoccluded.presence_share();
+    assert!(share >= 0.9, "presence share {share}");
+    let err = r.unoccluded.median_tip_error_px().unwrap();
+    assert!(err <= 4.0, "median tip error {err:.2} px");
+    // Both receiving hands, every skin tone.
+    assert!(
+        r.per_hand.len() == 2 && r.per_tone.len() == 6,
+        "{:?} {:?}",
+        r.per_hand.keys(),
+        r.per_tone.keys()
+    );
 }
 
 /// opencv-doc's photographs that show no hand (.ci/landmarks.sh).

@@ -332,6 +332,11 @@ pub enum SimCommand {
         /// Judge every K-th frame at the vision rate.
         #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..=100_000))]
         every: u64,
+        /// Render the frames without the object: the same hands, poses,
+        /// backdrops and light, nothing in front of the hand (realism
+        /// apart from occlusion).
+        #[arg(long)]
+        without_object: bool,
         /// Write the figures as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -559,10 +564,27 @@ pub fn dispatch(command: Command) -> Result<(), AppError> {
             super::ImageArgs { repeats, every, seed, sample, force, hands },
             out,
         ),
-        Command::Sim(SimCommand::Judge { hands, subjects, repeats, seed, every, json, sheet, config }) => {
+        Command::Sim(SimCommand::Judge {
+            hands,
+            subjects,
+            repeats,
+            seed,
+            every,
+            without_object,
+            json,
+            sheet,
+            config,
+        }) => {
             let frames = if sheet.is_some() { 6 } else { 0 };
-            let options =
-                crate::hand_judge::JudgeOptions { hands, subjects, repeats, seed, every, sheet: frames };
+            let options = crate::hand_judge::JudgeOptions {
+                hands,
+                subjects,
+                repeats,
+                seed,
+                every,
+                without_object,
+                sheet: frames,
+            };
             super::sim_judge(config, options, json, sheet)
         }
         Command::Sim(SimCommand::Kortex { tcp, udp, duration, faults, config }) => {

@@ -590,7 +590,7 @@ pub fn sim_judge(
             })
         };
         let (w, h, rgb) = crate::hand_judge::contact_sheet(&report.sheet, 3)
-            .ok_or_else(|| dump_err("no unoccluded frame to draw".into()))?;
+            .ok_or_else(|| dump_err("no frame with four tips clear to draw".into()))?;
         let png = crate::sim::images::png_rgb(w, h, &rgb).map_err(|e| dump_err(e.to_string()))?;
         std::fs::write(&out, png).map_err(|source| {
             AppError::Dump(crate::dump::file::DumpError::Io { file: out.clone(), source })

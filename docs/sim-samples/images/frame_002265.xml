@@ -1,7 +1,7 @@
 <annotation>
 	<folder>images</folder>
 	<filename>frame_002265.png</filename>
-	<path>/work/wt-render/docs/sim-samples/images/frame_002265.png</path>
+	<path>/work/main/docs/sim-samples/images/frame_002265.png</path>
 	<source>
 		<database>Unknown</database>
 	</source>
@@ -18,7 +18,7 @@
 		<difficult>0</difficult>
 		<bndbox>
 			<xmin>96</xmin>
-			<ymin>82</ymin>
+			<ymin>81</ymin>
 			<xmax>114</xmax>
 			<ymax>101</ymax>
 		</bndbox>
@@ -29,8 +29,8 @@
 		<truncated>0</truncated>
 		<difficult>0</difficult>
 		<bndbox>
-			<xmin>194</xmin>
-			<ymin>79</ymin>
+			<xmin>193</xmin>
+			<ymin>78</ymin>
 			<xmax>210</xmax>
 			<ymax>96</ymax>
 		</bndbox>
@@ -54,7 +54,7 @@
 		<difficult>0</difficult>
 		<bndbox>
 			<xmin>195</xmin>
-			<ymin>121</ymin>
+			<ymin>120</ymin>
 			<xmax>209</xmax>
 			<ymax>140</ymax>
 		</bndbox>

@@ -1,7 +1,7 @@
 <annotation>
 	<folder>images</folder>
 	<filename>frame_004260.png</filename>
-	<path>/work/wt-render/docs/sim-samples/images/frame_004260.png</path>
+	<path>/work/main/docs/sim-samples/images/frame_004260.png</path>
 	<source>
 		<database>Unknown</database>
 	</source>

@@ -1,7 +1,7 @@
 <annotation>
 	<folder>images</folder>
 	<filename>frame_006127.png</filename>
-	<path>/work/wt-render/docs/sim-samples/images/frame_006127.png</path>
+	<path>/work/main/docs/sim-samples/images/frame_006127.png</path>
 	<source>
 		<database>Unknown</database>
 	</source>
@@ -27,7 +27,7 @@
 		<name>finger_tip</name>
 		<pose>Unspecified</pose>
 		<truncated>0</truncated>
-		<difficult>0</difficult>
+		<difficult>1</difficult>
 		<bndbox>
 			<xmin>116</xmin>
 			<ymin>120</ymin>
