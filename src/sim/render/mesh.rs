@@ -90,6 +90,8 @@ pub struct HandMesh {
     joint_names: Vec<String>,
     /// The joint carrying most of each triangle's weight.
     triangle_joint: Vec<usize>,
+    /// Whether each triangle is on a fingernail (`nail_triangles`).
+    nail: Vec<bool>,
 }
 
 /// Where the scene wants a posed joint, by joint index.
@@ -193,7 +195,10 @@ impl HandMesh {
             joint_pos,
             joint_names,
             triangle_joint,
+            nail: Vec::new(),
         };
+        let mut mesh = mesh;
+        mesh.nail = mesh.nail_triangles();
         for chain in DIGIT_JOINTS {
             for name in chain.iter().chain(&["wrist"]) {
                 mesh.joint(name).ok_or_else(|| err(format!("no joint {name:?}")))?;
@@ -245,6 +250,43 @@ impl HandMesh {
             let start = c.len() - 4;
             std::array::from_fn(|k| (self.named(c[start + k + 1]) - self.named(c[start + k])).norm())
         })
+    }
+
+    /// The fingernails: triangles of a digit's distal phalanx (or its tip)
+    /// facing the back of the digit, on its outer 70 %. The back of a
+    /// finger is the palm frame's -n; the thumb's nail faces half away from
+    /// the palm and half out to the thumb's side.
+    fn nail_triangles(&self) -> Vec<bool> {
+        let (_, palm) = self.palm_frame();
+        let (s, n) = (palm.column(1).into_owned(), palm.column(2).into_owned());
+        let digits: Vec<(usize, usize, usize, V3)> = DIGIT_JOINTS
+            .iter()
+            .enumerate()
+            .filter_map(|(d, c)| {
+                let (distal, tip) = (self.joint(c[c.len() - 2])?, self.joint(c[c.len() - 1])?);
+                let back = if d == 0 { (s - n).normalize() } else { -n };
+                Some((distal, tip, d, back))
+            })
+            .collect();
+        self.triangles
+            .iter()
+            .zip(&self.triangle_joint)
+            .map(|(t, &j)| {
+                let Some(&(distal, tip, _, back)) = digits.iter().find(|g| g.0 == j || g.1 == j) else {
+                    return false;
+                };
+                let c = t.iter().map(|&i| self.positions[i as usize]).sum::<V3>() / 3.0;
+                let normal = t.iter().map(|&i| self.normals[i as usize]).sum::<V3>().normalize();
+                let (a, b) = (self.joint_pos[distal], self.joint_pos[tip]);
+                let along = (c - a).dot(&(b - a)) / (b - a).norm_squared();
+                normal.dot(&back) > 0.5 && along > 0.3
+            })
+            .collect()
+    }
+
+    /// How many triangles are on fingernails.
+    pub fn nail_count(&self) -> usize {
+        self.nail.iter().filter(|&&n| n).count()
     }
 
     /// Each vertex's dominant joint (the one carrying most of its weight).
@@ -336,13 +378,15 @@ impl HandMesh {
 
     /// The posed mesh as triangles: `targets[j]` places joint `j` (every
     /// joint needs one), `scale` the hand's size, `id_of_joint` each
-    /// triangle's label, `albedo` its colour.
+    /// triangle's label, `albedo` its colour, `nails` the fingernails'
+    /// (`None`: the skin's).
     pub fn triangles(
         &self,
         targets: &[JointTarget],
         scale: f64,
         id_of_joint: impl Fn(usize) -> u16,
         albedo: [f64; 3],
+        nails: Option<[f64; 3]>,
     ) -> Vec<Primitive> {
         assert_eq!(targets.len(), self.joint_names.len(), "one target per joint");
         let posed: Vec<(V3, V3)> =
@@ -350,11 +394,12 @@ impl HandMesh {
         self.triangles
             .iter()
             .zip(&self.triangle_joint)
-            .map(|(t, &j)| {
+            .zip(&self.nail)
+            .map(|((t, &j), &nail)| {
                 let [a, b, c] = t.map(|i| posed[i as usize]);
                 Primitive {
                     shape: Shape::Triangle { p: [a.0, b.0, c.0], n: [a.1, b.1, c.1] },
-                    albedo,
+                    albedo: if nail { nails.unwrap_or(albedo) } else { albedo },
                     id: id_of_joint(j),
                 }
             })
@@ -396,7 +441,7 @@ mod tests {
         let rest: Vec<JointTarget> = (0..m.joint_count())
             .map(|j| JointTarget { position: m.bind_position(j), rotation: Matrix3::identity() })
             .collect();
-        let tris = m.triangles(&rest, 1.0, |_| 7, [1.0; 3]);
+        let tris = m.triangles(&rest, 1.0, |_| 7, [1.0; 3], None);
         let Shape::Triangle { p, .. } = tris[0].shape else { panic!() };
         let first = m.triangles[0].map(|i| m.positions[i as usize]);
         for k in 0..3 {
@@ -408,11 +453,46 @@ mod tests {
         let moved: Vec<JointTarget> = (0..m.joint_count())
             .map(|j| JointTarget { position: r * m.bind_position(j) + shift, rotation: r })
             .collect();
-        let tris = m.triangles(&moved, 1.0, |_| 7, [1.0; 3]);
+        let tris = m.triangles(&moved, 1.0, |_| 7, [1.0; 3], None);
         let Shape::Triangle { p, .. } = tris[100].shape else { panic!() };
         let want = m.triangles[100].map(|i| r * m.positions[i as usize] + shift);
         for k in 0..3 {
             assert!((p[k] - want[k]).norm() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn each_digit_has_a_nail_on_its_back_near_its_tip() {
+        for side in [Side::Left, Side::Right] {
+            let m = HandMesh::get(side).unwrap();
+            let (_, palm) = m.palm_frame();
+            let n = palm.column(2).into_owned();
+            for (d, chain) in DIGIT_JOINTS.iter().enumerate() {
+                let (distal, tip) =
+                    (m.joint(chain[chain.len() - 2]).unwrap(), m.joint(chain[chain.len() - 1]).unwrap());
+                let nails: Vec<usize> = (0..m.triangles.len())
+                    .filter(|&t| m.nail[t] && (m.triangle_joint[t] == distal || m.triangle_joint[t] == tip))
+                    .collect();
+                assert!(nails.len() >= 3, "{side:?} digit {d}: {} nail triangles", nails.len());
+                if d > 0 {
+                    // A finger's nail faces away from the palm.
+                    let facing: f64 = nails
+                        .iter()
+                        .map(|&t| {
+                            m.triangles[t]
+                                .iter()
+                                .map(|&i| m.normals[i as usize])
+                                .sum::<V3>()
+                                .normalize()
+                                .dot(&n)
+                        })
+                        .sum::<f64>()
+                        / nails.len() as f64;
+                    assert!(facing < -0.5, "{side:?} digit {d}: {facing}");
+                }
+            }
+            // Nails are a small part of the hand.
+            assert!(m.nail_count() * 20 < m.triangles.len(), "{side:?}: {}", m.nail_count());
         }
     }
 

@@ -204,6 +204,8 @@ pub struct HandModel {
     /// Which of the six base tones, light (0) to dark (5), the skin is.
     pub tone: usize,
     pub sleeve: Option<[f64; 3]>,
+    /// The mesh hand's fingernails' colour, or none to see (short, skin-toned).
+    pub nails: Option<[f64; 3]>,
     pub palm_len: f64,
     pub palm_width: f64,
     pub palm_thick: f64,
@@ -238,6 +240,13 @@ impl HandModel {
         let f = |l: [f64; 3], rad: f64| (l.map(|x| x * s), rad * s);
         // Drawn last, so that the looks drawn before keep their values.
         let right_handed = r.uniform() < 0.5;
+        // Nails: most a paler pink than the skin, some painted, some unseen.
+        let pale = skin.map(|c| (0.55 * c + 0.45).min(1.0));
+        let nails = match r.next_u64() % 10 {
+            0..=5 => Some([pale[0], pale[1] * 0.93, pale[2] * 0.93]),
+            6 | 7 => Some([r.range(0.4, 0.9), r.range(0.05, 0.4), r.range(0.1, 0.5)]),
+            _ => None,
+        };
         HandModel {
             skin,
             tone: tone_index,
@@ -254,6 +263,7 @@ impl HandModel {
             ],
             scale: s,
             right_handed,
+            nails,
         }
     }
 }
@@ -790,7 +800,7 @@ fn mesh_hand_on(
     palm: &Matrix3<f64>,
 ) -> Vec<Primitive> {
     let (targets, ids) = mesh_targets(mesh, m, chains, palm);
-    mesh.triangles(&targets, m.scale, |j| ids[j], m.skin)
+    mesh.triangles(&targets, m.scale, |j| ids[j], m.skin, m.nails)
 }
 
 /// Every joint's target for [`mesh_hand_on`], and each joint's label.
