@@ -20,8 +20,8 @@ use crate::domain::{ActionClass, PixelBox};
 use crate::sim::images::{session_frames, Sheet};
 use crate::sim::receiver::Subject;
 use crate::sim::render::scene::{
-    ground_truth, label_regions, GroundTruth, HandLook, HandModel, ObjectChoice, Renderer, ID_FINGER_TIP,
-    ID_HAND, ID_OBJECT, ID_THUMB_TIP,
+    ground_truth, label_regions, tip_digit, GroundTruth, HandLook, HandModel, ObjectChoice, Renderer,
+    ID_HAND, ID_OBJECT,
 };
 use crate::sim::render::{render, silhouette_pixels, Camera, Frame, Scene, Shape};
 use crate::sim::session::Session;
@@ -164,7 +164,7 @@ pub const UNOCCLUDED_SHOWN: f64 = 0.8;
 
 /// The labels of the hand's own pixels (palm, fingers, thumb; not the forearm).
 fn is_hand(id: u16) -> bool {
-    id == ID_HAND || id == ID_THUMB_TIP || (ID_FINGER_TIP..ID_FINGER_TIP + 4).contains(&id)
+    id == ID_HAND || tip_digit(id).is_some()
 }
 
 /// The share of the hand's silhouette that the frame shows: its visible
@@ -186,8 +186,8 @@ pub fn hand_shown(scene: &Scene, frame: &Frame) -> f64 {
 /// forearm) in the ID buffer.
 fn hand_box(frame: &Frame) -> Option<PixelBox> {
     let regions = label_regions(frame);
-    let hand = [ID_HAND, ID_THUMB_TIP].into_iter().chain(ID_FINGER_TIP..ID_FINGER_TIP + 4);
-    let r = hand.filter_map(|id| regions[usize::from(id)]).reduce(|a, b| a.union(&b))?;
+    let hand = (0..regions.len()).filter(|&id| u16::try_from(id).is_ok_and(is_hand));
+    let r = hand.filter_map(|id| regions[id]).reduce(|a, b| a.union(&b))?;
     let f = |v: u32| v as f32;
     Some(PixelBox { x_min: f(r.xmin), y_min: f(r.ymin), x_max: f(r.xmax), y_max: f(r.ymax) })
 }

@@ -92,6 +92,8 @@ pub struct HandMesh {
     triangle_joint: Vec<usize>,
     /// Whether each triangle is on a fingernail (`nail_triangles`).
     nail: Vec<bool>,
+    /// The joint carrying most of each vertex's weight.
+    vertex_joint: Vec<usize>,
 }
 
 /// Where the scene wants a posed joint, by joint index.
@@ -196,8 +198,15 @@ impl HandMesh {
             joint_names,
             triangle_joint,
             nail: Vec::new(),
+            vertex_joint: Vec::new(),
         };
         let mut mesh = mesh;
+        mesh.vertex_joint = (0..mesh.positions.len())
+            .map(|v| {
+                let (j, w) = (mesh.joints[v], mesh.weights[v]);
+                (0..4).max_by(|&a, &b| w[a].total_cmp(&w[b])).map_or(0, |k| j[k])
+            })
+            .collect();
         mesh.nail = mesh.nail_triangles();
         for chain in DIGIT_JOINTS {
             for name in chain.iter().chain(&["wrist"]) {
@@ -259,20 +268,20 @@ impl HandMesh {
     fn nail_triangles(&self) -> Vec<bool> {
         let (_, palm) = self.palm_frame();
         let (s, n) = (palm.column(1).into_owned(), palm.column(2).into_owned());
-        let digits: Vec<(usize, usize, usize, V3)> = DIGIT_JOINTS
+        let digits: Vec<(usize, usize, V3)> = DIGIT_JOINTS
             .iter()
             .enumerate()
             .filter_map(|(d, c)| {
                 let (distal, tip) = (self.joint(c[c.len() - 2])?, self.joint(c[c.len() - 1])?);
                 let back = if d == 0 { (s - n).normalize() } else { -n };
-                Some((distal, tip, d, back))
+                Some((distal, tip, back))
             })
             .collect();
         self.triangles
             .iter()
             .zip(&self.triangle_joint)
             .map(|(t, &j)| {
-                let Some(&(distal, tip, _, back)) = digits.iter().find(|g| g.0 == j || g.1 == j) else {
+                let Some(&(distal, tip, back)) = digits.iter().find(|g| g.0 == j || g.1 == j) else {
                     return false;
                 };
                 let c = t.iter().map(|&i| self.positions[i as usize]).sum::<V3>() / 3.0;
@@ -287,12 +296,6 @@ impl HandMesh {
     /// How many triangles are on fingernails.
     pub fn nail_count(&self) -> usize {
         self.nail.iter().filter(|&&n| n).count()
-    }
-
-    /// Each vertex's dominant joint (the one carrying most of its weight).
-    fn dominant_joint(&self, v: usize) -> usize {
-        let (j, w) = (self.joints[v], self.weights[v]);
-        (0..4).max_by(|&a, &b| w[a].total_cmp(&w[b])).map_or(0, |k| j[k])
     }
 
     /// Each digit's bones as capsules, in bind pose (m, before the hand's
@@ -313,7 +316,7 @@ impl HandMesh {
                 let (a, b) = (self.joint_pos[j], self.joint_pos[child]);
                 let mut dist: Vec<f64> = (0..self.positions.len())
                     .filter(|&v| {
-                        let dj = self.dominant_joint(v);
+                        let dj = self.vertex_joint[v];
                         dj == j || Some(dj) == tip
                     })
                     .map(|v| distance_to_segment(&self.positions[v], &a, &b))
@@ -333,7 +336,7 @@ impl HandMesh {
             .filter_map(|n| self.joint(n))
             .collect();
         (0..self.positions.len())
-            .filter(|&v| palm.contains(&self.dominant_joint(v)))
+            .filter(|&v| palm.contains(&self.vertex_joint[v]))
             .map(|v| self.positions[v])
             .collect()
     }
@@ -346,9 +349,9 @@ impl HandMesh {
         turn.matrix() * base
     }
 
-    /// Each vertex's dominant joint, by vertex.
-    pub fn vertex_joints(&self) -> Vec<usize> {
-        (0..self.positions.len()).map(|v| self.dominant_joint(v)).collect()
+    /// Each vertex's dominant joint (the one carrying most of its weight), by vertex.
+    pub fn vertex_joints(&self) -> &[usize] {
+        &self.vertex_joint
     }
 
     /// The bind-pose vertices' positions, by vertex.

@@ -48,6 +48,15 @@ pub const ID_FINGER_TIP: u16 = 3;
 pub const ID_HAND: u16 = 7;
 pub const ID_FOREARM: u16 = 8;
 
+/// The digit (thumb 0, index 1, .., little 4) whose fingertip label `id` is.
+pub fn tip_digit(id: u16) -> Option<usize> {
+    match id {
+        ID_THUMB_TIP => Some(0),
+        id if (ID_FINGER_TIP..ID_FINGER_TIP + 4).contains(&id) => Some(usize::from(id - ID_FINGER_TIP) + 1),
+        _ => None,
+    }
+}
+
 /// A fingertip counts as visible with at least this many pixels at
 /// 320x180 (scaled with the image area): about a 3x3 patch, less is a
 /// sliver no labeller would box.
@@ -996,11 +1005,7 @@ impl Renderer {
         // Each distal phalanx's solids (one capsule, or the mesh's triangles).
         let mut tip_shapes: [Vec<Shape>; 5] = Default::default();
         for p in &prims {
-            let digit = match p.id {
-                ID_THUMB_TIP => 0,
-                id if (ID_FINGER_TIP..ID_FINGER_TIP + 4).contains(&id) => usize::from(id - ID_FINGER_TIP) + 1,
-                _ => continue,
-            };
+            let Some(digit) = tip_digit(p.id) else { continue };
             tip_shapes[digit].push(p.shape);
         }
         let tip_silhouettes = tip_shapes.map(|s| super::silhouette_pixels(&self.camera.color, &s));
@@ -1188,13 +1193,7 @@ mod tests {
                 }
                 let d = section.distance(q.x, q.z);
                 all = all.min(d);
-                let digit = match p.id {
-                    ID_THUMB_TIP => 0,
-                    id if (ID_FINGER_TIP..ID_FINGER_TIP + 4).contains(&id) => {
-                        usize::from(id - ID_FINGER_TIP) + 1
-                    }
-                    _ => continue,
-                };
+                let Some(digit) = tip_digit(p.id) else { continue };
                 tips[digit] = tips[digit].min(d);
             }
         }
