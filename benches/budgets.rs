@@ -2,7 +2,9 @@
 //! `benches/budgets.toml`: prints one row per stage (measured median,
 //! budget, limit = budget x factor) and exits 1 when any stage is past its
 //! limit or was not measured. Over budget but under the limit is printed as
-//! a warning only: CI machines are noisy.
+//! a warning only: CI machines are noisy. The keys `[warn_only]` lists are
+//! printed against their budgets but never fail (a figure the machine sets
+//! more than our code: CI judges the share our code adds instead).
 //!
 //! Run: `cargo bench --bench budgets -- DIR` (DIR holds vision_latency.json
 //! and latency.json; criterion's estimates are read from target/criterion).
@@ -44,10 +46,17 @@ fn main() {
         .map(PathBuf::from)
         .unwrap_or_else(|| root.join("target/criterion"));
 
+    let warn_only: Vec<&str> = budgets
+        .get("warn_only")
+        .and_then(|w| w.get("keys"))
+        .and_then(|k| k.as_array())
+        .map(|keys| keys.iter().filter_map(|k| k.as_str()).collect())
+        .unwrap_or_default();
     // (section, key, unit, measured)
     let mut rows: Vec<(String, String, Option<f64>, f64)> = Vec::new();
     let num = |v: &toml::Value| v.as_float().or_else(|| v.as_integer().map(|i| i as f64));
-    for (section, table) in budgets.iter().filter_map(|(k, v)| v.as_table().map(|t| (k, t))) {
+    let sections = budgets.iter().filter(|(k, _)| k.as_str() != "warn_only");
+    for (section, table) in sections.filter_map(|(k, v)| v.as_table().map(|t| (k, t))) {
         for (key, budget) in table {
             let Some(budget) = num(budget) else { continue };
             let measured = match section.as_str() {
@@ -77,11 +86,13 @@ fn main() {
     let mut failed = 0;
     for (section, key, measured, budget) in &rows {
         let limit = budget * factor;
+        let name = format!("{section}.{key}");
         let status = match measured {
             None => {
                 failed += 1;
                 "FAIL (not measured)"
             }
+            Some(m) if *m > limit && warn_only.contains(&name.as_str()) => "over the limit (warn only)",
             Some(m) if *m > limit => {
                 failed += 1;
                 "FAIL"
@@ -90,7 +101,13 @@ fn main() {
             Some(_) => "ok",
         };
         let shown = measured.map_or("-".to_string(), |m| format!("{m:.3}"));
-        println!("{:<58} {shown:>12} {budget:>10.3} {limit:>10.3}  {status}", format!("{section}.{key}"));
+        println!("{name:<58} {shown:>12} {budget:>10.3} {limit:>10.3}  {status}");
+    }
+    for key in &warn_only {
+        if !rows.iter().any(|(section, k, ..)| format!("{section}.{k}") == *key) {
+            failed += 1;
+            eprintln!("budgets: [warn_only] names {key}, which no budget states");
+        }
     }
     if rows.is_empty() {
         eprintln!("budgets: {} states no budget", budgets_path.display());

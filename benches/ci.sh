@@ -9,7 +9,8 @@
 #   vision_latency: the whole per-frame path over 500 rendered frames;
 #   handover bench latency: torque sample -> release bytes on a pty, 10 000
 #     cycles at 20x, then 400 at the real 40 Hz (the cycle's jitter);
-#   kortex_poll: the Kortex base emulator polled at 1 kHz, 10 s (60 long);
+#   kortex_poll: the Kortex base emulator polled at 1 kHz, 10 s (60 long),
+#     half of it a bare 1 kHz loop: the machine's timer floor;
 #   budgets: the summary table; fails only past budget x factor.
 set -euo pipefail
 cd "$(dirname "$0")/.."

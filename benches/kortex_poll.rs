@@ -10,6 +10,14 @@
 //! p50 and p99. KORTEX_POLL_SECONDS (default 60); KORTEX_POLL_PRIORITY
 //! (default 80; 0 = the normal scheduler): SCHED_FIFO as `[realtime]`
 //! gives the torque intake, said in the output when it cannot be had.
+//!
+//! The machine's own timer floor is measured beside it: a bare 1 kHz
+//! sleep loop in the same thread at the same priority, in 500 ms blocks
+//! taking turns with the poll's, so both see the same spell of the
+//! machine. A shared VM's pauses put hundreds of microseconds into any
+//! 1 kHz loop's p99 (measured here: 104 us one day, 953 us another, same
+//! code); `jitter_p99_excess_us`, the poll's p99 less the bare loop's, is
+//! what the poll itself adds, and what CI's budget judges.
 
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -71,36 +79,54 @@ fn main() {
     let counters = Counters::default();
     let mut model_rate = StampDecimator::new(config.torque.period_ns());
     let stop = AtomicBool::new(false);
-    let (mut intervals_us, mut latency_us) = (Vec::new(), Vec::new());
-    let mut last = None;
+    let (mut intervals_us, mut latency_us, mut bare_us) = (Vec::new(), Vec::new(), Vec::new());
+    let period = Duration::from_secs_f64(1.0 / rate_hz);
+    let block = Duration::from_millis(500);
     let start = Instant::now();
     let end = start + Duration::from_secs_f64(seconds);
+    // Seconds spent polling (the slots' count), the bare blocks left out.
+    let mut elapsed = 0.0;
+    let mut bare_turn = true;
     while Instant::now() < end {
-        let Some(TorqueItem::Sample(s)) = source.next(&stop) else { continue };
-        if let Some(prev) = last {
-            let dt = s.time.saturating_since(prev).as_secs_f64() * 1e6;
-            intervals_us.push((dt - 1e6 / rate_hz).abs());
+        let block_end = (Instant::now() + block).min(end);
+        if bare_turn {
+            bare_loop(period, block_end, &mut bare_us);
+        } else {
+            let t0 = Instant::now();
+            // The first arrival of a block has no interval: the bare block
+            // came between.
+            let mut last = None;
+            while Instant::now() < block_end {
+                let Some(TorqueItem::Sample(s)) = source.next(&stop) else { continue };
+                if let Some(prev) = last {
+                    let dt = s.time.saturating_since(prev).as_secs_f64() * 1e6;
+                    intervals_us.push((dt - 1e6 / rate_hz).abs());
+                }
+                last = Some(s.time);
+                if model_rate.offer(s.time.as_nanos()) == StampDecision::Take {
+                    intake.accept(&s, &counters);
+                    latency_us.push(clock.now().saturating_since(s.time).as_secs_f64() * 1e6);
+                }
+            }
+            elapsed += t0.elapsed().as_secs_f64();
         }
-        last = Some(s.time);
-        if model_rate.offer(s.time.as_nanos()) == StampDecision::Take {
-            intake.accept(&s, &counters);
-            latency_us.push(clock.now().saturating_since(s.time).as_secs_f64() * 1e6);
-        }
+        bare_turn = !bare_turn;
     }
-    let elapsed = start.elapsed().as_secs_f64();
     let slots = (elapsed * rate_hz).floor();
     let received = source.received as f64;
-    let (jitter, latency) = (sorted(intervals_us), sorted(latency_us));
+    let (jitter, latency, bare) = (sorted(intervals_us), sorted(latency_us), sorted(bare_us));
     let p = |v: &[f64], q: f64| percentile(v, q).unwrap_or(f64::NAN);
+    let excess = (p(&jitter, 0.99) - p(&bare, 0.99)).max(0.0);
     // Answered: polls that got their feedback. Slots: the 1 ms schedule's
     // (a poll that comes late skips the slots it missed).
     let answered = 100.0 * received / (source.polls as f64).max(1.0);
     let covered = 100.0 * received / slots.max(1.0);
     println!(
-        "{{\"seconds\":{elapsed:.1},\"rate_hz\":{rate_hz},\"scheduling\":{scheduling:?},\"slots\":{slots},\
+        "{{\"seconds_polled\":{elapsed:.1},\"rate_hz\":{rate_hz},\"scheduling\":{scheduling:?},\"slots\":{slots},\
          \"polls\":{},\"received\":{received},\"frames_skipped\":{},\"answered_percent\":{answered:.3},\
          \"unanswered_percent\":{:.3},\"slots_covered_percent\":{covered:.3},\"slots_missed_percent\":{:.3},\
-         \"jitter_p50_us\":{:.1},\"jitter_p99_us\":{:.1},\"intake_samples\":{},\
+         \"jitter_p50_us\":{:.1},\"jitter_p99_us\":{:.1},\"bare_jitter_p50_us\":{:.1},\"bare_jitter_p99_us\":{:.1},\
+         \"jitter_p99_excess_us\":{excess:.1},\"intake_samples\":{},\
          \"intake_latency_p50_us\":{:.1},\"intake_latency_p99_us\":{:.1}}}",
         source.polls,
         source.frames_skipped,
@@ -108,8 +134,32 @@ fn main() {
         (100.0 - covered).max(0.0),
         p(&jitter, 0.5),
         p(&jitter, 0.99),
+        p(&bare, 0.5),
+        p(&bare, 0.99),
         latency.len(),
         p(&latency, 0.5),
         p(&latency, 0.99),
     );
+}
+
+/// A bare 1 kHz loop paced as the poll is (sleep to the next slot): each
+/// wake-up's interval minus the period, absolute, microseconds.
+fn bare_loop(period: Duration, until: Instant, out: &mut Vec<f64>) {
+    let mut next = Instant::now() + period;
+    let mut last: Option<Instant> = None;
+    while next < until {
+        let now = Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        }
+        let woke = Instant::now();
+        if let Some(prev) = last {
+            out.push((woke.duration_since(prev).as_secs_f64() - period.as_secs_f64()).abs() * 1e6);
+        }
+        last = Some(woke);
+        next += period;
+        if next + period < Instant::now() {
+            next = Instant::now() + period;
+        }
+    }
 }
