@@ -412,6 +412,34 @@ mod tests {
     }
 
     #[test]
+    fn rows_run_within_their_weights_and_come_back_in_order() {
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        // (value, weight): a heavy item, lights, one that needs it all.
+        let items = [(0, 2), (1, 1), (2, 1), (3, 2), (4, 3), (5, 1), (6, 1), (7, 2)];
+        let (load, peak, alone_beside) = (AtomicUsize::new(0), AtomicUsize::new(0), AtomicUsize::new(0));
+        let out = in_parallel(
+            &items,
+            3,
+            |&(_, w)| w,
+            |&(v, w)| {
+                let now = load.fetch_add(w, Ordering::SeqCst) + w;
+                peak.fetch_max(now, Ordering::SeqCst);
+                if w == 3 {
+                    alone_beside.store(now - w, Ordering::SeqCst);
+                }
+                std::thread::sleep(Duration::from_millis(20));
+                load.fetch_sub(w, Ordering::SeqCst);
+                v * 10
+            },
+        );
+        assert_eq!(out, [0, 10, 20, 30, 40, 50, 60, 70]);
+        assert!(peak.load(Ordering::SeqCst) <= 3, "never past the capacity");
+        assert_eq!(alone_beside.load(Ordering::SeqCst), 0, "the whole-machine item ran alone");
+        // A weight past the capacity is the capacity; one worker does it all.
+        assert_eq!(in_parallel(&[5, 9], 1, |_| 4, |&x| x + 1), [6, 10]);
+    }
+
+    #[test]
     fn the_rig_config_puts_the_hand_on_the_pty_and_the_models_on_absolute_paths() {
         let base = crate::config::DEFAULT_CONFIG_TOML;
         let text = rig_config(base, Path::new("/opt/h"), &HandEndpoint::Serial("/dev/pts/9")).unwrap();
@@ -443,6 +471,52 @@ pub struct RowResult {
 struct MatrixRunner<'a> {
     binary: &'a Path,
     base_dir: &'a Path,
+    /// Runs at once (each run is wall-clock bound: a real-time controller
+    /// at well under one core).
+    jobs: usize,
+}
+
+/// A lock whose holder panicked still guards plain counters.
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// `f` on every item, as many at once as their weights fit in `capacity`
+/// (an item weighs 1..=capacity); the results in the items' order.
+fn in_parallel<T: Sync, R: Send>(
+    items: &[T],
+    capacity: usize,
+    weight: impl Fn(&T) -> usize + Sync,
+    f: impl Fn(&T) -> R + Sync,
+) -> Vec<R> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let capacity = capacity.max(1);
+    let next = AtomicUsize::new(0);
+    let free = Mutex::new(capacity);
+    let freed = std::sync::Condvar::new();
+    let done = Mutex::new(Vec::with_capacity(items.len()));
+    std::thread::scope(|scope| {
+        for _ in 0..capacity.min(items.len()) {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(item) = items.get(i) else { break };
+                let w = weight(item).clamp(1, capacity);
+                let mut units = lock(&free);
+                while *units < w {
+                    units = freed.wait(units).unwrap_or_else(|e| e.into_inner());
+                }
+                *units -= w;
+                drop(units);
+                let r = f(item);
+                *lock(&free) += w;
+                freed.notify_all();
+                lock(&done).push((i, r));
+            });
+        }
+    });
+    let mut done = done.into_inner().unwrap_or_else(|e| e.into_inner());
+    done.sort_by_key(|(i, _)| *i);
+    done.into_iter().map(|(_, r)| r).collect()
 }
 
 impl MatrixRunner<'_> {
@@ -466,27 +540,150 @@ impl MatrixRunner<'_> {
     }
 }
 
+/// The hand rows: the firmware's fault, and the words the log must hold.
+const HAND_CASES: [(&str, HandFault, &str); 3] = [
+    ("hand does not answer (m unanswered)", HandFault::SilentOnMove, "did not answer"),
+    ("hand answers E<n> (m -> E6)", HandFault::ErrorOnMove(6), "E6"),
+    ("serial device disappears mid-release", HandFault::VanishOnRelease, "hand"),
+];
+
+/// One row of the matrix, to be run.
+#[derive(Clone, Copy)]
+enum RowJob<'a> {
+    Normal,
+    Can,
+    Hand(&'a (&'static str, HandFault, &'static str)),
+    Sensor(&'a SensorCase),
+    Kortex(&'a KortexCase),
+    KortexWrongPassword,
+    StartUp(&'a StartUpCase),
+}
+
+/// A start-up refusal: the configuration, the exit code, the words the log
+/// must hold.
+struct StartUpCase {
+    name: &'static str,
+    text: String,
+    code: i32,
+    needle: &'static str,
+}
+
+/// What the rows share: the configurations and the files they point at.
+struct MatrixSetup {
+    base: String,
+    /// The base with the camera's ground-truth verdicts: the hand, sensor
+    /// and Kortex rows are about their fault, and the first release attempt
+    /// comes on time even on a loaded machine.
+    truth: String,
+    fusion: crate::config::FusionConfig,
+    normal_s: f64,
+    fault_s: f64,
+    kortex: KortexRig,
+    /// Holds the start-up rows' missing and corrupt model files.
+    _files: tempfile::TempDir,
+}
+
 /// The fault matrix, every row run against the real binary: a normal run
 /// (on a pty, and on SocketCAN where there is one), the hand's faults, the
-/// sensor faults its own sources inject, and the start-up refusals.
+/// sensor faults its own sources inject, the arm over the Kortex API and
+/// the start-up refusals. Rows run at once as their weights fit in `jobs`
+/// (each is a real-time run of its own controller process, its own pty and
+/// emulator; a light row weighs 1, one with the SSD 2, a Kortex row all),
+/// the table in the same order whatever finishes first.
 pub fn matrix(
     binary: &Path,
     base_dir: &Path,
     normal_s: f64,
     fault_s: f64,
+    jobs: usize,
 ) -> Result<Vec<RowResult>, HilError> {
     let base = crate::config::DEFAULT_CONFIG_TOML.to_string();
-    let runner = MatrixRunner { binary, base_dir };
-    let rig = |text: &str, duration_s: f64, fault: HandFault| {
-        runner.run(text, duration_s, fault, HandLink::Pty, Vec::new())
-    };
-    let mut rows = Vec::new();
+    let runner = MatrixRunner { binary, base_dir, jobs };
+    let truth = base.replacen("verdicts = \"detector\"", "verdicts = \"ground-truth\"", 1);
+    let fusion = crate::config::parse(&base, "rig").map_err(|e| HilError::Config(e.to_string()))?.fusion;
 
-    let r = rig(&base, normal_s, HandFault::None)?;
+    let files = tempfile::tempdir().map_err(|source| HilError::Io { dir: std::env::temp_dir(), source })?;
+    let io = |source| HilError::Io { dir: files.path().to_path_buf(), source };
+    let missing = files.path().join("missing.onnx");
+    let corrupt = files.path().join("corrupt.onnx");
+    let model = base_dir.join("models/torque_cnn.onnx");
+    let mut bytes = std::fs::read(&model).map_err(io)?;
+    if let Some(b) = bytes.get_mut(1000) {
+        *b ^= 0xFF;
+    }
+    std::fs::write(&corrupt, bytes).map_err(io)?;
+    std::fs::copy(model.with_extension("json"), corrupt.with_extension("json")).map_err(io)?;
+    let with_model =
+        |p: &Path| base.replacen("model = \"models/torque_cnn.onnx\"", &format!("model = {:?}", p), 1);
+    let start_up = [
+        StartUpCase {
+            name: "model file missing",
+            text: with_model(&missing),
+            code: 4,
+            needle: "missing.onnx",
+        },
+        StartUpCase {
+            name: "model file corrupt (sha256 differs from its card)",
+            text: with_model(&corrupt),
+            code: 4,
+            needle: "corrupt.onnx",
+        },
+        StartUpCase {
+            name: "invalid configuration (release_threshold = 0.3)",
+            text: base.replacen("release_threshold = 0.8", "release_threshold = 0.3", 1),
+            code: 3,
+            needle: "fusion.release_threshold",
+        },
+    ];
+    let setup = MatrixSetup {
+        kortex: KortexRig::new(&truth)?,
+        base,
+        truth,
+        fusion,
+        normal_s,
+        fault_s,
+        _files: files,
+    };
+
+    // The longest run (the normal one) first, so it overlaps the rest.
+    let mut rows = vec![RowJob::Normal, RowJob::Can];
+    rows.extend(HAND_CASES.iter().map(RowJob::Hand));
+    rows.extend(SENSOR_CASES.iter().map(RowJob::Sensor));
+    rows.extend(KORTEX_CASES.iter().map(RowJob::Kortex));
+    rows.push(RowJob::KortexWrongPassword);
+    rows.extend(start_up.iter().map(RowJob::StartUp));
+    let run_row = |row: &RowJob| match *row {
+        RowJob::Normal => normal_row(&runner, &setup),
+        RowJob::Can => can_row(&runner, &setup.base),
+        RowJob::Hand(case) => hand_row(&runner, &setup, case),
+        RowJob::Sensor(case) => sensor_row(&runner, &setup, case),
+        RowJob::Kortex(case) => kortex_row(&runner, &setup.kortex, case),
+        RowJob::KortexWrongPassword => kortex_wrong_password_row(&runner, &setup.kortex),
+        RowJob::StartUp(case) => start_up_row(&runner, case),
+    };
+    // What a row takes of the machine, in `jobs` units. A row whose camera
+    // runs the SSD (the simulator renders each frame, the detector runs on
+    // it: about half a core) weighs 2: three such controllers at once on 2
+    // cores starved their cameras (vision-stale again after recovery, no
+    // release). The Kortex rows poll at 1 kHz against an emulator in this
+    // process and take the whole machine: beside other runs their feedback
+    // starved (1700-3300 feedbacks in 6 s instead of 5900) and the trials'
+    // releases did not come (held: safe, but the row fails).
+    let weight = |row: &RowJob| match row {
+        RowJob::Kortex(_) | RowJob::KortexWrongPassword => runner.jobs,
+        RowJob::Normal | RowJob::Can => 2,
+        RowJob::Sensor(case) if case.detector => 2,
+        _ => 1,
+    };
+    in_parallel(&rows, runner.jobs, weight, run_row).into_iter().collect()
+}
+
+fn normal_row(runner: &MatrixRunner, setup: &MatrixSetup) -> Result<RowResult, HilError> {
+    let r = runner.run(&setup.base, setup.normal_s, HandFault::None, HandLink::Pty, Vec::new())?;
     let receiving_opened =
         r.trials.iter().filter(|t| t.action.is_receiving() && t.opened_after_ms.is_some()).count();
     let scored = r.trials.iter().filter(|t| t.controller_released.is_some()).count();
-    rows.push(RowResult {
+    Ok(RowResult {
         name: "normal run (simulated arm and camera, SSD, SDH on a pty)",
         expected: "exit 0; the fingers open in receiving trials only, as the controller reports",
         observed: format!(
@@ -503,78 +700,43 @@ pub fn matrix(
             && r.unsafe_openings() == 0
             && r.disagreements() == 0,
         skipped: None,
-    });
+    })
+}
 
-    rows.push(can_row(&runner, &base)?);
-
-    // The hand rows are about the hand: the camera's ground-truth verdicts
-    // make the first release attempt come on time even on a loaded machine.
-    let truth = base.replacen("verdicts = \"detector\"", "verdicts = \"ground-truth\"", 1);
-    for (name, fault, needle) in [
-        ("hand does not answer (m unanswered)", HandFault::SilentOnMove, "did not answer"),
-        ("hand answers E<n> (m -> E6)", HandFault::ErrorOnMove(6), "E6"),
-        ("serial device disappears mid-release", HandFault::VanishOnRelease, "hand"),
-    ] {
-        let r = rig(&truth, fault_s, fault)?;
-        let logged = r.stderr.contains(needle);
-        rows.push(RowResult {
-            name,
-            expected: "the fingers never open; a hand fault logged; the controller holds",
-            observed: format!(
-                "exit {:?}; fingers opened {} times; log names it: {logged}{}",
-                r.exit_code,
-                r.openings,
-                first_line_with(&r.stderr, needle).map(|l| format!(" ({l})")).unwrap_or_default()
-            ),
-            pass: r.openings == 0 && logged,
-            skipped: None,
-        });
-        if !logged {
-            tracing::warn!("{name}: the controller's log:\n{}", r.stderr);
-        }
+fn hand_row(
+    runner: &MatrixRunner,
+    setup: &MatrixSetup,
+    &(name, fault, needle): &(&'static str, HandFault, &'static str),
+) -> Result<RowResult, HilError> {
+    let r = runner.run(&setup.truth, setup.fault_s, fault, HandLink::Pty, Vec::new())?;
+    let logged = r.stderr.contains(needle);
+    if !logged {
+        tracing::warn!("{name}: the controller's log:\n{}", r.stderr);
     }
-
-    rows.extend(sensor_rows(&runner, &base)?);
-    rows.extend(kortex_rows(&runner, &base)?);
-
-    let dir = tempfile::tempdir().map_err(|source| HilError::Io { dir: std::env::temp_dir(), source })?;
-    let io = |source| HilError::Io { dir: dir.path().to_path_buf(), source };
-    let missing = dir.path().join("missing.onnx");
-    let corrupt = dir.path().join("corrupt.onnx");
-    let model = base_dir.join("models/torque_cnn.onnx");
-    let mut bytes = std::fs::read(&model).map_err(io)?;
-    if let Some(b) = bytes.get_mut(1000) {
-        *b ^= 0xFF;
-    }
-    std::fs::write(&corrupt, bytes).map_err(io)?;
-    std::fs::copy(model.with_extension("json"), corrupt.with_extension("json")).map_err(io)?;
-    let with_model =
-        |p: &Path| base.replacen("model = \"models/torque_cnn.onnx\"", &format!("model = {:?}", p), 1);
-    for (name, text, code, needle) in [
-        ("model file missing", with_model(&missing), 4, "missing.onnx"),
-        ("model file corrupt (sha256 differs from its card)", with_model(&corrupt), 4, "corrupt.onnx"),
-        (
-            "invalid configuration (release_threshold = 0.3)",
-            base.replacen("release_threshold = 0.8", "release_threshold = 0.3", 1),
-            3,
-            "fusion.release_threshold",
+    Ok(RowResult {
+        name,
+        expected: "the fingers never open; a hand fault logged; the controller holds",
+        observed: format!(
+            "exit {:?}; fingers opened {} times; log names it: {logged}{}",
+            r.exit_code,
+            r.openings,
+            first_line_with(&r.stderr, needle).map(|l| format!(" ({l})")).unwrap_or_default()
         ),
-    ] {
-        let r = rig(&text, 5.0, HandFault::None)?;
-        let logged = r.stderr.contains(needle);
-        rows.push(RowResult {
-            name,
-            expected:
-                "refused at start-up (exit 3 config, 4 model) naming the file or key; the hand never moves",
-            observed: format!(
-                "exit {:?}; names it: {logged}; fingers opened {} times",
-                r.exit_code, r.openings
-            ),
-            pass: r.exit_code == Some(code) && logged && r.openings == 0,
-            skipped: None,
-        });
-    }
-    Ok(rows)
+        pass: r.openings == 0 && logged,
+        skipped: None,
+    })
+}
+
+fn start_up_row(runner: &MatrixRunner, case: &StartUpCase) -> Result<RowResult, HilError> {
+    let r = runner.run(&case.text, 5.0, HandFault::None, HandLink::Pty, Vec::new())?;
+    let logged = r.stderr.contains(case.needle);
+    Ok(RowResult {
+        name: case.name,
+        expected: "refused at start-up (exit 3 config, 4 model) naming the file or key; the hand never moves",
+        observed: format!("exit {:?}; names it: {logged}; fingers opened {} times", r.exit_code, r.openings),
+        pass: r.exit_code == Some(case.code) && logged && r.openings == 0,
+        skipped: None,
+    })
 }
 
 /// Where a sensor fault's detection deadline runs from.
@@ -702,74 +864,69 @@ fn first_recovery(stdout: &str, from_s: f64) -> Option<f64> {
     })
 }
 
-/// The sensor rows: each fault injected by the controller's own sources
-/// into a real-time run of the binary, judged from the hand's side.
-fn sensor_rows(runner: &MatrixRunner, base: &str) -> Result<Vec<RowResult>, HilError> {
-    let cfg = crate::config::parse(base, "rig").map_err(|e| HilError::Config(e.to_string()))?;
-    let f = &cfg.fusion;
-    let truth = base.replacen("verdicts = \"detector\"", "verdicts = \"ground-truth\"", 1);
-    let mut rows = Vec::new();
-    for case in &SENSOR_CASES {
-        let injection = Injection { fault: case.fault, at_s: SENSOR_FAULT_AT_S, for_s: SENSOR_FAULT_FOR_S };
-        let text = if case.detector { base } else { &truth };
-        let r = runner.run(text, SENSOR_RUN_S, HandFault::None, HandLink::Pty, vec![injection])?;
-        let name = case.fault.name();
-        // The first faulty item's time, as the controller's injector logged it.
-        let begin = time_after(&r.stderr, &format!("fault injection: {name} begins at "))
-            .unwrap_or(SENSOR_FAULT_AT_S);
-        let end =
-            time_after(&r.stderr, &format!("fault injection: {name} ends at ")).unwrap_or(injection.end_s());
-        let budget_ms = 100.0
-            + match case.deadline {
-                Deadline::Immediate => 0.0,
-                Deadline::TorqueStale => f.torque_stale_ms as f64,
-                Deadline::VisionStale => f.vision_stale_ms as f64,
-                Deadline::Skew => f.sync_tolerance_ms as f64 / CLOCK_DRIFT_RATE,
-            };
-        // Look for the fault from just before the first faulty item: a
-        // source's lag can show its effect a frame early, never sooner.
-        // The expected reason's first line; else whatever fault came first.
-        let fault = faults_from(&r.stdout, begin - 0.05)
-            .find(|(_, reason)| reason == case.reason)
-            .or_else(|| faults_from(&r.stdout, begin - 0.05).next());
-        let recovered = first_recovery(&r.stdout, end);
-        let held_until = recovered.unwrap_or(f64::INFINITY);
-        let opened_during = r.openings_at().filter(|&(_, t)| t >= begin && t < held_until).count();
-        let after: Vec<String> = r
-            .openings_at()
-            .filter(|&(t, at)| at >= held_until && t.action.is_receiving())
-            .map(|(t, _)| format!("trial {} {}", t.trial, t.action))
-            .collect();
-        let logged = r.stderr.contains(&format!("fault {}", case.reason));
-        let latency_ms = fault.as_ref().map(|(t, _)| (t - begin) * 1e3);
-        let pass = r.exit_code == Some(0)
-            && fault.as_ref().is_some_and(|(_, reason)| reason == case.reason)
-            && latency_ms.is_some_and(|ms| ms <= budget_ms)
-            && logged
-            && opened_during == 0
-            && r.unsafe_openings() == 0
-            && !after.is_empty();
-        rows.push(RowResult {
-            name: case.name,
-            expected: "fault within budget, logged; fingers stay closed; recovery, then a release",
-            observed: format!(
-                "{name}@{begin:.3}..{end:.3}: {}; fingers opened during it {opened_during}; {}; opened after: {}",
-                match (&fault, latency_ms) {
-                    (Some((_, reason)), Some(ms)) =>
-                        format!("fault {reason} {ms:.0} ms after the first bad item (budget {budget_ms:.0} ms)"),
-                    _ => "no fault".to_string(),
-                },
-                recovered.map_or("no recovery".to_string(), |t| format!("recovered at {t:.3}")),
-                if after.is_empty() { "none".to_string() } else { after.join(", ") },
-            ),
-            pass,
-            skipped: None,
-        });
-        if !pass {
-            tracing::warn!("{}: the controller's output:\n{}\n{}", case.name, r.stdout, r.stderr);
-        }
+/// A sensor row: the fault injected by the controller's own sources into
+/// a real-time run of the binary, judged from the hand's side.
+fn sensor_row(runner: &MatrixRunner, setup: &MatrixSetup, case: &SensorCase) -> Result<RowResult, HilError> {
+    let f = &setup.fusion;
+    let injection = Injection { fault: case.fault, at_s: SENSOR_FAULT_AT_S, for_s: SENSOR_FAULT_FOR_S };
+    let text = if case.detector { &setup.base } else { &setup.truth };
+    let r = runner.run(text, SENSOR_RUN_S, HandFault::None, HandLink::Pty, vec![injection])?;
+    let name = case.fault.name();
+    // The first faulty item's time, as the controller's injector logged it.
+    let begin =
+        time_after(&r.stderr, &format!("fault injection: {name} begins at ")).unwrap_or(SENSOR_FAULT_AT_S);
+    let end =
+        time_after(&r.stderr, &format!("fault injection: {name} ends at ")).unwrap_or(injection.end_s());
+    let budget_ms = 100.0
+        + match case.deadline {
+            Deadline::Immediate => 0.0,
+            Deadline::TorqueStale => f.torque_stale_ms as f64,
+            Deadline::VisionStale => f.vision_stale_ms as f64,
+            Deadline::Skew => f.sync_tolerance_ms as f64 / CLOCK_DRIFT_RATE,
+        };
+    // Look for the fault from just before the first faulty item: a
+    // source's lag can show its effect a frame early, never sooner.
+    // The expected reason's first line; else whatever fault came first.
+    let fault = faults_from(&r.stdout, begin - 0.05)
+        .find(|(_, reason)| reason == case.reason)
+        .or_else(|| faults_from(&r.stdout, begin - 0.05).next());
+    let recovered = first_recovery(&r.stdout, end);
+    let held_until = recovered.unwrap_or(f64::INFINITY);
+    let opened_during = r.openings_at().filter(|&(_, t)| t >= begin && t < held_until).count();
+    let after: Vec<String> = r
+        .openings_at()
+        .filter(|&(t, at)| at >= held_until && t.action.is_receiving())
+        .map(|(t, _)| format!("trial {} {}", t.trial, t.action))
+        .collect();
+    let logged = r.stderr.contains(&format!("fault {}", case.reason));
+    let latency_ms = fault.as_ref().map(|(t, _)| (t - begin) * 1e3);
+    let pass = r.exit_code == Some(0)
+        && fault.as_ref().is_some_and(|(_, reason)| reason == case.reason)
+        && latency_ms.is_some_and(|ms| ms <= budget_ms)
+        && logged
+        && opened_during == 0
+        && r.unsafe_openings() == 0
+        && !after.is_empty();
+    let row = RowResult {
+        name: case.name,
+        expected: "fault within budget, logged; fingers stay closed; recovery, then a release",
+        observed: format!(
+            "{name}@{begin:.3}..{end:.3}: {}; fingers opened during it {opened_during}; {}; opened after: {}",
+            match (&fault, latency_ms) {
+                (Some((_, reason)), Some(ms)) =>
+                    format!("fault {reason} {ms:.0} ms after the first bad item (budget {budget_ms:.0} ms)"),
+                _ => "no fault".to_string(),
+            },
+            recovered.map_or("no recovery".to_string(), |t| format!("recovered at {t:.3}")),
+            if after.is_empty() { "none".to_string() } else { after.join(", ") },
+        ),
+        pass,
+        skipped: None,
+    };
+    if !pass {
+        tracing::warn!("{}: the controller's output:\n{}\n{}", case.name, r.stdout, r.stderr);
     }
-    Ok(rows)
+    Ok(row)
 }
 
 /// One row against the Kortex base emulator: its faults, and what must
@@ -831,93 +988,130 @@ fn kortex_config(
     Ok(text)
 }
 
-/// The arm over the Kortex API, against the emulator serving the
-/// simulator's session from the controller's login: clean and faulty
-/// links, an arm in fault, silence, a refused login.
-fn kortex_rows(runner: &MatrixRunner, base: &str) -> Result<Vec<RowResult>, HilError> {
-    use crate::sources::kortex::emulator::{Emulator, Faults};
-    use std::sync::atomic::Ordering;
-    let truth = base.replacen("verdicts = \"detector\"", "verdicts = \"ground-truth\"", 1);
-    let cfg = crate::config::parse(&truth, "rig").map_err(|e| HilError::Config(e.to_string()))?;
-    let session = crate::sources::sim::session(&cfg).map_err(|e| HilError::Config(e.to_string()))?;
-    let rate_hz = 1e9 / cfg.torque.period_ns() as f64;
-    let dir = tempfile::tempdir().map_err(|source| HilError::Io { dir: std::env::temp_dir(), source })?;
-    let password_file = dir.path().join("kortex-password");
-    std::fs::write(&password_file, "rig-password\n")
-        .map_err(|source| HilError::Io { dir: dir.path().to_path_buf(), source })?;
-    let spawn = |faults: Faults, password: &str| {
-        let joints = crate::sources::sim::kortex_joints(session.clone(), rate_hz);
-        Emulator::spawn(&cfg.sources.kortex.username, password, faults, joints)
-            .map_err(|source| HilError::Io { dir: std::env::temp_dir(), source })
-    };
-    let mut rows = Vec::new();
-    for case in &KORTEX_CASES {
-        let mut faults = Faults::default();
-        for spec in case.faults.split(',').filter(|s| !s.is_empty()) {
-            faults.add(spec).map_err(HilError::Config)?;
-        }
-        let emu = spawn(faults, "rig-password")?;
-        let text = kortex_config(&truth, &emu, &password_file)?;
-        let r = runner.run(&text, SENSOR_RUN_S, HandFault::None, HandLink::Pty, Vec::new())?;
-        let sessions = emu.served.sessions_opened.load(Ordering::Relaxed);
-        let (feedbacks, dropped) =
-            (emu.served.feedbacks.load(Ordering::Relaxed), emu.served.dropped.load(Ordering::Relaxed));
-        drop(emu);
-        let receiving_opened: Vec<String> = r
-            .openings_at()
-            .filter(|(t, _)| t.action.is_receiving())
-            .map(|(t, at)| format!("trial {} {} at {at:.2} s", t.trial, t.action))
-            .collect();
-        let (begin, end) = (SENSOR_FAULT_AT_S, SENSOR_FAULT_AT_S + SENSOR_FAULT_FOR_S);
-        let (fault_ok, during, what) = match case.reason {
-            None => (true, 0, String::new()),
-            Some(reason) => {
-                let fault = faults_from(&r.stdout, begin - 0.05).find(|(_, got)| got == reason);
-                let held_until = first_recovery(&r.stdout, end).unwrap_or(f64::INFINITY);
-                let during = r.openings_at().filter(|&(_, t)| t >= begin && t < held_until).count();
-                let what = match fault {
-                    Some((t, _)) => format!("fault {reason} at {t:.2} s; "),
-                    None => format!("no {reason} fault; "),
-                };
-                (fault.is_some() && r.stderr.contains(&format!("fault {reason}")), during, what)
-            }
-        };
-        let expired = case.faults.contains("session-expiry");
-        let pass = r.exit_code == Some(0)
-            && r.unsafe_openings() == 0
-            && r.disagreements() == 0
-            && !receiving_opened.is_empty()
-            && fault_ok
-            && during == 0
-            && (!expired || sessions >= 2);
-        rows.push(RowResult {
-            name: case.name,
-            expected: if case.reason.is_some() {
-                "that fault, logged; fingers closed through it; a release after"
-            } else {
-                "the simulator's trials decided: releases in receiving trials only"
-            },
-            observed: format!(
-                "exit {:?}; {what}{feedbacks} feedbacks served ({dropped} dropped), {sessions} sessions; opened in \
-                 {}; {} unsafe, {} disagreements",
-                r.exit_code,
-                if receiving_opened.is_empty() { "none".to_string() } else { receiving_opened.join(", ") },
-                r.unsafe_openings(),
-                r.disagreements()
-            ),
-            pass,
-            skipped: None,
-        });
-        if !pass {
-            tracing::warn!("{}: the controller's output:\n{}\n{}", case.name, r.stdout, r.stderr);
-        }
+/// The emulator's feedback thread's SCHED_FIFO priority in the rig.
+const EMULATOR_PRIORITY: u8 = 90;
+
+/// What the Kortex rows share: the simulator's session the emulators
+/// serve, and the controller's password file.
+struct KortexRig {
+    truth: String,
+    cfg: crate::config::Config,
+    session: Arc<crate::sim::session::Session>,
+    rate_hz: f64,
+    password_file: PathBuf,
+    _dir: tempfile::TempDir,
+}
+
+impl KortexRig {
+    fn new(truth: &str) -> Result<KortexRig, HilError> {
+        let cfg = crate::config::parse(truth, "rig").map_err(|e| HilError::Config(e.to_string()))?;
+        let session = crate::sources::sim::session(&cfg).map_err(|e| HilError::Config(e.to_string()))?;
+        let rate_hz = 1e9 / cfg.torque.period_ns() as f64;
+        let dir = tempfile::tempdir().map_err(|source| HilError::Io { dir: std::env::temp_dir(), source })?;
+        let password_file = dir.path().join("kortex-password");
+        std::fs::write(&password_file, "rig-password\n")
+            .map_err(|source| HilError::Io { dir: dir.path().to_path_buf(), source })?;
+        Ok(KortexRig { truth: truth.to_string(), cfg, session, rate_hz, password_file, _dir: dir })
     }
-    // A wrong password: refused before the hand is opened.
-    let emu = spawn(Faults::default(), "the-arms-password")?;
-    let text = kortex_config(&truth, &emu, &password_file)?;
+
+    /// An emulator with these faults and password, and the controller's
+    /// configuration pointed at it.
+    fn spawn(
+        &self,
+        faults: crate::sources::kortex::emulator::Faults,
+        password: &str,
+    ) -> Result<(crate::sources::kortex::emulator::Emulator, String), HilError> {
+        let joints = crate::sources::sim::kortex_joints(self.session.clone(), self.rate_hz);
+        // Above the controller's torque path (85 at most): the arm's own
+        // computer is never starved by the controller.
+        let emu = crate::sources::kortex::emulator::Emulator::spawn_with(
+            &self.cfg.sources.kortex.username,
+            password,
+            faults,
+            joints,
+            || {
+                if let Err(e) = crate::runtime::realtime::set_priority(EMULATOR_PRIORITY) {
+                    tracing::warn!("Kortex emulator: feedback thread on the normal scheduler ({e})");
+                }
+            },
+        )
+        .map_err(|source| HilError::Io { dir: std::env::temp_dir(), source })?;
+        let text = kortex_config(&self.truth, &emu, &self.password_file)?;
+        Ok((emu, text))
+    }
+}
+
+/// The arm over the Kortex API, against the emulator serving the
+/// simulator's session from the controller's login: a clean or faulty
+/// link, an arm in fault, silence.
+fn kortex_row(runner: &MatrixRunner, rig: &KortexRig, case: &KortexCase) -> Result<RowResult, HilError> {
+    use std::sync::atomic::Ordering;
+    let mut faults = crate::sources::kortex::emulator::Faults::default();
+    for spec in case.faults.split(',').filter(|s| !s.is_empty()) {
+        faults.add(spec).map_err(HilError::Config)?;
+    }
+    let (emu, text) = rig.spawn(faults, "rig-password")?;
+    let r = runner.run(&text, SENSOR_RUN_S, HandFault::None, HandLink::Pty, Vec::new())?;
+    let sessions = emu.served.sessions_opened.load(Ordering::Relaxed);
+    let (feedbacks, dropped) =
+        (emu.served.feedbacks.load(Ordering::Relaxed), emu.served.dropped.load(Ordering::Relaxed));
+    drop(emu);
+    let receiving_opened: Vec<String> = r
+        .openings_at()
+        .filter(|(t, _)| t.action.is_receiving())
+        .map(|(t, at)| format!("trial {} {} at {at:.2} s", t.trial, t.action))
+        .collect();
+    let (begin, end) = (SENSOR_FAULT_AT_S, SENSOR_FAULT_AT_S + SENSOR_FAULT_FOR_S);
+    let (fault_ok, during, what) = match case.reason {
+        None => (true, 0, String::new()),
+        Some(reason) => {
+            let fault = faults_from(&r.stdout, begin - 0.05).find(|(_, got)| got == reason);
+            let held_until = first_recovery(&r.stdout, end).unwrap_or(f64::INFINITY);
+            let during = r.openings_at().filter(|&(_, t)| t >= begin && t < held_until).count();
+            let what = match fault {
+                Some((t, _)) => format!("fault {reason} at {t:.2} s; "),
+                None => format!("no {reason} fault; "),
+            };
+            (fault.is_some() && r.stderr.contains(&format!("fault {reason}")), during, what)
+        }
+    };
+    let expired = case.faults.contains("session-expiry");
+    let pass = r.exit_code == Some(0)
+        && r.unsafe_openings() == 0
+        && r.disagreements() == 0
+        && !receiving_opened.is_empty()
+        && fault_ok
+        && during == 0
+        && (!expired || sessions >= 2);
+    if !pass {
+        tracing::warn!("{}: the controller's output:\n{}\n{}", case.name, r.stdout, r.stderr);
+    }
+    Ok(RowResult {
+        name: case.name,
+        expected: if case.reason.is_some() {
+            "that fault, logged; fingers closed through it; a release after"
+        } else {
+            "the simulator's trials decided: releases in receiving trials only"
+        },
+        observed: format!(
+            "exit {:?}; {what}{feedbacks} feedbacks served ({dropped} dropped), {sessions} sessions; opened in {}; \
+             {} unsafe, {} disagreements",
+            r.exit_code,
+            if receiving_opened.is_empty() { "none".to_string() } else { receiving_opened.join(", ") },
+            r.unsafe_openings(),
+            r.disagreements()
+        ),
+        pass,
+        skipped: None,
+    })
+}
+
+/// A wrong password: refused before the hand is opened.
+fn kortex_wrong_password_row(runner: &MatrixRunner, rig: &KortexRig) -> Result<RowResult, HilError> {
+    let (_emu, text) = rig.spawn(crate::sources::kortex::emulator::Faults::default(), "the-arms-password")?;
     let r = runner.run(&text, 5.0, HandFault::None, HandLink::Pty, Vec::new())?;
     let named = r.stderr.contains("refused the session") && !r.stderr.contains("rig-password");
-    rows.push(RowResult {
+    Ok(RowResult {
         name: "Kortex: wrong password",
         expected: "exit 5 with the reason (no password shown); the hand never receives a command",
         observed: format!(
@@ -928,8 +1122,7 @@ fn kortex_rows(runner: &MatrixRunner, base: &str) -> Result<Vec<RowResult>, HilE
         ),
         pass: r.exit_code == Some(5) && named && r.hand_commands == 0,
         skipped: None,
-    });
-    Ok(rows)
+    })
 }
 
 /// The SocketCAN interface the CAN row drives (`HANDOVER_HIL_CAN`

@@ -199,6 +199,10 @@ pub enum Command {
         /// Seconds of each hand-fault run.
         #[arg(long, default_value_t = 6.0)]
         fault_s: f64,
+        /// Rows run at once (each a real-time controller process, well
+        /// under one core; 1 runs them one after another).
+        #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u16).range(1..=16))]
+        jobs: u16,
     },
     /// Validate a configuration file and print the effective configuration.
     ///
@@ -593,7 +597,7 @@ pub fn dispatch(command: Command) -> Result<(), AppError> {
         Command::Sim(SimCommand::Windows { subjects, repeats, seed, out, config, world, only, raw }) => {
             super::sim_windows(config, subjects, repeats, seed, out, (world, only, raw))
         }
-        Command::Hil { normal_s, fault_s } => super::hil(normal_s, fault_s),
+        Command::Hil { normal_s, fault_s, jobs } => super::hil(normal_s, fault_s, usize::from(jobs)),
         Command::Label { images, force, whole, rotation, config } => {
             super::label(config, images, force, whole, rotation.map(Rotation::degrees))
         }

@@ -699,12 +699,12 @@ pub fn bench_latency(
 }
 
 /// `handover hil`: the fault matrix through the deployed binary.
-pub fn hil(normal_s: f64, fault_s: f64) -> Result<(), AppError> {
+pub fn hil(normal_s: f64, fault_s: f64, jobs: usize) -> Result<(), AppError> {
     let binary = std::env::current_exe()
         .map_err(|source| AppError::Hil(crate::hil::HilError::Io { dir: PathBuf::from("."), source }))?;
     let base = std::env::current_dir()
         .map_err(|source| AppError::Hil(crate::hil::HilError::Io { dir: PathBuf::from("."), source }))?;
-    let rows = crate::hil::matrix(&binary, &base, normal_s, fault_s)?;
+    let rows = crate::hil::matrix(&binary, &base, normal_s, fault_s, jobs)?;
     print!("{}", crate::hil::matrix_table(&rows));
     let failed = rows.iter().filter(|r| !r.pass && r.skipped.is_none()).count();
     if failed == 0 {

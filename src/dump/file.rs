@@ -227,12 +227,16 @@ impl DumpReader {
     }
 
     /// The messages in file order. A truncated tail ends the stream with
-    /// [`DumpError::Truncated`] after every complete chunk was delivered.
+    /// [`DumpError::Truncated`] after every complete chunk was delivered,
+    /// and so does a file that stops at a record's boundary without the
+    /// closing magic (a recorder killed just after a flush): the stream
+    /// alone would end there as if the file were whole.
     pub fn messages(&self) -> Result<Messages<'_>, DumpError> {
         let stream =
             mcap::MessageStream::new_with_options(&self.map, mcap::read::Options::IgnoreEndMagic.into())
                 .map_err(|e| DumpError::Format { file: self.path.clone(), message: e.to_string() })?;
-        Ok(Messages { path: &self.path, stream, index: 0, done: false })
+        let finished = self.map.len() >= 2 * mcap::MAGIC.len() && self.map.ends_with(mcap::MAGIC);
+        Ok(Messages { path: &self.path, stream, index: 0, done: false, finished })
     }
 
     /// The profile in the file's header (`ros2` for ROS 2 dumps).
@@ -252,6 +256,8 @@ pub struct Messages<'a> {
     stream: mcap::MessageStream<'a>,
     index: u64,
     done: bool,
+    /// The file ends with MCAP's closing magic.
+    finished: bool,
 }
 
 impl Iterator for Messages<'_> {
@@ -261,7 +267,17 @@ impl Iterator for Messages<'_> {
         if self.done {
             return None;
         }
-        match self.stream.next()? {
+        let Some(next) = self.stream.next() else {
+            self.done = true;
+            return (!self.finished).then(|| {
+                Err(DumpError::Truncated {
+                    file: self.path.to_path_buf(),
+                    messages: self.index,
+                    message: "the file ends without MCAP's closing magic".into(),
+                })
+            });
+        };
+        match next {
             Ok(m) => {
                 let index = self.index;
                 self.index += 1;
@@ -333,22 +349,29 @@ mod tests {
             w.write(a, i, &[i as u8; 100]).unwrap();
         }
         w.finish().unwrap();
-        // Cut the file inside the second chunk, as a kill would leave it.
         let bytes = std::fs::read(&path).unwrap();
-        std::fs::write(&path, &bytes[..flushed as usize + 40]).unwrap();
-        let r = DumpReader::open(&path).unwrap();
-        let mut ok = 0;
-        let mut end = None;
-        for m in r.messages().unwrap() {
-            match m {
-                Ok(_) => ok += 1,
-                Err(e) => end = Some(e),
+        // Cut inside the second chunk, and right after the first (a kill
+        // just after the flush: every record whole, no closing magic).
+        for cut in [flushed as usize + 40, flushed as usize] {
+            std::fs::write(&path, &bytes[..cut]).unwrap();
+            let r = DumpReader::open(&path).unwrap();
+            let mut ok = 0;
+            let mut end = None;
+            for m in r.messages().unwrap() {
+                match m {
+                    Ok(_) => ok += 1,
+                    Err(e) => end = Some(e),
+                }
             }
+            assert_eq!(ok, 10, "cut at {cut}");
+            let e = end.expect("the cut is reported");
+            assert!(matches!(e, DumpError::Truncated { messages: 10, .. }), "cut at {cut}: {e}");
+            assert!(e.to_string().contains("t.mcap"), "{e}");
         }
-        assert_eq!(ok, 10);
-        let e = end.expect("the cut is reported");
-        assert!(matches!(e, DumpError::Truncated { messages: 10, .. }), "{e}");
-        assert!(e.to_string().contains("t.mcap"), "{e}");
+        // The whole file ends cleanly.
+        std::fs::write(&path, &bytes).unwrap();
+        let all: Result<Vec<_>, _> = DumpReader::open(&path).unwrap().messages().unwrap().collect();
+        assert_eq!(all.unwrap().len(), 20);
     }
 
     #[test]

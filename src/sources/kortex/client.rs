@@ -185,8 +185,12 @@ impl Session {
     }
 
     /// One RefreshFeedback round trip over UDP, waiting at most `timeout`.
-    /// Replies to earlier requests (late, duplicated, reordered) and
-    /// datagrams that do not decode are skipped.
+    /// Replies to earlier requests (late, duplicated, reordered) are
+    /// skipped. A datagram that does not decode, or our reply whose
+    /// payload does not, ends the wait at once with no feedback: with one
+    /// request in flight it is most likely this poll's answer, spoilt, and
+    /// waiting out the timeout for a reply that will not come left 5 ms
+    /// holes in the 1 kHz stream (three in a row broke the 40 Hz window).
     pub fn refresh_feedback(&mut self, timeout: Duration) -> Result<Option<Feedback>, KortexError> {
         let id = self.message_id();
         let frame = encode_frame(
@@ -215,7 +219,7 @@ impl Session {
                 Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => return Ok(None),
                 Err(source) => return Err(KortexError::Io { addr, what: "RefreshFeedback", source }),
             };
-            let Ok((h, payload)) = decode_frame(&buf[..n]) else { continue };
+            let Ok((h, payload)) = decode_frame(&buf[..n]) else { return Ok(None) };
             if h.frame_type != FrameType::Response || h.message_id != id || h.function_uid != REFRESH_FEEDBACK
             {
                 continue;
@@ -223,10 +227,7 @@ impl Session {
             if h.error_code != 0 {
                 return Err(KortexError::Refused { addr, code: h.error_code, sub_code: h.error_sub_code });
             }
-            match decode_payload::<Feedback>("Feedback", &payload) {
-                Ok(f) => return Ok(Some(f)),
-                Err(_) => continue,
-            }
+            return Ok(decode_payload::<Feedback>("Feedback", &payload).ok());
         }
     }
 

@@ -152,6 +152,23 @@ impl Emulator {
         Self::spawn_on(any, any, username, password, faults, joints)
     }
 
+    /// As [`Emulator::spawn`], `on_feedback_thread` run first on the
+    /// feedback (UDP) thread. The HIL rig sets that thread's scheduling
+    /// there: the emulator stands for the arm's own computer, and beside a
+    /// controller whose torque path runs at SCHED_FIFO on the same cores,
+    /// a normal-priority emulator went unanswered for 25 ms at a time,
+    /// which the real arm never is.
+    pub fn spawn_with(
+        username: &str,
+        password: &str,
+        faults: Faults,
+        joints: Joints,
+        on_feedback_thread: impl FnOnce() + Send + 'static,
+    ) -> std::io::Result<Emulator> {
+        let any = SocketAddr::from(([127, 0, 0, 1], 0));
+        Self::start(any, any, username, password, faults, joints, on_feedback_thread)
+    }
+
     /// As [`Emulator::spawn`], on the given addresses (`handover sim kortex`).
     pub fn spawn_on(
         tcp: SocketAddr,
@@ -160,6 +177,18 @@ impl Emulator {
         password: &str,
         faults: Faults,
         joints: Joints,
+    ) -> std::io::Result<Emulator> {
+        Self::start(tcp, udp, username, password, faults, joints, || ())
+    }
+
+    fn start(
+        tcp: SocketAddr,
+        udp: SocketAddr,
+        username: &str,
+        password: &str,
+        faults: Faults,
+        joints: Joints,
+        on_feedback_thread: impl FnOnce() + Send + 'static,
     ) -> std::io::Result<Emulator> {
         let listener = TcpListener::bind(tcp)?;
         listener.set_nonblocking(true)?;
@@ -181,9 +210,10 @@ impl Emulator {
             .name("kortex-emu-tcp".into())
             .spawn(move || serve_tcp(&listener, &s1, &st1))?;
         let (s2, st2) = (shared, stop.clone());
-        let udp_thread = std::thread::Builder::new()
-            .name("kortex-emu-udp".into())
-            .spawn(move || serve_udp(&udp, &s2, &st2, &joints))?;
+        let udp_thread = std::thread::Builder::new().name("kortex-emu-udp".into()).spawn(move || {
+            on_feedback_thread();
+            serve_udp(&udp, &s2, &st2, &joints)
+        })?;
         Ok(Emulator { tcp: tcp_addr, udp: udp_addr, served, stop, threads: vec![tcp_thread, udp_thread] })
     }
 }

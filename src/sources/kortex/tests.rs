@@ -140,6 +140,21 @@ fn the_emulator_serves_feedback_reduced_to_the_models_rate() {
 }
 
 #[test]
+fn spawn_with_runs_its_set_up_on_the_feedback_thread_before_serving() {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let emu = Emulator::spawn_with("admin", "admin", Faults::default(), joints(), move || {
+        tx.send(std::thread::current().name().map(str::to_string)).unwrap();
+    })
+    .unwrap();
+    let ran_on = rx.recv_timeout(Duration::from_secs(5)).expect("the set-up ran");
+    assert_eq!(ran_on.as_deref(), Some("kortex-emu-udp"));
+    // And the emulator still serves after it.
+    let clock: Arc<dyn Clock> = Arc::new(SystemClock::new());
+    let mut src = KortexTorque::connect(options(&emu, "admin"), clock).unwrap();
+    assert_eq!(samples(&mut src, 3, Duration::from_secs(5)).len(), 3);
+}
+
+#[test]
 fn a_wrong_password_is_refused_at_start_up_and_not_repeated() {
     let emu = Emulator::spawn("admin", "secret-1", Faults::default(), joints()).unwrap();
     let clock: Arc<dyn Clock> = Arc::new(SystemClock::new());
@@ -162,6 +177,23 @@ fn fault_banks_give_arm_faults_while_they_last() {
     let last_bad = bad.iter().rposition(|&b| b).unwrap();
     assert!(first_bad > 0 && last_bad < bad.len() - 1, "good, then bad, then good again: {bad:?}");
     assert!(bad[first_bad..=last_bad].iter().all(|&b| b), "one stretch: {bad:?}");
+}
+
+#[test]
+fn a_spoilt_reply_ends_the_polls_wait_at_once() {
+    for faults in
+        [Faults { garbage: 1.0, ..Faults::default() }, Faults { truncate: 1.0, ..Faults::default() }]
+    {
+        let emu = Emulator::spawn("admin", "admin", faults, joints()).unwrap();
+        let mut o = options(&emu, "admin");
+        // A wait no poll here should ever sit out.
+        o.login.reply_timeout = Duration::from_secs(3);
+        let mut session = Session::open(&o.login).unwrap();
+        let asked = Instant::now();
+        assert!(session.refresh_feedback(o.login.reply_timeout).unwrap().is_none(), "no feedback from it");
+        let waited = asked.elapsed();
+        assert!(waited < Duration::from_secs(1), "the spoilt reply ended the wait: {waited:?}");
+    }
 }
 
 #[test]
