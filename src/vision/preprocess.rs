@@ -5,7 +5,8 @@
 //! 0.5`, clamped at the borders), as torch's `interpolate(mode="bilinear",
 //! align_corners=False)` without antialiasing, on the 8-bit values before
 //! normalisation (the two commute: both are affine). Equal sizes copy
-//! exactly. The taps are recomputed only when the camera size changes.
+//! exactly, by a pass of their own. The taps are recomputed only when the
+//! camera size changes.
 
 use super::card::SsdCard;
 use super::{ColorEncoding, ColorFrame, VisionError};
@@ -81,6 +82,23 @@ impl Preprocessor {
         let src_channel = if swap { [2, 1, 0] } else { [0, 1, 2] };
         let plane = self.width * self.height;
         let (data, step) = (frame.data, frame.step);
+        if (frame.width as usize, frame.height as usize) == (self.width, self.height) {
+            // Equal sizes: a straight per-channel pass over each row (what the
+            // taps give with every weight 0, exactly, without four reads and
+            // three blends a value: 1.2 ms a 320x180 frame on CI that way).
+            let w = self.width;
+            for y in 0..self.height {
+                let row = &data[y * step..y * step + 3 * w];
+                for (c, &sc) in src_channel.iter().enumerate() {
+                    let (scale, offset) = (self.scale[c], self.offset[c]);
+                    let out = &mut self.input[c * plane + y * w..c * plane + (y + 1) * w];
+                    for (o, px) in out.iter_mut().zip(row.chunks_exact(3)) {
+                        *o = f32::from(px[sc]) * scale + offset;
+                    }
+                }
+            }
+            return Ok(&self.input);
+        }
         for (y, ty) in self.ys.iter().enumerate() {
             let (r0, r1) = (ty.i0 * step, ty.i1 * step);
             let wy = ty.w1;
