@@ -2,7 +2,7 @@
 # Regenerates the training data and the shipped models from seeds:
 #   training/make_models.sh            (torque CNN with its leave-factor-out runs
 #                                       about 4 minutes on a 2-core machine, the SSD
-#                                       detector about 12 more;
+#                                       detector about 50 more;
 #                                       plus torch's install the first time)
 # Data goes to target/data/, models to models/ (with their cards), golden
 # fixtures to tests/fixtures/. The venv is target/train-venv (VENV= overrides).
@@ -66,18 +66,26 @@ t1=$(date +%s)
 if [ "$only" != torque ]; then
 
 # SSD fingertip detector: labelled RGB frames (Pascal VOC XML, as labelImg
-# writes them) of the 10 collection subjects (2 held out for model selection),
-# scored on the 30 evaluation subjects' frames (another seed).
+# writes them) of the 10 collection subjects (2 held out for model selection)
+# in both hand looks (the skinned WebXR mesh and the capsule hands: issue 20),
+# scored on the 30 evaluation subjects' frames (another seed), mesh hands first,
+# the capsule look as a further set.
 images_collection="$bin sim images --subjects collection --repeats 5 --every 10 --seed 3 --out target/data/images-collection"
+images_collection_mesh="$bin sim images --subjects collection --repeats 5 --every 10 --seed 3 --hands mesh --out target/data/images-collection-mesh"
 images_evaluation="$bin sim images --subjects evaluation --repeats 1 --every 15 --seed 4 --out target/data/images-evaluation"
-rm -rf target/data/images-collection target/data/images-evaluation
+images_evaluation_mesh="$bin sim images --subjects evaluation --repeats 1 --every 15 --seed 4 --hands mesh --out target/data/images-evaluation-mesh"
+rm -rf target/data/images-collection target/data/images-collection-mesh \
+    target/data/images-evaluation target/data/images-evaluation-mesh
 $images_collection
+$images_collection_mesh
 $images_evaluation
+$images_evaluation_mesh
 "$venv/bin/python" training/train_ssd.py \
-    --train target/data/images-collection --eval target/data/images-evaluation \
+    --train target/data/images-collection-mesh,target/data/images-collection \
+    --eval target/data/images-evaluation-mesh --extra-eval capsules=target/data/images-evaluation \
     --out models/fingertip_ssd.onnx --golden tests/fixtures/fingertip_ssd_golden.json \
-    --val-subjects collection-08,collection-09 --epochs "${SSD_EPOCHS:-20}" --seed 11 --threads 1 \
-    --command "${images_collection#"$bin "} ; ${images_evaluation#"$bin "}"
+    --val-subjects collection-08,collection-09 --epochs "${SSD_EPOCHS:-16}" --seed 11 --threads "${SSD_THREADS:-2}" \
+    --command "${images_collection#"$bin "} ; ${images_collection_mesh#"$bin "} ; ${images_evaluation#"$bin "} ; ${images_evaluation_mesh#"$bin "}"
 echo "make_models: SSD detector done in $(( $(date +%s) - t1 )) s"
 fi
 

@@ -875,9 +875,10 @@ def write_markdown(path, card):
                                for z in fm["sizes_px_w_h_or_w_h_dx_dy"]))
     d = card["data"]
     lines += [
-        f"- Data: `{d['command']}`; {d['train_images']} training images, {d['held_out_images']} of held-out "
-        f"subjects {', '.join(d['held_out_subjects']) or '(by file name)'} (model selection), "
-        f"{d['evaluation_images']} of the 30 evaluation subjects (never trained on). Pascal VOC XML as labelImg "
+        f"- Data: `{d['command']}`; {d['train_images']} training images (`{d['train']}`), {d['held_out_images']} "
+        f"of held-out subjects {', '.join(d['held_out_subjects']) or '(by file name)'} (model selection), "
+        f"{d['evaluation_images']} of the 30 evaluation subjects (`{d['evaluation']}`, never trained on; the "
+        "\"evaluation subjects\" rows below). Pascal VOC XML as labelImg "
         "writes it: a lab's labelImg folder trains the same way.",
         f"- Training: `{card['command']}`; {t['epochs']} epochs (best {t['best_epoch']}), {t['optimiser']} lr "
         f"{t['lr']}, batch {t['batch']}, seed {t['seed']}; {t['loss']}; augmentation: {t['augmentation']}; "
@@ -921,7 +922,7 @@ def write_markdown(path, card):
     lines += ["", f"Golden fixture: `{card['golden']['file']}` (ONNX Runtime outputs of three evaluation images; "
               f"ONNX Runtime vs torch max |diff| {card['golden']['onnxruntime_vs_torch_max_abs_diff']:.1e}).", "",
               "Limits: trained on the simulator's renders (one eye-in-hand camera pose family, three object kinds, "
-              "synthetic hands); a real camera needs labelled images of its own (labelImg), trained the same way. "
+              "synthetic hands: the renderer's capsule hand and its skinned WebXR mesh); a real camera needs labelled images of its own (labelImg), trained the same way. "
               "Most missed fingertips are small: under 8 px on a side (far fingers seen side-on, about 10x6 px).", ""]
     with open(path, "w") as f:
         f.write("\n".join(lines))

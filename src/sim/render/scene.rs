@@ -224,7 +224,7 @@ pub struct HandModel {
     /// The subject's hand size relative to the nominal one.
     pub scale: f64,
     /// Receives with the right hand (drawn so with the mesh look; the
-    /// capsule hand is always the left one, as the shipped SSD learned).
+    /// capsule hand is always the left one, as it always was).
     pub right_handed: bool,
 }
 
@@ -430,7 +430,7 @@ impl Curve {
 /// What the receiver's hand is made of in the picture.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
 pub enum HandLook {
-    /// Capsule phalanges and a box palm: what the shipped SSD learned from.
+    /// Capsule phalanges and a box palm: the first look, half the shipped SSD's training frames.
     #[default]
     Capsules,
     /// The WebXR generic hand, a skinned mesh (`render::mesh`), its
