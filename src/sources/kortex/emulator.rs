@@ -148,8 +148,7 @@ impl Emulator {
         faults: Faults,
         joints: Joints,
     ) -> std::io::Result<Emulator> {
-        let any = SocketAddr::from(([127, 0, 0, 1], 0));
-        Self::spawn_on(any, any, username, password, faults, joints)
+        Self::spawn_with(username, password, faults, joints, || ())
     }
 
     /// As [`Emulator::spawn`], `on_feedback_thread` run first on the
