@@ -2,7 +2,7 @@
 # Regenerates the training data and the shipped models from seeds:
 #   training/make_models.sh            (torque CNN with its leave-factor-out runs
 #                                       about 4 minutes on a 2-core machine, the SSD
-#                                       detector about 50 more;
+#                                       detector about 75 more;
 #                                       plus torch's install the first time)
 # Data goes to target/data/, models to models/ (with their cards), golden
 # fixtures to tests/fixtures/. The venv is target/train-venv (VENV= overrides).
@@ -71,7 +71,7 @@ if [ "$only" != torque ]; then
 # scored on the 30 evaluation subjects' frames (another seed), mesh hands first,
 # the capsule look as a further set.
 images_collection="$bin sim images --subjects collection --repeats 5 --every 10 --seed 3 --out target/data/images-collection"
-images_collection_mesh="$bin sim images --subjects collection --repeats 5 --every 10 --seed 3 --hands mesh --out target/data/images-collection-mesh"
+images_collection_mesh="$bin sim images --subjects collection --repeats 7 --every 10 --seed 3 --hands mesh --out target/data/images-collection-mesh"
 images_evaluation="$bin sim images --subjects evaluation --repeats 1 --every 15 --seed 4 --out target/data/images-evaluation"
 images_evaluation_mesh="$bin sim images --subjects evaluation --repeats 1 --every 15 --seed 4 --hands mesh --out target/data/images-evaluation-mesh"
 rm -rf target/data/images-collection target/data/images-collection-mesh \
@@ -84,7 +84,7 @@ $images_evaluation_mesh
     --train target/data/images-collection-mesh,target/data/images-collection \
     --eval target/data/images-evaluation-mesh --extra-eval capsules=target/data/images-evaluation \
     --out models/fingertip_ssd.onnx --golden tests/fixtures/fingertip_ssd_golden.json \
-    --val-subjects collection-08,collection-09 --epochs "${SSD_EPOCHS:-16}" --seed 11 --threads "${SSD_THREADS:-2}" \
+    --val-subjects collection-08,collection-09 --epochs "${SSD_EPOCHS:-18}" --seed 11 --threads "${SSD_THREADS:-2}" \
     --command "${images_collection#"$bin "} ; ${images_collection_mesh#"$bin "} ; ${images_evaluation#"$bin "} ; ${images_evaluation_mesh#"$bin "}"
 echo "make_models: SSD detector done in $(( $(date +%s) - t1 )) s"
 fi
