@@ -6,7 +6,7 @@
 //! printed against their budgets but never fail (a figure the machine sets
 //! more than our code: CI judges the share our code adds instead).
 //!
-//! Given several runs (`ci.sh` adds a second when the first has a stage past
+//! Given several runs (`ci.sh` adds one, up to three, while a stage is past
 //! its limit), each stage is judged on its best run, the lowest figure (every
 //! budget is an upper bound), and the table shows each run's figure.
 //!

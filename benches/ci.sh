@@ -12,11 +12,12 @@
 #   kortex_poll: the Kortex base emulator polled at 1 kHz, 10 s (60 long),
 #     half of it a bare 1 kHz loop: the machine's timer floor;
 #   budgets: the summary table; fails only past budget x factor.
-# A stage past its limit gets one more run of the whole suite, and each stage
-# is judged on the better of its two runs: a regression of our code is past
-# the line in both, a slow spell of this shared VM (stop 26's CI: the torque
-# CNN at 168 us beside 89 us for the same network, releases 22 % late) seldom
-# lasts two runs. Both runs' figures are printed.
+# A stage past its limit gets another run of the whole suite (at most three
+# in all), and each stage is judged on its best run: a regression of our
+# code is past the line in every run, a slow spell of this shared VM (stop
+# 26's CI: the torque CNN at 168 us beside 89 us for the same network,
+# releases 22 % late; a quiet fresh-clone run on 2026-12-20: 141 us against
+# 75-90 us that morning) seldom lasts three. Every run's figures are printed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=target/bench-ci
@@ -49,10 +50,14 @@ suite() {
     unset CRITERION_HOME
 }
 
-suite "$out/run-1"
-if cargo bench --locked --quiet "${profile[@]}" --bench budgets -- "$out/run-1"; then
-    exit 0
-fi
-echo "benchmarks: a stage is past its limit; the whole suite once more, each stage judged on its better run"
-suite "$out/run-2"
-cargo bench --locked --quiet "${profile[@]}" --bench budgets -- "$out/run-1" "$out/run-2"
+# Up to three runs: each stage is judged on its best run so far.
+runs=()
+for n in 1 2 3; do
+    [ "$n" = 1 ] || echo "benchmarks: a stage is past its limit; run $n of the whole suite, each stage judged on its best run"
+    suite "$out/run-$n"
+    runs+=("$out/run-$n")
+    if cargo bench --locked --quiet "${profile[@]}" --bench budgets -- "${runs[@]}"; then
+        exit 0
+    fi
+done
+exit 1
