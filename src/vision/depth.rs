@@ -4,9 +4,16 @@
 //! [i, i + 1)); the depth image is aligned to colour and may be another
 //! size with its intrinsics scaled alike (the simulator renders it at half
 //! size, see `camera::Intrinsics::scaled`), so a box maps to depth
-//! pixels by the size ratio alone. The depth is the median of the valid
-//! pixels inside: it ignores holes (0, NaN) and the background showing
-//! round a small fingertip as long as the tip covers most of its box.
+//! pixels by the size ratio alone. Holes (0, NaN) are never readings.
+//!
+//! The object's depth is the median of its box's readings. A fingertip's
+//! is the median of the *nearest cluster* that holds a fair share of its
+//! box's readings ([`nearest_cluster`]): a fingertip is in front of what
+//! shows round it, and at the object's edge a tip's box is often more
+//! background than finger (a 6 px box is 3 depth pixels wide at half
+//! size), where a median reads the wall behind. On the training subjects'
+//! SSD boxes (mesh hands) the median was off by over 10 cm for 3.2 % of the
+//! tips, the cluster for 0.1 % (README, "Fingertip depth").
 
 use nalgebra::Vector3;
 
@@ -62,6 +69,20 @@ impl DepthEstimator {
     /// `color_w` x `color_h` image; `None` when no pixel has a reading or
     /// the depth frame fails [`DepthFrame::check`].
     pub fn box_depth(&mut self, depth: &DepthFrame, color_w: u32, color_h: u32, b: &PixelBox) -> Option<f32> {
+        self.read(depth, color_w, color_h, b)?;
+        median(&mut self.scratch)
+    }
+
+    /// A fingertip's depth (m): the median of the [`nearest_cluster`] of
+    /// the valid pixels under its box; `None` as for [`Self::box_depth`].
+    pub fn tip_depth(&mut self, depth: &DepthFrame, color_w: u32, color_h: u32, b: &PixelBox) -> Option<f32> {
+        self.read(depth, color_w, color_h, b)?;
+        nearest_cluster(&mut self.scratch, TIP_CLUSTER_GAP_M, TIP_CLUSTER_SHARE)
+    }
+
+    /// Fills the scratch with the box's valid readings; `None` when the
+    /// frame is malformed or the box misses the image.
+    fn read(&mut self, depth: &DepthFrame, color_w: u32, color_h: u32, b: &PixelBox) -> Option<()> {
         // Cheap next to the median; keeps a malformed frame from indexing out.
         depth.check().ok()?;
         let [x0, x1, y0, y1] = depth_window(b, color_w, color_h, depth)?;
@@ -80,8 +101,44 @@ impl DepthEstimator {
                 }
             }
         }
-        median(&mut self.scratch)
+        Some(())
     }
+}
+
+/// Readings closer than this (m) to their neighbour, in depth order, are
+/// one surface: well above a depth camera's noise at arm's length (a few
+/// mm) and below the gap between a hand at the object and the room.
+pub const TIP_CLUSTER_GAP_M: f32 = 0.05;
+
+/// The share of a box's readings the nearest cluster must hold to be the
+/// tip: a fifth, so that an edge pixel or a speck of noise in front is
+/// not the tip, while a sliver of finger over the wall is.
+pub const TIP_CLUSTER_SHARE: f32 = 0.2;
+
+/// The median of the nearest cluster of `v` (sorted in place; clusters
+/// split where consecutive readings differ by more than `gap`) holding at
+/// least `share` of the readings and at least two; the median of all when
+/// no cluster does (a single reading is its own median). `None` when
+/// empty. No allocation: it sorts the caller's buffer.
+pub fn nearest_cluster(v: &mut [f32], gap: f32, share: f32) -> Option<f32> {
+    let n = v.len();
+    if n == 0 {
+        return None;
+    }
+    v.sort_unstable_by(f32::total_cmp);
+    let need = ((share * n as f32).ceil() as usize).max(2);
+    let mut start = 0;
+    while start < n {
+        let mut end = start + 1;
+        while end < n && v[end] - v[end - 1] <= gap {
+            end += 1;
+        }
+        if end - start >= need {
+            return median(&mut v[start..end]);
+        }
+        start = end;
+    }
+    median(v)
 }
 
 /// Median of finite values (reorders them); the mean of the two middle

@@ -147,7 +147,7 @@ impl GraspStage {
                 DetClass::Finger => FingertipClass::Finger,
                 DetClass::Object => continue,
             };
-            let z = self.depth.box_depth(depth, color_w, color_h, &d.bbox);
+            let z = self.depth.tip_depth(depth, color_w, color_h, &d.bbox);
             if let (Some(o), Some(front)) = (object, front) {
                 tally.add(class, tip_counts(&d.bbox, z, &o.bbox, front, &self.params));
             }

@@ -7,7 +7,7 @@ use proptest::prelude::*;
 
 use super::card::{load_card, parse_card};
 use super::decode::{decode_box, iou, nms};
-use super::depth::{box_centre_px, deproject, depth_window, median};
+use super::depth::{box_centre_px, deproject, depth_window, median, nearest_cluster};
 use super::grasp::{tip_counts, LATERAL_MARGIN};
 use super::*;
 use crate::config::{parse, DEFAULT_CONFIG_NAME, DEFAULT_CONFIG_TOML};
@@ -635,6 +635,36 @@ fn a_large_box_is_read_on_a_sub_grid_that_fits_the_scratch() {
 }
 
 #[test]
+fn a_tip_sliver_over_the_wall_reads_the_finger_not_the_wall() {
+    // The finger fills one column of three, the wall the rest (and a hole).
+    let mm = mm_bytes(&[350, 2000, 2000, 350, 2000, 2000, 350, 2000, 0]);
+    let depth = DepthFrame::mono16_le(3, 3, &mm);
+    let mut est = DepthEstimator::new(16);
+    let b = pb([0.0, 0.0, 3.0, 3.0]);
+    assert_eq!(est.box_depth(&depth, 3, 3, &b), Some(2.0), "the median reads the wall");
+    assert_eq!(est.tip_depth(&depth, 3, 3, &b), Some(0.35));
+    assert_eq!(est.capacity(), 16, "no growth");
+}
+
+#[test]
+fn the_nearest_cluster_needs_a_fair_share_of_the_readings() {
+    let (gap, share) = (0.05, 0.2);
+    // A speck in front (1 of 11) is not the tip.
+    let mut v = [0.2, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5];
+    assert_eq!(nearest_cluster(&mut v, gap, share), Some(0.5));
+    // Two near readings of ten are a fifth: they are.
+    let mut v = [2.0, 0.34, 2.0, 2.0, 0.36, 2.0, 2.0, 2.0, 2.0, 2.0];
+    assert!(close(nearest_cluster(&mut v, gap, share).unwrap(), 0.35, 1e-6));
+    // Steps within the gap are one surface, however deep it runs.
+    let mut v = [0.42, 2.0, 0.30, 0.38, 0.34];
+    assert!(close(nearest_cluster(&mut v, gap, share).unwrap(), 0.36, 1e-6));
+    // No cluster of two: the median of all; one reading is itself.
+    assert_eq!(nearest_cluster(&mut [0.7, 0.3, 0.5], gap, share), Some(0.5));
+    assert_eq!(nearest_cluster(&mut [0.4], gap, share), Some(0.4));
+    assert_eq!(nearest_cluster(&mut [], gap, share), None);
+}
+
+#[test]
 fn a_projected_point_deprojects_back() {
     let k = Camera::default_320x180().color;
     for p in [V3::new(0.0, 0.0, 0.3), V3::new(0.05, -0.04, 0.35), V3::new(-0.2, 0.1, 1.2)] {
@@ -712,6 +742,29 @@ fn tips_inside_the_slab_grasp_and_in_front_or_behind_do_not() {
     // One tip behind: the other three (with the thumb) still grasp.
     assert!(judge(&all, &[330, 330, 330, 450]).grasped);
     assert!(!judge(&all, &[450, 330, 330, 330]).grasped, "the thumb is out of the slab");
+}
+
+#[test]
+fn tips_that_are_slivers_over_the_wall_still_count() {
+    // Each tip fills one of its box's four depth columns, the wall the
+    // rest: a median would read 2 m; the nearest cluster reads the tip.
+    let dets = hand(true, 3, 0.0);
+    let slivers = |mm: u16| -> Vec<([f32; 4], u16)> {
+        dets.iter()
+            .skip(1)
+            .map(|d| ([d.bbox.x_min, d.bbox.y_min, d.bbox.x_min + 2.0, d.bbox.y_max], mm))
+            .collect()
+    };
+    for (mm, grasped) in [(330, true), (450, false)] {
+        let depth = mm_bytes(&depth_scene(&slivers(mm)));
+        let v = stage()
+            .verdict(&dets, 320, 180, &DepthFrame::mono16_le(160, 90, &depth), Timestamp::ZERO)
+            .unwrap();
+        assert_eq!(v.grasped, grasped, "slivers at {mm} mm");
+        for t in v.fingertips() {
+            assert!((t.position_m.unwrap()[2] - f64::from(mm) / 1000.0).abs() < 1e-6, "{t:?}");
+        }
+    }
 }
 
 #[test]
