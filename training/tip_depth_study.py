@@ -22,10 +22,8 @@ split where neighbours differ by more than 5 cm, the median of the nearest
 cluster with at least a fifth of the readings and at least two), and the 25th
 percentile for comparison.
 
---flying P is a second depth sensor (a shift: the renderer's depth drops
-edge pixels, real stereo cameras also smear them): each valid pixel beside a
-jump of over 2 cm becomes, with probability P, a "flying pixel" at a uniform
-blend of its depth and its farthest neighbour's.
+A second depth sensor: render the sets again with `--depth-sensor
+flying-pixels` (sim images) and pass those folders.
 """
 
 import argparse
@@ -67,18 +65,6 @@ def readings(depth_m, box, width, height):
     return v[v > 0]
 
 
-def add_flying_pixels(depth_m, p, rng):
-    """Edge pixels smeared toward their farthest 4-neighbour (see --flying)."""
-    d = np.pad(depth_m, 1, mode="edge")
-    c = d[1:-1, 1:-1]
-    neighbours = np.stack([d[:-2, 1:-1], d[2:, 1:-1], d[1:-1, :-2], d[1:-1, 2:]])
-    far = np.where(neighbours > 0, neighbours, c).max(0)
-    edge = (c > 0) & (far - c > 0.02) & (rng.random(c.shape) < p)
-    out = c.copy()
-    out[edge] = c[edge] + rng.random(int(edge.sum())) * (far[edge] - c[edge])
-    return out
-
-
 def nearest_cluster(v, gap=GAP_M, share=SHARE):
     s = np.sort(v)
     need = max(2, math.ceil(share * len(s)))
@@ -100,7 +86,6 @@ def main():
     ap.add_argument("sets", nargs="+", help="image set folders (handover sim images --out)")
     ap.add_argument("--every", type=int, default=1, help="every K-th frame of each set")
     ap.add_argument("--truth", action="store_true", help="the labelled boxes instead of the SSD's")
-    ap.add_argument("--flying", type=float, default=0.0, metavar="P", help="flying pixels (a second sensor)")
     ap.add_argument("--model", default=os.path.join(ROOT, "models", "fingertip_ssd.onnx"))
     ap.add_argument("--config", default=os.path.join(ROOT, "config.toml"))
     args = ap.parse_args()
@@ -116,7 +101,6 @@ def main():
         sess = ort.InferenceSession(args.model, providers=["CPUExecutionProvider"])
         threshold = 0.5
 
-    rng = np.random.default_rng(5)
     print("| set | boxes | tips | estimator | within 2 cm | over 10 cm too far | over 2 cm too near |")
     print("|---|---|---|---|---|---|---|")
     for folder in args.sets:
@@ -144,8 +128,6 @@ def main():
             if not boxes:
                 continue
             depth_m = np.asarray(Image.open(os.path.join(folder, "depth", name + ".png"))).astype(np.float32) / 1000
-            if args.flying > 0:
-                depth_m = add_flying_pixels(depth_m, args.flying, rng)
             for tip in TIPS:
                 x, y, z = (float(r[f"{tip}_{a}"]) for a in "xyz")
                 u, v = fx * x / z + cx, fy * y / z + cy
@@ -165,8 +147,7 @@ def main():
         for k, e in errors.items():
             e = np.array(e)
             print(
-                f"| {os.path.basename(folder.rstrip('/'))}{f', flying {args.flying:g}' if args.flying else ''} "
-                f"| {'labelled' if args.truth else 'SSD'} | {n_tips} | {k} "
+                f"| {os.path.basename(folder.rstrip('/'))} | {'labelled' if args.truth else 'SSD'} | {n_tips} | {k} "
                 f"| {np.mean(np.abs(e) <= 0.02):.1%} | {np.mean(e > 0.10):.1%} | {np.mean(e < -0.02):.1%} |"
             )
 

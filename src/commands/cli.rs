@@ -11,7 +11,7 @@ use super::output::OutputForm;
 use crate::app::AppError;
 use crate::config::{SimWorld, SubjectGroup};
 use crate::domain::{ActionClass, FusionMode};
-use crate::sim::render::scene::HandLook;
+use crate::sim::render::scene::{DepthSensor, HandLook};
 use crate::sim::world::Factor;
 
 /// Real-time robot-to-human object handover controller (Kinova Gen3 + Schunk SDH).
@@ -280,6 +280,9 @@ pub enum SimCommand {
         /// The receivers' hands in the rendered frames (with --frames).
         #[arg(long, value_enum, default_value = "capsules")]
         hands: HandLook,
+        /// How the rendered depth camera fails at occlusion borders (with --frames).
+        #[arg(long, value_enum, default_value = "dropouts")]
+        depth_sensor: DepthSensor,
     },
     /// Render image training sets: images/NAME.png (RGB), images/NAME.xml
     /// (Pascal VOC as labelImg writes it: thumb_tip, finger_tip, object),
@@ -308,6 +311,9 @@ pub enum SimCommand {
         /// The receivers' hands.
         #[arg(long, value_enum, default_value = "capsules")]
         hands: HandLook,
+        /// How the rendered depth camera fails at occlusion borders.
+        #[arg(long, value_enum, default_value = "dropouts")]
+        depth_sensor: DepthSensor,
         /// Folder to write into.
         #[arg(long, short)]
         out: PathBuf,
@@ -548,9 +554,21 @@ pub fn dispatch(command: Command) -> Result<(), AppError> {
             world,
             shifted,
             hands,
+            depth_sensor,
         }) => {
             let world = if shifted { SimWorld::Shifted } else { world };
-            super::sim_session(config, subjects, repeats, seed, out, frames, trials, world, hands)
+            super::sim_session(
+                config,
+                subjects,
+                repeats,
+                seed,
+                out,
+                frames,
+                trials,
+                world,
+                hands,
+                depth_sensor,
+            )
         }
         Command::Sim(SimCommand::Images {
             subjects,
@@ -560,12 +578,13 @@ pub fn dispatch(command: Command) -> Result<(), AppError> {
             sample,
             force,
             hands,
+            depth_sensor,
             out,
             config,
         }) => super::sim_images(
             config,
             subjects,
-            super::ImageArgs { repeats, every, seed, sample, force, hands },
+            super::ImageArgs { repeats, every, seed, sample, force, hands, depth_sensor },
             out,
         ),
         Command::Sim(SimCommand::Judge {

@@ -262,6 +262,7 @@ pub fn sim_session(
     trials: Option<u32>,
     world_name: config::SimWorld,
     hands: crate::sim::render::scene::HandLook,
+    depth_sensor: crate::sim::render::scene::DepthSensor,
 ) -> Result<(), AppError> {
     use crate::sim::receiver::Subject;
     use crate::sim::render::scene::{ObjectChoice, Renderer};
@@ -280,8 +281,11 @@ pub fn sim_session(
         session.trials.truncate(n as usize);
     }
     let camera = crate::sim::render::Camera::from_config(&c.camera);
-    let renderer =
-        Renderer { hands, ..Renderer::new(camera, seed, ObjectChoice::PerTrial, c.object.mass_kg) };
+    let renderer = Renderer {
+        hands,
+        depth_sensor,
+        ..Renderer::new(camera, seed, ObjectChoice::PerTrial, c.object.mass_kg)
+    };
     let dump_frames =
         frames.then_some(crate::dump::session::DumpFrames { renderer: &renderer, threads: RENDER_THREADS });
     let bar = frames.then(|| {
@@ -338,6 +342,7 @@ pub struct ImageArgs {
     pub sample: bool,
     pub force: bool,
     pub hands: crate::sim::render::scene::HandLook,
+    pub depth_sensor: crate::sim::render::scene::DepthSensor,
 }
 
 /// `handover sim images`: a rendered image training set.
@@ -361,6 +366,7 @@ pub fn sim_images(
     let camera = crate::sim::render::Camera::from_config(&c.camera);
     let renderer = Renderer {
         hands: a.hands,
+        depth_sensor: a.depth_sensor,
         ..Renderer::new(camera, a.seed, ObjectChoice::PerTrial, c.object.mass_kg)
     };
     let (frames, kinds) = if a.sample {

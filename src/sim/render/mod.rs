@@ -315,12 +315,24 @@ pub struct Sensor {
     /// Probability that a pixel on a depth edge (a neighbour over 2 cm
     /// away) is missing, as stereo matching fails at occlusion borders.
     pub edge_dropout: f64,
+    /// Probability that an edge pixel that is not missing is a *flying
+    /// pixel* instead: a uniform blend of its depth and that of the
+    /// neighbour across the largest jump, as stereo and time-of-flight
+    /// cameras smear occlusion borders. 0 draws nothing (the frames are
+    /// those of a sensor without the effect, bit for bit).
+    pub flying_pixels: f64,
 }
 
 impl Sensor {
     /// Ideal: no noise, no blur, no dropouts (tests).
-    pub const IDEAL: Sensor =
-        Sensor { color_noise: 0.0, blur: false, depth_noise_per_m2: 0.0, dropout: 0.0, edge_dropout: 0.0 };
+    pub const IDEAL: Sensor = Sensor {
+        color_noise: 0.0,
+        blur: false,
+        depth_noise_per_m2: 0.0,
+        dropout: 0.0,
+        edge_dropout: 0.0,
+        flying_pixels: 0.0,
+    };
 }
 
 /// Everything one frame shows.
@@ -354,6 +366,7 @@ impl Frame {
 /// RNG streams of one frame.
 const STREAM_COLOR_NOISE: u64 = 0xC010;
 const STREAM_DEPTH_NOISE: u64 = 0xDE97;
+const STREAM_DEPTH_FLYING: u64 = 0xF1E5;
 
 /// Nearest hit per pixel: depth (m, infinite = backdrop) and primitive.
 struct Cast {
@@ -510,6 +523,9 @@ fn depth(scene: &Scene, camera: &Camera, seed: u64, index: u64) -> Vec<u16> {
     }
     let s = &scene.sensor;
     let mut r = SplitMix64::at(seed, STREAM_DEPTH_NOISE, index);
+    // Its own stream, drawn only when the effect is on: without it every
+    // frame renders as before, and with it no other draw moves.
+    let mut rf = (s.flying_pixels > 0.0).then(|| SplitMix64::at(seed, STREAM_DEPTH_FLYING, index));
     let mut out = vec![0u16; w * h];
     for j in 0..h {
         for i in 0..w {
@@ -517,18 +533,33 @@ fn depth(scene: &Scene, camera: &Camera, seed: u64, index: u64) -> Vec<u16> {
             let zm = z[px];
             // Drawn for every pixel, so one pixel's draws never depend on another's.
             let (g, u_drop, u_edge) = (fast_gaussian(&mut r), r.uniform(), r.uniform());
+            let (u_fly, u_blend) = rf.as_mut().map_or((1.0, 0.0), |rf| (rf.uniform(), rf.uniform()));
             if !(zm >= camera.min_depth_m && zm <= camera.max_depth_m) || u_drop < s.dropout {
                 continue;
             }
-            let edge = [
+            let neighbours = [
                 (i > 0, px.wrapping_sub(1)),
                 (i + 1 < w, px + 1),
                 (j > 0, px.wrapping_sub(w)),
                 (j + 1 < h, px + w),
-            ]
-            .into_iter()
-            .any(|(ok, q)| ok && (z[q] - zm).abs() > 0.02);
+            ];
+            let edge = neighbours.iter().any(|&(ok, q)| ok && (z[q] - zm).abs() > 0.02);
             if edge && u_edge < s.edge_dropout {
+                continue;
+            }
+            let zm = if edge && u_fly < s.flying_pixels {
+                // Toward the neighbour across the largest jump that has a
+                // depth (none: the pixel stays).
+                let jump = neighbours
+                    .iter()
+                    .filter(|&&(ok, q)| ok && z[q] > 0.0)
+                    .map(|&(_, q)| z[q] - zm)
+                    .fold(0.0f64, |a, d| if d.abs() > a.abs() { d } else { a });
+                zm + u_blend * jump
+            } else {
+                zm
+            };
+            if !(zm >= camera.min_depth_m && zm <= camera.max_depth_m) {
                 continue;
             }
             let noisy = zm + s.depth_noise_per_m2 * zm * zm * g;
@@ -627,6 +658,61 @@ mod tests {
         assert!(close(k.fx, 1297.67 / 4.0, 1e-9) && close(k.cy, (238.28 + 0.5) / 4.0 - 0.5, 1e-9));
         let (u, v) = k.project(&(k.ray(17, 99) * 0.7)).unwrap();
         assert!(close(u, 17.0, 1e-9) && close(v, 99.0, 1e-9));
+    }
+
+    #[test]
+    fn flying_pixels_blend_edge_pixels_across_the_jump_and_touch_nothing_else() {
+        // A sphere 0.5 m away before a wall at 2 m: no noise, no dropouts,
+        // so the sensor without the effect reads the true depth.
+        let camera = Camera::default_320x180();
+        let ball = Primitive {
+            shape: Shape::Sphere { c: V3::new(0.0, 0.0, 0.5), r: 0.05 },
+            albedo: [0.8; 3],
+            id: 1,
+        };
+        let light = Light { to_light: -V3::z(), intensity: 0.7, ambient: 0.3 };
+        let scene = |flying_pixels| Scene {
+            prims: vec![ball],
+            backdrop: Backdrop::plain([0.5; 3], 2.0),
+            light,
+            sensor: Sensor { flying_pixels, ..Sensor::IDEAL },
+        };
+        let truth = render(&scene(0.0), &camera, 7, 3);
+        let flying = render(&scene(1.0), &camera, 7, 3);
+        assert_eq!(truth.rgb, flying.rgb, "colour untouched");
+        let (w, h) = (camera.depth.width as usize, camera.depth.height as usize);
+        let mut changed = 0;
+        for j in 0..h {
+            for i in 0..w {
+                let at = |i: usize, j: usize| f64::from(truth.depth_mm[j * w + i]);
+                let own = at(i, j);
+                let mut near = vec![own];
+                if i > 0 {
+                    near.push(at(i - 1, j));
+                }
+                if i + 1 < w {
+                    near.push(at(i + 1, j));
+                }
+                if j > 0 {
+                    near.push(at(i, j - 1));
+                }
+                if j + 1 < h {
+                    near.push(at(i, j + 1));
+                }
+                // 2 cm is the renderer's edge, on depths before rounding.
+                let maybe_edge = near.iter().any(|&d| (d - own).abs() > 18.0);
+                let got = f64::from(flying.depth_mm[j * w + i]);
+                if !maybe_edge {
+                    assert_eq!(got, own, "pixel {i},{j} is off the edge");
+                    continue;
+                }
+                let (lo, hi) = near.iter().fold((own, own), |(lo, hi), &d| (lo.min(d), hi.max(d)));
+                assert!(got >= lo - 1.0 && got <= hi + 1.0, "pixel {i},{j}: {got} outside {lo}..{hi}");
+                changed += usize::from((got - own).abs() > 1.0);
+            }
+        }
+        // Both sides of the ball's rim (about 2 x 110 pixels) blend.
+        assert!(changed > 100, "{changed} pixels blended");
     }
 
     #[test]

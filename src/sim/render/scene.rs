@@ -438,6 +438,28 @@ pub enum HandLook {
     Mesh,
 }
 
+/// How the rendered depth camera fails at occlusion borders.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum DepthSensor {
+    /// Half the pixels on a depth edge read nothing (stereo matching
+    /// fails there): every figure before the second sensor, and training.
+    #[default]
+    Dropouts,
+    /// The same, and half of the edge pixels left are flying pixels, a
+    /// blend of the depths on either side (`Sensor::flying_pixels`): a
+    /// second sensor model, for evaluations under shift.
+    FlyingPixels,
+}
+
+impl DepthSensor {
+    fn flying_pixels(self) -> f64 {
+        match self {
+            DepthSensor::Dropouts => 0.0,
+            DepthSensor::FlyingPixels => 0.5,
+        }
+    }
+}
+
 /// The hand's solids (object frame, relative to the object's centre) and
 /// the five tip points (ends of the distal phalanges).
 fn hand_prims(
@@ -953,6 +975,8 @@ pub struct Renderer {
     pub weight_n: f64,
     /// What the receivers' hands are made of.
     pub hands: HandLook,
+    /// How the depth camera fails at occlusion borders.
+    pub depth_sensor: DepthSensor,
 }
 
 const STREAM_TRIAL: u64 = 0x7A1A;
@@ -966,6 +990,7 @@ impl Renderer {
             objects,
             weight_n: object_mass_kg * crate::arm::GRAVITY_MPS2,
             hands: HandLook::Capsules,
+            depth_sensor: DepthSensor::Dropouts,
         }
     }
 
@@ -1041,6 +1066,7 @@ impl Renderer {
             depth_noise_per_m2: 0.0025,
             dropout: 0.01,
             edge_dropout: 0.5,
+            flying_pixels: self.depth_sensor.flying_pixels(),
         };
         (backdrop, light, sensor)
     }
