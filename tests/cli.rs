@@ -276,6 +276,43 @@ fn sim_session_writes_a_replayable_dump() {
 }
 
 #[test]
+fn the_second_depth_sensor_changes_depth_only() {
+    // The sample set (six frames) with each depth sensor: the same colour
+    // and labels; flying pixels move depth pixels in every frame, and the
+    // default renders the committed sample (docs/sim-samples) bit for bit.
+    let dir = tempfile::tempdir().unwrap();
+    let render = |name: &str, extra: &[&str]| {
+        let out_dir = dir.path().join(name);
+        let mut args = vec!["sim", "images", "--sample", "--out", out_dir.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        let out = handover(&args);
+        assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+        out_dir
+    };
+    let default = render("dropouts", &[]);
+    let flying = render("flying", &["--depth-sensor", "flying-pixels"]);
+    let read = |d: &Path, f: &str| std::fs::read(d.join(f)).unwrap();
+    assert_eq!(read(&default, "index.csv"), read(&flying, "index.csv"));
+    let mut names: Vec<_> =
+        std::fs::read_dir(default.join("depth")).unwrap().map(|e| e.unwrap().file_name()).collect();
+    names.sort();
+    assert_eq!(names.len(), 6);
+    for n in &names {
+        let n = n.to_str().unwrap();
+        assert_eq!(
+            read(&default, &format!("images/{n}")),
+            read(&flying, &format!("images/{n}")),
+            "{n}: colour"
+        );
+        assert_ne!(read(&default, &format!("depth/{n}")), read(&flying, &format!("depth/{n}")), "{n}: depth");
+        let committed = root().join("docs/sim-samples");
+        for f in [format!("images/{n}"), format!("depth/{n}")] {
+            assert!(read(&default, &f) == read(&committed, &f), "{f} differs from docs/sim-samples");
+        }
+    }
+}
+
+#[test]
 fn sim_windows_writes_labelled_training_windows() {
     let dir = tempfile::tempdir().unwrap();
     let out = handover(&["sim", "windows", "--repeats", "1", "--out", dir.path().to_str().unwrap()]);
