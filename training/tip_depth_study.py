@@ -52,7 +52,8 @@ def intrinsics(config_path, width, height):
         return float(re.search(rf"^{key} = ([0-9.]+)", text, re.M).group(1))
 
     sx, sy = width / num("calibration_width"), height / num("calibration_height")
-    return num("fx") * sx, num("fy") * sy, num("cx") * sx, num("cy") * sy
+    # Pixel centres at integers, as camera::Intrinsics::scaled keeps them.
+    return num("fx") * sx, num("fy") * sy, (num("cx") + 0.5) * sx - 0.5, (num("cy") + 0.5) * sy - 0.5
 
 
 def readings(depth_m, box, width, height):

@@ -12,7 +12,7 @@
 //! shows round it, and at the object's edge a tip's box is often more
 //! background than finger (a 6 px box is 3 depth pixels wide at half
 //! size), where a median reads the wall behind. On the training subjects'
-//! SSD boxes (mesh hands) the median was off by over 10 cm for 3.2 % of the
+//! SSD boxes (mesh hands) the median was off by over 10 cm for 3.0 % of the
 //! tips, the cluster for 0.1 % (README, "Fingertip depth").
 
 use nalgebra::Vector3;
