@@ -98,6 +98,8 @@ impl Tally {
 /// The judge's figures.
 #[derive(Clone, Debug, Serialize)]
 pub struct JudgeReport {
+    /// The landmark model's file name.
+    pub model: String,
     pub hands: &'static str,
     /// Rendered without the object.
     pub without_object: bool,
@@ -106,6 +108,9 @@ pub struct JudgeReport {
     /// Frames with four or more tips visible, none difficult (the hand's
     /// palm may still be hidden behind the object).
     pub tips_clear: Tally,
+    /// Frames whose hand holds the object (the ground truth's grasp): what
+    /// the landmarks backend must see for a release.
+    pub holding: Tally,
     /// Frames whose hand shows less than [`UNOCCLUDED_SHOWN`] of itself.
     pub occluded: Tally,
     /// Frames whose hand shows at least [`UNOCCLUDED_SHOWN`] of its
@@ -132,13 +137,15 @@ impl JudgeReport {
             format!("{name:<22} {:>6} {:>8.1}% {:>10}\n", t.frames, 100.0 * t.presence_share(), err)
         };
         let mut s = format!(
-            "MediaPipe hand_landmark_lite on {} hands{} (presence >= {PRESENCE}; tip error: median px, visible tips)\n",
+            "MediaPipe {} on {} hands{} (presence >= {PRESENCE}; tip error: median px, visible tips)\n",
+            self.model,
             self.hands,
             if self.without_object { ", the object left out" } else { "" }
         );
         s += &format!("{:<22} {:>6} {:>9} {:>10}\n", "frames", "n", "presence", "tip error");
         s += &row("hand in view", &self.in_view);
         s += &row("4+ tips clear", &self.tips_clear);
+        s += &row("hand holds the object", &self.holding);
         s += &row("hand < 80% shown", &self.occluded);
         s += &row("hand unoccluded", &self.unoccluded);
         for (a, t) in &self.per_action {
@@ -249,11 +256,14 @@ pub fn judge(
         HandLook::Capsules => "capsule",
         HandLook::Mesh => "mesh",
     };
+    let model_name = model.path().file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned());
     let mut report = JudgeReport {
+        model: model_name,
         hands,
         without_object: o.without_object,
         in_view: Tally::default(),
         tips_clear: Tally::default(),
+        holding: Tally::default(),
         occluded: Tally::default(),
         unoccluded: Tally::default(),
         per_action: BTreeMap::new(),
@@ -291,6 +301,9 @@ pub fn judge(
             })
             .collect();
         report.in_view.add(present, &errors);
+        if gt.grasped {
+            report.holding.add(present, &errors);
+        }
         report.per_shown.entry((shown * 5.0).floor().min(4.0) as u8).or_default().add(present, &errors);
         let tips_clear = visible.len() >= 4 && visible.iter().all(|t| !t.difficult());
         if tips_clear {

@@ -211,9 +211,8 @@ fn run_with_the_landmarks_backend_decides_on_the_simulators_session() {
     // stale-vision fault once (a hold, the safe side; seen once in three
     // fresh-clone runs). Timing belongs to `cargo bench --bench vision_latency`.
     // Never a wrong release: the bump and the push trials of these 15 s
-    // held. (The
-    // rendered hands' capsule fingers are not hands to MediaPipe's model:
-    // here it finds none, and the receiving trials hold too.)
+    // held. (Behind the object, MediaPipe's model seldom sees the rendered
+    // hands as a hand: README's judge table. Most receiving trials hold too.)
     let holds: Vec<_> = stdout.lines().filter(|l| l.contains("expected hold")).collect();
     assert!(!holds.is_empty() && holds.iter().all(|l| l.ends_with("expected hold: ok")), "{stdout}");
     assert!(std::fs::metadata(&log).unwrap().len() > 0);
@@ -252,12 +251,20 @@ fn mediapipe_judges_the_rendered_hands_against_the_ground_truth() {
         assert_eq!(fifths, r.in_view.frames);
         assert_eq!(r.occluded.frames + r.unoccluded.frames, r.in_view.frames);
         assert!(r.occluded.frames > r.unoccluded.frames, "{hands:?}");
+        // The frames that hold the object are among those in view.
+        assert!(r.holding.frames > 0 && r.holding.frames < r.in_view.frames, "{hands:?}");
+        assert!(r.text().contains("hand_landmark_lite.onnx on "), "{}", r.text());
         // Where it sees a hand, its fingertips land near the renderer's:
         // the crop, its turn and the projection agree with the ground truth.
         let err = r.in_view.median_tip_error_px().unwrap();
         assert!(err < 15.0, "{hands:?}: median tip error {err:.1} px");
-        // Both receiving hands are judged on the mesh look.
+        // Both receiving hands are judged on the mesh look. Its digits
+        // close round the object, which hides the palm: the judge sees
+        // fewer hands that hold it than hands in view. (On the capsule
+        // hand it sees more: README's judge table.)
         if hands == HandLook::Mesh {
+            let holding = r.holding.presence_share();
+            assert!(holding < share, "{hands:?}: holding {holding}, in view {share}");
             assert!(
                 r.per_hand.contains_key("left") && r.per_hand.contains_key("right"),
                 "{:?}",
