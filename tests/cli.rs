@@ -297,6 +297,7 @@ fn the_second_depth_sensor_changes_depth_only() {
         std::fs::read_dir(default.join("depth")).unwrap().map(|e| e.unwrap().file_name()).collect();
     names.sort();
     assert_eq!(names.len(), 6);
+    let committed = root().join("docs/sim-samples");
     for n in &names {
         let n = n.to_str().unwrap();
         assert_eq!(
@@ -305,7 +306,6 @@ fn the_second_depth_sensor_changes_depth_only() {
             "{n}: colour"
         );
         assert_ne!(read(&default, &format!("depth/{n}")), read(&flying, &format!("depth/{n}")), "{n}: depth");
-        let committed = root().join("docs/sim-samples");
         for f in [format!("images/{n}"), format!("depth/{n}")] {
             assert!(read(&default, &f) == read(&committed, &f), "{f} differs from docs/sim-samples");
         }
