@@ -113,13 +113,14 @@ fn main() {
         bare_turn = !bare_turn;
     }
     let slots = (elapsed * rate_hz).floor();
-    let received = source.received as f64;
+    let counts = source.counts();
+    let received = counts.received as f64;
     let (jitter, latency, bare) = (sorted(intervals_us), sorted(latency_us), sorted(bare_us));
     let p = |v: &[f64], q: f64| percentile(v, q).unwrap_or(f64::NAN);
     let excess = (p(&jitter, 0.99) - p(&bare, 0.99)).max(0.0);
     // Answered: polls that got their feedback. Slots: the 1 ms schedule's
     // (a poll that comes late skips the slots it missed).
-    let answered = 100.0 * received / (source.polls as f64).max(1.0);
+    let answered = 100.0 * received / (counts.polls as f64).max(1.0);
     let covered = 100.0 * received / slots.max(1.0);
     println!(
         "{{\"seconds_polled\":{elapsed:.1},\"rate_hz\":{rate_hz},\"scheduling\":{scheduling:?},\"slots\":{slots},\
@@ -128,8 +129,8 @@ fn main() {
          \"jitter_p50_us\":{:.1},\"jitter_p99_us\":{:.1},\"bare_jitter_p50_us\":{:.1},\"bare_jitter_p99_us\":{:.1},\
          \"jitter_p99_excess_us\":{excess:.1},\"intake_samples\":{},\
          \"intake_latency_p50_us\":{:.1},\"intake_latency_p99_us\":{:.1}}}",
-        source.polls,
-        source.frames_skipped,
+        counts.polls,
+        counts.frames_skipped,
         (100.0 - answered).max(0.0),
         (100.0 - covered).max(0.0),
         p(&jitter, 0.5),

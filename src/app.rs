@@ -273,13 +273,13 @@ pub fn live_sources(loaded: &LoadedConfig, polled_rate: bool) -> Result<LiveSour
 /// `[sources.kortex]` with its password read; an error names the setting
 /// and the configuration file.
 pub fn kortex_options(loaded: &LoadedConfig) -> Result<KortexOptions, AppError> {
-    KortexOptions::from_config(&loaded.config, &loaded.base_dir).map_err(|message| {
+    KortexOptions::from_config(&loaded.config, &loaded.base_dir).map_err(|e| {
         AppError::Config(crate::config::ConfigError::Invalid {
             file: loaded.source_name.clone(),
             key: "sources.kortex".into(),
             line: 0,
             column: 0,
-            message,
+            message: e.to_string(),
         })
     })
 }

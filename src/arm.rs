@@ -1,8 +1,8 @@
 //! Kinematics and statics of the Kinova Gen3 7-DOF arm
 //! (URDF `GEN3-7DOF-VISION_ARM_URDF_V12`).
 //!
-//! Everything here is static: forward kinematics, the end-effector geometric
-//! Jacobian, the joint torques that hold a pose against gravity, and the
+//! Everything here is static: forward kinematics, the geometric
+//! Jacobian of a point on the flange, the joint torques that hold a pose against gravity, and the
 //! joint torques that resist an external wrench. All types are fixed-size
 //! (no allocation per call). The controller uses it live (the torque
 //! features and the calibration check in `torque/`) and the simulator uses
@@ -210,23 +210,6 @@ impl Gen3 {
         Ok(Pose { joints, ee: t * self.ee_origin })
     }
 
-    /// Geometric Jacobian of the end-effector origin, base frame: rows 0–2 map
-    /// q̇ to linear velocity, rows 3–5 to angular velocity.
-    ///
-    /// # Errors
-    /// [`ArmError::NonFiniteJoint`] if any `q[i]` is not finite.
-    pub fn geometric_jacobian(&self, q: &[f64; DOF]) -> Result<SMatrix<f64, 6, DOF>, ArmError> {
-        let pose = self.forward(q)?;
-        let p = pose.ee_position();
-        let mut jac = SMatrix::<f64, 6, DOF>::zeros();
-        for i in 0..DOF {
-            let (o, z) = pose.axis(i);
-            jac.fixed_view_mut::<3, 1>(0, i).copy_from(&z.cross(&(p - o)));
-            jac.fixed_view_mut::<3, 1>(3, i).copy_from(&z);
-        }
-        Ok(jac)
-    }
-
     /// Joint torques that hold the pose against gravity on links 1–7 plus
     /// `payloads` (hand, held object) carried by the end effector.
     ///
@@ -333,6 +316,15 @@ impl Gen3 {
     }
 }
 
+/// A joint angle (or an angle difference) wrapped to [-pi, pi): the one
+/// wrap for every angle we read. Kortex reports 0..360 degrees, so a joint at
+/// 180 degrees (the Gen3's joint 3 at home) reads +pi and -pi by turns in its
+/// noise; comparisons and means go the short way round through this.
+pub fn wrap_pi(a: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    (a + PI).rem_euclid(TAU) - PI
+}
+
 fn check_q(q: &[f64; DOF]) -> Result<(), ArmError> {
     match q.iter().position(|v| !v.is_finite()) {
         Some(index) => Err(ArmError::NonFiniteJoint { index, value: q[index] }),
@@ -350,16 +342,14 @@ mod tests {
 
     const HANDOVER_POSE_DEG: [f64; DOF] = [0.0, 15.0, 180.0, 230.0, 0.0, 55.0, 90.0];
 
-    /// Deterministic SplitMix64 → uniform [lo, hi); no dev-dependency needed.
-    struct Rng(u64);
+    /// Random poses and vectors from the crate's one seeded generator.
+    struct Rng(crate::rng::SplitMix64);
     impl Rng {
+        fn seeded(seed: u64) -> Self {
+            Rng(crate::rng::SplitMix64::new(seed))
+        }
         fn next(&mut self, lo: f64, hi: f64) -> f64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^= z >> 31;
-            lo + (hi - lo) * ((z >> 11) as f64 / (1u64 << 53) as f64)
+            self.0.range(lo, hi)
         }
         fn q(&mut self) -> [f64; DOF] {
             [0; DOF].map(|_| self.next(-PI, PI))
@@ -367,6 +357,20 @@ mod tests {
         fn v3(&mut self, s: f64) -> Vector3<f64> {
             Vector3::new(self.next(-s, s), self.next(-s, s), self.next(-s, s))
         }
+    }
+
+    /// The Jacobian of the end-effector origin.
+    fn ee_jacobian(arm: &Gen3, q: &[f64; DOF]) -> SMatrix<f64, 6, DOF> {
+        arm.point_jacobian(q, &Vector3::zeros()).unwrap().1
+    }
+
+    #[test]
+    fn angles_wrap_the_short_way_round() {
+        assert_eq!(wrap_pi(PI), -PI);
+        assert!((wrap_pi(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-12);
+        assert!((wrap_pi(-0.25) + 0.25).abs() < 1e-15);
+        assert!((wrap_pi(-PI + 0.01) - (PI - 0.02) - 0.03).abs() > 6.0, "a value, not a difference");
+        assert!((wrap_pi((-PI + 0.01) - (PI - 0.02)) - 0.03).abs() < 1e-12, "a difference the short way");
     }
 
     /// Central difference of a scalar function of q, per joint.
@@ -447,7 +451,7 @@ mod tests {
     #[test]
     fn a_payload_is_linear_in_mass_and_mass_times_offset() {
         let arm = Gen3::urdf();
-        let mut rng = Rng(9);
+        let mut rng = Rng::seeded(9);
         for _ in 0..20 {
             let q = rng.q();
             let (a, b) = arm.payload_basis(&q).unwrap();
@@ -459,8 +463,6 @@ mod tests {
             let want: [f64; DOF] = std::array::from_fn(|i| direct[i] - links[i]);
             let got: [f64; DOF] = std::array::from_fn(|i| m * a[i] + m * d * b[i]);
             assert_close(&got, &want, 1e-9, "payload basis");
-            let (_, jp) = arm.point_jacobian(&q, &Vector3::zeros()).unwrap();
-            assert_eq!(jp, arm.geometric_jacobian(&q).unwrap());
         }
     }
 
@@ -487,10 +489,10 @@ mod tests {
     #[test]
     fn jacobian_linear_rows_match_finite_differences() {
         let arm = Gen3::urdf();
-        let mut rng = Rng(1);
+        let mut rng = Rng::seeded(1);
         for _ in 0..50 {
             let q = rng.q();
-            let jac = arm.geometric_jacobian(&q).unwrap();
+            let jac = ee_jacobian(&arm, &q);
             for axis in 0..3 {
                 let fd = grad(&q, |q| arm.forward(q).unwrap().ee_position()[axis]);
                 let row: [f64; DOF] = std::array::from_fn(|i| jac[(axis, i)]);
@@ -502,11 +504,11 @@ mod tests {
     #[test]
     fn jacobian_angular_rows_match_rotation_finite_differences() {
         let arm = Gen3::urdf();
-        let mut rng = Rng(2);
+        let mut rng = Rng::seeded(2);
         const H: f64 = 1e-6;
         for _ in 0..20 {
             let q = rng.q();
-            let jac = arm.geometric_jacobian(&q).unwrap();
+            let jac = ee_jacobian(&arm, &q);
             for i in 0..DOF {
                 let (mut qp, mut qm) = (q, q);
                 qp[i] += H;
@@ -525,7 +527,7 @@ mod tests {
     fn wrench_torques_match_virtual_work() {
         // Holding against F at p: tau = -d(F·p)/dq.
         let arm = Gen3::urdf();
-        let mut rng = Rng(3);
+        let mut rng = Rng::seeded(3);
         for _ in 0..50 {
             let q = rng.q();
             let force = rng.v3(20.0);
@@ -540,7 +542,7 @@ mod tests {
     fn wrench_moment_equals_jacobian_transpose() {
         // At the EE origin, tau = -Jᵀ[F; M] exactly.
         let arm = Gen3::urdf();
-        let mut rng = Rng(4);
+        let mut rng = Rng::seeded(4);
         for _ in 0..20 {
             let q = rng.q();
             let (force, moment) = (rng.v3(10.0), rng.v3(3.0));
@@ -548,7 +550,7 @@ mod tests {
             let mut w = SMatrix::<f64, 6, 1>::zeros();
             w.fixed_view_mut::<3, 1>(0, 0).copy_from(&force);
             w.fixed_view_mut::<3, 1>(3, 0).copy_from(&moment);
-            let jt = -(arm.geometric_jacobian(&q).unwrap().transpose() * w);
+            let jt = -(ee_jacobian(&arm, &q).transpose() * w);
             let want: [f64; DOF] = std::array::from_fn(|i| jt[i]);
             assert_close(&tau, &want, 1e-12, "moment");
         }
@@ -570,7 +572,7 @@ mod tests {
     #[test]
     fn gravity_torques_match_potential_gradient() {
         let arm = Gen3::urdf();
-        let mut rng = Rng(5);
+        let mut rng = Rng::seeded(5);
         for _ in 0..50 {
             let q = rng.q();
             let object = Payload { mass_kg: rng.next(0.0, 2.0), com_ee: rng.v3(0.15) };
@@ -584,7 +586,7 @@ mod tests {
     #[test]
     fn gravity_torques_equal_sum_of_weight_wrenches() {
         let arm = Gen3::urdf();
-        let mut rng = Rng(6);
+        let mut rng = Rng::seeded(6);
         for _ in 0..20 {
             let q = rng.q();
             let tau = arm.gravity_torques(&q, &[Payload::SDH]).unwrap();
@@ -627,7 +629,7 @@ mod tests {
         let mut q = [0.0; DOF];
         q[3] = f64::NAN;
         assert!(matches!(arm.forward(&q), Err(ArmError::NonFiniteJoint { index: 3, .. })));
-        assert!(arm.geometric_jacobian(&q).is_err());
+        assert!(arm.point_jacobian(&q, &Vector3::zeros()).is_err());
         assert!(arm.gravity_torques(&q, &[]).is_err());
         q[3] = f64::INFINITY;
         assert!(arm.wrench_torques(&q, Vector3::x(), Vector3::zeros(), Vector3::zeros()).is_err());

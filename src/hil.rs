@@ -936,30 +936,50 @@ struct KortexCase {
     faults: &'static str,
     /// The fault reason the FSM must enter during the faults' window.
     reason: Option<&'static str>,
+    /// ...within this many ms of the window's start. The start is taken as
+    /// the controller's clock zero plus the window's offset: the
+    /// emulator's zero is the first login, a little later, so the figure
+    /// can only err long.
+    within_ms: Option<f64>,
 }
 
 const KORTEX_CASES: [KortexCase; 6] = [
-    KortexCase { name: "Kortex arm (emulator) over TCP + UDP, no faults", faults: "", reason: None },
+    KortexCase {
+        name: "Kortex arm (emulator) over TCP + UDP, no faults",
+        faults: "",
+        reason: None,
+        within_ms: None,
+    },
     KortexCase {
         name: "Kortex: 5 % of feedbacks dropped, duplicated, reordered",
         faults: "drop=0.05,duplicate=0.05,reorder=0.05",
         reason: None,
+        within_ms: None,
     },
     KortexCase {
         name: "Kortex: 5 % truncated, 5 % garbage datagrams",
         faults: "truncate=0.05,garbage=0.05",
         reason: None,
+        within_ms: None,
     },
-    KortexCase { name: "Kortex: the session expires every 2 s", faults: "session-expiry=2", reason: None },
+    KortexCase {
+        name: "Kortex: the session expires every 2 s",
+        faults: "session-expiry=2",
+        reason: None,
+        within_ms: None,
+    },
     KortexCase {
         name: "Kortex: actuator fault bank raised, arm in fault",
         faults: "fault-bank=1.2..2.7",
         reason: Some("arm-fault"),
+        // README's figure: the source reports a fault at its first feedback.
+        within_ms: Some(10.0),
     },
     KortexCase {
         name: "Kortex: no feedback for 1.5 s",
         faults: "silence=1.2..2.7",
         reason: Some("torque-stale"),
+        within_ms: None,
     },
 ];
 
@@ -1048,7 +1068,7 @@ fn kortex_row(runner: &MatrixRunner, rig: &KortexRig, case: &KortexCase) -> Resu
     use std::sync::atomic::Ordering;
     let mut faults = crate::sources::kortex::emulator::Faults::default();
     for spec in case.faults.split(',').filter(|s| !s.is_empty()) {
-        faults.add(spec).map_err(HilError::Config)?;
+        faults.add(spec).map_err(|e| HilError::Config(e.to_string()))?;
     }
     let (emu, text) = rig.spawn(faults, "rig-password")?;
     let r = runner.run(&text, SENSOR_RUN_S, HandFault::None, HandLink::Pty, Vec::new())?;
@@ -1068,11 +1088,16 @@ fn kortex_row(runner: &MatrixRunner, rig: &KortexRig, case: &KortexCase) -> Resu
             let fault = faults_from(&r.stdout, begin - 0.05).find(|(_, got)| got == reason);
             let held_until = first_recovery(&r.stdout, end).unwrap_or(f64::INFINITY);
             let during = r.openings_at().filter(|&(_, t)| t >= begin && t < held_until).count();
-            let what = match fault {
-                Some((t, _)) => format!("fault {reason} at {t:.2} s; "),
-                None => format!("no {reason} fault; "),
+            let latency_ms = fault.as_ref().map(|(t, _)| (t - begin) * 1e3);
+            let on_time = case.within_ms.is_none_or(|limit| latency_ms.is_some_and(|ms| ms <= limit));
+            let what = match (&fault, latency_ms, case.within_ms) {
+                (Some((t, _)), Some(ms), Some(limit)) => {
+                    format!("fault {reason} at {t:.3} s, {ms:.1} ms after the window began (budget {limit:.0} ms); ")
+                }
+                (Some((t, _)), _, _) => format!("fault {reason} at {t:.2} s; "),
+                (None, _, _) => format!("no {reason} fault; "),
             };
-            (fault.is_some() && r.stderr.contains(&format!("fault {reason}")), during, what)
+            (fault.is_some() && on_time && r.stderr.contains(&format!("fault {reason}")), during, what)
         }
     };
     let expired = case.faults.contains("session-expiry");

@@ -151,7 +151,7 @@ pub fn cut(
             Window {
                 kind,
                 trial: tr.index,
-                subject: crate::sim::subject_name(&tr.subject),
+                subject: crate::sim::receiver::subject_name(&tr.subject),
                 action: tr.action,
                 label,
                 end_s: end as f64 * period,

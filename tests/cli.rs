@@ -495,3 +495,64 @@ fn sim_kortex_serves_for_its_duration_and_names_a_bad_fault() {
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(stderr.contains("drop=2") && stderr.contains("0..=1"), "{stderr}");
 }
+
+/// A dump of `seconds` of a still arm at `q_deg` holding `mass_kg`, joint 3
+/// (the Gen3's at 180 degrees at home) flipping between +pi and -pi sample
+/// by sample in its noise, as a Kortex arm's wrapped angles do.
+fn still_arm_dump(path: &Path, q_deg: [f64; 7], mass_kg: f64) {
+    use handover::arm::{wrap_pi, Gen3, Payload};
+    use handover::dump::file::{DumpWriter, Encoding};
+    use handover::dump::ros2::{Header, JointState, RosMessage, Time};
+    let q = q_deg.map(f64::to_radians);
+    let object = Payload { mass_kg, com_ee: nalgebra::Vector3::new(0.0, 0.0, 0.12) };
+    let g = Gen3::urdf().gravity_torques(&q, &[Payload::SDH, object]).unwrap();
+    let mut w = DumpWriter::create(path, std::time::Duration::from_secs(1)).unwrap();
+    let ch = w.channel("/joint_states", JointState::NAME, JointState::SCHEMA, Encoding::Ros2).unwrap();
+    for k in 0..400u64 {
+        let ns = 1_000_000_000 + 25_000_000 * k;
+        let mut qk = q;
+        qk[2] += if k % 2 == 0 { 0.002 } else { -0.002 };
+        let msg = JointState {
+            header: Header { stamp: Time::from_nanos(ns as i64).unwrap(), frame_id: String::new() },
+            name: (1..=7).map(|j| format!("joint_{j}")).collect(),
+            position: qk.map(wrap_pi).to_vec(),
+            velocity: vec![],
+            // Kinova reports the holding torque reversed (torque.sign = -1).
+            effort: (0..7).map(|j| -g[j] + 0.03 * ((k * 7 + j as u64) as f64).sin()).collect(),
+        };
+        let mut bytes = vec![];
+        msg.encode_into(&mut bytes).unwrap();
+        w.write(ch, ns, &bytes).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+/// `handover calibrate` on a dump whose joint 3 sits at +-pi gives the pose
+/// and payload it gives at 179 degrees: the still run averages the short
+/// way round (a plain mean put joint 3 near 0 and fitted half a turn away).
+#[test]
+fn calibrate_at_plus_minus_pi_gives_the_pose_and_payload_of_179_degrees() {
+    let dir = tempfile::tempdir().unwrap();
+    let calibrated = |joint3_deg: f64| {
+        let dump = dir.path().join(format!("still-{joint3_deg}.mcap"));
+        still_arm_dump(&dump, [0.0, 15.0, joint3_deg, 230.0, 0.0, 55.0, 90.0], 0.6);
+        let out = handover(&["calibrate", dump.to_str().unwrap()]);
+        let stdout = text(&out.stdout);
+        assert_eq!(out.status.code(), Some(0), "{stdout}{}", text(&out.stderr));
+        assert!(stdout.contains("check: ok"), "{stdout}");
+        let field = |prefix: &str| stdout.lines().find_map(|l| l.strip_prefix(prefix)).unwrap().to_string();
+        let pose: Vec<f64> = field("pose (deg):").split_whitespace().map(|v| v.parse().unwrap()).collect();
+        let payload: f64 =
+            field("sign -1 (as configured): payload ").split_whitespace().next().unwrap().parse().unwrap();
+        (pose, payload, stdout)
+    };
+    let (pose_pi, payload_pi, text_pi) = calibrated(180.0);
+    let (pose_179, payload_179, _) = calibrated(179.0);
+    assert!((payload_pi - 0.6).abs() < 0.02 && (payload_179 - 0.6).abs() < 0.02, "{text_pi}");
+    assert!((payload_pi - payload_179).abs() < 0.02, "{payload_pi} vs {payload_179}");
+    assert!((pose_pi[2].abs() - 180.0).abs() < 0.01, "joint 3 at {} deg: {text_pi}", pose_pi[2]);
+    for j in [0, 1, 3, 4, 5, 6] {
+        assert!((pose_pi[j] - pose_179[j]).abs() < 0.01, "joint {}: {pose_pi:?} vs {pose_179:?}", j + 1);
+    }
+    assert!(text_pi.contains("still stretch: 400 samples"), "{text_pi}");
+}

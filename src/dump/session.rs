@@ -9,9 +9,10 @@ use crate::domain::TorqueSample;
 use crate::dump::file::DumpError;
 use crate::dump::record::{RecordSummary, SessionWriter};
 use crate::dump::trial::{Expected, TrialAnnotation, VisionRecord};
+use crate::sim::receiver::subject_name;
 use crate::sim::render::scene::Renderer;
 use crate::sim::session::Session;
-use crate::sim::{images, subject_name, SimError};
+use crate::sim::{images, SimError};
 use crate::time::Timestamp;
 
 /// Why a session could not be written: the simulator or the file.

@@ -456,6 +456,7 @@ impl Fsm {
                 Some(vis) => {
                     vis.grasped
                         && vis.frame_time > self.armed_at
+                        && self.armed_until.is_none_or(|end| vis.frame_time <= end)
                         && v.window_end.abs_diff(vis.frame_time) <= ns(self.cfg.sync_tolerance_ns)
                 }
                 None => false,
@@ -464,24 +465,31 @@ impl Fsm {
         }
     }
 
-    /// The physical check of a receiving class: the receiver's force (where
-    /// the verdict carries it) points the way the class says and is no push.
+    /// The physical check of a receiving class: the receiver's force points
+    /// the way the class says, stands out of the still arm's noise, and is
+    /// no push. A verdict on the torque features always carries the force:
+    /// one without it is missing data and never agrees. (Only a raw-torque
+    /// model's verdicts, `torque_baseline` off, are judged by class alone.)
     fn force_agrees(&self, v: &TorqueVerdict) -> bool {
-        let Some([away, up]) = v.receiver_force_n else { return true };
+        let Some([away, up]) = v.receiver_force_n else { return !self.cfg.torque_baseline };
         if !(away.is_finite() && up.is_finite()) || away < -self.cfg.push_veto_n {
             return false;
         }
+        let Some(baseline) = self.torque_baseline else { return false };
         // At least the configured force, and out of the still arm's noise
-        // along that axis (a heavy object far out scatters more).
-        // A noise that is not a number is unknown: nothing stands out of it.
-        let sd = self
-            .torque_baseline
-            .map_or([0.0; 2], |b| b.force_sd_n.map(|s| if s.is_nan() { f32::INFINITY } else { s }));
-        let min = sd.map(|s| self.cfg.min_receiver_force_n.max(self.cfg.force_noise_factor * s));
+        // along that axis (a heavy object far out scatters more). A noise
+        // that is not finite is unknown and nothing stands out of it, whatever
+        // the factor: 0 x inf is NaN, which `max` would drop.
+        let stands_out = |force: f32, sd: f32| {
+            sd.is_finite()
+                && force >= self.cfg.min_receiver_force_n
+                && force >= self.cfg.force_noise_factor * sd
+        };
+        let [sd_away, sd_up] = baseline.force_sd_n;
         match v.class {
-            crate::domain::ActionClass::Pull => away >= min[0],
-            crate::domain::ActionClass::Hold => up >= min[1],
-            crate::domain::ActionClass::PullUp => away >= min[0] || up >= min[1],
+            crate::domain::ActionClass::Pull => stands_out(away, sd_away),
+            crate::domain::ActionClass::Hold => stands_out(up, sd_up),
+            crate::domain::ActionClass::PullUp => stands_out(away, sd_away) || stands_out(up, sd_up),
             _ => false,
         }
     }

@@ -50,11 +50,14 @@ fn vision(grasped: bool, at_ms: u64) -> Event {
 struct Run {
     fsm: Fsm,
     commands: Vec<(u64, HandCommand)>,
+    /// The receiver's force `stream` puts on its torque verdicts (a
+    /// features model's verdicts always carry one).
+    force: Option<[f32; 2]>,
 }
 
 impl Run {
     fn new(mode: FusionMode) -> Self {
-        Run { fsm: Fsm::new(cfg(mode), t(0)), commands: vec![] }
+        Run { fsm: Fsm::new(cfg(mode), t(0)), commands: vec![], force: None }
     }
     fn at(&mut self, now_ms: u64, e: Event) -> Option<HandCommand> {
         let c = self.fsm.step(e, t(now_ms));
@@ -68,7 +71,11 @@ impl Run {
         let mut ms = from;
         while ms < to {
             if ms.is_multiple_of(25) {
-                self.at(ms, torque(class, p, ms));
+                let e = match self.force {
+                    Some([away, up]) => with_force(class, p, ms, away, up),
+                    None => torque(class, p, ms),
+                };
+                self.at(ms, e);
             }
             if ms.is_multiple_of(33) {
                 self.at(ms, vision(grasped, ms));
@@ -326,7 +333,8 @@ fn late_ack_after_timeout_does_not_release() {
 
 #[test]
 fn rearm_after_release_presents_again() {
-    let mut r = Run { fsm: Fsm::new(cfg_with_window(FusionMode::Fusion), t(0)), commands: vec![] };
+    let mut r =
+        Run { fsm: Fsm::new(cfg_with_window(FusionMode::Fusion), t(0)), commands: vec![], force: None };
     // A fresh FSM, like a rearm, counts only windows wholly after it: the
     // first 975 ms cannot release.
     r.stream(0, 1200, ActionClass::Pull, 0.95, true);
@@ -403,6 +411,15 @@ fn hold_failure_is_a_latched_hand_fault() {
 }
 
 // ---- property tests ----------------------------------------------------
+//
+// The generator below makes every input the FSM takes (each `Event`
+// variant, every `FaultReason`, camera faults and clock skew on vision
+// verdicts, receiver forces present, absent, pushing and NaN, baselines
+// with known, unknown and NaN noise) under every configuration flag that
+// changes the release rule (mode, `torque_baseline`, the force rule's
+// factor and floor, the confirmation counts). `gen_kind` and `REASONS`
+// are exhaustive matches: a new event or fault reason does not compile
+// until the generator makes it.
 
 /// One generated step: time advances by `dt_ms`, then something happens.
 #[derive(Clone, Debug)]
@@ -415,11 +432,15 @@ enum Gen {
         p: f32,
         age_ms: u64,
         nan: bool,
+        force: ForceGen,
     },
+    /// A vision verdict; `camera` 0 is a good frame, 1 frozen, 2 no depth,
+    /// 3 stamped far from its arrival (clock skew).
     Vision {
         dt_ms: u64,
         grasped: bool,
         age_ms: u64,
+        camera: u8,
     },
     Tick {
         dt_ms: u64,
@@ -432,52 +453,55 @@ enum Gen {
         dt_ms: u64,
         ok: bool,
     },
+    HoldFailed {
+        dt_ms: u64,
+    },
     Rearm {
         dt_ms: u64,
     },
+    /// The trial ends `offset_ms` from now (before or after).
+    TrialEnds {
+        dt_ms: u64,
+        offset_ms: i64,
+    },
+    /// A baseline from `back_ms` ago with noise kind `noise`, or none.
+    Evidence {
+        dt_ms: u64,
+        baseline: Option<(u64, u8)>,
+    },
 }
 
-/// Mostly well-behaved streams (ordered times, small ages) biased toward
-/// grasp + pull, so that releases happen and the rule is exercised; with
-/// the odd stale, NaN, out-of-order or faulty input mixed in.
-fn gen_event(bias: f64) -> impl Strategy<Value = Gen> {
-    // Ages below the smallest step keep times in order, mostly.
-    let age = prop_oneof![2000 => 0u64..3, 1 => 0u64..300];
-    // Torque verdicts come about every 25 ms (the hop) and everything else
-    // in between, so runs of consecutive verdicts are common.
-    let torque = (
-        5u64..22,
-        proptest::bool::weighted(bias),
-        0usize..6,
-        0.5f32..1.0,
-        age.clone(),
-        proptest::bool::weighted(0.001),
-    )
-        .prop_map(|(dt_ms, receiving, class, p, age_ms, nan)| Gen::Torque {
-            dt_ms,
-            receiving,
-            class,
-            p,
-            age_ms,
-            nan,
-        });
-    let vision = (3u64..9, proptest::bool::weighted(bias), age)
-        .prop_map(|(dt_ms, grasped, age_ms)| Gen::Vision { dt_ms, grasped, age_ms });
-    prop_oneof![
-        160 => torque,
-        120 => vision,
-        20 => (0u64..40).prop_map(|dt_ms| Gen::Tick { dt_ms }),
-        1 => (0u64..6, 0usize..11).prop_map(|(dt_ms, reason)| Gen::Fault { dt_ms, reason }),
-        8 => (0u64..6, proptest::bool::weighted(0.98)).prop_map(|(dt_ms, ok)| Gen::Done { dt_ms, ok }),
-        4 => (0u64..6).prop_map(|dt_ms| Gen::Rearm { dt_ms }),
-    ]
+/// The receiver's force on a torque verdict.
+#[derive(Clone, Copy, Debug)]
+enum ForceGen {
+    /// No force (a raw-torque model's verdict, or a features verdict missing it).
+    Absent,
+    Some {
+        away: f32,
+        up: f32,
+    },
+    NotANumber,
 }
 
-fn gen_case() -> impl Strategy<Value = Vec<Gen>> {
-    (0.5f64..1.0).prop_flat_map(|bias| proptest::collection::vec(gen_event(bias), 100..800))
+/// The kinds of input, for the coverage check (exhaustive over `Gen`).
+const KINDS: usize = 9;
+fn gen_kind(g: &Gen) -> usize {
+    match g {
+        Gen::Torque { .. } => 0,
+        Gen::Vision { .. } => 1,
+        Gen::Tick { .. } => 2,
+        Gen::Fault { .. } => 3,
+        Gen::Done { .. } => 4,
+        Gen::HoldFailed { .. } => 5,
+        Gen::Rearm { .. } => 6,
+        Gen::TrialEnds { .. } => 7,
+        Gen::Evidence { .. } => 8,
+    }
 }
 
-const REASONS: [FaultReason; 11] = [
+/// Every fault reason, in order; `reason_index` is exhaustive, so a new
+/// reason must be added here to compile.
+const REASONS: [FaultReason; 17] = [
     FaultReason::NoData,
     FaultReason::TorqueStale,
     FaultReason::VisionStale,
@@ -489,162 +513,426 @@ const REASONS: [FaultReason; 11] = [
     FaultReason::HandError,
     FaultReason::HandTimeout,
     FaultReason::ThreadStalled,
+    FaultReason::TorqueFrozen,
+    FaultReason::CameraFrozen,
+    FaultReason::TorqueCalibration,
+    FaultReason::DepthInvalid,
+    FaultReason::ClockSkew,
+    FaultReason::ArmFault,
 ];
+fn reason_index(r: FaultReason) -> usize {
+    match r {
+        FaultReason::NoData => 0,
+        FaultReason::TorqueStale => 1,
+        FaultReason::VisionStale => 2,
+        FaultReason::TorqueInvalid => 3,
+        FaultReason::TorqueTimeline => 4,
+        FaultReason::ModelError => 5,
+        FaultReason::VerdictTimeline => 6,
+        FaultReason::VisionError => 7,
+        FaultReason::HandError => 8,
+        FaultReason::HandTimeout => 9,
+        FaultReason::ThreadStalled => 10,
+        FaultReason::TorqueFrozen => 11,
+        FaultReason::CameraFrozen => 12,
+        FaultReason::TorqueCalibration => 13,
+        FaultReason::DepthInvalid => 14,
+        FaultReason::ClockSkew => 15,
+        FaultReason::ArmFault => 16,
+    }
+}
+
+#[test]
+fn the_generator_lists_every_fault_reason_once() {
+    for (i, r) in REASONS.iter().enumerate() {
+        assert_eq!(reason_index(*r), i, "{r}");
+    }
+}
+
+/// A baseline's force noise by kind: quiet, noisy, unknown on one axis or
+/// the other, not a number.
+fn noise_of(kind: u8) -> [f32; 2] {
+    match kind {
+        0 => [0.1, 0.1],
+        1 => [1.0, 1.0],
+        2 => [f32::INFINITY, 0.1],
+        3 => [0.1, f32::INFINITY],
+        _ => [f32::NAN, f32::NAN],
+    }
+}
+
+/// Mostly well-behaved streams (ordered times, small ages) biased toward
+/// grasp + a receiving class with an agreeing force, so that releases
+/// happen and the rule is exercised; with every kind of bad input mixed in.
+fn gen_event(bias: f64) -> impl Strategy<Value = Gen> {
+    // Ages below the smallest step keep times in order, mostly.
+    let age = prop_oneof![2000 => 0u64..3, 1 => 0u64..300];
+    let force = prop_oneof![
+        80 => (0.0f32..8.0, 0.0f32..8.0).prop_map(|(away, up)| ForceGen::Some { away, up }),
+        8 => (-6.0f32..0.0, -3.0f32..6.0).prop_map(|(away, up)| ForceGen::Some { away, up }),
+        8 => Just(ForceGen::Absent),
+        2 => Just(ForceGen::NotANumber),
+    ];
+    // Torque verdicts come about every 25 ms (the hop) and everything else
+    // in between, so runs of consecutive verdicts are common.
+    let torque = (
+        5u64..22,
+        proptest::bool::weighted(bias),
+        0usize..6,
+        0.5f32..1.0,
+        age.clone(),
+        proptest::bool::weighted(0.001),
+        force,
+    )
+        .prop_map(|(dt_ms, receiving, class, p, age_ms, nan, force)| Gen::Torque {
+            dt_ms,
+            receiving,
+            class,
+            p,
+            age_ms,
+            nan,
+            force,
+        });
+    let camera = prop_oneof![400 => Just(0u8), 1 => Just(1u8), 1 => Just(2u8), 1 => Just(3u8)];
+    let vision = (3u64..9, proptest::bool::weighted(bias), age, camera)
+        .prop_map(|(dt_ms, grasped, age_ms, camera)| Gen::Vision { dt_ms, grasped, age_ms, camera });
+    let baseline = prop_oneof![
+        6 => (0u64..2000, prop_oneof![14 => Just(0u8), 3 => Just(1u8), 1 => 2u8..5]).prop_map(Some),
+        1 => Just(None),
+    ];
+    prop_oneof![
+        160 => torque,
+        120 => vision,
+        20 => (0u64..40).prop_map(|dt_ms| Gen::Tick { dt_ms }),
+        1 => (0u64..6, 0usize..REASONS.len()).prop_map(|(dt_ms, reason)| Gen::Fault { dt_ms, reason }),
+        8 => (0u64..6, proptest::bool::weighted(0.98)).prop_map(|(dt_ms, ok)| Gen::Done { dt_ms, ok }),
+        1 => (0u64..6).prop_map(|dt_ms| Gen::HoldFailed { dt_ms }),
+        4 => (0u64..6).prop_map(|dt_ms| Gen::Rearm { dt_ms }),
+        2 => (0u64..6, -500i64..3000).prop_map(|(dt_ms, offset_ms)| Gen::TrialEnds { dt_ms, offset_ms }),
+        6 => (0u64..6, baseline).prop_map(|(dt_ms, baseline)| Gen::Evidence { dt_ms, baseline }),
+    ]
+}
+
+/// The configuration flags that change the release rule.
+fn gen_config() -> impl Strategy<Value = FsmConfig> {
+    (
+        0usize..3,
+        proptest::bool::ANY,
+        prop_oneof![Just(0.0f32), Just(3.0f32)],
+        prop_oneof![Just(0.0f32), Just(0.7f32)],
+        1u32..5,
+        1u32..5,
+    )
+        .prop_map(
+            |(
+                mode,
+                torque_baseline,
+                force_noise_factor,
+                min_receiver_force_n,
+                confirm_windows,
+                confirm_frames,
+            )| {
+                FsmConfig {
+                    torque_baseline,
+                    force_noise_factor,
+                    min_receiver_force_n,
+                    confirm_windows,
+                    confirm_frames,
+                    ..cfg_with_window(
+                        [FusionMode::Fusion, FusionMode::TorqueOnly, FusionMode::VisionOnly][mode],
+                    )
+                }
+            },
+        )
+}
+
+fn gen_case() -> impl Strategy<Value = (FsmConfig, Vec<Gen>)> {
+    (gen_config(), (0.5f64..1.0).prop_flat_map(|bias| proptest::collection::vec(gen_event(bias), 100..800)))
+}
 
 fn to_event(g: &Gen, now_ms: u64) -> (u64, Event) {
     match *g {
-        Gen::Torque { dt_ms, receiving, class, p, age_ms, nan } => {
+        Gen::Torque { dt_ms, receiving, class, p, age_ms, nan, force } => {
             let at = (now_ms + dt_ms).saturating_sub(age_ms);
             let class = if receiving { [0, 1, 4][class % 3] } else { [2, 3, 5][class % 3] };
             let mut probs = [(1.0 - p) / 5.0; ActionClass::COUNT];
             probs[class] = if nan { f32::NAN } else { p };
-            (dt_ms, Event::Torque(TorqueVerdict::from_probabilities(probs, t(at))))
+            let mut v = TorqueVerdict::from_probabilities(probs, t(at));
+            v.receiver_force_n = match force {
+                ForceGen::Absent => None,
+                ForceGen::Some { away, up } => Some([away, up]),
+                ForceGen::NotANumber => Some([f32::NAN, 1.0]),
+            };
+            (dt_ms, Event::Torque(v))
         }
-        Gen::Vision { dt_ms, grasped, age_ms } => {
+        Gen::Vision { dt_ms, grasped, age_ms, camera } => {
             let at = (now_ms + dt_ms).saturating_sub(age_ms);
-            (dt_ms, Event::Vision(VisionVerdict::new(t(at), grasped, true)))
+            let v = match camera {
+                0 => VisionVerdict::new(t(at), grasped, true),
+                1 => VisionVerdict::faulty(t(at), CameraFault::Frozen),
+                2 => VisionVerdict::faulty(t(at), CameraFault::DepthInvalid),
+                _ => VisionVerdict::new(t(at), grasped, true).received_at(t(at + 500)),
+            };
+            (dt_ms, Event::Vision(v))
         }
         Gen::Tick { dt_ms } => (dt_ms, Event::Tick),
         Gen::Fault { dt_ms, reason } => (dt_ms, Event::Fault(REASONS[reason])),
         Gen::Done { dt_ms, ok } => (dt_ms, Event::ReleaseDone { ok }),
+        Gen::HoldFailed { dt_ms } => (dt_ms, Event::HoldFailed),
         Gen::Rearm { dt_ms } => (dt_ms, Event::Rearm),
+        Gen::TrialEnds { dt_ms, offset_ms } => {
+            let end = (now_ms + dt_ms).saturating_add_signed(offset_ms);
+            (dt_ms, Event::TrialEnds(t(end)))
+        }
+        Gen::Evidence { dt_ms, baseline } => {
+            let b = baseline.map(|(back_ms, kind)| TorqueBaseline {
+                since: t((now_ms + dt_ms).saturating_sub(back_ms)),
+                force_sd_n: noise_of(kind),
+            });
+            (dt_ms, Event::TorqueEvidence(b))
+        }
     }
 }
 
-/// What the checker saw of one torque verdict, judged when it arrived.
-struct Seen {
-    end_ms: u64,
-    /// Receiving with p >= threshold, fresh, its window after the last
-    /// rearm, and paired with the newest vision event: fresh, grasped, taken
-    /// after the last rearm, within the sync tolerance.
-    confirms: bool,
+/// The release rule stated from the outside, as the checker's own model of
+/// what each input allows; judged on each verdict when it arrives.
+struct Checker {
+    c: FsmConfig,
+    now: u64,
+    rearmed_at: u64,
+    trial_end: Option<u64>,
+    /// The trusted baseline (with `torque_baseline`): since when, and its noise.
+    baseline: Option<(u64, [f32; 2])>,
+    /// The newest vision verdict the FSM may use (a good frame, in order).
+    vision: Option<VisionVerdict>,
+    /// Torque verdicts and (usable) vision verdicts, each with whether it
+    /// may count toward a release when it arrived.
+    torque: Vec<(u64, bool)>,
+    frames: Vec<bool>,
+    latched: bool,
+    released_since_rearm: bool,
+    last_fault: Option<u64>,
 }
 
-/// Runs one case in fusion mode, checking the release rule from the outside.
-/// Returns whether the case released at least once.
-fn check_fusion_case(events: &[Gen]) -> Result<bool, TestCaseError> {
-    let c = cfg_with_window(FusionMode::Fusion);
-    let ms = |ns: u64| ns / MS;
-    let mut fsm = Fsm::new(c, t(0));
-    let mut now = 0u64;
-    let mut last_vision: Option<VisionVerdict> = None;
-    let mut torque: Vec<Seen> = vec![];
-    let mut rearmed_at = 0u64;
-    let mut released_since_rearm = false;
-    let mut last_fault_ms: Option<u64> = None;
-    let mut released_any = false;
-    for g in events {
-        let (dt, event) = to_event(g, now);
-        now += dt;
-        match event {
-            Event::Vision(v) => last_vision = Some(v),
+impl Checker {
+    fn new(c: FsmConfig) -> Self {
+        Checker {
+            c,
+            now: 0,
+            rearmed_at: 0,
+            trial_end: None,
+            baseline: (!c.torque_baseline).then_some((0, [0.0; 2])),
+            vision: None,
+            torque: vec![],
+            frames: vec![],
+            latched: false,
+            released_since_rearm: false,
+            last_fault: None,
+        }
+    }
+
+    fn ms(ns: u64) -> u64 {
+        ns / MS
+    }
+
+    /// A receiving class's force, by the rule's words: present (on a
+    /// features model), finite, no push, and along the class's axis at
+    /// least the floor and `force_noise_factor` known standard deviations.
+    fn force_ok(&self, v: &TorqueVerdict, noise: [f32; 2]) -> bool {
+        let Some([away, up]) = v.receiver_force_n else { return !self.c.torque_baseline };
+        if away.is_nan()
+            || up.is_nan()
+            || away.is_infinite()
+            || up.is_infinite()
+            || away < -self.c.push_veto_n
+        {
+            return false;
+        }
+        let out = |f: f32, sd: f32| {
+            sd.is_finite() && f >= self.c.min_receiver_force_n && f >= self.c.force_noise_factor * sd
+        };
+        match v.class {
+            ActionClass::Pull => out(away, noise[0]),
+            ActionClass::Hold => out(up, noise[1]),
+            ActionClass::PullUp => out(away, noise[0]) || out(up, noise[1]),
+            _ => false,
+        }
+    }
+
+    /// A fresh grasped vision verdict from this trial, within sync of `end`
+    /// (or any time, `end` None).
+    fn grasped_vision(&self, end: Option<u64>) -> bool {
+        self.vision.is_some_and(|vis| {
+            let f = Self::ms(vis.frame_time.as_nanos());
+            vis.grasped
+                && self.now - f <= Self::ms(self.c.vision_stale_ns)
+                && f > self.rearmed_at
+                && self.trial_end.is_none_or(|e| f <= e)
+                && end.is_none_or(|end| end.abs_diff(f) <= Self::ms(self.c.sync_tolerance_ns))
+        })
+    }
+
+    /// Takes one event at the checker's `now` (before the FSM sees it).
+    fn see(&mut self, event: &Event, state: State) {
+        let c = self.c;
+        match *event {
             Event::Torque(v) => {
-                let end = v.window_end.as_nanos() / MS;
+                let end = Self::ms(v.window_end.as_nanos());
+                let window = Self::ms(c.torque_window_ns);
                 let receiving = v.is_well_formed()
                     && v.class.is_receiving()
                     && v.probability(v.class) >= c.release_threshold;
-                let fresh = now - end <= ms(c.torque_stale_ns);
-                let after_rearm = end >= rearmed_at + ms(c.torque_window_ns);
-                let paired = last_vision.is_some_and(|vis| {
-                    let f = vis.frame_time.as_nanos() / MS;
-                    vis.grasped
-                        && now - f <= ms(c.vision_stale_ns)
-                        && f > rearmed_at
-                        && end.abs_diff(f) <= ms(c.sync_tolerance_ns)
-                });
-                torque.push(Seen { end_ms: end, confirms: receiving && fresh && after_rearm && paired });
+                let fresh = end <= self.now && self.now - end <= Self::ms(c.torque_stale_ns);
+                let after_rearm = end >= self.rearmed_at + window;
+                let in_trial = self.trial_end.is_none_or(|e| end <= e);
+                let on_baseline = self.baseline.filter(|(since, _)| end.saturating_sub(window) >= *since);
+                let force = on_baseline.is_some_and(|(_, noise)| self.force_ok(&v, noise));
+                let paired = c.mode != FusionMode::Fusion || self.grasped_vision(Some(end));
+                let counts =
+                    receiving && fresh && after_rearm && in_trial && on_baseline.is_some() && force && paired;
+                self.torque.push((end, counts));
             }
-            // A rearm during a committed release is deferred by the FSM.
-            Event::Rearm if fsm.state() != State::Releasing => {
-                rearmed_at = now;
-                released_since_rearm = false;
+            Event::Vision(v) => {
+                let f = Self::ms(v.frame_time.as_nanos());
+                let good = v.camera_fault.is_none()
+                    && v.received.abs_diff(v.frame_time) <= ns(c.sync_tolerance_ns)
+                    && f <= self.now
+                    && self.vision.is_none_or(|p| v.frame_time > p.frame_time);
+                if good {
+                    self.vision = Some(v);
+                    self.frames.push(self.grasped_vision(None));
+                } else {
+                    self.frames.push(false);
+                }
+            }
+            Event::Rearm if state != State::Releasing => {
+                self.rearmed_at = self.now;
+                self.trial_end = None;
+                if c.torque_baseline {
+                    self.baseline = None;
+                }
+                self.latched = false;
+                self.released_since_rearm = false;
+            }
+            Event::TrialEnds(end) => self.trial_end = Some(Self::ms(end.as_nanos())),
+            Event::TorqueEvidence(b) if c.torque_baseline => {
+                self.baseline = b.map(|b| (Self::ms(b.since.as_nanos()), b.force_sd_n));
             }
             _ => {}
         }
-        let cmd = fsm.step(event, t(now));
-        if let Some(tr) = fsm.transition() {
-            if matches!(tr.cause, Cause::Fault(_)) {
-                last_fault_ms = Some(now);
-            }
+    }
+
+    /// The FSM answered `cmd` to `event`: was it allowed?
+    fn check(&mut self, event: &Event, cmd: Option<HandCommand>, fsm: &Fsm) -> Result<bool, TestCaseError> {
+        if let Some(Transition { cause: Cause::Fault(r), .. }) = fsm.transition() {
+            self.last_fault = Some(self.now);
+            self.latched |= r.latches();
         }
         if cmd != Some(HandCommand::Release) {
-            continue;
+            return Ok(false);
         }
-        released_any = true;
-        prop_assert!(matches!(event, Event::Torque(_)), "release on {:?}", event);
-        prop_assert!(!released_since_rearm, "second release without a rearm at {} ms", now);
-        released_since_rearm = true;
+        let c = self.c;
+        prop_assert!(!self.released_since_rearm, "second release without a rearm at {} ms", self.now);
+        prop_assert!(!self.latched, "release at {} ms with a latched fault since the last rearm", self.now);
+        self.released_since_rearm = true;
+        if let Some(f) = self.last_fault {
+            prop_assert!(
+                self.now - f >= Self::ms(c.fault_recovery_ns),
+                "released {} ms after a fault",
+                self.now - f
+            );
+        }
+        if c.mode == FusionMode::VisionOnly {
+            // Vision-only: `confirm_frames` fresh grasped frames of this trial in a row.
+            prop_assert!(matches!(event, Event::Vision(_)), "vision-only release on {event:?}");
+            let n = c.confirm_frames as usize;
+            prop_assert!(self.frames.len() >= n);
+            let run = &self.frames[self.frames.len() - n..];
+            prop_assert!(run.iter().all(|&ok| ok), "vision-only release at {} ms on {run:?}", self.now);
+            return Ok(true);
+        }
+        // Fusion and torque-only: `confirm_windows` consecutive receiving
+        // verdicts on a trusted baseline whose force agrees (and, in fusion,
+        // each paired with a fresh grasped frame).
+        prop_assert!(matches!(event, Event::Torque(_)), "release on {event:?}");
         let n = c.confirm_windows as usize;
-        prop_assert!(torque.len() >= n);
-        let run = &torque[torque.len() - n..];
-        for (k, seen) in run.iter().enumerate() {
-            prop_assert!(seen.confirms, "verdict {k} of the run ending at {} ms does not confirm", now);
+        prop_assert!(self.torque.len() >= n);
+        let run = &self.torque[self.torque.len() - n..];
+        for (k, &(end, counts)) in run.iter().enumerate() {
+            prop_assert!(counts, "verdict {k} of the run ending at {} ms may not count", self.now);
             if k > 0 {
-                prop_assert!(
-                    seen.end_ms - run[k - 1].end_ms <= ms(c.torque_hop_ns * 3 / 2),
-                    "run not consecutive"
-                );
+                prop_assert!(end - run[k - 1].0 <= Self::ms(c.torque_hop_ns * 3 / 2), "run not consecutive");
             }
         }
-        if let Some(f) = last_fault_ms {
-            prop_assert!(now - f >= ms(c.fault_recovery_ns), "released {} ms after a fault", now - f);
-        }
+        Ok(true)
     }
-    Ok(released_any)
 }
 
-/// Fusion mode: no input sequence releases without `confirm_windows`
-/// consecutive fresh receiving torque verdicts, each paired with a fresh
-/// grasped vision verdict within the sync tolerance, all after the last
-/// rearm; never twice without a rearm; never sooner than the recovery time
-/// after a fault. Checked over 1500 generated cases, of which a good share
-/// must actually release (or the test would prove nothing).
+/// Runs one case, checking the release rule from the outside. Returns
+/// whether the case released at least once.
+fn check_case(c: FsmConfig, events: &[Gen]) -> Result<bool, TestCaseError> {
+    let mut fsm = Fsm::new(c, t(0));
+    let mut checker = Checker::new(c);
+    let mut released = false;
+    for g in events {
+        let (dt, event) = to_event(g, checker.now);
+        checker.now += dt;
+        checker.see(&event, fsm.state());
+        let before = fsm.state();
+        let cmd = fsm.step(event, t(checker.now));
+        if before == State::Fault && fsm.state() != State::Fault {
+            prop_assert_eq!(fsm.transition().map(|t| t.cause), Some(Cause::Recovered));
+        }
+        prop_assert_eq!(fsm.state() == State::Fault, fsm.fault().is_some());
+        released |= checker.check(&event, cmd, &fsm)?;
+    }
+    Ok(released)
+}
+
+/// In every mode and under every flag: no release without fresh grasped
+/// vision (fusion, vision-only), a trusted baseline and `confirm_windows`
+/// consecutive receiving verdicts whose force agrees (fusion, torque-only),
+/// all from the current trial; never twice without a rearm, never with a
+/// latched fault, never sooner than the recovery time after a fault. The
+/// FSM never panics, leaves fault only by recovery, and is in fault exactly
+/// when it names a reason. 2 000 generated cases; each input kind, fault
+/// reason and flag must occur, and a share of cases in each mode (and with
+/// a baseline) must release, or the test proves nothing.
 #[test]
-fn fusion_never_releases_without_both_fresh_verdicts() {
+fn no_input_sequence_releases_against_the_rule() {
     use proptest::test_runner::{Config as RunnerConfig, TestRunner};
-    use std::sync::atomic::{AtomicU32, Ordering};
-    let cases = 1500;
-    let released = AtomicU32::new(0);
+    use std::sync::Mutex;
+    let cases = 2000;
+    // (mode, torque_baseline) -> (cases, released); kinds and reasons seen.
+    let tally =
+        Mutex::new((std::collections::BTreeMap::<(u8, bool), (u32, u32)>::new(), [0u32; KINDS], [0u32; 17]));
     let mut runner = TestRunner::new(RunnerConfig { cases, ..RunnerConfig::default() });
-    let result = runner.run(&gen_case(), |events| {
-        if check_fusion_case(&events)? {
-            released.fetch_add(1, Ordering::Relaxed);
+    let result = runner.run(&gen_case(), |(c, events)| {
+        let released = check_case(c, &events)?;
+        let mut tally = tally.lock().unwrap();
+        let mode = c.mode as u8;
+        let entry = tally.0.entry((mode, c.torque_baseline)).or_default();
+        entry.0 += 1;
+        entry.1 += u32::from(released);
+        for g in &events {
+            tally.1[gen_kind(g)] += 1;
+            if let Gen::Fault { reason, .. } = g {
+                tally.2[*reason] += 1;
+            }
         }
         Ok(())
     });
     if let Err(e) = result {
         panic!("{e}");
     }
-    let share = f64::from(released.load(Ordering::Relaxed)) / f64::from(cases);
-    eprintln!("{:.0}% of {cases} cases released", share * 100.0);
-    // About 22% release; 10% leaves room for the random seed.
-    assert!(
-        share >= 0.1,
-        "only {:.0}% of cases released: the generator no longer exercises the rule",
-        share * 100.0
-    );
-}
-
-proptest! {
-    #![proptest_config(ProptestConfig { cases: 500, ..ProptestConfig::default() })]
-
-    /// Whatever happens, in any mode, the FSM never panics, leaves fault
-    /// only by recovery, and is in fault exactly when it names a reason.
-    #[test]
-    fn every_mode_survives_any_sequence(mode in 0usize..3, events in gen_case()) {
-        let mode = [FusionMode::Fusion, FusionMode::TorqueOnly, FusionMode::VisionOnly][mode];
-        let mut fsm = Fsm::new(cfg_with_window(mode), t(0));
-        let mut now = 0;
-        for g in &events {
-            let (dt, e) = to_event(g, now);
-            now += dt;
-            let before = fsm.state();
-            fsm.step(e, t(now));
-            if before == State::Fault && fsm.state() != State::Fault {
-                prop_assert_eq!(fsm.transition().map(|t| t.cause), Some(Cause::Recovered));
-            }
-            prop_assert_eq!(fsm.state() == State::Fault, fsm.fault().is_some());
-        }
+    let (by_flag, kinds, reasons) = tally.into_inner().unwrap();
+    eprintln!("(mode, torque_baseline) -> (cases, released): {by_flag:?}");
+    assert!(kinds.iter().all(|&n| n > 0), "an input kind never generated: {kinds:?}");
+    assert!(reasons.iter().all(|&n| n > 0), "a fault reason never generated: {reasons:?}");
+    assert_eq!(by_flag.len(), 6, "every mode with and without a baseline: {by_flag:?}");
+    for (flags, (n, released)) in &by_flag {
+        let share = f64::from(*released) / f64::from(*n);
+        assert!(share >= 0.05, "{flags:?}: only {released} of {n} cases released: the rule is not exercised");
     }
 }
 
@@ -714,6 +1002,7 @@ fn torque_evidence_counts_only_on_a_baseline() {
     let mut run = Run {
         fsm: Fsm::new(FsmConfig { torque_baseline: true, ..cfg_with_window(FusionMode::TorqueOnly) }, t(0)),
         commands: vec![],
+        force: Some([5.0, 5.0]),
     };
     // A pull from the start: no baseline yet, no release.
     run.stream(0, 1500, ActionClass::Pull, 0.99, true);
@@ -733,6 +1022,7 @@ fn torque_evidence_counts_only_on_a_baseline() {
     let mut run = Run {
         fsm: Fsm::new(FsmConfig { torque_baseline: true, ..cfg_with_window(FusionMode::TorqueOnly) }, t(0)),
         commands: vec![],
+        force: Some([5.0, 5.0]),
     };
     run.at(0, Event::TorqueEvidence(Some(quiet(0))));
     run.stream(0, 1000, ActionClass::NoAction, 0.99, false);
@@ -753,6 +1043,7 @@ fn a_calibration_fault_holds_until_the_next_trial() {
     let mut run = Run {
         fsm: Fsm::new(FsmConfig { torque_baseline: true, ..cfg(FusionMode::TorqueOnly) }, t(0)),
         commands: vec![],
+        force: Some([5.0, 5.0]),
     };
     run.at(0, Event::TorqueEvidence(Some(quiet(0))));
     run.stream(0, 200, ActionClass::NoAction, 0.99, false);
@@ -811,6 +1102,7 @@ fn a_receiving_force_must_stand_out_of_the_baselines_noise() {
         let mut run = Run {
             fsm: Fsm::new(FsmConfig { torque_baseline: true, ..cfg(FusionMode::TorqueOnly) }, t(0)),
             commands: vec![],
+            force: None,
         };
         run.at(0, Event::TorqueEvidence(Some(TorqueBaseline { since: t(0), force_sd_n: sd })));
         for ms in (1000..1400).step_by(25) {
@@ -832,4 +1124,64 @@ fn a_receiving_force_must_stand_out_of_the_baselines_noise() {
         !release_on([f32::NAN; 2], ActionClass::Pull, 15.0, 15.0),
         "nor out of a noise that is not a number"
     );
+}
+
+/// A features model's verdict always carries the receiver's force: one
+/// without it is missing data and never confirms (a raw-torque model's,
+/// `torque_baseline` off, is judged by class alone: the test above).
+#[test]
+fn a_features_verdict_without_its_force_never_confirms() {
+    let release_on = |force: Option<[f32; 2]>| {
+        let mut run = Run {
+            fsm: Fsm::new(FsmConfig { torque_baseline: true, ..cfg(FusionMode::TorqueOnly) }, t(0)),
+            commands: vec![],
+            force,
+        };
+        run.at(0, Event::TorqueEvidence(Some(quiet(0))));
+        run.stream(0, 1000, ActionClass::Pull, 0.99, true);
+        !run.commands.is_empty()
+    };
+    assert!(release_on(Some([5.0, 0.0])));
+    assert!(!release_on(None), "a pull with no force on a features model");
+}
+
+/// With the noise rule's factor at 0, an unknown noise (infinite: a
+/// singular pose) still lets nothing stand out: 0 x inf is NaN, which must
+/// not switch the rule off.
+#[test]
+fn unknown_noise_stands_nothing_out_whatever_the_factor() {
+    let release_on = |factor: f32, sd: [f32; 2]| {
+        let c =
+            FsmConfig { torque_baseline: true, force_noise_factor: factor, ..cfg(FusionMode::TorqueOnly) };
+        let mut run = Run { fsm: Fsm::new(c, t(0)), commands: vec![], force: Some([15.0, 15.0]) };
+        run.at(0, Event::TorqueEvidence(Some(TorqueBaseline { since: t(0), force_sd_n: sd })));
+        run.stream(0, 1000, ActionClass::PullUp, 0.99, true);
+        !run.commands.is_empty()
+    };
+    assert!(release_on(0.0, [0.1, 0.1]), "a factor of 0: the floor alone");
+    assert!(!release_on(0.0, [f32::INFINITY; 2]), "unknown noise, factor 0");
+    assert!(!release_on(0.0, [f32::NAN; 2]), "noise not a number, factor 0");
+    assert!(release_on(0.0, [f32::INFINITY, 0.1]), "a pull-up on the axis whose noise is known");
+}
+
+/// A frame taken after the trial's end pairs with no torque verdict, even
+/// one from within the trial and within the sync tolerance.
+#[test]
+fn a_frame_after_the_trials_end_is_no_evidence() {
+    let released = |trial_end: Option<u64>| {
+        let mut r = presenting(FusionMode::Fusion);
+        if let Some(end) = trial_end {
+            r.at(200, Event::TrialEnds(t(end)));
+        }
+        // Verdicts at 225, 250, 275 ms, each after a grasped frame 40 ms
+        // later (265, 290, 315 ms): the last frame is past a 290 ms end.
+        for ms in [225, 250, 275] {
+            r.at(ms + 40, vision(true, ms + 40));
+            r.at(ms + 41, torque(ActionClass::Pull, 0.99, ms));
+        }
+        !r.commands.is_empty()
+    };
+    assert!(released(None), "the run releases in an open trial");
+    assert!(released(Some(400)));
+    assert!(!released(Some(290)), "its last frame was taken after the end");
 }

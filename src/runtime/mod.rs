@@ -21,6 +21,7 @@
 //! SIGTERM, or the run's duration) joins every thread and never commands the
 //! hand: it is left holding.
 
+pub mod counters;
 pub mod decision_log;
 pub mod decisions;
 pub mod heartbeat;
@@ -31,7 +32,9 @@ pub mod replay;
 pub mod service;
 pub mod stages;
 
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+pub use counters::{Counters, RunReport};
+
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
@@ -63,22 +66,6 @@ pub struct Assembly {
     pub notify: Option<service::Notifier>,
 }
 
-/// Counters of one run.
-#[derive(Clone, Debug, Default, PartialEq, Eq)]
-pub struct RunReport {
-    pub torque_samples: u64,
-    pub torque_rejected: u64,
-    pub torque_verdicts: u64,
-    pub vision_verdicts: u64,
-    /// Vision verdicts replaced by a newer one before the FSM read them.
-    pub vision_replaced: u64,
-    pub releases: u64,
-    pub faults: u64,
-    pub dropped_events: u64,
-    pub dropped_decisions: u64,
-    pub stalls: u64,
-}
-
 #[derive(Debug, thiserror::Error)]
 pub enum RuntimeError {
     #[error("hand: {0}")]
@@ -91,39 +78,6 @@ pub enum RuntimeError {
     },
     #[error("thread {0} panicked")]
     Panicked(&'static str),
-}
-
-/// Live counters, shared by the stages (atomics: any thread may count).
-#[derive(Default)]
-pub struct Counters {
-    pub torque_samples: AtomicU64,
-    pub torque_rejected: AtomicU64,
-    pub torque_verdicts: AtomicU64,
-    pub vision_verdicts: AtomicU64,
-    pub vision_replaced: Arc<AtomicU64>,
-    pub releases: AtomicU64,
-    pub faults: AtomicU64,
-    pub dropped_events: AtomicU64,
-    pub dropped_decisions: AtomicU64,
-    pub stalls: AtomicU64,
-}
-
-impl Counters {
-    pub fn report(&self) -> RunReport {
-        let g = |a: &AtomicU64| a.load(Ordering::Relaxed);
-        RunReport {
-            torque_samples: g(&self.torque_samples),
-            torque_rejected: g(&self.torque_rejected),
-            torque_verdicts: g(&self.torque_verdicts),
-            vision_verdicts: g(&self.vision_verdicts),
-            vision_replaced: g(&self.vision_replaced),
-            releases: g(&self.releases),
-            faults: g(&self.faults),
-            dropped_events: g(&self.dropped_events),
-            dropped_decisions: g(&self.dropped_decisions),
-            stalls: g(&self.stalls),
-        }
-    }
 }
 
 /// What a stage sends the FSM thread.

@@ -10,8 +10,8 @@ use crate::domain::{
 };
 use crate::fusion::{Cause, Event, FaultReason, Fsm};
 use crate::hand::Hand;
+use crate::runtime::counters::Counters;
 use crate::runtime::decisions::{self, Decision};
-use crate::runtime::Counters;
 use crate::time::Timestamp;
 use crate::torque::features::{Evidence, FeatureStage};
 use crate::torque::{PushOutcome, RingReader, RingWriter, TorqueClassifier, TorqueWindow};
@@ -177,6 +177,12 @@ fn evidence_change(e: Evidence, at: Timestamp) -> (Option<Event>, Option<FaultRe
         Evidence::Miscalibrated(why) => {
             tracing::error!("torque calibration at {at}: {why}; holding until the next object is presented");
             (Some(Event::TorqueEvidence(None)), Some(FaultReason::TorqueCalibration))
+        }
+        Evidence::Unmodelled(why) => {
+            tracing::error!(
+                "torque baseline withdrawn at {at}: {why}; no torque evidence until a new still baseline"
+            );
+            (Some(Event::TorqueEvidence(None)), None)
         }
         Evidence::NoPose => {
             tracing::error!(

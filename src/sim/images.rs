@@ -16,10 +16,10 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use crate::domain::ActionClass;
+use crate::sim::receiver::subject_name;
 use crate::sim::render::scene::{GroundTruth, LabelRegion, ObjectKind, Renderer, FINGERS};
 use crate::sim::render::Frame;
 use crate::sim::session::{Session, Trial};
-use crate::sim::subject_name;
 pub use crate::voc::{Voc, VocError, VocObject};
 
 #[derive(Debug, thiserror::Error)]

@@ -30,8 +30,3 @@ pub enum SimError {
     #[error(transparent)]
     Images(#[from] images::ImagesError),
 }
-
-/// `collection-03`, `evaluation-17`: how trials name their subject.
-pub fn subject_name(s: &receiver::Subject) -> String {
-    format!("{}-{:02}", s.group.name(), s.id)
-}

@@ -181,6 +181,11 @@ impl ActionProfile {
     }
 }
 
+/// `collection-03`, `evaluation-17`: how trials name their subject.
+pub fn subject_name(s: &Subject) -> String {
+    format!("{}-{:02}", s.group.name(), s.id)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -7,7 +7,9 @@ use std::fmt::Write;
 
 use crate::arm::{Gen3, DOF};
 use crate::domain::TorqueSample;
-use crate::torque::features::{calibrate, fit_payload, FeatureConfig, Fit, Misfit, PayloadFit, IN_ORDER};
+use crate::torque::features::{
+    calibrate, fit_payload, FeatureConfig, Fit, Misfit, PayloadFit, StillRun, IN_ORDER,
+};
 
 /// What ten seconds (or so) of a still arm fitted to.
 #[derive(Clone, Debug, PartialEq)]
@@ -44,28 +46,28 @@ pub fn report(
     if posed.is_empty() {
         return Err(CalibrationError::NoPose);
     }
-    // Longest run whose every pose stays within still_rad of its first.
-    let (mut best, mut start) = ((0, 0), 0);
-    for i in 0..posed.len() {
-        let moved = crate::torque::features::far(&posed[i].1, &posed[start].1, cfg.still_rad);
-        if moved || i - start >= max {
-            start = i;
+    // The longest run whose every pose stays within still_rad of its first
+    // (at most `max` samples): the feature stage's own still run.
+    let mut best: Option<(StillRun, usize, usize)> = None;
+    let (mut run, mut start) = (StillRun::new(posed[0].1), 0);
+    for (i, (sample, q)) in posed.iter().enumerate() {
+        if !run.holds(q, cfg.still_rad) || run.len() as usize >= max {
+            (run, start) = (StillRun::new(*q), i);
         }
-        if i + 1 - start > best.1 - best.0 {
-            best = (start, i + 1);
+        run.add(q, &sample.torques_nm);
+        if best.is_none_or(|(b, _, _)| run.len() > b.len()) {
+            best = Some((run, start, i));
         }
     }
-    let run = &posed[best.0..best.1];
-    if run.len() < min.max(1) {
+    let Some((run, first, last)) = best.filter(|(b, _, _)| b.len() as usize >= min.max(1)) else {
         return Err(CalibrationError::NotStill { need: min });
-    }
-    let n = run.len() as f64;
-    let mean_nm: [f64; DOF] = std::array::from_fn(|j| run.iter().map(|x| x.0.torques_nm[j]).sum::<f64>() / n);
-    let q: [f64; DOF] = std::array::from_fn(|j| run.iter().map(|x| x.1[j]).sum::<f64>() / n);
+    };
+    let still = run.mean();
+    let (q, mean_nm) = (still.q, still.torques_nm);
     let arm = Gen3::urdf();
-    let seconds = run.last().map_or(0.0, |l| l.0.time.saturating_since(run[0].0.time).as_secs_f64());
+    let seconds = posed[last].0.time.saturating_since(posed[first].0.time).as_secs_f64();
     Ok(Report {
-        samples: run.len(),
+        samples: run.len() as usize,
         seconds,
         q_deg: q.map(f64::to_degrees),
         mean_nm,
@@ -164,5 +166,53 @@ mod tests {
         let blind: Vec<TorqueSample> =
             samples.iter().map(|s| TorqueSample { positions_rad: None, ..*s }).collect();
         assert_eq!(report(&cfg(), &blind, 200, 400), Err(CalibrationError::NoPose));
+    }
+
+    /// Still samples at pose `q` holding `object`, each joint wrapped to
+    /// [-pi, pi) as a Kortex arm's 0..360 degrees are, with a little
+    /// noise on joint 3.
+    fn still_at(q: [f64; DOF], object: Payload) -> Vec<TorqueSample> {
+        let g = Gen3::urdf().gravity_torques(&q, &[Payload::SDH, object]).unwrap();
+        (0..400)
+            .map(|k| {
+                let mut qk = q;
+                qk[2] += 0.002 * if k % 2 == 0 { 1.0 } else { -1.0 };
+                TorqueSample {
+                    time: Timestamp::from_millis(25 * k),
+                    torques_nm: std::array::from_fn(|j| -g[j] + 0.05 * ((k * 7 + j as u64) as f64).sin()),
+                    positions_rad: Some(qk.map(crate::arm::wrap_pi)),
+                    tool_wrench: None,
+                }
+            })
+            .collect()
+    }
+
+    /// Joint 3 at 180 degrees reads +pi and -pi by turns: the mean pose and
+    /// the payload are those of 180 degrees, as at 179 (a plain mean would
+    /// put joint 3 near 0 and fit the payload half a turn away).
+    #[test]
+    fn a_joint_reading_plus_and_minus_pi_by_turns_calibrates_at_its_pose() {
+        let object = Payload { mass_kg: 0.6, com_ee: Vector3::new(0.0, 0.0, 0.12) };
+        let at = |joint3_deg: f64| {
+            let q = [0.0, 15.0, joint3_deg, 230.0, 0.0, 55.0, 90.0].map(f64::to_radians);
+            let samples = still_at(q, object);
+            (samples.clone(), report(&cfg(), &samples, 200, 400).unwrap())
+        };
+        let (samples, at_180) = at(180.0);
+        let signs = samples.iter().map(|s| s.positions_rad.unwrap()[2] > 0.0).collect::<Vec<_>>();
+        assert!(signs.iter().any(|&p| p) && signs.iter().any(|&p| !p), "joint 3 reads both +pi and -pi");
+        let (_, at_179) = at(179.0);
+        assert_eq!(at_180.samples, 400, "one still stretch: +pi and -pi are the same pose");
+        let d = crate::arm::wrap_pi(at_180.q_deg[2].to_radians() - std::f64::consts::PI).to_degrees();
+        assert!(d.abs() < 0.01, "joint 3 averaged to {} deg", at_180.q_deg[2]);
+        for (fit, want_q3) in [(&at_180, 180.0), (&at_179, 179.0)] {
+            let got = fit.check.as_ref().unwrap_or_else(|m| panic!("{m}"));
+            assert!((got.payload_kg - 0.6).abs() < 0.02, "at {want_q3} deg: {got:?}");
+        }
+        let (a, b) = (at_180.check.unwrap(), at_179.check.unwrap());
+        assert!((a.payload_kg - b.payload_kg).abs() < 0.02, "{a:?} vs {b:?}");
+        for j in [0, 1, 3, 4, 5, 6] {
+            assert!((at_180.q_deg[j] - at_179.q_deg[j]).abs() < 0.01, "joint {}", j + 1);
+        }
     }
 }

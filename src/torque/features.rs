@@ -41,7 +41,7 @@
 
 use nalgebra::{SMatrix, SVector, Vector3};
 
-use crate::arm::{Gen3, Payload, DOF};
+use crate::arm::{wrap_pi, Gen3, Payload, DOF};
 use crate::domain::{TorqueSample, JOINTS};
 use crate::time::Timestamp;
 
@@ -92,6 +92,32 @@ pub enum Evidence {
     Miscalibrated(Misfit),
     /// No joint angles and no configured fixed pose: nothing to model.
     NoPose,
+    /// A sample's features could not be computed on the trusted baseline
+    /// (the arm model refused the pose, a singular map, a non-finite
+    /// result): trust is withdrawn until a new still baseline.
+    Unmodelled(FitFailure),
+}
+
+/// Why one sample's features could not be computed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum FitFailure {
+    /// The arm model refused the pose or the payloads (a non-finite angle).
+    ArmModel,
+    /// A least-squares map did not factor (Cholesky failed): the Jacobian
+    /// is singular or not finite here.
+    Singular,
+    /// The computed features are not all finite (a non-finite torque).
+    NotFinite,
+}
+
+impl std::fmt::Display for FitFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            FitFailure::ArmModel => "the arm model refused the sample's pose",
+            FitFailure::Singular => "the Jacobian at the grasp point is singular here (no least-squares map)",
+            FitFailure::NotFinite => "the sample's features are not finite",
+        })
+    }
 }
 
 impl Evidence {
@@ -307,14 +333,72 @@ struct Baseline {
     side: Vector3<f64>,
 }
 
-/// A run of still samples being averaged into a baseline.
+/// A run of still samples being averaged: the one still-run and averaging
+/// routine of the feature stage's baseline and of `handover calibrate`.
+/// Still means every pose within `still_rad` of the run's first, the short
+/// way round; the mean pose is taken the same way, so a joint at 180
+/// degrees reading +pi and -pi by turns averages to pi, not 0.
 #[derive(Clone, Copy, Debug)]
-struct Settle {
+pub struct StillRun {
     q0: [f64; DOF],
     n: u32,
     sum_tau: [f64; DOF],
     sum_tau2: [f64; DOF],
+    /// Offsets from `q0`, each wrapped.
     sum_q: [f64; DOF],
+}
+
+/// What a still run averaged to.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StillMean {
+    pub samples: u32,
+    /// Mean pose (rad), each joint in [-pi, pi).
+    pub q: [f64; DOF],
+    /// Mean measured torque (N·m).
+    pub torques_nm: [f64; DOF],
+    /// Each joint's torque variance about that mean (N·m²).
+    pub variance: [f64; DOF],
+}
+
+impl StillRun {
+    /// A run that starts at pose `q0` (no samples yet).
+    pub fn new(q0: [f64; DOF]) -> Self {
+        StillRun { q0, n: 0, sum_tau: [0.0; DOF], sum_tau2: [0.0; DOF], sum_q: [0.0; DOF] }
+    }
+
+    /// Whether pose `q` is still within `tol` of the run's first pose.
+    pub fn holds(&self, q: &[f64; DOF], tol: f64) -> bool {
+        !far(q, &self.q0, tol)
+    }
+
+    pub fn add(&mut self, q: &[f64; DOF], torques_nm: &[f64; DOF]) {
+        self.n += 1;
+        for j in 0..DOF {
+            let t = torques_nm[j];
+            self.sum_tau[j] += t;
+            self.sum_tau2[j] += t * t;
+            self.sum_q[j] += wrap_pi(q[j] - self.q0[j]);
+        }
+    }
+
+    pub fn len(&self) -> u32 {
+        self.n
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    pub fn mean(&self) -> StillMean {
+        let n = f64::from(self.n.max(1));
+        let tau = self.sum_tau.map(|v| v / n);
+        StillMean {
+            samples: self.n,
+            q: std::array::from_fn(|j| wrap_pi(self.q0[j] + self.sum_q[j] / n)),
+            torques_nm: tau,
+            variance: std::array::from_fn(|j| (self.sum_tau2[j] / n - tau[j] * tau[j]).max(0.0)),
+        }
+    }
 }
 
 /// The per-sample feature computation and its trust state.
@@ -324,7 +408,7 @@ pub struct FeatureStage {
     arm: Gen3,
     grasp: Vector3<f64>,
     baseline: Option<Baseline>,
-    settle: Option<Settle>,
+    settle: Option<StillRun>,
     /// After a misfit, no new baseline until the next rearm (one fault per
     /// trial, not one per sample).
     refused: bool,
@@ -334,7 +418,8 @@ pub struct FeatureStage {
 /// What one sample gave.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Step {
-    /// The sample's feature row (zeros while there is no baseline).
+    /// The sample's feature row (zeros while there is no baseline, and
+    /// while the evidence is not trusted).
     pub features: [f64; CHANNELS],
     /// The evidence changed with this sample.
     pub changed: Option<Evidence>,
@@ -390,56 +475,52 @@ impl FeatureStage {
                 let changed = self.set(Evidence::Moving);
                 return Step { features: [0.0; CHANNELS], changed };
             }
-            let features = self.features(&q, &sample.torques_nm).unwrap_or([0.0; CHANNELS]);
-            return Step { features, changed: None };
+            return match self.features(&q, &sample.torques_nm) {
+                Ok(features) => Step { features, changed: None },
+                Err(why) => self.withdraw(why),
+            };
         }
         if self.refused {
             return Step { features: [0.0; CHANNELS], changed: None };
         }
         let mut changed = None;
         let settle = match self.settle {
-            Some(s) if !far(&q, &s.q0, self.cfg.still_rad) => self.settle.insert(s),
+            Some(s) if s.holds(&q, self.cfg.still_rad) => self.settle.insert(s),
             Some(_) => {
                 // Still moving: start the still run again from here.
                 changed = self.set(Evidence::Moving);
-                self.settle.insert(Settle::new(q))
+                self.settle.insert(StillRun::new(q))
             }
             None => {
                 if !matches!(self.evidence, Evidence::Moving) {
                     changed = self.set(Evidence::Settling);
                 }
-                self.settle.insert(Settle::new(q))
+                self.settle.insert(StillRun::new(q))
             }
         };
-        settle.n += 1;
-        for (j, (&t, &a)) in sample.torques_nm.iter().zip(&q).enumerate() {
-            settle.sum_tau[j] += t;
-            settle.sum_tau2[j] += t * t;
-            // Offsets from the first pose, the short way round: +pi and -pi
-            // average to pi, not 0.
-            settle.sum_q[j] += wrap_pi(a - settle.q0[j]);
-        }
-        if settle.n < self.cfg.baseline_samples.max(1) {
-            if matches!(self.evidence, Evidence::Moving) && settle.n >= 2 {
+        settle.add(&q, &sample.torques_nm);
+        if settle.len() < self.cfg.baseline_samples.max(1) {
+            if matches!(self.evidence, Evidence::Moving) && settle.len() >= 2 {
                 changed = self.set(Evidence::Settling).or(changed);
             }
             return Step { features: [0.0; CHANNELS], changed };
         }
-        let s = *settle;
+        let still = settle.mean();
         self.settle = None;
-        let n = f64::from(s.n);
-        let tau = s.sum_tau.map(|v| v / n);
-        let qm: [f64; DOF] = std::array::from_fn(|j| s.q0[j] + s.sum_q[j] / n);
-        let var: [f64; DOF] = std::array::from_fn(|j| (s.sum_tau2[j] / n - tau[j] * tau[j]).max(0.0));
+        let (qm, tau) = (still.q, still.torques_nm);
         match calibrate(&self.arm, &self.cfg, &qm, &tau).and_then(|fit| self.baseline_at(&qm, &tau, fit)) {
             Ok((baseline, fit)) => {
-                let noise = self.force_noise(&baseline, &var);
+                let noise = self.force_noise(&baseline, &still.variance);
                 self.baseline = Some(baseline);
+                // The baseline's own sample must map too, or nothing is trusted.
+                let features = match self.features(&q, &sample.torques_nm) {
+                    Ok(f) => f,
+                    Err(why) => return self.withdraw(why),
+                };
                 // Rows before this one were measured before the baseline
                 // existed (zeros): a window holding them shows a step from
                 // nothing, not the receiver.
                 let changed = self.set(Evidence::Trusted { since: sample.time, fit, noise });
-                let features = self.features(&q, &sample.torques_nm).unwrap_or([0.0; CHANNELS]);
                 Step { features, changed }
             }
             Err(misfit) => {
@@ -447,6 +528,15 @@ impl FeatureStage {
                 Step { features: [0.0; CHANNELS], changed: self.set(Evidence::Miscalibrated(misfit)) }
             }
         }
+    }
+
+    /// A sample did not map on the trusted baseline: no feature of it (or
+    /// of any sample after it) is evidence until a new still baseline is
+    /// set. Zeros fed as features would read as a receiver who does nothing.
+    fn withdraw(&mut self, why: FitFailure) -> Step {
+        self.baseline = None;
+        self.settle = None;
+        Step { features: [0.0; CHANNELS], changed: self.set(Evidence::Unmodelled(why)) }
     }
 
     fn baseline_at(&self, q: &[f64; DOF], tau: &[f64; DOF], fit: Fit) -> Result<(Baseline, Fit), Misfit> {
@@ -487,14 +577,14 @@ impl FeatureStage {
     }
 
     /// Steps 2-4 of the module docs for one sample.
-    fn features(&self, q: &[f64; DOF], tau: &[f64; DOF]) -> Option<[f64; CHANNELS]> {
-        let b = self.baseline.as_ref()?;
-        let g = self.arm.gravity_torques(q, &b.payloads).ok()?;
+    fn features(&self, q: &[f64; DOF], tau: &[f64; DOF]) -> Result<[f64; CHANNELS], FitFailure> {
+        let b = self.baseline.as_ref().ok_or(FitFailure::ArmModel)?;
+        let g = self.arm.gravity_torques(q, &b.payloads).map_err(|_| FitFailure::ArmModel)?;
         let ext = SVector::<f64, DOF>::from_fn(|j, _| self.hold(tau, j) - g[j] - b.rest[j]);
-        let (_, jac) = self.arm.point_jacobian(q, &self.grasp).ok()?;
+        let (_, jac) = self.arm.point_jacobian(q, &self.grasp).map_err(|_| FitFailure::ArmModel)?;
         // τ_ext = −Jᵀ w  →  w = −(J Jᵀ + λI)⁻¹ J τ_ext (damped near singularities).
         let jjt: SMatrix<f64, 6, 6> = jac * jac.transpose() + SMatrix::<f64, 6, 6>::identity() * 1e-6;
-        let w = -(jjt.cholesky()?.solve(&(jac * ext)));
+        let w = -(jjt.cholesky().ok_or(FitFailure::Singular)?.solve(&(jac * ext)));
         let unexplained = (ext + jac.transpose() * w).norm();
         let moment = w.fixed_rows::<3>(3).into_owned();
         // The force alone (3 unknowns from 7 joints): the redundancy averages
@@ -502,8 +592,8 @@ impl FeatureStage {
         // wrist joints' errors (small levers) no longer swing it.
         let jv = jac.fixed_rows::<3>(0).into_owned();
         let jvt: SMatrix<f64, 3, 3> = jv * jv.transpose() + SMatrix::<f64, 3, 3>::identity() * 1e-6;
-        let force = -(jvt.cholesky()?.solve(&(jv * ext)));
-        Some([
+        let force = -(jvt.cholesky().ok_or(FitFailure::Singular)?.solve(&(jv * ext)));
+        let row = [
             force.dot(&b.away),
             force.dot(&b.up),
             force.dot(&b.side),
@@ -511,27 +601,24 @@ impl FeatureStage {
             moment.dot(&b.up),
             moment.dot(&b.side),
             unexplained,
-        ])
+        ];
+        if row.iter().all(|v| v.is_finite()) {
+            Ok(row)
+        } else {
+            Err(FitFailure::NotFinite)
+        }
     }
-}
-
-impl Settle {
-    fn new(q0: [f64; DOF]) -> Self {
-        Settle { q0, n: 0, sum_tau: [0.0; DOF], sum_tau2: [0.0; DOF], sum_q: [0.0; DOF] }
-    }
-}
-
-/// An angle difference in [-pi, pi).
-fn wrap_pi(d: f64) -> f64 {
-    use std::f64::consts::{PI, TAU};
-    (d + PI).rem_euclid(TAU) - PI
 }
 
 /// Whether any joint of `a` is more than `tol` from `b`'s, the short way
 /// round: a joint at 180 degrees (the Gen3's joint 3 at home) reads +pi and
 /// -pi by turns in its noise, as a Kortex arm's 0..360 angles wrapped do.
+/// An angle that is not a number is far: it is no evidence of stillness.
 pub fn far(a: &[f64; DOF], b: &[f64; DOF], tol: f64) -> bool {
-    a.iter().zip(b).any(|(x, y)| wrap_pi(x - y).abs() > tol)
+    a.iter().zip(b).any(|(x, y)| {
+        let d = wrap_pi(x - y).abs();
+        d.is_nan() || d > tol
+    })
 }
 
 // The configuration's view of this stage; defined here, not in config/, so

@@ -3,7 +3,8 @@
 //! BaseCyclic.RefreshFeedback on UDP, serving the joint torques and angles
 //! a function of time gives (the simulator's, in the rig), with fault
 //! injection: dropped, delayed, duplicated, reordered, truncated and
-//! garbage datagrams, fault banks raised for a while, sessions that
+//! garbage datagrams, stale feedbacks (the one before, again), fault banks
+//! raised or the base feedback left out for a while, sessions that
 //! expire. What the real arm answers where FACTS.md is silent (the error
 //! code of refused credentials, silence to an unknown session) is this
 //! emulator's choice, said where it is made.
@@ -40,6 +41,9 @@ pub struct Faults {
     pub duplicate: f64,
     /// Hold a reply back and send it after the next one.
     pub reorder: f64,
+    /// Answer a request with the feedback served before (its frame id
+    /// included), as an arm polled faster than its own cycle would.
+    pub stale: f64,
     /// Send only the first half of the reply.
     pub truncate: f64,
     /// Send random bytes instead of the reply.
@@ -49,35 +53,66 @@ pub struct Faults {
     /// Seconds since the start during which actuator 4 reports fault bank A
     /// bit 0 and the base is in fault (`active_state` [`FAULT_STATE`]).
     pub fault_bank: Option<(f64, f64)>,
+    /// Seconds since the start during which feedbacks come without their
+    /// BaseFeedback (the arm's state unknown).
+    pub no_base: Option<(f64, f64)>,
     /// Sessions end this long after they were opened (the TCP side closes).
     pub session_expiry: Option<Duration>,
     /// No reply at all during these seconds since the start.
     pub silence: Option<(f64, f64)>,
 }
 
+/// The faults [`Faults::add`] knows.
+const FAULT_KEYS: &str =
+    "drop, duplicate, reorder, stale, truncate, garbage, delay-ms, fault-bank, no-base, silence, session-expiry";
+
+/// Why a `--fault` spec is refused; each message quotes the spec.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum FaultSpecError {
+    #[error("{spec:?}: expected KEY=VALUE")]
+    NotKeyValue { spec: String },
+    #[error("{spec:?}: {value:?} is not a non-negative number")]
+    NotANumber { spec: String, value: String },
+    #[error("{spec:?}: {value} is not in 0..=1")]
+    NotAProbability { spec: String, value: f64 },
+    #[error("{spec:?}: expected A..B (seconds)")]
+    NotAWindow { spec: String },
+    #[error("{spec:?}: the window ends before it begins")]
+    EmptyWindow { spec: String },
+    #[error("{spec:?}: unknown fault {key:?} ({FAULT_KEYS})")]
+    Unknown { spec: String, key: String },
+}
+
 impl Faults {
     /// Adds one fault given as `key=value` (`handover sim kortex --fault`):
-    /// drop, duplicate, reorder, truncate, garbage (probabilities 0..=1),
-    /// delay-ms, fault-bank and silence (`A..B`, seconds since the first
-    /// login), session-expiry (seconds). The error says what is wrong.
-    pub fn add(&mut self, spec: &str) -> Result<(), String> {
-        let (key, value) = spec.split_once('=').ok_or_else(|| format!("{spec:?}: expected KEY=VALUE"))?;
-        let number = |v: &str| -> Result<f64, String> {
+    /// drop, duplicate, reorder, stale, truncate, garbage (probabilities
+    /// 0..=1), delay-ms, fault-bank, no-base and silence (`A..B`, seconds
+    /// since the first login), session-expiry (seconds).
+    pub fn add(&mut self, spec: &str) -> Result<(), FaultSpecError> {
+        let owned = || spec.to_string();
+        let (key, value) =
+            spec.split_once('=').ok_or_else(|| FaultSpecError::NotKeyValue { spec: owned() })?;
+        let number = |v: &str| -> Result<f64, FaultSpecError> {
             v.trim()
                 .parse::<f64>()
                 .ok()
                 .filter(|x| x.is_finite() && *x >= 0.0)
-                .ok_or_else(|| format!("{spec:?}: {v:?} is not a non-negative number"))
+                .ok_or_else(|| FaultSpecError::NotANumber { spec: owned(), value: v.to_string() })
         };
         let probability = |v: &str| {
-            number(v)
-                .and_then(|p| if p <= 1.0 { Ok(p) } else { Err(format!("{spec:?}: {p} is not in 0..=1")) })
+            number(v).and_then(|p| {
+                if p <= 1.0 {
+                    Ok(p)
+                } else {
+                    Err(FaultSpecError::NotAProbability { spec: owned(), value: p })
+                }
+            })
         };
-        let window = |v: &str| -> Result<(f64, f64), String> {
-            let (a, b) = v.split_once("..").ok_or_else(|| format!("{spec:?}: expected A..B (seconds)"))?;
+        let window = |v: &str| -> Result<(f64, f64), FaultSpecError> {
+            let (a, b) = v.split_once("..").ok_or_else(|| FaultSpecError::NotAWindow { spec: owned() })?;
             let (a, b) = (number(a)?, number(b)?);
             if b <= a {
-                return Err(format!("{spec:?}: the window ends before it begins"));
+                return Err(FaultSpecError::EmptyWindow { spec: owned() });
             }
             Ok((a, b))
         };
@@ -85,18 +120,15 @@ impl Faults {
             "drop" => self.drop = probability(value)?,
             "duplicate" => self.duplicate = probability(value)?,
             "reorder" => self.reorder = probability(value)?,
+            "stale" => self.stale = probability(value)?,
             "truncate" => self.truncate = probability(value)?,
             "garbage" => self.garbage = probability(value)?,
             "delay-ms" => self.delay = Duration::from_secs_f64(number(value)? / 1e3),
             "fault-bank" => self.fault_bank = Some(window(value)?),
+            "no-base" => self.no_base = Some(window(value)?),
             "silence" => self.silence = Some(window(value)?),
             "session-expiry" => self.session_expiry = Some(Duration::from_secs_f64(number(value)?)),
-            other => {
-                return Err(format!(
-                "{spec:?}: unknown fault {other:?} (drop, duplicate, reorder, truncate, garbage, delay-ms, \
-                     fault-bank, silence, session-expiry)"
-            ))
-            }
+            other => return Err(FaultSpecError::Unknown { spec: owned(), key: other.to_string() }),
         }
         Ok(())
     }
@@ -238,7 +270,10 @@ fn serve_tcp(listener: &TcpListener, shared: &Shared, stop: &AtomicBool) {
     while !stop.load(Ordering::Relaxed) {
         match listener.accept() {
             Ok((stream, _)) => serve_connection(stream, shared, stop, &mut next_session),
-            Err(_) => std::thread::sleep(Duration::from_millis(5)),
+            // 1 ms: the first login, and so time zero, comes within a
+            // millisecond of the controller's connect (the rig's latency
+            // figures count from the controller's start).
+            Err(_) => std::thread::sleep(Duration::from_millis(1)),
         }
     }
 }
@@ -315,6 +350,7 @@ fn serve_udp(udp: &UdpSocket, shared: &Shared, stop: &AtomicBool, joints: &Joint
     let mut r = SplitMix64::new(0x0C0DE);
     let mut held: Option<(Vec<u8>, SocketAddr)> = None;
     let mut frame_id: u32 = 0;
+    let mut last: Option<Feedback> = None;
     let mut buf = [0u8; 2048];
     while !stop.load(Ordering::Relaxed) {
         let Ok((n, from)) = udp.recv_from(&mut buf) else { continue };
@@ -327,26 +363,37 @@ fn serve_udp(udp: &UdpSocket, shared: &Shared, stop: &AtomicBool, joints: &Joint
         if f.silence.is_some_and(|(a, b)| (a..b).contains(&t)) {
             continue;
         }
-        let (torques, degrees) = joints(t);
-        let faulted = f.fault_bank.is_some_and(|(a, b)| (a..b).contains(&t));
-        frame_id = frame_id.wrapping_add(1);
-        let feedback = Feedback {
-            frame_id,
-            base: Some(BaseFeedback {
-                active_state: if faulted { FAULT_STATE } else { SERVOING_STATE },
-                ..Default::default()
-            }),
-            actuators: (0..JOINTS)
-                .map(|j| ActuatorFeedback {
-                    position: degrees[j] as f32,
-                    torque: torques[j] as f32,
-                    fault_bank_a: u32::from(faulted && j == 3),
-                    ..Default::default()
-                })
-                .collect(),
+        // The feedback served before, again (drawn only with the fault on,
+        // so the other faults' draws stay as they were without it).
+        let again = match last.take() {
+            Some(old) if f.stale > 0.0 && r.uniform() < f.stale => Some(old),
+            _ => None,
         };
+        let feedback = again.unwrap_or_else(|| {
+            let (torques, degrees) = joints(t);
+            let faulted = f.fault_bank.is_some_and(|(a, b)| (a..b).contains(&t));
+            let no_base = f.no_base.is_some_and(|(a, b)| (a..b).contains(&t));
+            frame_id = frame_id.wrapping_add(1);
+            Feedback {
+                frame_id,
+                base: (!no_base).then(|| BaseFeedback {
+                    active_state: if faulted { FAULT_STATE } else { SERVOING_STATE },
+                    ..Default::default()
+                }),
+                actuators: (0..JOINTS)
+                    .map(|j| ActuatorFeedback {
+                        position: degrees[j] as f32,
+                        torque: torques[j] as f32,
+                        fault_bank_a: u32::from(faulted && j == 3),
+                        ..Default::default()
+                    })
+                    .collect(),
+            }
+        });
+        let payload = feedback.encode_to_vec();
+        last = Some(feedback);
         let reply = HeaderFields::new(FrameType::Response, REFRESH_FEEDBACK, h.session_id, h.message_id);
-        let mut bytes = encode_frame(reply, feedback.encode_to_vec());
+        let mut bytes = encode_frame(reply, payload);
         shared.served.feedbacks.fetch_add(1, Ordering::Relaxed);
         if r.uniform() < f.drop {
             shared.served.dropped.fetch_add(1, Ordering::Relaxed);

@@ -3,24 +3,30 @@
 //! sample (7 torques in N·m, 7 joint angles deg -> rad, wrapped; stamped
 //! with its arrival on the controller's clock) and reduced to the model's
 //! rate by that stamp. An arm in fault (a configured `active_state`, or any
-//! non-zero fault bank) gives a bad sample, which the intake refuses: the
-//! hand holds. A lost session is reopened with backoff; each change of the
-//! link's state is logged once, never per poll. `wire` is the format,
-//! `emulator` a stand-in arm for tests and the rig.
+//! non-zero fault bank) is an `ArmFault`, reported at its first feedback; a
+//! feedback that cannot be read (no base feedback: the arm's state unknown;
+//! not 7 actuators) a bad sample, which the intake refuses: the hand holds.
+//! A feedback whose frame id does not advance is never a sample. A lost
+//! session is reopened with backoff; each change of the link's state is
+//! logged once, never per poll. What to do when is `link`'s (no I/O, time
+//! passed in); `wire` is the format, `emulator` a stand-in arm for tests
+//! and the rig.
 
 pub mod client;
 pub mod emulator;
+pub mod link;
 pub mod wire;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use client::{KortexError, Login, Session};
+pub use link::Refused;
+use link::{Counts, Deliver, Link, LinkState, Miss, Next};
 use wire::Feedback;
 
 use crate::domain::{TorqueSample, JOINTS};
-use crate::sources::stamps::{StampDecimator, StampDecision};
 use crate::sources::{TorqueItem, TorqueSource};
 use crate::time::{Clock, Timestamp};
 
@@ -36,10 +42,30 @@ pub struct KortexOptions {
     pub fault_states: Vec<u32>,
 }
 
+/// Why `[sources.kortex]` cannot be used; each message names the setting.
+#[derive(Debug, thiserror::Error)]
+pub enum KortexConfigError {
+    #[error("sources.kortex.address: {address:?} does not resolve")]
+    Unresolved { address: String },
+    #[error(
+        "sources.kortex: no password (set sources.kortex.password_file, or the environment variable {env})"
+    )]
+    NoPassword { env: String },
+    #[error("sources.kortex.password_file: {}: {source}", path.display())]
+    PasswordFile {
+        path: std::path::PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
 impl KortexOptions {
     /// From `[sources.kortex]`; the password from its file (relative to
-    /// `base_dir`) or the environment. The error names the setting.
-    pub fn from_config(c: &crate::config::Config, base_dir: &std::path::Path) -> Result<Self, String> {
+    /// `base_dir`) or the environment.
+    pub fn from_config(
+        c: &crate::config::Config,
+        base_dir: &std::path::Path,
+    ) -> Result<Self, KortexConfigError> {
         use std::net::ToSocketAddrs;
         let k = &c.sources.kortex;
         let addr = |port: u16| {
@@ -47,15 +73,11 @@ impl KortexOptions {
                 .to_socket_addrs()
                 .ok()
                 .and_then(|mut a| a.next())
-                .ok_or_else(|| format!("sources.kortex.address: {:?} does not resolve", k.address))
+                .ok_or_else(|| KortexConfigError::Unresolved { address: k.address.clone() })
         };
         let password = if k.password_file.as_os_str().is_empty() {
-            std::env::var(&k.password_env).map_err(|_| {
-                format!(
-                    "sources.kortex: no password (set sources.kortex.password_file, or the environment variable {})",
-                    k.password_env
-                )
-            })?
+            std::env::var(&k.password_env)
+                .map_err(|_| KortexConfigError::NoPassword { env: k.password_env.clone() })?
         } else {
             let path = if k.password_file.is_absolute() {
                 k.password_file.clone()
@@ -63,7 +85,7 @@ impl KortexOptions {
                 base_dir.join(&k.password_file)
             };
             let text = std::fs::read_to_string(&path)
-                .map_err(|e| format!("sources.kortex.password_file: {}: {e}", path.display()))?;
+                .map_err(|source| KortexConfigError::PasswordFile { path: path.clone(), source })?;
             text.lines().next().unwrap_or_default().to_string()
         };
         let ms = Duration::from_millis;
@@ -84,23 +106,6 @@ impl KortexOptions {
     }
 }
 
-/// Why a feedback is not a torque sample.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub enum Refused {
-    /// The arm says it is in fault (its state or a fault bank).
-    ArmFault(String),
-    /// The feedback cannot be read as the 7-joint arm's.
-    Malformed(String),
-}
-
-impl std::fmt::Display for Refused {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Refused::ArmFault(why) | Refused::Malformed(why) => f.write_str(why),
-        }
-    }
-}
-
 /// A feedback as a torque sample, or why it cannot be one.
 pub fn feedback_sample(
     fb: &Feedback,
@@ -114,15 +119,19 @@ pub fn feedback_sample(
             fb.actuators.len()
         )));
     }
-    let base = fb.base.clone().unwrap_or_default();
-    if fault_states.contains(&base.active_state) {
-        return Err(Refused::ArmFault(format!("the arm is in fault (active_state {})", base.active_state)));
-    }
-    if base.fault_bank_a != 0 || base.fault_bank_b != 0 {
-        return Err(Refused::ArmFault(format!(
-            "base fault banks A {:#x} B {:#x}",
-            base.fault_bank_a, base.fault_bank_b
-        )));
+    if let Some(base) = &fb.base {
+        if fault_states.contains(&base.active_state) {
+            return Err(Refused::ArmFault(format!(
+                "the arm is in fault (active_state {})",
+                base.active_state
+            )));
+        }
+        if base.fault_bank_a != 0 || base.fault_bank_b != 0 {
+            return Err(Refused::ArmFault(format!(
+                "base fault banks A {:#x} B {:#x}",
+                base.fault_bank_a, base.fault_bank_b
+            )));
+        }
     }
     if let Some((j, a)) =
         fb.actuators.iter().enumerate().find(|(_, a)| a.fault_bank_a != 0 || a.fault_bank_b != 0)
@@ -134,8 +143,17 @@ pub fn feedback_sample(
             a.fault_bank_b
         )));
     }
+    // Without its BaseFeedback the arm's state and fault banks are unknown:
+    // never taken for a healthy arm's (zeros).
+    let Some(base) = &fb.base else {
+        return Err(Refused::Malformed(format!(
+            "feedback {} has no base feedback: the arm's state is unknown",
+            fb.frame_id
+        )));
+    };
     let torques_nm = std::array::from_fn(|j| f64::from(fb.actuators[j].torque));
-    let positions_rad = std::array::from_fn(|j| wrap_pi(f64::from(fb.actuators[j].position).to_radians()));
+    let positions_rad =
+        std::array::from_fn(|j| crate::arm::wrap_pi(f64::from(fb.actuators[j].position).to_radians()));
     let tool_wrench = [
         base.tool_external_wrench_force_x,
         base.tool_external_wrench_force_y,
@@ -148,80 +166,29 @@ pub fn feedback_sample(
     Ok(TorqueSample { time, torques_nm, positions_rad: Some(positions_rad), tool_wrench: Some(tool_wrench) })
 }
 
-/// An angle in (-pi, pi] (Kortex reports 0..360 degrees).
-fn wrap_pi(a: f64) -> f64 {
-    use std::f64::consts::PI;
-    let w = (a + PI).rem_euclid(2.0 * PI) - PI;
-    if w <= -PI {
-        w + 2.0 * PI
-    } else {
-        w
-    }
-}
-
-/// The link's state, logged on change.
-#[derive(Clone, Debug, PartialEq)]
-enum Link {
-    Down(String),
-    Up,
-    /// Feedbacks stopped coming (or the arm is in fault), with why.
-    Bad(String),
-}
-
-/// After this many polls without a feedback the source reports `Idle`, so
-/// that silence shows as staleness downstream.
-const MISSED_BEFORE_IDLE: u32 = 5;
-
-/// `/joint_states` without ROS: the Kortex base's cyclic feedback.
+/// `/joint_states` without ROS: the Kortex base's cyclic feedback. The
+/// decisions are [`link::Link`]'s; this feeds it the clock and the
+/// session's answers and does what it says.
 pub struct KortexTorque {
     o: KortexOptions,
     clock: Arc<dyn Clock>,
     session: Option<Session>,
     link: Link,
-    retry_at: Instant,
-    backoff: Duration,
-    /// When the current session opened.
-    session_since: Option<Instant>,
-    next_poll: Instant,
-    decimator: StampDecimator,
-    last_sent: Option<Timestamp>,
-    missed: u32,
     /// When [`KortexTorque::connect`] opened the first session, on the
     /// source's clock.
     opened: Option<Timestamp>,
-    /// Feedbacks received and polls made, for the loss figure.
-    pub received: u64,
-    pub polls: u64,
-    /// Feedback frame ids skipped between two received feedbacks (the
-    /// arm's count of what was not received); a frame id that does not
-    /// advance (a repeat, or the arm restarted) counts nothing.
-    pub frames_skipped: u64,
-    last_frame_id: Option<u32>,
 }
+
+/// The longest wait between two `Idle`s while a retry is not yet due, so
+/// that the thread beats.
+const BACKOFF_BEAT: Duration = Duration::from_millis(5);
 
 impl KortexTorque {
     /// A source that logs in on first use (see [`KortexTorque::connect`]
     /// to fail at start-up instead).
     pub fn new(o: KortexOptions, clock: Arc<dyn Clock>) -> Self {
-        let decimator = StampDecimator::new(o.model_period_ns);
-        KortexTorque {
-            o,
-            clock,
-            session: None,
-            link: Link::Down("not connected yet".into()),
-            retry_at: Instant::now(),
-            backoff: Duration::ZERO,
-            session_since: None,
-            next_poll: Instant::now(),
-            decimator,
-            last_sent: None,
-            missed: 0,
-            opened: None,
-            frames_skipped: 0,
-            last_frame_id: None,
-            received: 0,
-            polls: 0,
-        }
+        let link = Link::new(o.rate_hz, o.model_period_ns, clock.now());
+        KortexTorque { o, clock, session: None, link, opened: None }
     }
 
     /// Logs in now: a refused login (wrong password) is an error before the
@@ -229,9 +196,10 @@ impl KortexTorque {
     pub fn connect(o: KortexOptions, clock: Arc<dyn Clock>) -> Result<Self, KortexError> {
         let mut s = KortexTorque::new(o, clock);
         s.session = Some(Session::open(&s.o.login)?);
-        s.session_since = Some(Instant::now());
-        s.opened = Some(s.clock.now());
-        s.set_link(Link::Up);
+        let now = s.clock.now();
+        s.opened = Some(now);
+        s.link.on_open_ok(now);
+        s.log_change();
         Ok(s)
     }
 
@@ -240,49 +208,52 @@ impl KortexTorque {
         self.opened
     }
 
-    fn set_link(&mut self, link: Link) {
-        if link != self.link {
-            let addr = self.o.login.tcp;
-            match &link {
-                Link::Up => {
-                    tracing::info!("Kortex {addr}: session open, polling feedback at {} Hz", self.o.rate_hz)
-                }
-                Link::Down(why) => tracing::error!("Kortex {addr}: {why}; holding, reconnecting"),
-                Link::Bad(why) => tracing::error!("Kortex {addr}: {why}; holding"),
+    /// Polls, feedbacks, skipped frames, repeats and malformed feedbacks so far.
+    pub fn counts(&self) -> Counts {
+        self.link.counts()
+    }
+
+    /// Logs the link's change of state, if any (once, never per poll).
+    fn log_change(&mut self) {
+        let Some(state) = self.link.take_change() else { return };
+        let addr = self.o.login.tcp;
+        match &state {
+            LinkState::Up => {
+                tracing::info!("Kortex {addr}: session open, polling feedback at {} Hz", self.o.rate_hz)
             }
-            self.link = link;
+            LinkState::Down(why) => tracing::error!("Kortex {addr}: {why}; holding, reconnecting"),
+            LinkState::Bad(why) => tracing::error!("Kortex {addr}: {why}; holding"),
         }
     }
 
-    /// A session that lasted a second or more is reopened at once (one that
-    /// expired is back within a poll or two); after that, and after a
-    /// session that did not last, retries wait 100 ms doubling to 2 s, so a
-    /// flapping link is never retried (or logged) at the poll rate.
-    fn drop_session(&mut self, why: String) {
-        if self.session_since.is_some_and(|t| t.elapsed() >= Duration::from_secs(1)) {
-            self.backoff = Duration::ZERO;
-        }
+    fn lose_session(&mut self, why: String) {
         self.session = None;
-        self.session_since = None;
-        self.set_link(Link::Down(why));
-        self.retry_at = Instant::now() + self.backoff;
-        self.backoff = (self.backoff * 2).clamp(Duration::from_millis(100), Duration::from_secs(2));
+        self.link.on_session_lost(self.clock.now(), why);
+        self.log_change();
     }
 
-    fn period(&self) -> Duration {
-        Duration::from_secs_f64(1.0 / self.o.rate_hz.clamp(40.0, 1000.0))
-    }
-
-    /// Sleeps to the next poll's slot (skipping slots when late).
-    fn pace(&mut self) {
-        let now = Instant::now();
-        if self.next_poll > now {
-            std::thread::sleep(self.next_poll - now);
-        }
-        let period = self.period();
-        self.next_poll += period;
-        if self.next_poll + period < Instant::now() {
-            self.next_poll = Instant::now() + period;
+    /// What a poll without a new feedback means: `Some` to return.
+    fn missed(&mut self, miss: Miss) -> Option<TorqueItem> {
+        match miss {
+            Miss::PollAgain => None,
+            Miss::Idle => Some(TorqueItem::Idle),
+            Miss::CheckSession => {
+                // An expired session stops answering on UDP first: ask on
+                // TCP now rather than at the next KeepAlive.
+                let answered = self.session.as_mut().map(Session::keep_alive);
+                match answered {
+                    Some(Ok(())) => {
+                        self.link.on_session_answers();
+                        self.log_change();
+                        Some(TorqueItem::Idle)
+                    }
+                    Some(Err(e)) => {
+                        self.lose_session(e.to_string());
+                        None
+                    }
+                    None => None,
+                }
+            }
         }
     }
 }
@@ -296,94 +267,82 @@ impl TorqueSource for KortexTorque {
                 }
                 return None;
             }
-            if self.session.is_none() {
-                if Instant::now() < self.retry_at {
-                    std::thread::sleep(Duration::from_millis(5));
+            match self.link.next(self.clock.now()) {
+                Next::Backoff(left) => {
+                    self.clock.sleep(left.min(BACKOFF_BEAT));
                     return Some(TorqueItem::Idle);
                 }
-                match Session::open(&self.o.login) {
-                    Ok(s) => {
-                        self.session = Some(s);
-                        self.session_since = Some(Instant::now());
-                        self.set_link(Link::Up);
+                Next::Open => {
+                    match Session::open(&self.o.login) {
+                        Ok(s) => {
+                            self.session = Some(s);
+                            self.link.on_open_ok(self.clock.now());
+                            self.log_change();
+                        }
+                        Err(e) => {
+                            self.link.on_open_err(self.clock.now(), e.to_string());
+                            self.log_change();
+                            return Some(TorqueItem::Idle);
+                        }
                     }
-                    Err(e) => {
-                        self.drop_session(e.to_string());
-                        return Some(TorqueItem::Idle);
+                    continue;
+                }
+                Next::Poll(wait) => {
+                    if !wait.is_zero() {
+                        self.clock.sleep(wait);
                     }
                 }
             }
-            self.pace();
             let timeout = self.o.login.reply_timeout;
-            let Some(session) = self.session.as_mut() else { continue };
+            let Some(session) = self.session.as_mut() else {
+                // The link thinks a session is open that is not: lose it.
+                self.lose_session("no session".into());
+                continue;
+            };
             if let Err(e) = session.keep_alive_if_due() {
-                self.drop_session(e.to_string());
+                self.lose_session(e.to_string());
                 continue;
             }
-            self.polls += 1;
+            self.link.on_poll(self.clock.now());
             let fb = match session.refresh_feedback(timeout) {
                 Ok(Some(fb)) => fb,
                 Ok(None) => {
-                    self.missed += 1;
-                    if self.missed == MISSED_BEFORE_IDLE {
-                        // An expired session stops answering on UDP first:
-                        // ask on TCP now rather than at the next KeepAlive.
-                        if let Err(e) = session.keep_alive() {
-                            self.drop_session(e.to_string());
-                            continue;
-                        }
-                        self.set_link(Link::Bad(format!("no feedback for {MISSED_BEFORE_IDLE} polls")));
+                    let miss = self.link.on_no_feedback();
+                    match self.missed(miss) {
+                        Some(item) => return Some(item),
+                        None => continue,
                     }
-                    if self.missed >= MISSED_BEFORE_IDLE {
-                        return Some(TorqueItem::Idle);
-                    }
-                    continue;
                 }
                 Err(e) => {
-                    self.drop_session(e.to_string());
+                    self.lose_session(e.to_string());
                     continue;
                 }
             };
-            self.received += 1;
-            self.missed = 0;
-            if let Some(last) = self.last_frame_id {
-                let ahead = fb.frame_id.wrapping_sub(last);
-                // Less than half the id space ahead: skipped frames; else a
-                // repeat or a restart.
-                if (1..u32::MAX / 2).contains(&ahead) {
-                    self.frames_skipped += u64::from(ahead - 1);
-                }
-            }
-            self.last_frame_id = Some(fb.frame_id);
             let arrival = self.clock.now();
-            let time = match self.decimator.offer(arrival.as_nanos()) {
-                StampDecision::Skip => continue,
-                StampDecision::Take => arrival,
-                StampDecision::Backwards => self.last_sent.map_or(arrival, |l| l.min(arrival)),
-            };
-            self.last_sent = Some(time);
-            let sample = match feedback_sample(&fb, time, &self.o.fault_states) {
-                Ok(s) => {
-                    self.set_link(Link::Up);
-                    s
+            let read = feedback_sample(&fb, arrival, &self.o.fault_states);
+            let deliver = self.link.on_feedback(arrival, fb.frame_id, read.as_ref().map(|_| ()));
+            self.log_change();
+            match (deliver, read) {
+                (Deliver::Skip, _) => continue,
+                (Deliver::Repeat(miss), _) => match self.missed(miss) {
+                    Some(item) => return Some(item),
+                    None => continue,
+                },
+                // A fault, never a gap to wait out.
+                (Deliver::ArmFault(time), _) => return Some(TorqueItem::ArmFault(time)),
+                (Deliver::Sample(time), Ok(sample)) => {
+                    return Some(TorqueItem::Sample(TorqueSample { time, ..sample }))
                 }
-                Err(Refused::ArmFault(why)) => {
-                    self.set_link(Link::Bad(why));
-                    // A fault, never a gap to wait out.
-                    return Some(TorqueItem::ArmFault(time));
-                }
-                Err(Refused::Malformed(why)) => {
-                    self.set_link(Link::Bad(why));
-                    // Bad data: the intake refuses it (torque-invalid).
-                    TorqueSample {
+                // Bad data: the intake refuses it (torque-invalid).
+                (Deliver::Malformed(time) | Deliver::Sample(time), _) => {
+                    return Some(TorqueItem::Sample(TorqueSample {
                         time,
                         torques_nm: [f64::NAN; JOINTS],
                         positions_rad: None,
                         tool_wrench: None,
-                    }
+                    }))
                 }
-            };
-            return Some(TorqueItem::Sample(sample));
+            }
         }
     }
 }

@@ -1,17 +1,34 @@
 use std::sync::atomic::AtomicBool;
+use std::time::Instant;
 
 use super::emulator::{Emulator, Faults, Joints};
 use super::wire::{ActuatorFeedback, BaseFeedback};
 use super::*;
 use crate::time::SystemClock;
 
-/// Torques that ramp with time, angles that cross 180 degrees.
+/// Torques and angles that carry the time they were served at: torque j
+/// is `j + t` and angle j `170 + 5 j + t` degrees (crossing 180 degrees),
+/// `t` in seconds since the first login. A sample's values say which
+/// feedback it came from: a repeated or reordered one does not advance.
 fn joints() -> Joints {
     Arc::new(|t: f64| {
         let torques = std::array::from_fn(|j| j as f64 + t);
-        let degrees = std::array::from_fn(|j| 170.0 + 5.0 * j as f64);
+        let degrees = std::array::from_fn(|j| 170.0 + 5.0 * j as f64 + t);
         (torques, degrees)
     })
+}
+
+/// The time a sample's feedback was served at, read from its torques; and
+/// whether its seven torques and angles all tell that one time.
+fn served_at(s: &TorqueSample) -> (f64, bool) {
+    let t = s.torques_nm[0];
+    let q = s.positions_rad.expect("angles");
+    let agree = (0..JOINTS).all(|j| {
+        let torque = s.torques_nm[j] - j as f64;
+        let angle = crate::arm::wrap_pi((170.0 + 5.0 * j as f64 + t).to_radians() - q[j]);
+        (torque - t).abs() < 1e-4 && angle.abs() < 1e-5
+    });
+    (t, agree)
 }
 
 fn options(emu: &Emulator, password: &str) -> KortexOptions {
@@ -72,7 +89,19 @@ fn options_come_from_the_configuration_and_the_password_is_never_shown() {
     );
     let missing = crate::config::parse(&no_file, "k.toml").unwrap();
     let e = KortexOptions::from_config(&missing, dir.path()).unwrap_err();
-    assert!(e.contains("HANDOVER_TEST_NO_SUCH_VAR"), "{e}");
+    assert!(matches!(&e, KortexConfigError::NoPassword { env } if env == "HANDOVER_TEST_NO_SUCH_VAR"), "{e}");
+    assert_eq!(
+        e.to_string(),
+        "sources.kortex: no password (set sources.kortex.password_file, or the environment variable \
+         HANDOVER_TEST_NO_SUCH_VAR)"
+    );
+    let gone = text.replace("password_file = \"pw\"", "password_file = \"no-such-file\"");
+    let e =
+        KortexOptions::from_config(&crate::config::parse(&gone, "k.toml").unwrap(), dir.path()).unwrap_err();
+    assert!(matches!(e, KortexConfigError::PasswordFile { .. }), "{e}");
+    assert!(
+        e.to_string().starts_with("sources.kortex.password_file: ") && e.to_string().contains("no-such-file")
+    );
     let fast = text.replace("rate_hz = 500.0", "rate_hz = 2000.0");
     assert!(crate::config::parse(&fast, "k.toml")
         .unwrap_err()
@@ -108,16 +137,64 @@ fn a_feedback_becomes_a_sample_with_wrapped_angles_and_faults_are_refused() {
     bank.actuators[2].fault_bank_b = 0x8;
     let err = feedback_sample(&bank, Timestamp::ZERO, &[4]).unwrap_err();
     assert!(matches!(&err, Refused::ArmFault(w) if w.contains("actuator 3")), "{err:?}");
-    let short = Feedback { actuators: fb.actuators[..6].to_vec(), ..fb };
+    let short = Feedback { actuators: fb.actuators[..6].to_vec(), ..fb.clone() };
     assert!(matches!(feedback_sample(&short, Timestamp::ZERO, &[4]), Err(Refused::Malformed(_))));
-    for a in [-7.0, -3.2, 0.0, 3.2, 7.0, std::f64::consts::PI, -std::f64::consts::PI] {
-        let w = wrap_pi(a);
-        assert!(w > -std::f64::consts::PI - 1e-12 && w <= std::f64::consts::PI, "{a} -> {w}");
-        assert!(
-            (w.cos() - a.cos()).abs() < 1e-9 && (w.sin() - a.sin()).abs() < 1e-9,
-            "{a} -> {w}: the same angle"
-        );
-    }
+    // 180 degrees is -pi: the shared wrap's range is [-pi, pi).
+    let mut half = fb.clone();
+    half.actuators[1].position = 180.0;
+    let q = feedback_sample(&half, Timestamp::ZERO, &[4]).unwrap().positions_rad.unwrap()[1];
+    assert_eq!(q, -std::f64::consts::PI);
+}
+
+/// Issue 34, item 2: a feedback without its BaseFeedback says nothing of
+/// the arm's state or fault banks; it was read as a healthy arm's (state
+/// 0, banks 0, a wrench of zeros).
+#[test]
+fn a_feedback_without_its_base_feedback_is_malformed_not_a_healthy_arm() {
+    let fb = Feedback {
+        frame_id: 8,
+        base: None,
+        actuators: (0..JOINTS).map(|j| ActuatorFeedback { torque: j as f32, ..Default::default() }).collect(),
+    };
+    let err = feedback_sample(&fb, Timestamp::ZERO, &[4]).unwrap_err();
+    assert!(matches!(&err, Refused::Malformed(w) if w.contains("no base feedback")), "{err:?}");
+    // An actuator's own fault bank is still the arm's fault.
+    let mut bank = fb;
+    bank.actuators[4].fault_bank_a = 1;
+    assert!(matches!(feedback_sample(&bank, Timestamp::ZERO, &[4]), Err(Refused::ArmFault(_))));
+}
+
+/// Issue 34, item 2, downstream: a run of base-less feedbacks from the arm
+/// is counted and ends in the intake's fault (`torque-invalid`) at the
+/// model's rate, and samples are good again after it.
+#[test]
+fn base_less_feedbacks_are_counted_and_fault_the_intake() {
+    use crate::runtime::stages::Intake;
+    use crate::runtime::Counters;
+    let faults = Faults { no_base: Some((0.2, 0.5)), ..Faults::default() };
+    let emu = Emulator::spawn("admin", "admin", faults, joints()).unwrap();
+    let clock: Arc<dyn Clock> = Arc::new(SystemClock::new());
+    let mut src = KortexTorque::connect(options(&emu, "admin"), clock).unwrap();
+    let c = crate::config::parse(crate::config::DEFAULT_CONFIG_TOML, "k.toml").unwrap();
+    // The range check passes what the test's torques are (up to 6 + t).
+    let mut torque = c.torque.clone();
+    torque.range_nm = [100.0; JOINTS];
+    let (writer, _reader) = crate::torque::TorqueRing::pair(torque.window_len(), torque.period_ns() * 3 / 2);
+    let mut intake = Intake::new(writer, &torque, false);
+    let counters = Counters::default();
+    let faults: Vec<Option<crate::fusion::FaultReason>> = samples(&mut src, 32, Duration::from_secs(5))
+        .iter()
+        .map(|s| intake.accept(s, &counters).fault)
+        .collect();
+    let invalid = Some(crate::fusion::FaultReason::TorqueInvalid);
+    let first = faults.iter().position(|f| *f == invalid).expect("a torque-invalid fault");
+    let last = faults.iter().rposition(|f| *f == invalid).unwrap();
+    assert!(first > 0 && last < faults.len() - 1, "good, then faults, then good: {faults:?}");
+    // 0.3 s of base-less feedback at 40 Hz: about 12 bad samples in a row.
+    assert!(faults[first..=last].iter().all(|f| *f == invalid) && last - first >= 8, "{faults:?}");
+    // Every base-less feedback is counted, at a slot or not (1 kHz for 0.3 s).
+    let malformed = src.counts().malformed;
+    assert!(malformed >= 150, "{malformed} malformed feedbacks counted");
 }
 
 #[test]
@@ -131,12 +208,14 @@ fn the_emulator_serves_feedback_reduced_to_the_models_rate() {
     let gaps: Vec<u64> = got.windows(2).map(|w| w[1].time.as_nanos() - w[0].time.as_nanos()).collect();
     let mean = gaps.iter().sum::<u64>() as f64 / gaps.len() as f64;
     assert!((15e6..40e6).contains(&mean), "mean gap {mean} ns");
+    let served: Vec<f64> = got.iter().map(|s| served_at(s).0).collect();
     for s in &got {
-        // Torque j = j + t: joint 7 minus joint 1 is 6 whatever the time.
-        assert!((s.torques_nm[6] - s.torques_nm[0] - 6.0).abs() < 1e-3);
+        assert!(served_at(s).1, "one feedback's values: {:?}", s.torques_nm);
         assert!(s.positions_rad.unwrap()[3] < 0.0, "over 180 deg wraps to negative");
     }
-    assert!(src.received as f64 >= 0.9 * src.polls as f64, "{} of {} polls", src.received, src.polls);
+    assert!(served.windows(2).all(|t| t[1] > t[0]), "each sample a newer feedback: {served:?}");
+    let n = src.counts();
+    assert!(n.received as f64 >= 0.9 * n.polls as f64, "{} of {} polls", n.received, n.polls);
 }
 
 #[test]
@@ -196,12 +275,21 @@ fn a_spoilt_reply_ends_the_polls_wait_at_once() {
     }
 }
 
+/// Issue 34, item 6: every feedback the emulator serves tells the time it
+/// was served at (`joints`), so a sample from a duplicated, reordered or
+/// stale feedback shows: its time does not advance past the sample before.
+/// Every feedback is a sample here (a 1 ns model period), so nothing the
+/// source lets through hides between the model's slots. The duplicated and
+/// reordered datagrams are the client's to refuse (replies to an earlier
+/// request), the stale feedbacks (the frame served before, in reply to this
+/// request) the link's (the frame id does not advance).
 #[test]
 fn hostile_datagrams_and_expiring_sessions_never_give_a_wrong_sample() {
     let faults = Faults {
-        drop: 0.1,
-        duplicate: 0.1,
+        drop: 0.05,
+        duplicate: 0.2,
         reorder: 0.1,
+        stale: 0.2,
         truncate: 0.05,
         garbage: 0.05,
         session_expiry: Some(Duration::from_millis(300)),
@@ -209,16 +297,56 @@ fn hostile_datagrams_and_expiring_sessions_never_give_a_wrong_sample() {
     };
     let emu = Emulator::spawn("admin", "admin", faults, joints()).unwrap();
     let clock: Arc<dyn Clock> = Arc::new(SystemClock::new());
-    let mut src = KortexTorque::connect(options(&emu, "admin"), clock).unwrap();
+    let mut o = options(&emu, "admin");
+    o.model_period_ns = 1;
+    // Unanswered polls (dropped, held back) cost 5 ms each, not 20.
+    o.login.reply_timeout = Duration::from_millis(5);
+    let mut src = KortexTorque::connect(o, clock).unwrap();
     let got: Vec<TorqueSample> =
-        items(&mut src, 40, Duration::from_secs(10)).into_iter().filter_map(Result::ok).collect();
-    assert!(got.len() >= 30, "{} samples", got.len());
-    // Dropped replies show as skipped frame ids (the emulator numbers each reply).
-    assert!(src.frames_skipped > 0, "{} skipped", src.frames_skipped);
-    for s in got.iter().filter(|s| !s.torques_nm[0].is_nan()) {
-        assert!((s.torques_nm[6] - s.torques_nm[0] - 6.0).abs() < 1e-3, "{:?}", s.torques_nm);
-    }
-    assert!(got.windows(2).all(|w| w[1].time >= w[0].time), "time never goes back");
+        items(&mut src, 300, Duration::from_secs(10)).into_iter().filter_map(Result::ok).collect();
+    assert!(got.len() >= 200, "{} samples", got.len());
+    let n = src.counts();
+    // Dropped replies show as skipped frame ids (the emulator numbers each
+    // reply), stale ones as repeats.
+    assert!(n.frames_skipped > 0 && n.repeats > 10, "{n:?}");
+    let good: Vec<&TorqueSample> = got.iter().filter(|s| !s.torques_nm[0].is_nan()).collect();
+    assert_eq!(good.len(), got.len(), "no feedback here is malformed");
+    let served: Vec<f64> = good
+        .iter()
+        .map(|s| {
+            let (t, agree) = served_at(s);
+            assert!(agree, "one feedback's values: {:?} {:?}", s.torques_nm, s.positions_rad);
+            t
+        })
+        .collect();
+    let back: Vec<(usize, f64, f64)> =
+        served.windows(2).enumerate().filter(|(_, w)| w[1] <= w[0]).map(|(i, w)| (i, w[0], w[1])).collect();
+    assert!(back.is_empty(), "samples that do not advance (index, served before, served): {back:?}");
+    assert!(got.windows(2).all(|w| w[1].time > w[0].time), "time always advances");
     let opened = emu.served.sessions_opened.load(std::sync::atomic::Ordering::Relaxed);
     assert!(opened >= 2, "expired sessions are reopened: {opened}");
+}
+
+#[test]
+fn fault_specs_are_parsed_and_a_bad_one_is_a_typed_error_quoting_it() {
+    let mut f = Faults::default();
+    for spec in ["stale=0.25", "no-base=1..2.5", "drop=0.1", "session-expiry=2"] {
+        f.add(spec).unwrap();
+    }
+    assert_eq!((f.stale, f.no_base, f.drop), (0.25, Some((1.0, 2.5)), 0.1));
+    assert_eq!(f.session_expiry, Some(Duration::from_secs(2)));
+    use emulator::FaultSpecError as E;
+    let err = |spec: &str| Faults::default().add(spec).unwrap_err();
+    assert!(matches!(err("drop"), E::NotKeyValue { .. }));
+    assert!(matches!(err("drop=x"), E::NotANumber { value, .. } if value == "x"));
+    assert!(matches!(err("reorder=2"), E::NotAProbability { value, .. } if value == 2.0));
+    assert!(matches!(err("silence=3"), E::NotAWindow { .. }));
+    assert!(matches!(err("no-base=3..1"), E::EmptyWindow { .. }));
+    let e = err("jam=1");
+    assert!(matches!(&e, E::Unknown { key, .. } if key == "jam"));
+    assert!(
+        e.to_string().starts_with("\"jam=1\": unknown fault \"jam\" (drop,")
+            && e.to_string().contains("no-base")
+    );
+    assert_eq!(err("drop=2").to_string(), "\"drop=2\": 2 is not in 0..=1");
 }

@@ -208,3 +208,69 @@ fn a_joint_at_180_degrees_reading_plus_and_minus_pi_is_still() {
     let Some(Evidence::Trusted { fit, .. }) = last else { panic!("{last:?}") };
     assert!((fit.payload_kg - object.mass_kg).abs() < 0.05, "{fit:?}");
 }
+
+/// A sample that does not map on the trusted baseline (a torque that is not
+/// finite, an angle that is not a number, should one pass the intake)
+/// withdraws trust, with the reason, until a new still baseline: its
+/// features are no evidence, and zeros in their place would read as a
+/// receiver who does nothing.
+#[test]
+fn a_sample_that_does_not_map_withdraws_trust_until_a_new_baseline() {
+    let q = HOME_DEG.map(f64::to_radians);
+    let object = Payload { mass_kg: 0.35, com_ee: Vector3::new(0.0, 0.0, 0.16) };
+    let still = measured(&q, object, Vector3::zeros());
+    let baselined = || {
+        let mut stage = FeatureStage::new(cfg());
+        for k in 0..16 {
+            stage.push(&sample(k, q, still));
+        }
+        assert!(stage.evidence().trusted_since().is_some());
+        stage
+    };
+    let mut torque_nan = still;
+    torque_nan[3] = f64::NAN;
+    let mut angle_nan = q;
+    angle_nan[5] = f64::NAN;
+    for (bad, want) in [
+        (sample(16, q, torque_nan), Evidence::Unmodelled(FitFailure::NotFinite)),
+        (sample(16, angle_nan, still), Evidence::Moving),
+    ] {
+        let mut stage = baselined();
+        let step = stage.push(&bad);
+        assert_eq!(step.changed, Some(want), "{bad:?}");
+        assert_eq!(step.features, [0.0; CHANNELS]);
+        assert!(stage.evidence().trusted_since().is_none());
+        // Good samples again: no evidence until 16 of them make a new baseline.
+        for k in 17..32 {
+            stage.push(&sample(k, q, still));
+            assert!(stage.evidence().trusted_since().is_none(), "sample {k}");
+        }
+        stage.push(&sample(32, q, still));
+        assert_eq!(stage.evidence().trusted_since(), Some(Timestamp::from_millis(25 * 32)));
+    }
+    assert!(FitFailure::Singular.to_string().contains("singular"));
+}
+
+/// The still run behind the baseline and `handover calibrate`: a joint at
+/// pi read as +pi and -pi by turns is one still pose, averaged to pi.
+#[test]
+fn the_still_run_averages_angles_the_short_way_round() {
+    use std::f64::consts::PI;
+    let mut q = HOME_DEG.map(f64::to_radians);
+    q[2] = PI - 0.001;
+    let mut run = StillRun::new(q);
+    for k in 0..10 {
+        let mut qk = q;
+        qk[2] = if k % 2 == 0 { PI - 0.001 } else { -PI + 0.001 };
+        assert!(run.holds(&qk, 0.01), "+pi and -pi are the same pose");
+        run.add(&qk, &[k as f64; DOF]);
+    }
+    let mean = run.mean();
+    assert_eq!(mean.samples, 10);
+    assert!(wrap_pi(mean.q[2] - PI).abs() < 1e-9, "{}", mean.q[2]);
+    assert!((mean.torques_nm[0] - 4.5).abs() < 1e-12);
+    assert!((mean.variance[0] - 8.25).abs() < 1e-9);
+    let mut nan = q;
+    nan[0] = f64::NAN;
+    assert!(!run.holds(&nan, 0.01), "an angle that is not a number is no stillness");
+}
