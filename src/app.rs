@@ -58,6 +58,8 @@ pub enum AppError {
     Label(#[from] crate::vision::label::LabelError),
     #[error(transparent)]
     Calibration(#[from] crate::torque::calibration::CalibrationError),
+    #[error(transparent)]
+    Score(#[from] crate::image_score::ScoreError),
     /// Options that contradict each other or the configuration.
     #[error("{0}")]
     Usage(String),
@@ -114,6 +116,8 @@ impl AppError {
             AppError::Ros2(_) => exit::RUNTIME,
             AppError::Arm(_) => exit::HAND,
             AppError::Calibration(_) => exit::DUMP,
+            AppError::Score(crate::image_score::ScoreError::Vision(_)) => exit::MODEL,
+            AppError::Score(_) => exit::DUMP,
         }
     }
 }

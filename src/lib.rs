@@ -13,6 +13,7 @@ pub mod fusion;
 pub mod hand;
 pub mod hand_judge;
 pub mod hil;
+pub mod image_score;
 pub mod latency;
 pub mod model_file;
 pub mod rng;

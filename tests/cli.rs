@@ -556,3 +556,40 @@ fn calibrate_at_plus_minus_pi_gives_the_pose_and_payload_of_179_degrees() {
     }
     assert!(text_pi.contains("still stretch: 400 samples"), "{text_pi}");
 }
+
+/// `handover sim score` on the committed sets of both renderers: one row
+/// a set with its frame count, and the shipped SSD finds the grasp on the
+/// ray caster's own frames; a folder without index.csv is refused (exit 6)
+/// naming the file.
+#[test]
+fn sim_score_scores_each_renderers_set() {
+    let ray = root().join("docs/sim-samples");
+    let cycles = root().join("docs/blender-samples/cycles");
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("scores.json");
+    let out = handover(&[
+        "sim",
+        "score",
+        ray.to_str().unwrap(),
+        cycles.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let stdout = text(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "{stdout}{}", text(&out.stderr));
+    assert!(stdout.contains("| set | frames | grasped | AP@0.5 thumb"), "{stdout}");
+    let scores: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(scores[0]["frames"], 6, "{scores}");
+    assert_eq!(scores[1]["frames"], 3, "{scores}");
+    for s in scores.as_array().unwrap() {
+        for ap in s["ap50"].as_array().unwrap() {
+            let ap = ap.as_f64().unwrap_or(f64::NAN);
+            assert!(ap.is_nan() || (0.0..=1.0).contains(&ap), "{s}");
+        }
+    }
+    assert!(scores[0]["grasp_recall"].as_f64().unwrap() > 0.5, "the ray caster's own frames: {scores}");
+    let empty = tempfile::tempdir().unwrap();
+    let out = handover(&["sim", "score", empty.path().to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(6), "{}", text(&out.stderr));
+    assert!(text(&out.stderr).contains("index.csv"), "{}", text(&out.stderr));
+}

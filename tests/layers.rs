@@ -89,6 +89,7 @@ const TABLE: &[(&str, Layer)] = &[
     ("eval", Tools),
     ("hil", Tools),
     ("hand_judge", Tools),
+    ("image_score", Tools),
     ("latency", Tools),
     ("training_windows", Tools),
     ("app", Tools),

@@ -314,9 +314,30 @@ pub enum SimCommand {
         /// How the rendered depth camera fails at occlusion borders.
         #[arg(long, value_enum, default_value = "dropouts")]
         depth_sensor: DepthSensor,
+        /// Also write scene.jsonl: each frame's scene description, which a
+        /// second renderer draws the same set from
+        /// (training/blender/render_scene.py; docs/scene-description.md).
+        #[arg(long)]
+        scene: bool,
         /// Folder to write into.
         #[arg(long, short)]
         out: PathBuf,
+        /// Configuration file (default: the embedded config.toml).
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+    },
+    /// Score the controller's vision path on image sets (as `sim images` or
+    /// training/blender/render_scene.py write them: images/, depth/,
+    /// index.csv): AP@0.5 per class, the share of grasped frames with the
+    /// thumb and two finger tips found, and the grasp verdict's precision and
+    /// recall against the ground truth. A Markdown table, one row a set.
+    Score {
+        /// Image set folders.
+        #[arg(required = true)]
+        sets: Vec<PathBuf>,
+        /// Also write the scores as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
         /// Configuration file (default: the embedded config.toml).
         #[arg(long, short)]
         config: Option<PathBuf>,
@@ -579,12 +600,13 @@ pub fn dispatch(command: Command) -> Result<(), AppError> {
             force,
             hands,
             depth_sensor,
+            scene,
             out,
             config,
         }) => super::sim_images(
             config,
             subjects,
-            super::ImageArgs { repeats, every, seed, sample, force, hands, depth_sensor },
+            super::ImageArgs { repeats, every, seed, sample, force, hands, depth_sensor, scene },
             out,
         ),
         Command::Sim(SimCommand::Judge {
@@ -610,6 +632,7 @@ pub fn dispatch(command: Command) -> Result<(), AppError> {
             };
             super::sim_judge(config, options, json, sheet)
         }
+        Command::Sim(SimCommand::Score { sets, json, config }) => super::sim_score(config, &sets, json),
         Command::Sim(SimCommand::Kortex { tcp, udp, duration, faults, config }) => {
             super::sim_kortex(config, (tcp, udp), duration, &faults)
         }

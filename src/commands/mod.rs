@@ -343,6 +343,8 @@ pub struct ImageArgs {
     pub force: bool,
     pub hands: crate::sim::render::scene::HandLook,
     pub depth_sensor: crate::sim::render::scene::DepthSensor,
+    /// Also write the frames' scene description (scene.jsonl).
+    pub scene: bool,
 }
 
 /// `handover sim images`: a rendered image training set.
@@ -392,6 +394,14 @@ pub fn sim_images(
     )
     .map_err(sim_err)?;
     bar.finish_and_clear();
+    if a.scene {
+        use clap::ValueEnum;
+        let name =
+            |v: Option<clap::builder::PossibleValue>| v.map(|p| p.get_name().to_string()).unwrap_or_default();
+        let (hands, sensor) = (name(a.hands.to_possible_value()), name(a.depth_sensor.to_possible_value()));
+        images::write_descriptions(&out, &renderer, &frames, kinds.as_deref(), &hands, &sensor)
+            .map_err(sim_err)?;
+    }
     if let Some((w, h, rgb)) = images::contact_sheet(&sheet, 3) {
         let file = out.join("contact-sheet.png");
         let png = images::png_rgb(w, h, &rgb)
@@ -605,6 +615,27 @@ pub fn sim_judge(
     }
     if let Some(out) = json {
         let text = serde_json::to_string_pretty(&report).unwrap_or_default();
+        std::fs::write(&out, text + "\n").map_err(|source| {
+            AppError::Dump(crate::dump::file::DumpError::Io { file: out.clone(), source })
+        })?;
+    }
+    Ok(())
+}
+
+/// `handover sim score`: the vision path on image sets, scored.
+pub fn sim_score(path: Option<PathBuf>, sets: &[PathBuf], json: Option<PathBuf>) -> Result<(), AppError> {
+    let loaded = config::load(path.as_deref())?;
+    let t0 = Instant::now();
+    let mut scores = Vec::with_capacity(sets.len());
+    for dir in sets {
+        scores.push(crate::image_score::score_set(&loaded.config, &loaded.base_dir, dir)?);
+    }
+    let model = loaded.resolve(&loaded.config.vision.detector_model);
+    print!("{}", crate::image_score::table(&model.display().to_string(), &scores));
+    let frames: usize = scores.iter().map(|s| s.frames).sum();
+    println!("handover: scored {frames} frames in {:.1} s", t0.elapsed().as_secs_f64());
+    if let Some(out) = json {
+        let text = serde_json::to_string_pretty(&scores).unwrap_or_default();
         std::fs::write(&out, text + "\n").map_err(|source| {
             AppError::Dump(crate::dump::file::DumpError::Io { file: out.clone(), source })
         })?;

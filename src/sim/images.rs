@@ -36,6 +36,12 @@ pub enum ImagesError {
     NotEmpty { dir: PathBuf },
     #[error(transparent)]
     Voc(#[from] VocError),
+    #[error("{}: {source}", path.display())]
+    Description {
+        path: PathBuf,
+        #[source]
+        source: crate::sim::render::description::DescriptionError,
+    },
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ImagesError + '_ {
@@ -322,6 +328,55 @@ pub fn write_set(
     std::fs::write(&index, csv.as_bytes()).map_err(io(&index))?;
     summary.bytes += csv.len() as u64;
     Ok(summary)
+}
+
+/// The scene description of `frames` (`sim::render::description`), as
+/// `dir/scene.jsonl`: what a second renderer draws the same set from, its
+/// frame names those of [`write_set`]. `objects` as there. Returns the bytes written.
+pub fn write_descriptions(
+    dir: &Path,
+    renderer: &Renderer,
+    frames: &[FrameRef<'_>],
+    objects: Option<&[ObjectKind]>,
+    hands: &str,
+    depth_sensor: &str,
+) -> Result<u64, ImagesError> {
+    use crate::sim::render::description::{
+        self, FrameDescription, Header, TrialDescription, TruthDescription,
+    };
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let path = dir.join("scene.jsonl");
+    let mut text = description::line(&Header::new(&renderer.camera, hands, depth_sensor, renderer.seed));
+    text.push('\n');
+    for (i, f) in frames.iter().enumerate() {
+        let r = match objects.and_then(|o| o.get(i)) {
+            Some(&k) => {
+                Renderer { objects: crate::sim::render::scene::ObjectChoice::Fixed(k), ..renderer.clone() }
+            }
+            None => renderer.clone(),
+        };
+        let (scene, truth) = r.scene(f.trial, f.t_s, f.index);
+        let v = |p: &crate::sim::render::V3| [p.x, p.y, p.z];
+        let trial = f.trial.map(|t| TrialDescription {
+            index: t.index,
+            subject: subject_name(&t.subject),
+            action: t.action.name().to_string(),
+        });
+        let truth = TruthDescription {
+            grasped: truth.grasped,
+            object: truth.object.name().to_string(),
+            object_center: v(&truth.object_center),
+            tips: truth.tips.map(|t| t.map(|p| v(&p))),
+        };
+        let d = FrameDescription::of(&scene, format!("frame_{:06}", f.index), f.index, f.t_s, trial, truth);
+        // What a reader would refuse is never written (JSON has no NaN: it
+        // would read as null).
+        d.scene(i + 2).map_err(|source| ImagesError::Description { path: path.clone(), source })?;
+        text.push_str(&description::line(&d));
+        text.push('\n');
+    }
+    std::fs::write(&path, text.as_bytes()).map_err(io(&path))?;
+    Ok(text.len() as u64)
 }
 
 /// A white grid of equal tiles, `cols` wide and `gap` pixels apart: the

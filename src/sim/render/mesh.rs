@@ -345,8 +345,7 @@ impl HandMesh {
     /// onto `to` after the hand's rotation `base`.
     pub fn aim(&self, base: &Matrix3<f64>, joint: usize, child: usize, to: &V3) -> Matrix3<f64> {
         let from = base * (self.joint_pos[child] - self.joint_pos[joint]);
-        let turn = Rotation3::rotation_between(&from, to).unwrap_or_else(Rotation3::identity);
-        turn.matrix() * base
+        turn_between(&from, to).matrix() * base
     }
 
     /// Each vertex's dominant joint (the one carrying most of its weight), by vertex.
@@ -408,6 +407,18 @@ impl HandMesh {
             })
             .collect()
     }
+}
+
+/// The smallest rotation taking direction `a` to `b`; the identity where
+/// they are (nearly) parallel or either is zero. nalgebra's
+/// `rotation_between` takes the acos of a dot product that rounding can put
+/// just above 1 for nearly parallel vectors, a NaN rotation: it posed one
+/// vertex of the mesh hand at NaN in some frames (the ray caster skipped
+/// its triangles; the scene description carried the NaN).
+pub fn turn_between(a: &V3, b: &V3) -> Rotation3<f64> {
+    Rotation3::rotation_between(a, b)
+        .filter(|r| r.matrix().iter().all(|v| v.is_finite()))
+        .unwrap_or_else(Rotation3::identity)
 }
 
 /// Distance from `p` to the segment `a`-`b`.

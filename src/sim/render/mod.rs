@@ -16,6 +16,7 @@
 //! from. Every random draw comes from `SplitMix64::at(seed, stream, frame)`,
 //! so a frame can be reproduced alone.
 
+pub mod description;
 pub mod grasp;
 pub mod mesh;
 pub mod scene;

@@ -726,7 +726,7 @@ fn mesh_grasp(mesh: &HandMesh, m: &HandModel, style: &Style, kind: ObjectKind, s
     let clearance = |d: usize, p: &[(f64, f64); 4], k: usize| -> f64 {
         let bone = &bones[d][k];
         let to = V3::new(p[k + 1].0 - p[k].0, 0.0, p[k + 1].1 - p[k].1);
-        let turn = Rotation3::rotation_between(&bone.direction, &to).unwrap_or_else(Rotation3::identity);
+        let turn = super::mesh::turn_between(&bone.direction, &to);
         bone.vertices
             .iter()
             .map(|u| {
