@@ -11,7 +11,10 @@ type V3 = Vector3<f64>;
 
 /// Pinhole intrinsics (pixels), OpenCV convention: pixel `(i, j)` has its
 /// centre at `u = i, v = j`; zero distortion.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// (Serialised in scene descriptions, `sim::render::description`, as its
+/// six fields; `cx`, `cy` in pixels whose centres are at whole numbers.)
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Intrinsics {
     pub width: u32,
     pub height: u32,

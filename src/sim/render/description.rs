@@ -59,23 +59,12 @@ pub struct Header {
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct IntrinsicsDescription {
-    pub width: u32,
-    pub height: u32,
-    pub fx: f64,
-    pub fy: f64,
-    /// Principal point, in pixels whose centres are at whole numbers (the
-    /// first pixel's centre is 0, 0; Blender's is 0.5, 0.5).
-    pub cx: f64,
-    pub cy: f64,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct CameraDescription {
-    pub color: IntrinsicsDescription,
+    /// Principal points in pixels whose centres are at whole numbers (the
+    /// first pixel's centre is 0, 0; Blender's is 0.5, 0.5).
+    pub color: Intrinsics,
     /// Depth is aligned to colour: the same camera at another size.
-    pub depth: IntrinsicsDescription,
+    pub depth: Intrinsics,
     pub min_depth_m: f64,
     pub max_depth_m: f64,
 }
@@ -114,7 +103,8 @@ pub struct FrameDescription {
     pub truth: TruthDescription,
     pub backdrop: BackdropDescription,
     pub light: LightDescription,
-    pub sensor: SensorDescription,
+    /// The ray caster's sensor effects (a second renderer may bring its own).
+    pub sensor: Sensor,
     pub solids: Vec<Solid>,
 }
 
@@ -147,18 +137,6 @@ pub struct LightDescription {
     pub to_light: [f64; 3],
     pub intensity: f64,
     pub ambient: f64,
-}
-
-/// The ray caster's sensor effects (a second renderer may bring its own).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SensorDescription {
-    pub color_noise: f64,
-    pub blur: bool,
-    pub depth_noise_per_m2: f64,
-    pub dropout: f64,
-    pub edge_dropout: f64,
-    pub flying_pixels: f64,
 }
 
 /// One solid, camera frame, metres; `albedo` linear 0..1, `label` an
@@ -232,35 +210,19 @@ fn to_v3(a: &[f64; 3]) -> V3 {
     V3::new(a[0], a[1], a[2])
 }
 
-impl IntrinsicsDescription {
-    fn of(k: &Intrinsics) -> Self {
-        IntrinsicsDescription { width: k.width, height: k.height, fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy }
-    }
-    fn intrinsics(&self) -> Intrinsics {
-        Intrinsics {
-            width: self.width,
-            height: self.height,
-            fx: self.fx,
-            fy: self.fy,
-            cx: self.cx,
-            cy: self.cy,
-        }
-    }
-}
-
 impl CameraDescription {
     pub fn of(c: &Camera) -> Self {
         CameraDescription {
-            color: IntrinsicsDescription::of(&c.color),
-            depth: IntrinsicsDescription::of(&c.depth),
+            color: c.color,
+            depth: c.depth,
             min_depth_m: c.min_depth_m,
             max_depth_m: c.max_depth_m,
         }
     }
     pub fn camera(&self) -> Camera {
         Camera {
-            color: self.color.intrinsics(),
-            depth: self.depth.intrinsics(),
+            color: self.color,
+            depth: self.depth,
             min_depth_m: self.min_depth_m,
             max_depth_m: self.max_depth_m,
         }
@@ -298,7 +260,6 @@ impl FrameDescription {
             Pattern::Gradient { span_m, angle_rad } => PatternDescription::Gradient { span_m, angle_rad },
             Pattern::Tiles { w_m, h_m } => PatternDescription::Tiles { w_m, h_m },
         };
-        let s = &scene.sensor;
         FrameDescription {
             name,
             index,
@@ -317,14 +278,7 @@ impl FrameDescription {
                 intensity: scene.light.intensity,
                 ambient: scene.light.ambient,
             },
-            sensor: SensorDescription {
-                color_noise: s.color_noise,
-                blur: s.blur,
-                depth_noise_per_m2: s.depth_noise_per_m2,
-                dropout: s.dropout,
-                edge_dropout: s.edge_dropout,
-                flying_pixels: s.flying_pixels,
-            },
+            sensor: scene.sensor,
             solids: solids_of(&scene.prims),
         }
     }
@@ -398,7 +352,6 @@ impl FrameDescription {
                 }
             }
         }
-        let s = &self.sensor;
         Ok(Scene {
             prims,
             backdrop: Backdrop {
@@ -413,14 +366,7 @@ impl FrameDescription {
                 intensity: self.light.intensity,
                 ambient: self.light.ambient,
             },
-            sensor: Sensor {
-                color_noise: s.color_noise,
-                blur: s.blur,
-                depth_noise_per_m2: s.depth_noise_per_m2,
-                dropout: s.dropout,
-                edge_dropout: s.edge_dropout,
-                flying_pixels: s.flying_pixels,
-            },
+            sensor: self.sensor,
         })
     }
 }

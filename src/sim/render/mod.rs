@@ -301,8 +301,10 @@ pub struct Light {
     pub ambient: f64,
 }
 
-/// Sensor effects applied after shading.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// Sensor effects applied after shading (a scene description carries them
+/// as they are).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Sensor {
     /// Standard deviation of the colour noise (8-bit levels).
     pub color_noise: f64,
