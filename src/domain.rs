@@ -217,7 +217,8 @@ pub struct VisionVerdict {
     /// (sources without their own clock: `frame_time`). The two differing
     /// by more than the pairing tolerance means the clocks have drifted.
     pub received: Timestamp,
-    /// At least 3 fingertips, the thumb included, between the object's planes.
+    /// At least 3 fingertips, the thumb included, between the object's
+    /// planes, beside it and still (no longer closing: `vision::grasp`).
     pub grasped: bool,
     /// Whether the held object itself was detected.
     pub object_seen: bool,

@@ -184,8 +184,7 @@ pub fn score_set(config: &Config, base_dir: &Path, dir: &Path) -> Result<SetScor
     let (mut grasped, mut tips_found, mut called, mut called_right, mut object_found) = (0, 0, 0, 0, 0);
     let mut decoder: Option<Decoder> = None;
     let mut pipeline = VisionPipeline::load(&config, base_dir)?;
-    let mut scored_frames = 0usize;
-    for (name, truly_grasped) in &frames {
+    for (n, (name, truly_grasped)) in frames.iter().enumerate() {
         let rgb_path = dir.join(format!("images/{name}.png"));
         let (w, h, colour, rgb) = read_png(&rgb_path)?;
         if colour != png::ColorType::Rgb {
@@ -205,11 +204,10 @@ pub fn score_set(config: &Config, base_dir: &Path, dir: &Path) -> Result<SetScor
         // Each frame twice, 100 ms apart and 10 s after the last frame's:
         // a still hand to the grasp test's motion check, so the verdict is
         // the frame's own (the paper's plane test), never another frame's.
-        let t = Timestamp::from_millis(10_000 * (scored_frames as u64 + 1));
+        let t = Timestamp::from_millis(10_000 * (n as u64 + 1));
         pipeline.process(&color, &depth, t)?;
         let verdict =
             pipeline.process(&color, &depth, t.saturating_add(std::time::Duration::from_millis(100)))?;
-        scored_frames += 1;
         // Every detection down to 0.05 for the precision-recall curves.
         let (pre, detector, _, _) = pipeline
             .stages()

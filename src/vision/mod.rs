@@ -1,6 +1,7 @@
 //! The vision branch's per-frame path: camera image -> SSD fingertip and
 //! object detector (tract) -> boxes -> robust depth per box -> the paper's
-//! plane test -> a [`VisionVerdict`](crate::domain::VisionVerdict).
+//! plane test, on tips that have stopped moving (`grasp.rs`) -> a
+//! [`VisionVerdict`](crate::domain::VisionVerdict).
 //!
 //! The model's contract (input, outputs, card, decoding) is
 //! `docs/ssd-contract.md`: the network gives raw deltas and logits;

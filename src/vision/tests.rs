@@ -8,7 +8,10 @@ use proptest::prelude::*;
 use super::card::{load_card, parse_card};
 use super::decode::{decode_box, iou, nms};
 use super::depth::{box_centre_px, deproject, depth_window, median, nearest_cluster};
-use super::grasp::{tip_counts, LATERAL_MARGIN};
+use super::grasp::{
+    tip_counts, TipMotion, TipTally, LATERAL_MARGIN, STILL_BASELINE_MAX_NS, STILL_BASELINE_MIN_NS,
+    STILL_SPEED_M_S,
+};
 use super::*;
 use crate::config::{parse, DEFAULT_CONFIG_NAME, DEFAULT_CONFIG_TOML};
 use crate::domain::{FingertipClass, PixelBox, SceneCondition, VisionVerdict};
@@ -270,7 +273,7 @@ fn card_refusals_name_the_field() {
         ("/classes", serde_json::json!(["background", "thumb_tip", "finger_tip"]), "classes"),
         ("/anchors/1", serde_json::json!([0.5, 0.5, 0.0, 0.2]), "anchors[1]"),
         ("/anchors/2", serde_json::json!([0.5, 0.5, 0.2]), "anchors[2]"),
-        ("/anchors/0", serde_json::json!([0.5, 1e300, 0.2, 0.2]), "anchors[0]"),
+        ("/anchors/0", serde_json::json!([0.5, 0.5, 0.2, -0.2]), "anchors[0]"),
         ("/variances", serde_json::json!([0.1, 0.1, 0.2]), "variances"),
         ("/variances", serde_json::json!([0.1, -0.1, 0.2, 0.2]), "variances"),
         ("/outputs/scores/shape", serde_json::json!([1, 3, 5]), "outputs.scores.shape"),
@@ -284,6 +287,13 @@ fn card_refusals_name_the_field() {
     let mut c = card_json(3);
     c["anchors"] = serde_json::json!([[0.5, 0.5, 0.1, 0.1]]);
     assert_eq!(refused_field(&c), "outputs.boxes.shape", "anchor count against the outputs");
+    // A number no f32 holds is refused as it is read, at its place (it
+    // never becomes an infinite anchor).
+    let mut c = card_json(3);
+    *c.pointer_mut("/anchors/0").unwrap() = serde_json::json!([0.5, 1e300, 0.2, 0.2]);
+    let err = parse_card(&c.to_string(), Path::new("m.json")).unwrap_err();
+    assert!(matches!(err, ModelError::CardInvalid { .. }), "{err:?}");
+    assert!(err.to_string().starts_with("m.json:1:"), "{err}");
 }
 
 #[test]
@@ -716,7 +726,8 @@ fn hand(thumb: bool, fingers: usize, dx: f32) -> Vec<Detection> {
     d
 }
 
-fn judge(dets: &[Detection], tip_mm: &[u16]) -> VisionVerdict {
+/// The depth image (16UC1 bytes) of `dets`' tips at `tip_mm`, in order.
+fn tip_depths(dets: &[Detection], tip_mm: &[u16]) -> Vec<u8> {
     let tips: Vec<([f32; 4], u16)> = dets
         .iter()
         .filter(|d| d.class != DetClass::Object)
@@ -726,8 +737,30 @@ fn judge(dets: &[Detection], tip_mm: &[u16]) -> VisionVerdict {
             ([b.x_min, b.y_min, b.x_max, b.y_max], mm)
         })
         .collect();
-    let mm = mm_bytes(&depth_scene(&tips));
-    stage().verdict(dets, 320, 180, &DepthFrame::mono16_le(160, 90, &mm), Timestamp::from_millis(5)).unwrap()
+    mm_bytes(&depth_scene(&tips))
+}
+
+/// 30 fps.
+const FRAME_NS: u64 = 33_333_333;
+
+/// The verdict on the last of three frames at 30 fps, from `start`, that
+/// show the same hand: still for over [`STILL_BASELINE_MIN_NS`], so that
+/// the plane test alone decides.
+fn still_verdict(s: &mut GraspStage, dets: &[Detection], depth: &[u8], start: Timestamp) -> VisionVerdict {
+    let frame = DepthFrame::mono16_le(160, 90, depth);
+    let at = |k: u64| Timestamp::from_nanos(start.as_nanos() + k * FRAME_NS);
+    for k in 0..2 {
+        s.verdict(dets, 320, 180, &frame, at(k)).unwrap();
+    }
+    s.verdict(dets, 320, 180, &frame, at(2)).unwrap()
+}
+
+/// When [`judge`]'s verdict was taken.
+const JUDGED_AT: Timestamp = Timestamp::from_nanos(5_000_000 + 2 * FRAME_NS);
+
+/// The plane test on a still hand (see [`still_verdict`]).
+fn judge(dets: &[Detection], tip_mm: &[u16]) -> VisionVerdict {
+    still_verdict(&mut stage(), dets, &tip_depths(dets, tip_mm), Timestamp::from_millis(5))
 }
 
 #[test]
@@ -737,7 +770,7 @@ fn tips_inside_the_slab_grasp_and_in_front_or_behind_do_not() {
     for (mm, grasped) in [(330, true), (292, true), (378, true), (250, false), (285, false), (400, false)] {
         let v = judge(&all, &[mm; 4]);
         assert_eq!((v.grasped, v.object_seen), (grasped, true), "tips at {mm} mm");
-        assert_eq!(v.frame_time, Timestamp::from_millis(5));
+        assert_eq!(v.frame_time, JUDGED_AT);
     }
     // One tip behind: the other three (with the thumb) still grasp.
     assert!(judge(&all, &[330, 330, 330, 450]).grasped);
@@ -757,9 +790,7 @@ fn tips_that_are_slivers_over_the_wall_still_count() {
     };
     for (mm, grasped) in [(330, true), (450, false)] {
         let depth = mm_bytes(&depth_scene(&slivers(mm)));
-        let v = stage()
-            .verdict(&dets, 320, 180, &DepthFrame::mono16_le(160, 90, &depth), Timestamp::ZERO)
-            .unwrap();
+        let v = still_verdict(&mut stage(), &dets, &depth, Timestamp::ZERO);
         assert_eq!(v.grasped, grasped, "slivers at {mm} mm");
         for t in v.fingertips() {
             assert!((t.position_m.unwrap()[2] - f64::from(mm) / 1000.0).abs() < 1e-6, "{t:?}");
@@ -781,7 +812,12 @@ fn tips_far_beside_the_object_do_not_grasp() {
     assert!(!judge(&hand(true, 3, 120.0), &[330; 4]).grasped);
     // Just beside, inside the margin: they do.
     assert!(judge(&hand(true, 3, 8.0), &[330; 4]).grasped);
-    let p = GraspParams { depth_extent_m: 0.07, plane_tolerance_m: 0.01, lateral_margin: LATERAL_MARGIN };
+    let p = GraspParams {
+        depth_extent_m: 0.07,
+        plane_tolerance_m: 0.01,
+        lateral_margin: LATERAL_MARGIN,
+        still_speed_m_s: STILL_SPEED_M_S,
+    };
     let obj = pb(OBJECT);
     assert!(tip_counts(&pb([195.0, 80.0, 203.0, 88.0]), Some(0.33), &obj, 0.3, &p), "centre 199 <= 200");
     assert!(!tip_counts(&pb([198.0, 80.0, 206.0, 88.0]), Some(0.33), &obj, 0.3, &p), "centre 202 > 200");
@@ -822,6 +858,164 @@ fn tips_without_depth_do_not_count_and_have_no_position() {
     assert_eq!(judge(&hand(true, 3, 0.0), &[330; 4]).condition(), SceneCondition::Clear);
 }
 
+// ---- grasped means touching: the tips must have stopped -----------------
+
+/// One stage fed `frames` (detections, their tips' depths in mm) every
+/// `period_ns` from `start_ns`: each frame's grasped flag.
+fn sequence_from(
+    s: &mut GraspStage,
+    start_ns: u64,
+    period_ns: u64,
+    frames: &[(Vec<Detection>, Vec<u16>)],
+) -> Vec<bool> {
+    frames
+        .iter()
+        .enumerate()
+        .map(|(k, (dets, mm))| {
+            let depth = tip_depths(dets, mm);
+            let t = Timestamp::from_nanos(start_ns + k as u64 * period_ns);
+            s.verdict(dets, 320, 180, &DepthFrame::mono16_le(160, 90, &depth), t).unwrap().grasped
+        })
+        .collect()
+}
+
+fn sequence(period_ns: u64, frames: &[(Vec<Detection>, Vec<u16>)]) -> Vec<bool> {
+    sequence_from(&mut stage(), 0, period_ns, frames)
+}
+
+/// The thumb and three fingers, every box moved by (dx, dy) px.
+fn hand_at(moves: [(f32, f32); 4]) -> Vec<Detection> {
+    let mut d = hand(true, 3, 0.0);
+    for (tip, (dx, dy)) in d[1..].iter_mut().zip(moves) {
+        let b = &mut tip.bbox;
+        (b.x_min, b.x_max, b.y_min, b.y_max) = (b.x_min + dx, b.x_max + dx, b.y_min + dy, b.y_max + dy);
+    }
+    d
+}
+
+#[test]
+fn one_frame_of_a_grasp_is_not_yet_a_grasp() {
+    // The same perfect grasp (tips on the object, inside the slab) four
+    // frames running: with nothing before it the first frame is doubt, and
+    // the second is too close to it (33 ms < 50 ms) to measure a speed.
+    let still = (hand(true, 3, 0.0), vec![310; 4]);
+    assert_eq!(sequence(FRAME_NS, &vec![still.clone(); 4]), [false, false, true, true]);
+    // At 10 fps the frame before is far enough back.
+    assert_eq!(sequence(100_000_000, &vec![still; 3]), [false, true, true]);
+}
+
+// At 30 fps the baseline is two frames.
+const _: () = assert!(STILL_BASELINE_MIN_NS > FRAME_NS && STILL_BASELINE_MIN_NS < 2 * FRAME_NS);
+
+#[test]
+fn tips_between_the_planes_but_still_closing_on_the_object_are_not_grasped() {
+    // The tips come forward 15 mm a frame onto the object (375 mm, 4.5 cm
+    // behind its front face, to 330), inside the slab (290..=380 mm) all
+    // the way: the plane test alone said grasped in every frame, and a
+    // frame 2 cm off the surface was where vision-only released early.
+    let at = |mm: u16| (hand(true, 3, 0.0), vec![mm; 4]);
+    let frames = [at(375), at(360), at(345), at(330), at(330), at(330), at(330)];
+    // 345 -> 330 over 67 ms is 0.22 m/s: still closing. Two frames at rest: grasped.
+    assert_eq!(sequence(FRAME_NS, &frames), [false, false, false, false, false, true, true]);
+    // Sliding along the object's sides, 8 px (8 mm at 0.33 m) a frame, then stopping.
+    let slide = |k: f32| (hand_at([(0.0, 8.0 * k); 4]), vec![330; 4]);
+    let frames = [slide(0.0), slide(1.0), slide(2.0), slide(3.0), slide(3.0), slide(3.0)];
+    assert_eq!(sequence(FRAME_NS, &frames), [false, false, false, false, true, true]);
+}
+
+#[test]
+fn a_tip_still_moving_does_not_count_but_three_still_ones_grasp() {
+    // The last finger still closes in depth: the thumb and two fingers hold.
+    let frames: Vec<_> = (0..5u16).map(|k| (hand(true, 3, 0.0), vec![330, 330, 330, 375 - 15 * k])).collect();
+    assert_eq!(sequence(FRAME_NS, &frames), [false, false, true, true, true]);
+    // The thumb still closes: three still fingers are no grasp.
+    let frames: Vec<_> = (0..5u16).map(|k| (hand(true, 3, 0.0), vec![375 - 15 * k, 330, 330, 330])).collect();
+    assert_eq!(sequence(FRAME_NS, &frames), [false; 5]);
+    // Two tips moving: the thumb and one finger are too few.
+    let frames: Vec<_> =
+        (0..5u16).map(|k| (hand(true, 3, 0.0), vec![330, 330, 375 - 15 * k, 375 - 15 * k])).collect();
+    assert_eq!(sequence(FRAME_NS, &frames), [false; 5]);
+}
+
+#[test]
+fn a_held_hand_that_jitters_by_the_sensor_s_noise_is_still() {
+    // A pixel of box jitter and 2-3 mm of depth noise a frame (at 0.33 m
+    // a pixel is 1 mm): at most 0.1 m/s over 67 ms, under the 0.15.
+    let px = [0.0, 1.0, -1.0, 0.0, 1.0, -1.0, 1.0, 0.0];
+    let mm = [330u16, 332, 329, 331, 328, 330, 332, 329];
+    let frames: Vec<_> = px.iter().zip(mm).map(|(&dx, mm)| (hand(true, 3, dx), vec![mm; 4])).collect();
+    let got = sequence(FRAME_NS, &frames);
+    assert_eq!(got, [false, false, true, true, true, true, true, true]);
+}
+
+#[test]
+fn a_tip_without_depth_earlier_has_no_speed_and_does_not_count() {
+    // The thumb has no depth reading in the first two frames: it is first
+    // placed in frame 2 and has a speed from frame 4 (67 ms after it) on.
+    let frames: Vec<_> =
+        (0..5).map(|k| (hand(true, 3, 0.0), vec![if k < 2 { 0 } else { 330 }, 330, 330, 330])).collect();
+    assert_eq!(sequence(FRAME_NS, &frames), [false, false, false, false, true]);
+}
+
+#[test]
+fn a_gap_in_the_frames_or_time_going_back_forgets_the_tips() {
+    let still = (hand(true, 3, 0.0), vec![330; 4]);
+    let mut s = stage();
+    assert_eq!(sequence_from(&mut s, 0, FRAME_NS, &vec![still.clone(); 3]), [false, false, true]);
+    // The next frame comes 250 ms later: no frame 50-200 ms before it.
+    let after = 2 * FRAME_NS + 250_000_000;
+    assert!(after - 2 * FRAME_NS > STILL_BASELINE_MAX_NS);
+    assert_eq!(sequence_from(&mut s, after, FRAME_NS, &vec![still.clone(); 3]), [false, false, true]);
+    // Time goes back (a replay from the start): everything before is forgotten.
+    assert_eq!(sequence_from(&mut s, 0, FRAME_NS, &vec![still.clone(); 3]), [false, false, true]);
+    // The same time twice is no later frame either.
+    assert_eq!(sequence_from(&mut s, 2 * FRAME_NS, FRAME_NS, &vec![still.clone(); 3]), [false, false, true]);
+    // New intrinsics: the positions remembered were made with the old ones.
+    s.set_intrinsics(Camera::default_320x180().color);
+    assert_eq!(sequence_from(&mut s, 10 * FRAME_NS, FRAME_NS, &vec![still; 3]), [false, false, true]);
+}
+
+#[test]
+fn tip_motion_is_the_slowest_against_the_frames_50_to_200_ms_back() {
+    let mut m = TipMotion::default();
+    let ms = |v: u64| Timestamp::from_millis(v);
+    let frame = |m: &mut TipMotion, t: Timestamp, tips: &[(FingertipClass, [f64; 3])]| {
+        m.begin(t);
+        for &(c, p) in tips {
+            m.note(c, p);
+        }
+        m.commit();
+    };
+    let (thumb, finger) = (FingertipClass::Thumb, FingertipClass::Finger);
+    frame(&mut m, ms(0), &[(thumb, [0.0, 0.0, 0.33]), (finger, [0.05, 0.0, 0.33])]);
+    frame(&mut m, ms(40), &[(finger, [0.05, 0.0, 0.34]), (finger, [0.08, 0.0, 0.35])]);
+    frame(&mut m, ms(80), &[(finger, [0.05, 0.0, 0.35])]);
+    m.begin(ms(100));
+    // The thumb: only frame 0 shows one: 1 cm in 0.1 s.
+    let v = m.speed(thumb, [0.01, 0.0, 0.33]).unwrap();
+    assert!((v - 0.1).abs() < 1e-9, "{v}");
+    // A finger: frame 80 is 20 ms back, too close; frame 40 (its nearest
+    // finger 1 cm away in 60 ms: 0.17 m/s) and frame 0 (2 cm in 100 ms:
+    // 0.2 m/s): the slower.
+    let v = m.speed(finger, [0.05, 0.0, 0.35]).unwrap();
+    assert!((v - 0.01 / 0.06).abs() < 1e-9, "{v}");
+    // Back where it was at 0 ms: still against that frame, whatever came between.
+    assert!(m.speed(finger, [0.05, 0.0, 0.33]).unwrap() < 1e-9);
+    // At 290 ms the newest frame is 210 ms back: beyond the window, no speed.
+    m.begin(ms(290));
+    assert_eq!(m.speed(finger, [0.05, 0.0, 0.35]), None);
+    // The memory holds its last frames, the oldest dropped.
+    let mut m = TipMotion::default();
+    for k in 0..40u64 {
+        frame(&mut m, ms(10 * k), &[(finger, [0.0, 0.0, 0.3 + 0.001 * k as f64])]);
+    }
+    m.begin(ms(400));
+    // Frame 350 ms (50 ms back, z = 0.335) is in the window.
+    let v = m.speed(finger, [0.0, 0.0, 0.335]).unwrap();
+    assert!(v.abs() < 1e-9, "{v}");
+    assert_eq!(m.speed(thumb, [0.0, 0.0, 0.335]), None, "no thumb seen");
+}
+
 #[test]
 fn intrinsics_follow_the_image_size() {
     // Detections on a 640x360 image with 320x180 intrinsics: rescaled.
@@ -839,7 +1033,7 @@ fn intrinsics_follow_the_image_size() {
 // ---- end to end on rendered frames, boxes from the ground truth ----------
 
 use crate::domain::ActionClass;
-use crate::sim::render::scene::{GroundTruth, ObjectChoice, ObjectKind, Renderer};
+use crate::sim::render::scene::{GroundTruth, HandLook, ObjectChoice, ObjectKind, Renderer};
 use crate::sim::render::Frame;
 
 fn sim_session() -> crate::sim::session::Session {
@@ -847,13 +1041,35 @@ fn sim_session() -> crate::sim::session::Session {
     crate::sim::session::Session::new(&Subject::group(Group::Collection)[..2], 1, 0.35, 3).unwrap()
 }
 
+/// The renderer of the tests' frames: `kind` in every trial, `hands`' look.
+fn sim_renderer(kind: ObjectKind, hands: HandLook) -> Renderer {
+    Renderer { hands, ..Renderer::new(Camera::default_320x180(), 11, ObjectChoice::Fixed(kind), 0.35) }
+}
+
 /// A rendered mid-action frame of the first trial of `action`.
 fn sim_frame(kind: ObjectKind, action: ActionClass) -> (Frame, GroundTruth) {
     let s = sim_session();
-    let r = Renderer::new(Camera::default_320x180(), 11, ObjectChoice::Fixed(kind), 0.35);
     let tr = s.trials.iter().find(|t| t.action == action).unwrap();
     let t = tr.start_s + tr.timeline.action_start_s() + 0.5 * tr.timeline.action_s;
-    r.frame(Some(tr), t, (t * 30.0) as u64)
+    sim_renderer(kind, HandLook::Capsules).frame(Some(tr), t, (t * 30.0) as u64)
+}
+
+/// Frame `index` (at 30 fps) of `trial` and its verdict by `stage`, with
+/// the ground truth's boxes as the detections.
+fn sim_verdict(
+    s: &mut GraspStage,
+    r: &Renderer,
+    trial: &crate::sim::session::Trial,
+    index: u64,
+) -> (VisionVerdict, Vec<Detection>, Frame, GroundTruth) {
+    let t = index as f64 / 30.0;
+    let (frame, gt) = r.frame(Some(trial), t, index);
+    let dets = truth_detections(&gt);
+    let bytes = frame.depth_le_bytes();
+    let (dw, dh) = (frame.camera.depth.width, frame.camera.depth.height);
+    let depth = DepthFrame::mono16_le(dw, dh, &bytes);
+    let v = s.verdict(&dets, 320, 180, &depth, Timestamp::from_nanos(index * FRAME_NS)).unwrap();
+    (v, dets, frame, gt)
 }
 
 /// The ground truth's boxes as a perfect detector would give them.
@@ -873,15 +1089,19 @@ fn truth_detections(gt: &GroundTruth) -> Vec<Detection> {
 
 #[test]
 fn rendered_frames_with_true_boxes_agree_with_the_ground_truth_grasp() {
-    let mut s = stage();
+    let s = sim_session();
     for kind in ObjectKind::ALL {
+        let r = sim_renderer(kind, HandLook::Capsules);
         for action in [ActionClass::Hold, ActionClass::Pull, ActionClass::NoAction] {
-            let (frame, gt) = sim_frame(kind, action);
-            let dets = truth_detections(&gt);
-            let bytes = frame.depth_le_bytes();
-            let (dw, dh) = (frame.camera.depth.width, frame.camera.depth.height);
-            let depth = DepthFrame::mono16_le(dw, dh, &bytes);
-            let v = s.verdict(&dets, 320, 180, &depth, Timestamp::ZERO).unwrap();
+            let tr = s.trials.iter().find(|t| t.action == action).unwrap();
+            // Mid-action, after two frames before it (the tips' motion).
+            let mid = tr.start_s + tr.timeline.action_start_s() + 0.5 * tr.timeline.action_s;
+            let last = (mid * 30.0) as u64;
+            let mut stage = stage();
+            for index in last - 2..last {
+                sim_verdict(&mut stage, &r, tr, index);
+            }
+            let (v, _, _, gt) = sim_verdict(&mut stage, &r, tr, last);
             assert!(v.object_seen, "{kind:?} {action}");
             // No-action frames still show the hand, farther away: the test has teeth.
             assert!(v.fingertips().count() >= 1, "{kind:?} {action}");
@@ -889,4 +1109,64 @@ fn rendered_frames_with_true_boxes_agree_with_the_ground_truth_grasp() {
             assert_eq!(gt.grasped, action != ActionClass::NoAction, "{kind:?} {action}");
         }
     }
+}
+
+/// The plane test alone (the rule before the tips' motion counted).
+fn plane_test_alone(dets: &[Detection], depth: &DepthFrame) -> bool {
+    let p = stage().params();
+    let mut est = DepthEstimator::new(160 * 90);
+    let Some(o) = dets.iter().find(|d| d.class == DetClass::Object) else { return false };
+    let Some(front) = est.box_depth(depth, 320, 180, &o.bbox) else { return false };
+    let mut tally = TipTally::default();
+    for d in dets.iter().filter(|d| d.class != DetClass::Object) {
+        let class = if d.class == DetClass::Thumb { FingertipClass::Thumb } else { FingertipClass::Finger };
+        let z = est.tip_depth(depth, 320, 180, &d.bbox);
+        tally.add(class, tip_counts(&d.bbox, z, &o.bbox, front, &p));
+    }
+    tally.grasped()
+}
+
+#[test]
+fn rendered_hands_are_grasped_only_after_their_fingers_touch() {
+    // Every frame at 30 fps from 0.3 s before contact (the hand still
+    // open) to 0.2 s after, both looks, every object, two grasps, the
+    // truth's boxes as a perfect detector's: never grasped before the
+    // fingers touch, grasped within 4 frames after.
+    let s = sim_session();
+    let mut plane_test_before_contact = 0;
+    for hands in [HandLook::Capsules, HandLook::Mesh] {
+        for kind in ObjectKind::ALL {
+            let r = sim_renderer(kind, hands);
+            for action in [ActionClass::Pull, ActionClass::Hold] {
+                let tr = s.trials.iter().find(|t| t.action == action).unwrap();
+                let contact = tr.start_s + tr.contact_s().unwrap();
+                let mut stage = stage();
+                let mut first = None;
+                for index in ((contact - 0.3) * 30.0).ceil() as u64..=((contact + 0.2) * 30.0) as u64 {
+                    let t = index as f64 / 30.0;
+                    let (v, dets, frame, _) = sim_verdict(&mut stage, &r, tr, index);
+                    let bytes = frame.depth_le_bytes();
+                    let (dw, dh) = (frame.camera.depth.width, frame.camera.depth.height);
+                    if t < contact {
+                        assert!(
+                            !v.grasped,
+                            "{hands:?} {kind:?} {action}: grasped {:.3} s before contact",
+                            contact - t
+                        );
+                        plane_test_before_contact +=
+                            usize::from(plane_test_alone(&dets, &DepthFrame::mono16_le(dw, dh, &bytes)));
+                    } else if v.grasped && first.is_none() {
+                        first = Some(t - contact);
+                    }
+                }
+                let first = first.unwrap_or(f64::INFINITY);
+                assert!(
+                    first <= 4.0 / 30.0,
+                    "{hands:?} {kind:?} {action}: first grasped {first:.3} s after contact"
+                );
+            }
+        }
+    }
+    // The rule before: three tips between the planes while still closing.
+    assert!(plane_test_before_contact >= 6, "{plane_test_before_contact}");
 }
