@@ -194,6 +194,17 @@ pub fn sample_frames(session: &Session, rate_hz: f64) -> (Vec<FrameRef<'_>>, Vec
     (frames, kinds)
 }
 
+/// The renderer for frame `i` of a set: `objects` overrides the object
+/// choice per frame (the sample set).
+fn for_frame(renderer: &Renderer, objects: Option<&[ObjectKind]>, i: usize) -> Renderer {
+    match objects.and_then(|o| o.get(i)) {
+        Some(&k) => {
+            Renderer { objects: crate::sim::render::scene::ObjectChoice::Fixed(k), ..renderer.clone() }
+        }
+        None => renderer.clone(),
+    }
+}
+
 /// What `write_set` wrote.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct SetSummary {
@@ -256,12 +267,7 @@ pub fn write_set(
     let mut summary = SetSummary::default();
     let render = |i: usize| -> Result<Encoded, ImagesError> {
         let f = &frames[i];
-        let r = match objects.and_then(|o| o.get(i)) {
-            Some(&k) => {
-                Renderer { objects: crate::sim::render::scene::ObjectChoice::Fixed(k), ..renderer.clone() }
-            }
-            None => renderer.clone(),
-        };
+        let r = for_frame(renderer, objects, i);
         let (frame, gt) = r.frame(f.trial, f.t_s, f.index);
         let k = &frame.camera;
         let name = format!("frame_{:06}", f.index);
@@ -349,25 +355,14 @@ pub fn write_descriptions(
     let mut text = description::line(&Header::new(&renderer.camera, hands, depth_sensor, renderer.seed));
     text.push('\n');
     for (i, f) in frames.iter().enumerate() {
-        let r = match objects.and_then(|o| o.get(i)) {
-            Some(&k) => {
-                Renderer { objects: crate::sim::render::scene::ObjectChoice::Fixed(k), ..renderer.clone() }
-            }
-            None => renderer.clone(),
-        };
+        let r = for_frame(renderer, objects, i);
         let (scene, truth) = r.scene(f.trial, f.t_s, f.index);
-        let v = |p: &crate::sim::render::V3| [p.x, p.y, p.z];
         let trial = f.trial.map(|t| TrialDescription {
             index: t.index,
             subject: subject_name(&t.subject),
             action: t.action.name().to_string(),
         });
-        let truth = TruthDescription {
-            grasped: truth.grasped,
-            object: truth.object.name().to_string(),
-            object_center: v(&truth.object_center),
-            tips: truth.tips.map(|t| t.map(|p| v(&p))),
-        };
+        let truth = TruthDescription::of(&truth);
         let d = FrameDescription::of(&scene, format!("frame_{:06}", f.index), f.index, f.t_s, trial, truth);
         // What a reader would refuse is never written (JSON has no NaN: it
         // would read as null).

@@ -351,7 +351,6 @@ pub struct StillRun {
 /// What a still run averaged to.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StillMean {
-    pub samples: u32,
     /// Mean pose (rad), each joint in [-pi, pi).
     pub q: [f64; DOF],
     /// Mean measured torque (N·m).
@@ -393,7 +392,6 @@ impl StillRun {
         let n = f64::from(self.n.max(1));
         let tau = self.sum_tau.map(|v| v / n);
         StillMean {
-            samples: self.n,
             q: std::array::from_fn(|j| wrap_pi(self.q0[j] + self.sum_q[j] / n)),
             torques_nm: tau,
             variance: std::array::from_fn(|j| (self.sum_tau2[j] / n - tau[j] * tau[j]).max(0.0)),
@@ -475,7 +473,7 @@ impl FeatureStage {
                 let changed = self.set(Evidence::Moving);
                 return Step { features: [0.0; CHANNELS], changed };
             }
-            return match self.features(&q, &sample.torques_nm) {
+            return match self.features(b, &q, &sample.torques_nm) {
                 Ok(features) => Step { features, changed: None },
                 Err(why) => self.withdraw(why),
             };
@@ -511,12 +509,12 @@ impl FeatureStage {
         match calibrate(&self.arm, &self.cfg, &qm, &tau).and_then(|fit| self.baseline_at(&qm, &tau, fit)) {
             Ok((baseline, fit)) => {
                 let noise = self.force_noise(&baseline, &still.variance);
-                self.baseline = Some(baseline);
                 // The baseline's own sample must map too, or nothing is trusted.
-                let features = match self.features(&q, &sample.torques_nm) {
+                let features = match self.features(&baseline, &q, &sample.torques_nm) {
                     Ok(f) => f,
                     Err(why) => return self.withdraw(why),
                 };
+                self.baseline = Some(baseline);
                 // Rows before this one were measured before the baseline
                 // existed (zeros): a window holding them shows a step from
                 // nothing, not the receiver.
@@ -576,9 +574,13 @@ impl FeatureStage {
         self.cfg.sign * (tau[j] - self.cfg.offsets_nm[j])
     }
 
-    /// Steps 2-4 of the module docs for one sample.
-    fn features(&self, q: &[f64; DOF], tau: &[f64; DOF]) -> Result<[f64; CHANNELS], FitFailure> {
-        let b = self.baseline.as_ref().ok_or(FitFailure::ArmModel)?;
+    /// Steps 2-4 of the module docs for one sample, on baseline `b`.
+    fn features(
+        &self,
+        b: &Baseline,
+        q: &[f64; DOF],
+        tau: &[f64; DOF],
+    ) -> Result<[f64; CHANNELS], FitFailure> {
         let g = self.arm.gravity_torques(q, &b.payloads).map_err(|_| FitFailure::ArmModel)?;
         let ext = SVector::<f64, DOF>::from_fn(|j, _| self.hold(tau, j) - g[j] - b.rest[j]);
         let (_, jac) = self.arm.point_jacobian(q, &self.grasp).map_err(|_| FitFailure::ArmModel)?;

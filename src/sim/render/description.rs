@@ -19,7 +19,7 @@ use std::collections::HashMap;
 
 use serde::{Deserialize, Serialize};
 
-use super::scene::{ID_FINGER_TIP, ID_FOREARM, ID_HAND, ID_OBJECT, ID_THUMB_TIP};
+use super::scene::{Truth3d, ID_FINGER_TIP, ID_FOREARM, ID_HAND, ID_OBJECT, ID_THUMB_TIP};
 use super::{Backdrop, Camera, Intrinsics, Light, Pattern, Primitive, Scene, Sensor, Shape, V3};
 use nalgebra::Matrix3;
 
@@ -225,6 +225,17 @@ impl CameraDescription {
             depth: self.depth,
             min_depth_m: self.min_depth_m,
             max_depth_m: self.max_depth_m,
+        }
+    }
+}
+
+impl TruthDescription {
+    pub fn of(t: &Truth3d) -> Self {
+        TruthDescription {
+            grasped: t.grasped,
+            object: t.object.name().to_string(),
+            object_center: v3(&t.object_center),
+            tips: t.tips.map(|tips| tips.map(|p| v3(&p))),
         }
     }
 }
@@ -520,12 +531,7 @@ mod tests {
                 42,
                 t_s,
                 None,
-                TruthDescription {
-                    grasped: truth.grasped,
-                    object: truth.object.name().into(),
-                    object_center: v3(&truth.object_center),
-                    tips: truth.tips.map(|t| t.map(|p| v3(&p))),
-                },
+                TruthDescription::of(&truth),
             );
             if hands == HandLook::Mesh {
                 let meshes = d.solids.iter().filter(|s| matches!(s, Solid::Mesh { .. })).count();

@@ -266,7 +266,7 @@ fn the_still_run_averages_angles_the_short_way_round() {
         run.add(&qk, &[k as f64; DOF]);
     }
     let mean = run.mean();
-    assert_eq!(mean.samples, 10);
+    assert_eq!(run.len(), 10);
     assert!(wrap_pi(mean.q[2] - PI).abs() < 1e-9, "{}", mean.q[2]);
     assert!((mean.torques_nm[0] - 4.5).abs() < 1e-12);
     assert!((mean.variance[0] - 8.25).abs() < 1e-9);
