@@ -16,6 +16,7 @@ use std::path::{Path, PathBuf};
 
 use crate::config::Config;
 use crate::domain::PixelBox;
+use crate::sim::images::{read_depth_png, read_rgb_png, ImagesError};
 use crate::time::Timestamp;
 use crate::vision::decode::{DecodeParams, Decoder, Detection};
 use crate::vision::{ColorFrame, DepthFrame, DetClass, VisionError, VisionPipeline};
@@ -34,6 +35,8 @@ pub enum ScoreError {
     Format { path: PathBuf, message: String },
     #[error(transparent)]
     Vision(#[from] VisionError),
+    #[error(transparent)]
+    Images(#[from] ImagesError),
 }
 
 /// One set's scores.
@@ -63,18 +66,6 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ScoreError + '_ {
 
 fn format(path: &Path, message: impl Into<String>) -> ScoreError {
     ScoreError::Format { path: path.to_path_buf(), message: message.into() }
-}
-
-/// A PNG's size, colour type and samples (16-bit ones big-endian, as stored).
-fn read_png(path: &Path) -> Result<(u32, u32, png::ColorType, Vec<u8>), ScoreError> {
-    let file = std::fs::File::open(path).map_err(io(path))?;
-    let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
-    decoder.set_transformations(png::Transformations::EXPAND);
-    let mut reader = decoder.read_info().map_err(|e| format(path, e.to_string()))?;
-    let mut buf = vec![0; reader.output_buffer_size()];
-    let info = reader.next_frame(&mut buf).map_err(|e| format(path, e.to_string()))?;
-    buf.truncate(info.buffer_size());
-    Ok((info.width, info.height, info.color_type, buf))
 }
 
 /// The `(name, grasped)` rows of a set's index.csv.
@@ -185,17 +176,9 @@ pub fn score_set(config: &Config, base_dir: &Path, dir: &Path) -> Result<SetScor
     let mut decoder: Option<Decoder> = None;
     let mut pipeline = VisionPipeline::load(&config, base_dir)?;
     for (n, (name, truly_grasped)) in frames.iter().enumerate() {
-        let rgb_path = dir.join(format!("images/{name}.png"));
-        let (w, h, colour, rgb) = read_png(&rgb_path)?;
-        if colour != png::ColorType::Rgb {
-            return Err(format(&rgb_path, format!("{colour:?}, not 8-bit RGB")));
-        }
-        let depth_path = dir.join(format!("depth/{name}.png"));
-        let (dw, dh, dcolour, depth_be) = read_png(&depth_path)?;
-        if dcolour != png::ColorType::Grayscale || depth_be.len() != dw as usize * dh as usize * 2 {
-            return Err(format(&depth_path, "not 16-bit grayscale"));
-        }
-        let depth_le: Vec<u8> = depth_be.chunks(2).flat_map(|c| [c[1], c[0]]).collect();
+        let (w, h, rgb) = read_rgb_png(&dir.join(format!("images/{name}.png")))?;
+        let (dw, dh, depth_mm) = read_depth_png(&dir.join(format!("depth/{name}.png")))?;
+        let depth_le: Vec<u8> = depth_mm.iter().flat_map(|d| d.to_le_bytes()).collect();
         let xml_path = dir.join(format!("images/{name}.xml"));
         let xml = std::fs::read_to_string(&xml_path).map_err(io(&xml_path))?;
         let voc = Voc::parse(&xml).map_err(|e| format(&xml_path, e.to_string()))?;

@@ -139,3 +139,72 @@ fn randomised_renders_keep_the_scene_and_change_its_look() {
         );
     }
 }
+
+/// `sim session --scene` describes every camera frame of the dump, named as
+/// the dump's frames are counted (frame_NNNNNN at NNNNNN periods), and
+/// `--frames-from` refuses a folder that is not this session's drawing,
+/// naming the file, before it writes a dump.
+#[test]
+fn a_session_describes_every_camera_frame_and_takes_only_its_own_drawing_back() {
+    #[path = "common/mod.rs"]
+    mod common;
+    let dir = tempfile::tempdir().unwrap();
+    let (scene, dump) = (dir.path().join("scene"), dir.path().join("session.mcap"));
+    let out = common::handover(&[
+        "sim",
+        "session",
+        "--trials",
+        "1",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--out",
+        dump.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(0), "{}", common::text(&out.stderr));
+    let text = std::fs::read_to_string(scene.join("scene.jsonl")).unwrap();
+    let (header, frames) = description::read(&text).unwrap();
+    assert_eq!((header.hands.as_str(), header.seed), ("capsules", 1));
+    // As many as the dump has vision frames (one trial, 3.5 s at 30 fps).
+    let config = handover::config::parse(handover::config::DEFAULT_CONFIG_TOML, "default").unwrap();
+    let reader = handover::dump::file::DumpReader::open(&dump).unwrap();
+    let vision =
+        reader.messages().unwrap().filter(|m| m.as_ref().unwrap().topic() == config.topics.vision_verdicts);
+    assert_eq!(frames.len(), vision.count());
+    assert!((105..=106).contains(&frames.len()));
+    for (n, f) in frames.iter().enumerate() {
+        assert_eq!((f.index, f.name.clone()), (n as u64, format!("frame_{n:06}")));
+        assert!((f.t_s - n as f64 / 30.0).abs() < 1e-6, "whole nanosecond periods");
+        assert!(f.scene(n + 2).is_ok());
+    }
+    assert!(frames.iter().all(|f| f.trial.as_ref().is_some_and(|t| t.index == 0)));
+
+    // A folder without index.csv, and one drawn from another session.
+    let other = dir.path().join("other");
+    std::fs::create_dir_all(other.join("images")).unwrap();
+    let again = dir.path().join("again.mcap");
+    let args = |from: &Path| {
+        common::handover(&[
+            "sim",
+            "session",
+            "--trials",
+            "1",
+            "--frames-from",
+            from.to_str().unwrap(),
+            "--out",
+            again.to_str().unwrap(),
+        ])
+    };
+    let out = args(&other);
+    assert_ne!(out.status.code(), Some(0));
+    assert!(common::text(&out.stderr).contains("other/index.csv"), "{}", common::text(&out.stderr));
+    std::fs::write(
+        other.join("index.csv"),
+        "name,trial,subject,action,time_s,grasped,object\nframe_000000,0,evaluation-29,pull,0.0000,false,bottle\n",
+    )
+    .unwrap();
+    let out = args(&other);
+    let err = common::text(&out.stderr);
+    assert_ne!(out.status.code(), Some(0));
+    assert!(err.contains("index.csv") && err.contains("another session"), "{err}");
+    assert!(!again.exists(), "no dump from a folder that is not this session's");
+}

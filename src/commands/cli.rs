@@ -283,6 +283,18 @@ pub enum SimCommand {
         /// How the rendered depth camera fails at occlusion borders (with --frames).
         #[arg(long, value_enum, default_value = "dropouts")]
         depth_sensor: DepthSensor,
+        /// Also write DIR/scene.jsonl: the scene description of every camera
+        /// frame of the session, which a second renderer draws
+        /// (training/blender/render_scene.py; docs/scene-description.md).
+        #[arg(long, value_name = "DIR")]
+        scene: Option<PathBuf>,
+        /// The camera frames from a second renderer's folder instead of the
+        /// ray caster (images/, depth/ and index.csv, as
+        /// training/blender/render_scene.py draws them from this session's
+        /// --scene): same topics, CameraInfo and stamps. Each frame is checked
+        /// against the session (trial, time, sizes).
+        #[arg(long, value_name = "DIR", conflicts_with = "frames")]
+        frames_from: Option<PathBuf>,
     },
     /// Render image training sets: images/NAME.png (RGB), images/NAME.xml
     /// (Pascal VOC as labelImg writes it: thumb_tip, finger_tip, object),
@@ -576,20 +588,12 @@ pub fn dispatch(command: Command) -> Result<(), AppError> {
             shifted,
             hands,
             depth_sensor,
+            scene,
+            frames_from,
         }) => {
             let world = if shifted { SimWorld::Shifted } else { world };
-            super::sim_session(
-                config,
-                subjects,
-                repeats,
-                seed,
-                out,
-                frames,
-                trials,
-                world,
-                hands,
-                depth_sensor,
-            )
+            let camera = super::SessionCamera { frames, hands, depth_sensor, scene, frames_from };
+            super::sim_session(config, subjects, repeats, seed, out, trials, world, camera)
         }
         Command::Sim(SimCommand::Images {
             subjects,

@@ -252,18 +252,33 @@ fn progress_bar(len: u64, what: &str, unit: &str) -> indicatif::ProgressBar {
 
 /// `handover sim session`: a simulated session written as a dump.
 #[allow(clippy::too_many_arguments)] // the subcommand's flags, one each
+/// `sim session`'s camera: none, the ray caster's frames, or a second
+/// renderer's; and whether to write the scene description.
+pub struct SessionCamera {
+    pub frames: bool,
+    pub hands: crate::sim::render::scene::HandLook,
+    pub depth_sensor: crate::sim::render::scene::DepthSensor,
+    pub scene: Option<PathBuf>,
+    pub frames_from: Option<PathBuf>,
+}
+
+/// The name clap gives a value (the scene description's header uses it).
+fn value_name(v: impl clap::ValueEnum) -> String {
+    v.to_possible_value().map(|p| p.get_name().to_string()).unwrap_or_default()
+}
+
+#[allow(clippy::too_many_arguments)]
 pub fn sim_session(
     path: Option<PathBuf>,
     group: crate::sim::receiver::Group,
     repeats: u32,
     seed: u64,
     out: PathBuf,
-    frames: bool,
     trials: Option<u32>,
     world_name: config::SimWorld,
-    hands: crate::sim::render::scene::HandLook,
-    depth_sensor: crate::sim::render::scene::DepthSensor,
+    cam: SessionCamera,
 ) -> Result<(), AppError> {
+    let SessionCamera { hands, depth_sensor, .. } = cam;
     use crate::sim::receiver::Subject;
     use crate::sim::render::scene::{ObjectChoice, Renderer};
     let loaded = config::load(path.as_deref())?;
@@ -286,8 +301,45 @@ pub fn sim_session(
         depth_sensor,
         ..Renderer::new(camera, seed, ObjectChoice::PerTrial, c.object.mass_kg)
     };
-    let dump_frames =
-        frames.then_some(crate::dump::session::DumpFrames { renderer: &renderer, threads: RENDER_THREADS });
+    let sim_err = |e: crate::sim::images::ImagesError| AppError::from(crate::sim::SimError::from(e));
+    let period_ns = c.vision.period_ns();
+    if let Some(dir) = &cam.scene {
+        let n = crate::sim::images::camera_frame_count(&session, period_ns);
+        let frames = (0..n).map(|i| crate::sim::images::camera_frame(&session, period_ns, i));
+        crate::sim::images::write_descriptions(
+            dir,
+            &renderer,
+            frames,
+            None,
+            &value_name(hands),
+            &value_name(depth_sensor),
+        )
+        .map_err(sim_err)?;
+        println!(
+            "handover: the scene description of {n} camera frames into {}",
+            dir.join("scene.jsonl").display()
+        );
+    }
+    let set = match &cam.frames_from {
+        Some(dir) => {
+            let set = crate::sim::images::RenderedSet::open(dir).map_err(sim_err)?;
+            // Refused before a dump is written: a folder short of a frame or
+            // drawn from another session's description.
+            let n = crate::sim::images::camera_frame_count(&session, period_ns);
+            set.check_covers((0..n).map(|i| crate::sim::images::camera_frame(&session, period_ns, i)))
+                .map_err(sim_err)?;
+            Some(set)
+        }
+        None => None,
+    };
+    let dump_frames = match &set {
+        Some(set) => Some(crate::dump::session::DumpFrames {
+            source: crate::dump::session::FrameSource::Files(set, camera),
+            threads: RENDER_THREADS,
+        }),
+        None => cam.frames.then(|| crate::dump::session::DumpFrames::rendered(&renderer, RENDER_THREADS)),
+    };
+    let frames = dump_frames.is_some();
     let bar = frames.then(|| {
         progress_bar((session.duration_s() * c.vision.rate_hz).ceil() as u64, "rendering", "frames")
     });
@@ -310,10 +362,14 @@ pub fn sim_session(
     let secs = t0.elapsed().as_secs_f64();
     let rendered = if frames {
         format!(
-            ", {} {}x{} frames ({:.1} frames/s)",
+            ", {} {}x{} frames {} ({:.1} frames/s)",
             s.frames,
             camera.color.width,
             camera.color.height,
+            match &cam.frames_from {
+                Some(dir) => format!("from {}", dir.display()),
+                None => "ray-cast".to_string(),
+            },
             s.frames as f64 / secs.max(1e-9)
         )
     } else {
@@ -395,12 +451,16 @@ pub fn sim_images(
     .map_err(sim_err)?;
     bar.finish_and_clear();
     if a.scene {
-        use clap::ValueEnum;
-        let name =
-            |v: Option<clap::builder::PossibleValue>| v.map(|p| p.get_name().to_string()).unwrap_or_default();
-        let (hands, sensor) = (name(a.hands.to_possible_value()), name(a.depth_sensor.to_possible_value()));
-        images::write_descriptions(&out, &renderer, &frames, kinds.as_deref(), &hands, &sensor)
-            .map_err(sim_err)?;
+        let (hands, sensor) = (value_name(a.hands), value_name(a.depth_sensor));
+        images::write_descriptions(
+            &out,
+            &renderer,
+            frames.iter().copied(),
+            kinds.as_deref(),
+            &hands,
+            &sensor,
+        )
+        .map_err(sim_err)?;
     }
     if let Some((w, h, rgb)) = images::contact_sheet(&sheet, 3) {
         let file = out.join("contact-sheet.png");

@@ -9,8 +9,10 @@ use crate::domain::TorqueSample;
 use crate::dump::file::DumpError;
 use crate::dump::record::{RecordSummary, SessionWriter};
 use crate::dump::trial::{Expected, TrialAnnotation, VisionRecord};
+use crate::sim::images::{FrameRef, RenderedSet};
 use crate::sim::receiver::subject_name;
 use crate::sim::render::scene::Renderer;
+use crate::sim::render::Camera;
 use crate::sim::session::Session;
 use crate::sim::{images, SimError};
 use crate::time::Timestamp;
@@ -42,12 +44,42 @@ pub fn write_session_dump(
     write_session_dump_with(config, session, out, start_ns, None, |_| {})
 }
 
-/// Rendered frames for [`write_session_dump_with`]: the renderer and how
-/// many threads render (the output does not depend on it).
-#[derive(Clone, Copy, Debug)]
+/// Where a dump's camera frames come from.
+#[derive(Clone, Copy)]
+pub enum FrameSource<'a> {
+    /// The ray caster draws each frame.
+    Render(&'a Renderer),
+    /// A second renderer drew them from the session's scene description
+    /// (`sim::images::RenderedSet`): same topics, CameraInfo and stamps.
+    Files(&'a RenderedSet, Camera),
+}
+
+/// Camera frames for [`write_session_dump_with`]: where they come from and
+/// how many threads make them (the output does not depend on it).
+#[derive(Clone, Copy)]
 pub struct DumpFrames<'a> {
-    pub renderer: &'a Renderer,
+    pub source: FrameSource<'a>,
     pub threads: usize,
+}
+
+impl<'a> DumpFrames<'a> {
+    pub fn rendered(renderer: &'a Renderer, threads: usize) -> Self {
+        DumpFrames { source: FrameSource::Render(renderer), threads }
+    }
+
+    /// Frame `f`'s camera, colour (rgb8) and depth (mm).
+    fn images(&self, f: &FrameRef<'_>) -> Result<(Camera, Vec<u8>, Vec<u16>), SessionDumpError> {
+        match self.source {
+            FrameSource::Render(r) => {
+                let frame = r.frame(f.trial, f.t_s, f.index).0;
+                Ok((frame.camera, frame.rgb, frame.depth_mm))
+            }
+            FrameSource::Files(set, camera) => {
+                let (rgb, depth) = set.images(f, &camera).map_err(SimError::from)?;
+                Ok((camera, rgb, depth))
+            }
+        }
+    }
 }
 
 /// [`write_session_dump`], optionally with the rendered colour (rgb8) and
@@ -66,11 +98,10 @@ pub fn write_session_dump_with(
     let vision_period_ns = config.vision.period_ns();
     let end_ns = (session.duration_s() * 1e9) as u64;
     let ns_s = |ns: u64| ns as f64 * 1e-9;
-    let frame_count = if frames.is_some() { end_ns.div_ceil(vision_period_ns) as usize } else { 0 };
-    let render = |n: usize| {
-        let t = ns_s(n as u64 * vision_period_ns);
-        frames.map(|f| f.renderer.frame(session.trial_at(t), t, n as u64).0)
-    };
+    let frame_count =
+        if frames.is_some() { images::camera_frame_count(session, vision_period_ns) as usize } else { 0 };
+    let render =
+        |n: usize| frames.map(|f| f.images(&images::camera_frame(session, vision_period_ns, n as u64)));
     let threads = frames.map_or(1, |f| f.threads);
     images::ordered(frame_count, threads, render, |next_frame| -> Result<RecordSummary, SessionDumpError> {
         let (mut next_torque, mut next_vision, mut next_trial) = (0u64, 0u64, 0usize);
@@ -112,10 +143,11 @@ pub fn write_session_dump_with(
                 w.vision(&VisionRecord { frame_ns: start_ns + t, grasped, object_seen: true })?;
                 let frame = if frames.is_some() { next_frame().flatten() } else { None };
                 if let Some(frame) = frame {
-                    let (c, d) = (frame.camera.color, frame.camera.depth);
+                    let (camera, rgb, depth_mm) = frame?;
+                    let (c, d) = (camera.color, camera.depth);
                     w.camera_info(start_ns + t, c.width, c.height, c.k())?;
-                    let depth = frame.depth_le_bytes();
-                    w.frames(start_ns + t, (c.width, c.height, &frame.rgb), (d.width, d.height, &depth))?;
+                    let depth: Vec<u8> = depth_mm.iter().flat_map(|v| v.to_le_bytes()).collect();
+                    w.frames(start_ns + t, (c.width, c.height, &rgb), (d.width, d.height, &depth))?;
                     frame_index += 1;
                     progress(frame_index);
                 }
@@ -186,6 +218,57 @@ mod tests {
     }
 
     #[test]
+    fn a_dump_from_a_second_renderers_folder_carries_its_frames_at_the_same_stamps() {
+        use crate::sim::images::{camera_frame, camera_frame_count, write_set, RenderedSet};
+        let mut config = parse(DEFAULT_CONFIG_TOML, "default").unwrap();
+        (config.camera.width, config.camera.height, config.vision.rate_hz) = (32, 18, 2.0);
+        let session = Session::new(&Subject::group(Group::Collection)[..1], 1, 0.35, 5).unwrap();
+        let camera = render::Camera::from_config(&config.camera);
+        let renderer = Renderer::new(camera, 5, render::scene::ObjectChoice::PerTrial, 0.35);
+        let period = config.vision.period_ns();
+        let frames: Vec<_> =
+            (0..camera_frame_count(&session, period)).map(|n| camera_frame(&session, period, n)).collect();
+        let dir = tempfile::tempdir().unwrap();
+        // The folder a second renderer writes (the same files render_scene.py
+        // writes), here drawn by the ray caster: its dump must be the ray
+        // caster's, byte for byte (same pixels, topics, CameraInfo, stamps).
+        let set_dir = dir.path().join("set");
+        write_set(&set_dir, &renderer, &frames, None, 2, |_| {}, |_, _| {}).unwrap();
+        let set = RenderedSet::open(&set_dir).unwrap();
+        assert_eq!(set.len(), frames.len());
+        let (a, b) = (dir.path().join("a.mcap"), dir.path().join("b.mcap"));
+        let ray = Some(DumpFrames::rendered(&renderer, 2));
+        let files = Some(DumpFrames { source: FrameSource::Files(&set, camera), threads: 2 });
+        let sa = write_session_dump_with(&config, &session, &a, 1_000, ray, |_| {}).unwrap();
+        let sb = write_session_dump_with(&config, &session, &b, 1_000, files, |_| {}).unwrap();
+        assert_eq!(sa.frames, frames.len() as u64);
+        assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+
+        // A folder drawn from another session (another seed: other trials at
+        // those times) is refused, naming index.csv and the frame.
+        let other = Session::new(&Subject::group(Group::Collection)[1..2], 1, 0.35, 9).unwrap();
+        let c = dir.path().join("c.mcap");
+        let files = Some(DumpFrames { source: FrameSource::Files(&set, camera), threads: 1 });
+        let e = write_session_dump_with(&config, &other, &c, 1_000, files, |_| {}).unwrap_err().to_string();
+        assert!(e.contains("index.csv") && e.contains("another session"), "{e}");
+
+        // A camera of another size is refused, naming the image.
+        let mut small = camera;
+        small.color.width = 16;
+        let files = Some(DumpFrames { source: FrameSource::Files(&set, small), threads: 1 });
+        let e = write_session_dump_with(&config, &session, &c, 1_000, files, |_| {}).unwrap_err().to_string();
+        assert!(e.contains("images/frame_000000.png") && e.contains("32x18"), "{e}");
+
+        // A frame missing from the folder is refused, naming it.
+        std::fs::remove_file(set_dir.join("depth/frame_000003.png")).unwrap();
+        let files = Some(DumpFrames { source: FrameSource::Files(&set, camera), threads: 2 });
+        let e = write_session_dump_with(&config, &session, &c, 1_000, files, |_| {}).unwrap_err().to_string();
+        assert!(e.contains("depth/frame_000003.png"), "{e}");
+        let e = set.check_covers(frames.iter().copied()).unwrap_err().to_string();
+        assert!(e.contains("depth/frame_000003.png") && e.contains("missing"), "{e}");
+    }
+
+    #[test]
     fn a_session_dump_with_frames_has_images_and_camera_info_on_any_thread_count() {
         use crate::dump::ros2::{CameraInfo, Image, RosMessage};
         let mut config = parse(DEFAULT_CONFIG_TOML, "default").unwrap();
@@ -196,7 +279,7 @@ mod tests {
         let renderer = Renderer::new(camera, 5, render::scene::ObjectChoice::PerTrial, 0.35);
         let dir = tempfile::tempdir().unwrap();
         let (a, b) = (dir.path().join("a.mcap"), dir.path().join("b.mcap"));
-        let frames = |threads| Some(DumpFrames { renderer: &renderer, threads });
+        let frames = |threads| Some(DumpFrames::rendered(&renderer, threads));
         let s = write_session_dump_with(&config, &session, &a, 1_000, frames(1), |_| {}).unwrap();
         write_session_dump_with(&config, &session, &b, 1_000, frames(2), |_| {}).unwrap();
         assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());

@@ -201,7 +201,7 @@ fn the_detector_on_rendered_frames_drives_the_evaluation() {
         crate::sim::render::scene::ObjectChoice::PerTrial,
         0.35,
     );
-    let frames = crate::dump::session::DumpFrames { renderer: &renderer, threads: 2 };
+    let frames = crate::dump::session::DumpFrames::rendered(&renderer, 2);
     crate::dump::session::write_session_dump_with(
         &config,
         &session,

@@ -32,6 +32,8 @@ pub enum ImagesError {
     },
     #[error("{}: cannot encode PNG: {message}", path.display())]
     Png { path: PathBuf, message: String },
+    #[error("{}: {message}", path.display())]
+    Unreadable { path: PathBuf, message: String },
     #[error("{}: folder is not empty; pass --force to write into it anyway", dir.display())]
     NotEmpty { dir: PathBuf },
     #[error(transparent)]
@@ -161,6 +163,18 @@ pub struct FrameRef<'a> {
     pub index: u64,
     pub t_s: f64,
     pub trial: Option<&'a Trial>,
+}
+
+/// Frame `n` of a session's camera at `period_ns`, as a dump carries it
+/// (`dump::session`): taken at `n` periods, in the trial running then.
+pub fn camera_frame(session: &Session, period_ns: u64, n: u64) -> FrameRef<'_> {
+    let t_s = (n * period_ns) as f64 * 1e-9;
+    FrameRef { index: n, t_s, trial: session.trial_at(t_s) }
+}
+
+/// How many camera frames a dump of `session` carries at `period_ns`.
+pub fn camera_frame_count(session: &Session, period_ns: u64) -> u64 {
+    ((session.duration_s() * 1e9) as u64).div_ceil(period_ns.max(1))
 }
 
 /// Every `every`-th frame of a session at `rate_hz`.
@@ -338,11 +352,13 @@ pub fn write_set(
 
 /// The scene description of `frames` (`sim::render::description`), as
 /// `dir/scene.jsonl`: what a second renderer draws the same set from, its
-/// frame names those of [`write_set`]. `objects` as there. Returns the bytes written.
-pub fn write_descriptions(
+/// frame names those of [`write_set`]. `objects` as there. Returns the bytes
+/// written. Written as it goes (a session's description is gigabytes with
+/// the mesh hand).
+pub fn write_descriptions<'a>(
     dir: &Path,
     renderer: &Renderer,
-    frames: &[FrameRef<'_>],
+    frames: impl IntoIterator<Item = FrameRef<'a>>,
     objects: Option<&[ObjectKind]>,
     hands: &str,
     depth_sensor: &str,
@@ -350,11 +366,19 @@ pub fn write_descriptions(
     use crate::sim::render::description::{
         self, FrameDescription, Header, TrialDescription, TruthDescription,
     };
+    use std::io::Write as _;
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let path = dir.join("scene.jsonl");
-    let mut text = description::line(&Header::new(&renderer.camera, hands, depth_sensor, renderer.seed));
-    text.push('\n');
-    for (i, f) in frames.iter().enumerate() {
+    let file = std::fs::File::create(&path).map_err(io(&path))?;
+    let mut out = std::io::BufWriter::new(file);
+    let mut bytes = 0u64;
+    let mut put = |text: &str| -> Result<(), ImagesError> {
+        out.write_all(text.as_bytes()).and_then(|()| out.write_all(b"\n")).map_err(io(&path))?;
+        bytes += text.len() as u64 + 1;
+        Ok(())
+    };
+    put(&description::line(&Header::new(&renderer.camera, hands, depth_sensor, renderer.seed)))?;
+    for (i, f) in frames.into_iter().enumerate() {
         let r = for_frame(renderer, objects, i);
         let (scene, truth) = r.scene(f.trial, f.t_s, f.index);
         let trial = f.trial.map(|t| TrialDescription {
@@ -367,11 +391,205 @@ pub fn write_descriptions(
         // What a reader would refuse is never written (JSON has no NaN: it
         // would read as null).
         d.scene(i + 2).map_err(|source| ImagesError::Description { path: path.clone(), source })?;
-        text.push_str(&description::line(&d));
-        text.push('\n');
+        put(&description::line(&d))?;
     }
-    std::fs::write(&path, text.as_bytes()).map_err(io(&path))?;
-    Ok(text.len() as u64)
+    drop(put);
+    out.flush().map_err(io(&path))?;
+    Ok(bytes)
+}
+
+/// An 8-bit RGB PNG (as `write_set` or a second renderer writes it): size
+/// and samples.
+pub fn read_rgb_png(path: &Path) -> Result<(u32, u32, Vec<u8>), ImagesError> {
+    let (w, h, colour, rgb) = read_png(path)?;
+    if colour != png::ColorType::Rgb || rgb.len() != w as usize * h as usize * 3 {
+        return Err(ImagesError::Unreadable {
+            path: path.to_path_buf(),
+            message: format!("{colour:?}, not 8-bit RGB"),
+        });
+    }
+    Ok((w, h, rgb))
+}
+
+/// A 16-bit grayscale PNG of depth in millimetres: size and readings.
+pub fn read_depth_png(path: &Path) -> Result<(u32, u32, Vec<u16>), ImagesError> {
+    let (w, h, colour, be) = read_png(path)?;
+    if colour != png::ColorType::Grayscale || be.len() != w as usize * h as usize * 2 {
+        return Err(ImagesError::Unreadable {
+            path: path.to_path_buf(),
+            message: "not 16-bit grayscale".into(),
+        });
+    }
+    Ok((w, h, be.chunks_exact(2).map(|c| u16::from_be_bytes([c[0], c[1]])).collect()))
+}
+
+/// A PNG's size, colour type and samples (16-bit ones big-endian, as stored).
+fn read_png(path: &Path) -> Result<(u32, u32, png::ColorType, Vec<u8>), ImagesError> {
+    let file = std::fs::File::open(path).map_err(io(path))?;
+    let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
+    decoder.set_transformations(png::Transformations::EXPAND);
+    let bad =
+        |e: png::DecodingError| ImagesError::Unreadable { path: path.to_path_buf(), message: e.to_string() };
+    let mut reader = decoder.read_info().map_err(bad)?;
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).map_err(bad)?;
+    buf.truncate(info.buffer_size());
+    Ok((info.width, info.height, info.color_type, buf))
+}
+
+/// A session's camera frames drawn by another renderer: a folder as
+/// training/blender/render_scene.py writes it from the session's scene
+/// description (`handover sim session --scene`): images/NAME.png,
+/// depth/NAME.png and index.csv, NAME `frame_NNNNNN` the frame's index.
+/// Each frame is checked against the session that asks for it (its time and
+/// trial in index.csv, the images' sizes against the camera), so a folder
+/// drawn from another session, seed or camera is refused, never mixed in.
+pub struct RenderedSet {
+    dir: PathBuf,
+    /// index.csv's rows by frame index.
+    rows: BTreeMap<u64, SetRow>,
+}
+
+/// What index.csv says of a frame: where, and the trial and time it shows.
+struct SetRow {
+    line: usize,
+    /// Index, subject and action; `None` between trials.
+    trial: Option<(u32, String, String)>,
+    time_s: f64,
+}
+
+impl RenderedSet {
+    pub fn open(dir: &Path) -> Result<RenderedSet, ImagesError> {
+        let path = dir.join("index.csv");
+        let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+        let bad = |line: usize, message: String| ImagesError::Unreadable {
+            path: path.clone(),
+            message: format!("line {line}: {message}"),
+        };
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+        let col = |name: &str| {
+            header.iter().position(|h| *h == name).ok_or_else(|| bad(1, format!("no column {name:?}")))
+        };
+        let (name_col, trial_col, time_col) = (col("name")?, col("trial")?, col("time_s")?);
+        let (subject_col, action_col) = (col("subject")?, col("action")?);
+        let mut rows = BTreeMap::new();
+        for (i, l) in lines.enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+            let line = i + 2;
+            let f: Vec<&str> = l.split(',').collect();
+            let field =
+                |c: usize| f.get(c).copied().ok_or_else(|| bad(line, format!("{} fields, too few", f.len())));
+            let name = field(name_col)?;
+            let index = name
+                .strip_prefix("frame_")
+                .and_then(|n| n.parse::<u64>().ok())
+                .ok_or_else(|| bad(line, format!("name {name:?} is not frame_NNNNNN")))?;
+            let trial = match field(trial_col)? {
+                "" => None,
+                t => Some((
+                    t.parse::<u32>().map_err(|_| bad(line, format!("trial {t:?}")))?,
+                    field(subject_col)?.to_string(),
+                    field(action_col)?.to_string(),
+                )),
+            };
+            let t = field(time_col)?;
+            let time_s = t
+                .parse::<f64>()
+                .ok()
+                .filter(|t| t.is_finite())
+                .ok_or_else(|| bad(line, format!("time_s {t:?}")))?;
+            if rows.insert(index, SetRow { line, trial, time_s }).is_some() {
+                return Err(bad(line, format!("{name} listed twice")));
+            }
+        }
+        Ok(RenderedSet { dir: dir.to_path_buf(), rows })
+    }
+
+    pub fn len(&self) -> usize {
+        self.rows.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.rows.is_empty()
+    }
+
+    /// Checks that the folder holds every one of `frames`, drawn from this
+    /// session (index.csv's rows, the image files there), before a dump is
+    /// written from it.
+    pub fn check_covers<'a>(
+        &self,
+        frames: impl IntoIterator<Item = FrameRef<'a>>,
+    ) -> Result<(), ImagesError> {
+        for f in frames {
+            self.row(&f)?;
+            for path in self.paths(f.index) {
+                if !path.is_file() {
+                    return Err(ImagesError::Unreadable { path, message: "missing (not drawn yet?)".into() });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn paths(&self, index: u64) -> [PathBuf; 2] {
+        let name = format!("frame_{index:06}");
+        [self.dir.join(format!("images/{name}.png")), self.dir.join(format!("depth/{name}.png"))]
+    }
+
+    /// The colour (rgb8) and depth (mm) of `frame`, checked against it and
+    /// against `camera`'s sizes.
+    pub fn images(
+        &self,
+        frame: &FrameRef<'_>,
+        camera: &crate::sim::render::Camera,
+    ) -> Result<(Vec<u8>, Vec<u16>), ImagesError> {
+        self.row(frame)?;
+        let size = |path: &Path, (w, h): (u32, u32), want: (u32, u32)| {
+            if (w, h) == want {
+                Ok(())
+            } else {
+                Err(ImagesError::Unreadable {
+                    path: path.to_path_buf(),
+                    message: format!("{w}x{h}, the camera's is {}x{}", want.0, want.1),
+                })
+            }
+        };
+        let [rgb_path, depth_path] = self.paths(frame.index);
+        let (w, h, rgb) = read_rgb_png(&rgb_path)?;
+        size(&rgb_path, (w, h), (camera.color.width, camera.color.height))?;
+        let (w, h, depth) = read_depth_png(&depth_path)?;
+        size(&depth_path, (w, h), (camera.depth.width, camera.depth.height))?;
+        Ok((rgb, depth))
+    }
+
+    /// `frame`'s row of index.csv, which must show the frame's trial at its time.
+    fn row(&self, frame: &FrameRef<'_>) -> Result<&SetRow, ImagesError> {
+        let name = format!("frame_{:06}", frame.index);
+        let index = self.dir.join("index.csv");
+        let mismatch = |message: String| ImagesError::Unreadable { path: index.clone(), message };
+        let row = self
+            .rows
+            .get(&frame.index)
+            .ok_or_else(|| mismatch(format!("no {name}: the session has it (t = {:.4} s)", frame.t_s)))?;
+        let want = frame.trial.map(|t| (t.index, subject_name(&t.subject), t.action.name().to_string()));
+        // index.csv keeps 4 decimals.
+        if row.trial != want || (row.time_s - frame.t_s).abs() > 6e-5 {
+            let show = |t: &Option<(u32, String, String)>| match t {
+                Some((i, s, a)) => format!("trial {i} ({s}, {a})"),
+                None => "no trial".to_string(),
+            };
+            return Err(mismatch(format!(
+                "line {}: {name} is {} at {:.4} s, the session's is {} at {:.4} s \
+                 (drawn from another session's description?)",
+                row.line,
+                show(&row.trial),
+                row.time_s,
+                show(&want),
+                frame.t_s
+            )));
+        }
+        Ok(row)
+    }
 }
 
 /// A white grid of equal tiles, `cols` wide and `gap` pixels apart: the

@@ -53,16 +53,40 @@ MIN_TIP_PIXELS_320X180 = 10  # as src/sim/render/scene.rs
 THUMB, FINGERS, OBJECT = 2, (3, 4, 5, 6), 1
 
 
-def read_description(path):
+def read_header(path):
     with open(path) as f:
-        lines = [l for l in f if l.strip()]
-    if not lines:
+        first = f.readline()
+    if not first.strip():
         sys.exit(f"{path}: empty")
-    header = json.loads(lines[0])
+    header = json.loads(first)
     if header.get("schema") != SCHEMA or header.get("version") != VERSION:
         sys.exit(f"{path}:1: schema {header.get('schema')!r} version {header.get('version')}, "
                  f"not {SCHEMA!r} version {VERSION}")
-    return header, [json.loads(l) for l in lines[1:]]
+    return header
+
+
+def frames_of(path, keep=lambda n: True):
+    """The frames of a description, one at a time (a session's description
+    is gigabytes): those whose position n (0-based) `keep` wants parsed,
+    the others None."""
+    with open(path) as f:
+        f.readline()
+        n = 0
+        for lineno, line in enumerate(f, start=2):
+            if not line.strip():
+                continue
+            if keep(n):
+                try:
+                    yield json.loads(line)
+                except json.JSONDecodeError as e:
+                    sys.exit(f"{path}:{lineno}: {e}")
+            else:
+                yield None
+            n += 1
+
+
+def read_description(path):
+    return read_header(path), list(frames_of(path))
 
 
 # ---- the scene in Blender -------------------------------------------------
@@ -89,6 +113,17 @@ def camera(sc, k):
     up, so it is turned half a turn about x. fx = fy is assumed (the Gen3's
     differ by 0.07 %)."""
     cam = bpy.data.cameras.new("camera")
+    intrinsics(sc, cam, k)
+    cam.clip_start, cam.clip_end = 0.01, 50.0
+    obj = bpy.data.objects.new("camera", cam)
+    obj.rotation_euler = (math.pi, 0.0, 0.0)
+    sc.collection.objects.link(obj)
+    sc.camera = obj
+    return obj
+
+
+def intrinsics(sc, cam, k):
+    """The image size and pinhole of intrinsics k on Blender's camera."""
     w, h = k["width"], k["height"]
     cam.sensor_fit = "HORIZONTAL"
     cam.sensor_width = 36.0
@@ -99,14 +134,8 @@ def camera(sc, k):
     # centre is a view moved right (down), in units of the width.
     cam.shift_x = (w / 2 - cx) / w
     cam.shift_y = (cy - h / 2) / w
-    cam.clip_start, cam.clip_end = 0.01, 50.0
-    obj = bpy.data.objects.new("camera", cam)
-    obj.rotation_euler = (math.pi, 0.0, 0.0)
-    sc.collection.objects.link(obj)
-    sc.camera = obj
     sc.render.resolution_x, sc.render.resolution_y = w, h
     sc.render.resolution_percentage = 100
-    return obj
 
 
 def material(name, albedo, roughness=0.5, specular=0.5, subsurface=0.0, texture=None):
@@ -425,6 +454,45 @@ def label_pass(sc, path):
     return np.round(red * 16.0 / 255.0).astype(np.uint8)
 
 
+DEPTH_SCALE_M = 10.0  # the depth pass's 16-bit value 65535 is this far
+
+
+def depth_pass(sc, k, path):
+    """Per pixel centre of intrinsics k: the hit's z (m, 0 = nothing), as
+    [`cast`] finds it but by Cycles: every solid an emitter of its own
+    camera-plane distance (Camera Data's View Z Depth), one sample at each
+    pixel's centre, no bounces, written as 16-bit raw (0.15 mm a step).
+    Run after the label pass (which sets one sample, no bounces, no world)."""
+    intrinsics(sc, sc.camera.data, k)
+    m = bpy.data.materials.new("depth")
+    m.use_nodes = True
+    nodes, links = m.node_tree.nodes, m.node_tree.links
+    nodes.clear()
+    data = nodes.new("ShaderNodeCameraData")
+    scale = nodes.new("ShaderNodeMath")
+    scale.operation = "DIVIDE"
+    scale.inputs[1].default_value = DEPTH_SCALE_M
+    links.new(data.outputs["View Z Depth"], scale.inputs[0])
+    grey = nodes.new("ShaderNodeCombineColor")
+    for c in range(3):
+        links.new(scale.outputs[0], grey.inputs[c])
+    e = nodes.new("ShaderNodeEmission")
+    links.new(grey.outputs[0], e.inputs["Color"])
+    out = nodes.new("ShaderNodeOutputMaterial")
+    links.new(e.outputs[0], out.inputs["Surface"])
+    for obj in sc.objects:
+        for slot in obj.material_slots:
+            slot.material = m
+    sc.render.dither_intensity = 0.0
+    sc.render.image_settings.color_mode = "BW"
+    sc.render.image_settings.color_depth = "16"
+    sc.render.filepath = path
+    bpy.ops.render.render(write_still=True)
+    v = np.asarray(Image.open(path)).astype(np.float64)
+    os.remove(path)
+    return v * DEPTH_SCALE_M / 65535.0
+
+
 def cast(sc, k):
     """Per pixel centre of intrinsics k: the hit's z (m, 0 = nothing)."""
     dg = bpy.context.evaluated_depsgraph_get()
@@ -512,58 +580,117 @@ def voc(name, labels, abs_images):
     return "\n".join(x + ["</annotation>"]) + "\n"
 
 
+def index_row(f):
+    """The frame's row of index.csv, as `sim images` writes it."""
+    tr, truth = f["trial"], f["truth"]
+    row = f"{f['name']},{tr['index'] if tr else ''},{tr['subject'] if tr else ''},{tr['action'] if tr else ''}," \
+          f"{f['t_s']:.4f},{'true' if truth['grasped'] else 'false'},{truth['object']}"
+    row += "".join(",{:.5f},{:.5f},{:.5f}".format(*p) for p in truth["tips"]) if truth["tips"] else ",,," * 5
+    return row
+
+
+INDEX_HEADER = "name,trial,subject,action,time_s,grasped,object" + "".join(
+    f",{d}_x,{d}_y,{d}_z" for d in ("thumb", "index", "middle", "ring", "little"))
+
+
+def render_frame(a, header, f, dirs, abs_images, randomise):
+    images, depth, labels_dir = dirs
+    cam = header["camera"]
+    seed = (a.randomise if randomise else header["seed"]) * 1_000_003 + f["index"]
+    rng = np.random.default_rng(seed)
+    sc = reset(a.samples, a.threads)
+    build(sc, header, f, rng, randomise)
+    path = os.path.join(images, f["name"] + "_raw.png")
+    sc.render.filepath = path
+    bpy.ops.render.render(write_still=True)
+    rgb = np.asarray(Image.open(path).convert("RGB"))
+    os.remove(path)
+    colour = camera_effects(rgb, f["sensor"], rng, randomise)
+    # Each file is written under a temporary name and renamed, so a frame
+    # whose four files exist is whole (what --resume trusts).
+    def save(img, dst):
+        tmp = dst[:-4] + ".part.png"
+        img.save(tmp, format="PNG")
+        os.replace(tmp, dst)
+    lab = label_pass(sc, os.path.join(labels_dir, f["name"] + "_raw.png"))
+    z = depth_pass(sc, cam["depth"], os.path.join(depth, f["name"] + "_raw.png"))
+    save(Image.fromarray(sensor_depth(z, cam, f["sensor"], rng)), os.path.join(depth, f["name"] + ".png"))
+    save(Image.fromarray(lab), os.path.join(labels_dir, f["name"] + ".png"))
+    with open(os.path.join(images, f["name"] + ".xml.part"), "w") as x:
+        x.write(voc(f["name"], lab, abs_images))
+    os.replace(os.path.join(images, f["name"] + ".xml.part"), os.path.join(images, f["name"] + ".xml"))
+    save(colour, os.path.join(images, f["name"] + ".png"))  # last: its presence marks the frame whole
+
+
+def whole(dirs, name):
+    images, depth, labels_dir = dirs
+    return all(os.path.exists(p) for p in (os.path.join(images, name + ".png"), os.path.join(images, name + ".xml"),
+                                           os.path.join(depth, name + ".png"), os.path.join(labels_dir, name + ".png")))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("scene", help="scene.jsonl from `handover sim images --scene`")
+    ap.add_argument("scene", help="scene.jsonl from `handover sim images --scene` or `sim session --scene`")
     ap.add_argument("--out", required=True)
     ap.add_argument("--samples", type=int, default=32, help="Cycles samples per pixel")
     ap.add_argument("--randomise", type=int, default=None, metavar="SEED",
                     help="domain randomisation, seeded (per frame: SEED and the frame index)")
     ap.add_argument("--only", nargs="*", default=None, help="frame names to render (default: all)")
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=2, help="Cycles threads per process")
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="processes, each drawing every JOBS-th frame with --threads 1 (Python's depth, "
+                         "labels and noise are one thread each)")
+    ap.add_argument("--resume", action="store_true",
+                    help="keep frames already drawn whole in OUT (a long run stopped)")
+    ap.add_argument("--shard", default=None, help=argparse.SUPPRESS)  # K/N: a --jobs worker
     a = ap.parse_args()
-    header, frames = read_description(a.scene)
-    if a.only:
-        frames = [f for f in frames if f["name"] in set(a.only)]
-    images, depth, labels_dir = (os.path.join(a.out, d) for d in ("images", "depth", "labels"))
-    for d in (images, depth, labels_dir):
+    header = read_header(a.scene)
+    dirs = tuple(os.path.join(a.out, d) for d in ("images", "depth", "labels"))
+    for d in dirs:
         os.makedirs(d, exist_ok=True)
-    abs_images = os.path.abspath(images)
-    cam = header["camera"]
+    abs_images = os.path.abspath(dirs[0])
     randomise = a.randomise is not None
+    only = set(a.only) if a.only else None
     t0 = time.time()
-    # index.csv as `sim images` writes it: the frames' truth, for `handover sim score`.
-    rows = ["name,trial,subject,action,time_s,grasped,object" + "".join(
-        f",{d}_x,{d}_y,{d}_z" for d in ("thumb", "index", "middle", "ring", "little"))]
-    for n, f in enumerate(frames):
-        seed = (a.randomise if randomise else header["seed"]) * 1_000_003 + f["index"]
-        rng = np.random.default_rng(seed)
-        sc = reset(a.samples, a.threads)
-        build(sc, header, f, rng, randomise)
-        path = os.path.join(images, f["name"] + "_raw.png")
-        sc.render.filepath = path
-        bpy.ops.render.render(write_still=True)
-        rgb = np.asarray(Image.open(path).convert("RGB"))
-        os.remove(path)
-        camera_effects(rgb, f["sensor"], rng, randomise).save(os.path.join(images, f["name"] + ".png"))
-        z = cast(sc, cam["depth"])
-        Image.fromarray(sensor_depth(z, cam, f["sensor"], rng)).save(os.path.join(depth, f["name"] + ".png"))
-        lab = label_pass(sc, os.path.join(labels_dir, f["name"] + "_raw.png"))
-        Image.fromarray(lab).save(os.path.join(labels_dir, f["name"] + ".png"))
-        with open(os.path.join(images, f["name"] + ".xml"), "w") as x:
-            x.write(voc(f["name"], lab, abs_images))
-        tr, truth = f["trial"], f["truth"]
-        row = f"{f['name']},{tr['index'] if tr else ''},{tr['subject'] if tr else ''},{tr['action'] if tr else ''}," \
-              f"{f['t_s']:.4f},{'true' if truth['grasped'] else 'false'},{truth['object']}"
-        row += "".join(",{:.5f},{:.5f},{:.5f}".format(*p) for p in truth["tips"]) if truth["tips"] else ",,," * 5
-        rows.append(row)
-        print(f"{n + 1}/{len(frames)} {f['name']} ({time.time() - t0:.0f} s)", flush=True)
+    if a.shard is None and a.jobs > 1:
+        import subprocess
+        base = [sys.executable, os.path.abspath(__file__), a.scene, "--out", a.out, "--samples", str(a.samples),
+                "--threads", "1"] + (["--randomise", str(a.randomise)] if randomise else []) \
+            + (["--only", *a.only] if a.only else []) + (["--resume"] if a.resume else [])
+        workers = [subprocess.Popen(base + ["--shard", f"{k}/{a.jobs}"]) for k in range(a.jobs)]
+        codes = [w.wait() for w in workers]
+        if any(codes):
+            sys.exit(f"render_scene.py: a worker failed (exit codes {codes}); --resume keeps what they drew")
+    else:
+        k, n = (int(v) for v in a.shard.split("/")) if a.shard else (0, 1)
+        todo = 0
+        for f in frames_of(a.scene, keep=lambda i: i % n == k):
+            if f is None or (only and f["name"] not in only):
+                continue
+            todo += 1
+            if a.resume and whole(dirs, f["name"]):
+                continue
+            render_frame(a, header, f, dirs, abs_images, randomise)
+            print(f"[{k}/{n}] {todo} {f['name']} ({time.time() - t0:.0f} s)", flush=True)
+        if a.shard:
+            return
+    # index.csv (for `handover sim score` and `sim session --frames-from`):
+    # the description's rows, in its order, of the frames drawn.
+    rows, missing = [INDEX_HEADER], []
+    for f in frames_of(a.scene):
+        if only and f["name"] not in only:
+            continue
+        (rows if whole(dirs, f["name"]) else missing).append(index_row(f) if whole(dirs, f["name"]) else f["name"])
+    if missing:
+        sys.exit(f"render_scene.py: {len(missing)} frames not drawn (first {missing[0]}); --resume draws them")
     with open(os.path.join(a.out, "index.csv"), "w") as c:
         c.write("\n".join(rows) + "\n")
     with open(os.path.join(a.out, "render.json"), "w") as r:
         json.dump({"renderer": f"Blender {bpy.app.version_string} Cycles (CPU)", "samples": a.samples,
-                   "randomise": a.randomise, "scene": os.path.basename(a.scene), "frames": len(frames)}, r, indent=1)
+                   "randomise": a.randomise, "scene": os.path.basename(a.scene), "frames": len(rows) - 1}, r,
+                  indent=1)
         r.write("\n")
+    print(f"{len(rows) - 1} frames in {a.out} ({time.time() - t0:.0f} s)", flush=True)
 
 
 if __name__ == "__main__":
