@@ -188,6 +188,52 @@ class FingertipSSD(nn.Module):
         return torch.cat([o[0] for o in outs], 1), torch.cat([o[1] for o in outs], 1)
 
 
+def init_from_onnx(net, path):
+    """Fine-tuning from a trained model (--init): the ONNX file's Conv
+    weights and biases into net's convolutions, in order (the export folds
+    each BatchNorm into the Conv before it, so each BatchNorm becomes the
+    identity: scale 1, shift = the folded bias, mean 0, variance 1 - eps).
+    Those BatchNorms then stay frozen (eval mode) while fine-tuning: batch
+    statistics would undo the folded scales. Returns the file's sha256."""
+    import onnx
+    from onnx import numpy_helper
+
+    m = onnx.load(path)
+    inits = {i.name: numpy_helper.to_array(i) for i in m.graph.initializer}
+    consts = {n.output[0]: numpy_helper.to_array(n.attribute[0].t) for n in m.graph.node
+              if n.op_type == "Constant" and n.attribute and n.attribute[0].name == "value"}
+    value = lambda name: inits[name] if name in inits else consts[name]
+    onnx_convs = [n for n in m.graph.node if n.op_type == "Conv"]
+    mods = list(net.modules())
+    convs = [(k, mod) for k, mod in enumerate(mods) if isinstance(mod, nn.Conv2d)]
+    if len(convs) != len(onnx_convs):
+        sys.exit(f"--init {path}: {len(onnx_convs)} convolutions, this network has {len(convs)}")
+    with torch.no_grad():
+        for (k, conv), node in zip(convs, onnx_convs):
+            w = torch.from_numpy(value(node.input[1]).copy())
+            b = torch.from_numpy(value(node.input[2]).copy()) if len(node.input) > 2 else torch.zeros(w.shape[0])
+            if tuple(w.shape) != tuple(conv.weight.shape):
+                sys.exit(f"--init {path}: Conv {node.name} is {tuple(w.shape)}, this network's {tuple(conv.weight.shape)}")
+            conv.weight.copy_(w)
+            bn = mods[k + 1] if k + 1 < len(mods) and isinstance(mods[k + 1], nn.BatchNorm2d) else None
+            if bn is not None:
+                bn.weight.fill_(1.0)
+                bn.bias.copy_(b)
+                bn.running_mean.zero_()
+                bn.running_var.fill_(1.0 - bn.eps)
+            elif conv.bias is not None:
+                conv.bias.copy_(b)
+            else:
+                sys.exit(f"--init {path}: Conv {node.name} has a bias this network has no place for")
+    return hashlib.sha256(open(path, "rb").read()).hexdigest()
+
+
+def freeze_batchnorm(net):
+    for mod in net.modules():
+        if isinstance(mod, nn.BatchNorm2d):
+            mod.eval()
+
+
 class Exported(nn.Module):
     """What ships: raw deltas and raw logits, batch 1, in eval mode."""
 
@@ -598,6 +644,8 @@ def main():
     ap.add_argument("--threads", type=int, default=1, help="torch threads (1 or 2; 1 is faster on a busy machine)")
     ap.add_argument("--val-every", type=int, default=3, help="epochs between held-out mAP checks")
     ap.add_argument("--command", default="", help="the command that made the data (for the card)")
+    ap.add_argument("--init", metavar="MODEL.onnx", default=None,
+                    help="fine-tune from this trained model (its weights; BatchNorms frozen) instead of from scratch")
     a = ap.parse_args()
     extra = [tuple(s.split("=", 1)) for s in a.extra_eval]
     for spec, e in zip(a.extra_eval, extra):
@@ -635,6 +683,7 @@ def main():
     print(f"data: {len(ti)} training, {len(vi)} held-out, {len(ex)} evaluation images ({time.time() - t0:.0f} s)")
 
     net = FingertipSSD()
+    init_sha = init_from_onnx(net, a.init) if a.init else None
     cl = torch.channels_last  # much faster depthwise convolutions on the CPU
     fsizes = feature_sizes(net, H, W)
     anchors = make_anchors(fsizes, H, W)
@@ -666,6 +715,8 @@ def main():
     best = (-1.0, None, 0)
     for epoch in range(a.epochs):
         net.train()
+        if init_sha:
+            freeze_batchnorm(net)
         perm = torch.randperm(len(ti), generator=gen).numpy()
         tl = tc = 0.0
         te = time.time()
@@ -827,7 +878,10 @@ def main():
                  "train_images": int(len(ti)), "held_out_images": int(len(vi)),
                  "held_out_subjects": sorted(val_subjects), "evaluation_images": int(len(ex))},
         "command": shlex.join([os.path.relpath(sys.argv[0])] + sys.argv[1:]),
-        "training": {"epochs": a.epochs, "best_epoch": best[2], "batch": a.batch, "lr": a.lr, "optimiser": "AdamW, one-cycle",
+        "training": {**({"init": {"file": os.path.relpath(a.init), "sha256": init_sha,
+                                  "note": "fine-tuned from this model's weights, BatchNorm statistics frozen"}}
+                        if init_sha else {}),
+                     "epochs": a.epochs, "best_epoch": best[2], "batch": a.batch, "lr": a.lr, "optimiser": "AdamW, one-cycle",
                      "seed": a.seed, "flip_p": a.flip, "loss": "MultiBox: smooth-L1 + cross-entropy, 3:1 hard negatives, "
                      f"IoU >= {a.match_iou} matching plus each box's best anchor",
                      "augmentation": "per-channel gain 0.85..1.15, saturation 0.6..1.4, contrast 0.65..1.35, "
@@ -883,6 +937,11 @@ def write_markdown(path, card):
         f"- Training: `{card['command']}`; {t['epochs']} epochs (best {t['best_epoch']}), {t['optimiser']} lr "
         f"{t['lr']}, batch {t['batch']}, seed {t['seed']}; {t['loss']}; augmentation: {t['augmentation']}; "
         f"{t['seconds']} s on this machine (2 shared cores), torch {t['torch']}.",
+    ]
+    if "init" in t:
+        lines.append(f"- Fine-tuned from `{t['init']['file']}` (sha256 `{t['init']['sha256']}`, made by the step "
+                     "before it in `training/make_models.sh`), its BatchNorm statistics frozen.")
+    lines += [
         "- Regenerate: `training/make_models.sh` (data, then the torque CNN, then this model).",
         "",
         "## Metrics (VOC all-point AP; detections: softmax, score >= 0.01, per-class NMS IoU 0.45, top 200)",

@@ -250,8 +250,6 @@ fn progress_bar(len: u64, what: &str, unit: &str) -> indicatif::ProgressBar {
     bar
 }
 
-/// `handover sim session`: a simulated session written as a dump.
-#[allow(clippy::too_many_arguments)] // the subcommand's flags, one each
 /// `sim session`'s camera: none, the ray caster's frames, or a second
 /// renderer's; and whether to write the scene description.
 pub struct SessionCamera {
@@ -267,7 +265,8 @@ fn value_name(v: impl clap::ValueEnum) -> String {
     v.to_possible_value().map(|p| p.get_name().to_string()).unwrap_or_default()
 }
 
-#[allow(clippy::too_many_arguments)]
+/// `handover sim session`: a simulated session written as a dump.
+#[allow(clippy::too_many_arguments)] // the subcommand's flags, one each
 pub fn sim_session(
     path: Option<PathBuf>,
     group: crate::sim::receiver::Group,
