@@ -242,6 +242,7 @@ mod tests {
         let sa = write_session_dump_with(&config, &session, &a, 1_000, ray, |_| {}).unwrap();
         let sb = write_session_dump_with(&config, &session, &b, 1_000, files, |_| {}).unwrap();
         assert_eq!(sa.frames, frames.len() as u64);
+        assert_eq!(sa, sb);
         assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
 
         // A folder drawn from another session (another seed: other trials at

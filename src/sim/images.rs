@@ -393,7 +393,6 @@ pub fn write_descriptions<'a>(
         d.scene(i + 2).map_err(|source| ImagesError::Description { path: path.clone(), source })?;
         put(&description::line(&d))?;
     }
-    drop(put);
     out.flush().map_err(io(&path))?;
     Ok(bytes)
 }
