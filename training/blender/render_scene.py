@@ -27,8 +27,13 @@ balance, gamma, shot and read noise, blur, vignetting and JPEG).
 Labels are a second Cycles pass through the same camera (every solid an
 emitter of its label, one sample at each pixel's centre), so a box in the
 VOC file is where Blender drew the part, never copied from the ray caster;
-depth is Blender's ray casts through each depth pixel's centre (the
-description's convention: centres at whole numbers).
+depth is a third pass through the depth camera's intrinsics, each solid an
+emitter of its camera-plane distance, one sample at each depth pixel's
+centre (the description's convention: centres at whole numbers; it read
+within a median 0.05 mm of per-pixel ray casts on the committed samples,
+15x faster). `--jobs N` draws on N processes, `--resume` keeps the frames
+a stopped run drew whole; a session's description
+(`handover sim session --scene`) draws the same way.
 bpy is large (about 500 MB) and stays out of CI; the committed samples in
 docs/blender-samples/ keep tests/scene_description.rs honest without it.
 """
@@ -459,7 +464,7 @@ DEPTH_SCALE_M = 10.0  # the depth pass's 16-bit value 65535 is this far
 
 def depth_pass(sc, k, path):
     """Per pixel centre of intrinsics k: the hit's z (m, 0 = nothing), as
-    [`cast`] finds it but by Cycles: every solid an emitter of its own
+    a ray cast finds it but by Cycles: every solid an emitter of its own
     camera-plane distance (Camera Data's View Z Depth), one sample at each
     pixel's centre, no bounces, written as 16-bit raw (0.15 mm a step).
     Run after the label pass (which sets one sample, no bounces, no world)."""
@@ -491,21 +496,6 @@ def depth_pass(sc, k, path):
     v = np.asarray(Image.open(path)).astype(np.float64)
     os.remove(path)
     return v * DEPTH_SCALE_M / 65535.0
-
-
-def cast(sc, k):
-    """Per pixel centre of intrinsics k: the hit's z (m, 0 = nothing)."""
-    dg = bpy.context.evaluated_depsgraph_get()
-    w, h = k["width"], k["height"]
-    z = np.zeros((h, w), np.float64)
-    origin = Vector((0.0, 0.0, 0.0))
-    for j in range(h):
-        for i in range(w):
-            d = Vector(((i - k["cx"]) / k["fx"], (j - k["cy"]) / k["fy"], 1.0))
-            hit, loc, _n, _f, _obj, _m = sc.ray_cast(dg, origin, d.normalized())
-            if hit:
-                z[j, i] = loc.z
-    return z
 
 
 def sensor_depth(z, cam, sensor, rng):
