@@ -80,50 +80,13 @@ $images_collection
 $images_collection_mesh
 $images_evaluation
 $images_evaluation_mesh
-# First the ray caster's model: never a Blender frame (the leave-renderer-out
-# rows of README's vision table are this model's), kept in target/models/.
-mkdir -p target/models
 "$venv/bin/python" training/train_ssd.py \
     --train target/data/images-collection-mesh,target/data/images-collection \
     --eval target/data/images-evaluation-mesh --extra-eval capsules=target/data/images-evaluation \
-    --out target/models/fingertip_ssd_raycaster.onnx --golden target/models/fingertip_ssd_raycaster_golden.json \
+    --out models/fingertip_ssd.onnx --golden tests/fixtures/fingertip_ssd_golden.json \
     --val-subjects collection-08,collection-09 --epochs "${SSD_EPOCHS:-18}" --seed 11 --threads "${SSD_THREADS:-2}" \
     --command "${images_collection#"$bin "} ; ${images_collection_mesh#"$bin "} ; ${images_evaluation#"$bin "} ; ${images_evaluation_mesh#"$bin "}"
-echo "make_models: SSD detector (ray caster) done in $(( $(date +%s) - t1 )) s"
-t2=$(date +%s)
-
-# Then both renderers (issue 30): Blender's Cycles (training/blender, bpy)
-# draws collection frames from their scene description, plainly and with
-# domain randomisation, and the model above is fine-tuned on a mix of them
-# and ray-cast frames. Scored on both renderers: the ray caster's evaluation
-# subjects and the evaluation session that Cycles re-rendered
-# (README, "A session re-rendered by Cycles"; BLENDER_SESSION names its
-# folder, drawn first by the commands there).
-bvenv=target/bpy
-[ -x "$bvenv/bin/python" ] || { python3 -m venv "$bvenv" && "$bvenv/bin/pip" install -q -r training/blender/requirements.txt; }
-ft_mesh="$bin sim images --subjects collection --repeats 2 --every 10 --seed 3 --hands mesh --out target/data/ft-collection-mesh"
-ft_capsules="$bin sim images --subjects collection --repeats 1 --every 10 --seed 3 --out target/data/ft-collection"
-scene_plain="$bin sim images --subjects collection --repeats 1 --every 20 --seed 21 --hands mesh --scene --out target/data/blender-train-21"
-scene_dr="$bin sim images --subjects collection --repeats 1 --every 20 --seed 22 --hands mesh --scene --out target/data/blender-train-22"
-rm -rf target/data/ft-collection-mesh target/data/ft-collection target/data/blender-train-21 target/data/blender-train-22
-$ft_mesh
-$ft_capsules
-$scene_plain
-$scene_dr
-cycles_plain="training/blender/render_scene.py target/data/blender-train-21/scene.jsonl --out target/data/cycles-train-21 --samples 16 --jobs 2"
-cycles_dr="training/blender/render_scene.py target/data/blender-train-22/scene.jsonl --out target/data/cycles-train-22-dr --samples 16 --jobs 2 --randomise 23"
-rm -rf target/data/cycles-train-21 target/data/cycles-train-22-dr
-"$bvenv/bin/python" $cycles_plain
-"$bvenv/bin/python" $cycles_dr
-session="${BLENDER_SESSION:-target/blender-session/cycles}"
-"$venv/bin/python" training/train_ssd.py --init target/models/fingertip_ssd_raycaster.onnx \
-    --train target/data/ft-collection-mesh,target/data/ft-collection,target/data/cycles-train-21,target/data/cycles-train-22-dr \
-    --eval target/data/images-evaluation-mesh --extra-eval capsules=target/data/images-evaluation \
-    --extra-eval cycles_session="$session" \
-    --out models/fingertip_ssd.onnx --golden tests/fixtures/fingertip_ssd_golden.json \
-    --val-subjects collection-08,collection-09 --epochs "${SSD_FT_EPOCHS:-5}" --lr 1e-3 --val-every 1 --seed 11 --threads "${SSD_THREADS:-2}" \
-    --command "${ft_mesh#"$bin "} ; ${ft_capsules#"$bin "} ; ${scene_plain#"$bin "} ; ${scene_dr#"$bin "} ; $cycles_plain ; $cycles_dr ; ${images_evaluation#"$bin "} ; ${images_evaluation_mesh#"$bin "}"
-echo "make_models: SSD detector (both renderers) done in $(( $(date +%s) - t2 )) s"
+echo "make_models: SSD detector done in $(( $(date +%s) - t1 )) s"
 fi
 
 echo "make_models: done in $(( $(date +%s) - t0 )) s"
