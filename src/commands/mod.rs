@@ -304,11 +304,10 @@ pub fn sim_session(
     let period_ns = c.vision.period_ns();
     if let Some(dir) = &cam.scene {
         let n = crate::sim::images::camera_frame_count(&session, period_ns);
-        let frames = (0..n).map(|i| crate::sim::images::camera_frame(&session, period_ns, i));
         crate::sim::images::write_descriptions(
             dir,
             &renderer,
-            frames,
+            crate::sim::images::camera_frames(&session, period_ns),
             None,
             &value_name(hands),
             &value_name(depth_sensor),
@@ -324,9 +323,7 @@ pub fn sim_session(
             let set = crate::sim::images::RenderedSet::open(dir).map_err(sim_err)?;
             // Refused before a dump is written: a folder short of a frame or
             // drawn from another session's description.
-            let n = crate::sim::images::camera_frame_count(&session, period_ns);
-            set.check_covers((0..n).map(|i| crate::sim::images::camera_frame(&session, period_ns, i)))
-                .map_err(sim_err)?;
+            set.check_covers(crate::sim::images::camera_frames(&session, period_ns)).map_err(sim_err)?;
             Some(set)
         }
         None => None,

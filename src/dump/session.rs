@@ -217,17 +217,22 @@ mod tests {
         assert!(stamps.windows(2).all(|w| w[1] - w[0] == 1_000_000), "{stamps:?}");
     }
 
-    #[test]
-    fn a_dump_from_a_second_renderers_folder_carries_its_frames_at_the_same_stamps() {
-        use crate::sim::images::{camera_frame, camera_frame_count, write_set, RenderedSet};
+    /// One collection subject's trials with a small, slow camera: a few
+    /// tiny frames keep the debug tests quick.
+    fn tiny_camera_session() -> (Config, Session, render::Camera, Renderer) {
         let mut config = parse(DEFAULT_CONFIG_TOML, "default").unwrap();
         (config.camera.width, config.camera.height, config.vision.rate_hz) = (32, 18, 2.0);
         let session = Session::new(&Subject::group(Group::Collection)[..1], 1, 0.35, 5).unwrap();
         let camera = render::Camera::from_config(&config.camera);
         let renderer = Renderer::new(camera, 5, render::scene::ObjectChoice::PerTrial, 0.35);
-        let period = config.vision.period_ns();
-        let frames: Vec<_> =
-            (0..camera_frame_count(&session, period)).map(|n| camera_frame(&session, period, n)).collect();
+        (config, session, camera, renderer)
+    }
+
+    #[test]
+    fn a_dump_from_a_second_renderers_folder_carries_its_frames_at_the_same_stamps() {
+        use crate::sim::images::{camera_frames, write_set, RenderedSet};
+        let (config, session, camera, renderer) = tiny_camera_session();
+        let frames: Vec<_> = camera_frames(&session, config.vision.period_ns()).collect();
         let dir = tempfile::tempdir().unwrap();
         // The folder a second renderer writes (the same files render_scene.py
         // writes), here drawn by the ray caster: its dump must be the ray
@@ -272,12 +277,7 @@ mod tests {
     #[test]
     fn a_session_dump_with_frames_has_images_and_camera_info_on_any_thread_count() {
         use crate::dump::ros2::{CameraInfo, Image, RosMessage};
-        let mut config = parse(DEFAULT_CONFIG_TOML, "default").unwrap();
-        // Small and slow: a few tiny frames keep the debug test quick.
-        (config.camera.width, config.camera.height, config.vision.rate_hz) = (32, 18, 2.0);
-        let session = Session::new(&Subject::group(Group::Collection)[..1], 1, 0.35, 5).unwrap();
-        let camera = render::Camera::from_config(&config.camera);
-        let renderer = Renderer::new(camera, 5, render::scene::ObjectChoice::PerTrial, 0.35);
+        let (config, session, _, renderer) = tiny_camera_session();
         let dir = tempfile::tempdir().unwrap();
         let (a, b) = (dir.path().join("a.mcap"), dir.path().join("b.mcap"));
         let frames = |threads| Some(DumpFrames::rendered(&renderer, threads));

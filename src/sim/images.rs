@@ -177,6 +177,11 @@ pub fn camera_frame_count(session: &Session, period_ns: u64) -> u64 {
     ((session.duration_s() * 1e9) as u64).div_ceil(period_ns.max(1))
 }
 
+/// Every camera frame a dump of `session` carries at `period_ns`, in order.
+pub fn camera_frames(session: &Session, period_ns: u64) -> impl Iterator<Item = FrameRef<'_>> {
+    (0..camera_frame_count(session, period_ns)).map(move |n| camera_frame(session, period_ns, n))
+}
+
 /// Every `every`-th frame of a session at `rate_hz`.
 pub fn session_frames(session: &Session, rate_hz: f64, every: u64) -> Vec<FrameRef<'_>> {
     let n = (session.duration_s() * rate_hz).floor() as u64;
