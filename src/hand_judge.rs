@@ -21,7 +21,7 @@ use crate::sim::images::{session_frames, Sheet};
 use crate::sim::receiver::Subject;
 use crate::sim::render::scene::{
     ground_truth, label_regions, tip_digit, GroundTruth, HandLook, HandModel, ObjectChoice, Renderer,
-    ID_HAND, ID_OBJECT,
+    ID_HAND,
 };
 use crate::sim::render::{render, silhouette_pixels, Camera, Frame, Scene, Shape};
 use crate::sim::session::Session;
@@ -250,6 +250,7 @@ pub fn judge(
     let camera = Camera::from_config(&config.camera);
     let renderer = Renderer {
         hands: o.hands,
+        without_object: o.without_object,
         ..Renderer::new(camera, o.seed, ObjectChoice::PerTrial, config.object.mass_kg)
     };
     let hands = match o.hands {
@@ -276,10 +277,7 @@ pub fn judge(
     let mut sheet_seen = std::collections::BTreeSet::new();
     for f in session_frames(&session, config.vision.rate_hz, o.every) {
         let Some(trial) = f.trial else { continue };
-        let (mut scene, truth) = renderer.scene(Some(trial), f.t_s, f.index);
-        if o.without_object {
-            scene.prims.retain(|p| p.id != ID_OBJECT);
-        }
+        let (scene, truth) = renderer.scene(Some(trial), f.t_s, f.index);
         let frame = render(&scene, &renderer.camera, renderer.seed, f.index);
         let gt = ground_truth(&frame, &truth);
         let visible: Vec<_> = gt.tips.iter().filter(|t| t.bbox.is_some()).collect();

@@ -313,6 +313,48 @@ fn the_second_depth_sensor_changes_depth_only() {
 }
 
 #[test]
+fn sim_images_without_the_object_keeps_the_hands_and_labels_no_object() {
+    let dir = tempfile::tempdir().unwrap();
+    let render = |name: &str, extra: &[&str]| {
+        let out_dir = dir.path().join(name);
+        let mut args = vec!["sim", "images", "--sample", "--scene", "--out", out_dir.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        let out = handover(&args);
+        assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+        out_dir
+    };
+    let (with, without) = (render("with", &[]), render("without", &["--without-object"]));
+    let xmls = |d: &Path| -> Vec<String> {
+        let mut names: Vec<_> = std::fs::read_dir(d.join("images"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "xml"))
+            .collect();
+        names.sort();
+        names.iter().map(|p| std::fs::read_to_string(p).unwrap()).collect()
+    };
+    let count = |xml: &str, class: &str| xml.matches(&format!("<name>{class}</name>")).count();
+    let (a, b) = (xmls(&with), xmls(&without));
+    assert_eq!((a.len(), b.len()), (6, 6));
+    for (a, b) in a.iter().zip(&b) {
+        assert_eq!((count(a, "object"), count(b, "object")), (1, 0), "{b}");
+        // The hand is the same hand: its tips, no longer hidden behind the object, only gain boxes.
+        let tips = |x: &str| count(x, "thumb_tip") + count(x, "finger_tip");
+        assert!(tips(b) >= tips(a), "{a}\n{b}");
+    }
+    assert!(b.iter().map(|x| count(x, "thumb_tip") + count(x, "finger_tip")).sum::<usize>() >= 12);
+    let index = std::fs::read_to_string(without.join("index.csv")).unwrap();
+    let objects: Vec<&str> = index.lines().skip(1).map(|l| l.split(',').nth(6).unwrap()).collect();
+    assert_eq!(objects, ["none"; 6]);
+    let scene = std::fs::read_to_string(without.join("scene.jsonl")).unwrap();
+    for line in scene.lines().skip(1) {
+        let f: serde_json::Value = serde_json::from_str(line).unwrap();
+        assert_eq!(f["truth"]["object"], "none");
+        assert!(f["solids"].as_array().unwrap().iter().all(|s| s["label"] != 1), "no solid is the object");
+    }
+}
+
+#[test]
 fn sim_windows_writes_labelled_training_windows() {
     let dir = tempfile::tempdir().unwrap();
     let out = handover(&["sim", "windows", "--repeats", "1", "--out", dir.path().to_str().unwrap()]);

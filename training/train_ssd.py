@@ -478,7 +478,7 @@ def iou_1n(b, bs):
 
 
 def voc_ap(all_dets, targets, src_w, src_h, iou_thr):
-    """VOC-style (all-point interpolated) AP per class; difficult boxes neither count nor penalise."""
+    """VOC-style (all-point interpolated) AP per class that has a box; difficult boxes neither count nor penalise."""
     scale = np.array([src_w, src_h, src_w, src_h], np.float32)
     aps = {}
     for c in range(1, len(CLASSES)):
@@ -488,6 +488,8 @@ def voc_ap(all_dets, targets, src_w, src_h, iou_thr):
             sel = l == c
             gts[i] = (b[sel] * scale, d[sel], np.zeros(sel.sum(), bool))
             npos += int((~d[sel]).sum())
+        if npos == 0:  # no box of the class (an object-free set): no AP, its false alarms are counted apart
+            continue
         cand = [(s, i, np.array(bx)) for i, dets in enumerate(all_dets) for (k, s, bx) in dets if k == c]
         cand.sort(key=lambda t: -t[0])
         tp = np.zeros(len(cand))
@@ -577,16 +579,37 @@ def evaluate(net, x_u8, targets, anchors, src_w, src_h, run=run_torch):
         op[CLASSES[c]] = {"recall": tp / max(1, npos), "precision": tp / max(1, tp + fp), "boxes": npos}
     res["at_score_0.5_iou_0.5"] = op
     res["images"] = int(len(x_u8))
+    # frames with no object in them (sim images --without-object): an object box there is a phantom
+    free = [i for i, (_, l, _) in enumerate(targets) if not (l == CLASSES.index("object")).any()]
+    if free:
+        top = [max([s for k, s, _ in dets[i] if k == CLASSES.index("object")], default=0.0) for i in free]
+        res["object_free"] = {"images": len(free), "object_box_at_0.5": int(sum(t >= GOLDEN_SCORE for t in top)),
+                              "max_object_score": float(max(top))}
     return res
+
+
+def blank_frames(sess, anchors, width, height):
+    """The exported model on uniform frames (black, grey, white): the highest score of each class.
+    Nothing is in them; the controller trusts an object box to measure fingertips against."""
+    out = {}
+    for name, v in (("black", 0), ("grey", 128), ("white", 255)):
+        x = np.full((1, height, width, 3), v, np.uint8)
+        _, logits = run_onnx(sess, x)
+        p = torch.softmax(torch.from_numpy(logits[0]), -1).numpy()
+        out[name] = {c: round(float(p[:, k].max()), 4) for k, c in enumerate(CLASSES) if k}
+    return out
 
 
 def summary(name, r):
     """One line of a set's scores: mAP@0.5 and @0.7 per class, and with the difficult boxes counted."""
     def per_class(m):
-        return f"{m['mean']:.4f} (" + ", ".join(f"{c} {m[c]:.4f}" for c in CLASSES[1:]) + ")"
+        return f"{m['mean']:.4f} (" + ", ".join(f"{c} {m[c]:.4f}" for c in CLASSES[1:] if c in m) + ")"
+    free = r.get("object_free")
+    free = (f"; {free['object_box_at_0.5']} of {free['images']} object-free images with an object box "
+            f"(max score {free['max_object_score']:.3f})") if free else ""
     return (f"{name}: {r['images']} images, mAP@0.5 {per_class(r['mAP@0.5'])}, mAP@0.7 {per_class(r['mAP@0.7'])}; "
             f"difficult boxes {json.dumps(r['difficult_boxes'])}, "
-            f"counted: mAP@0.5 {per_class(r['mAP@0.5_difficult_counted'])}")
+            f"counted: mAP@0.5 {per_class(r['mAP@0.5_difficult_counted'])}{free}")
 
 
 def score_only(a, extra):
@@ -612,10 +635,12 @@ def score_only(a, extra):
         xs, ts, _, _ = load_set(folder, a.width, a.height)
         report[name] = evaluate(sess, xs, ts, anchors, 320, 180, run=run_onnx)
         print(summary(name, report[name]), flush=True)
+    blank = blank_frames(sess, anchors, a.width, a.height)
+    print(f"blank frames, highest score per class: {json.dumps(blank)}", flush=True)
     sha = hashlib.sha256(open(a.score_only, "rb").read()).hexdigest()
     print(json.dumps({"model": os.path.relpath(a.score_only), "sha256": sha, "onnxruntime": ort.__version__,
                       "sets": {n: os.path.relpath(f) for n, f in [("evaluation_subjects", a.eval)] + extra},
-                      "metrics": report}))
+                      "metrics": report, "blank_frames": blank}))
 
 
 # ---------------------------------------------------------------- main
@@ -739,7 +764,7 @@ def main():
             r = evaluate(net, x[vsub], vsub_t, anchors, src_w, src_h)
             score = r["mAP@0.5"]["mean"] + r["mAP@0.7"]["mean"]
             msg += (f", held-out mAP@0.5 {r['mAP@0.5']['mean']:.4f} "
-                    + " ".join(f"{c} {r['mAP@0.5'][c]:.3f}" for c in CLASSES[1:])
+                    + " ".join(f"{c} {r['mAP@0.5'][c]:.3f}" for c in CLASSES[1:] if c in r["mAP@0.5"])
                     + f", mAP@0.7 {r['mAP@0.7']['mean']:.4f}")
             if score > best[0]:
                 best = (score, {k: v.clone() for k, v in net.state_dict().items()}, epoch + 1)
@@ -806,6 +831,8 @@ def main():
                      "machine shared with other jobs; tract on one core is measured on the Rust side",
              "multiply_adds": int(macs), "parameters": int(params)}
     print(f"speed: ORT one thread {speed['onnxruntime_single_thread_ms_median']:.2f} ms median")
+    blank = blank_frames(sess, anchors, W, H)
+    print(f"blank frames, highest score per class: {json.dumps(blank)}")
 
     # ---- golden fixture: three evaluation images with thumb, fingers and object in view
     rng = np.random.default_rng(a.seed)
@@ -891,6 +918,8 @@ def main():
                      "onnx_ops": ops, "parameters": int(params), "multiply_adds": int(macs),
                      "machine": platform.machine()},
         "metrics": report,
+        "blank_frames": {"highest_score_per_class": blank,
+                         "note": "uniform 320x180 frames (u8 0, 128, 255): nothing in view"},
         "speed": speed,
         "golden": {"file": os.path.relpath(a.golden), "onnxruntime_vs_torch_max_abs_diff": max_diff},
     }
@@ -951,10 +980,11 @@ def write_markdown(path, card):
         "|---|---|---|" + "---|" * 3 + "---|" + "---|" * 3,
     ]
     for k, v in m.items():
+        ap = lambda m, c: f"{m[c]:.4f}" if c in m else "no box"
         lines.append(f"| {k.replace('_', ' ')} | {v['images']} | {v['mAP@0.5']['mean']:.4f} | "
-                     + " | ".join(f"{v['mAP@0.5'][c]:.4f}" for c in card["classes"][1:])
+                     + " | ".join(ap(v["mAP@0.5"], c) for c in card["classes"][1:])
                      + f" | {v['mAP@0.7']['mean']:.4f} | "
-                     + " | ".join(f"{v['mAP@0.7'][c]:.4f}" for c in card["classes"][1:]) + " |")
+                     + " | ".join(ap(v["mAP@0.7"], c) for c in card["classes"][1:]) + " |")
     op = m["evaluation_subjects"]["at_score_0.5_iou_0.5"]
     lines += ["", "At the controller's operating point (score >= 0.5, IoU 0.5), evaluation subjects:", "",
               "| class | boxes | recall | precision |", "|---|---|---|---|"]
@@ -975,7 +1005,18 @@ def write_markdown(path, card):
                   + (", ".join(f"{n} {c}" for c, n in v["difficult_boxes"].items() if n) or "none")
                   + "; counted as any other box: "
                   f"mAP@0.5 {v['mAP@0.5_difficult_counted']['mean']:.4f} ("
-                  + ", ".join(f"{c} {v['mAP@0.5_difficult_counted'][c]:.4f}" for c in card["classes"][1:]) + ")."]
+                  + ", ".join(f"{c} {v['mAP@0.5_difficult_counted'][c]:.4f}" for c in card["classes"][1:]
+                              if c in v["mAP@0.5_difficult_counted"]) + ")."]
+    free = [(k, v["object_free"]) for k, v in m.items() if "object_free" in v]
+    if free:
+        lines += ["", "Frames with no object in them (`sim images --without-object`: the same hands and looks, nothing "
+                  "in the gripper), an object box at score >= 0.5: "
+                  + "; ".join(f"{k.replace('_', ' ')} {f['object_box_at_0.5']} of {f['images']} (highest score "
+                              f"{f['max_object_score']:.3f})" for k, f in free) + "."]
+    if "blank_frames" in card:
+        lines += ["", "Uniform frames (nothing in view), highest score per class: "
+                  + "; ".join(f"{n} " + ", ".join(f"{c} {p:.3f}" for c, p in v.items())
+                              for n, v in card["blank_frames"]["highest_score_per_class"].items()) + "."]
     lines += ["", "tract's time for this file on one core, beside ONNX Runtime's in the same run: "
               "`interop/engine_ratio.py` (BENCHMARKS.md has the figures)."]
     lines += ["", f"Golden fixture: `{card['golden']['file']}` (ONNX Runtime outputs of three evaluation images; "

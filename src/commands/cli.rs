@@ -331,6 +331,11 @@ pub enum SimCommand {
         /// (training/blender/render_scene.py; docs/scene-description.md).
         #[arg(long)]
         scene: bool,
+        /// Leave the object out of every frame: the same hands, poses,
+        /// backdrops and light, no object box (frames that teach the
+        /// detector an object box needs an object).
+        #[arg(long)]
+        without_object: bool,
         /// Folder to write into.
         #[arg(long, short)]
         out: PathBuf,
@@ -605,12 +610,13 @@ pub fn dispatch(command: Command) -> Result<(), AppError> {
             hands,
             depth_sensor,
             scene,
+            without_object,
             out,
             config,
         }) => super::sim_images(
             config,
             subjects,
-            super::ImageArgs { repeats, every, seed, sample, force, hands, depth_sensor, scene },
+            super::ImageArgs { repeats, every, seed, sample, force, hands, depth_sensor, scene, without_object },
             out,
         ),
         Command::Sim(SimCommand::Judge {

@@ -397,6 +397,8 @@ pub struct ImageArgs {
     pub depth_sensor: crate::sim::render::scene::DepthSensor,
     /// Also write the frames' scene description (scene.jsonl).
     pub scene: bool,
+    /// Leave the object out of every frame.
+    pub without_object: bool,
 }
 
 /// `handover sim images`: a rendered image training set.
@@ -421,6 +423,7 @@ pub fn sim_images(
     let renderer = Renderer {
         hands: a.hands,
         depth_sensor: a.depth_sensor,
+        without_object: a.without_object,
         ..Renderer::new(camera, a.seed, ObjectChoice::PerTrial, c.object.mass_kg)
     };
     let (frames, kinds) = if a.sample {

@@ -310,8 +310,8 @@ pub fn write_set(
             Some(t) => (t.index.to_string(), subject_name(&t.subject), t.action.name()),
             None => (String::new(), String::new(), ""),
         };
-        let _ =
-            write!(row, "{name},{trial},{subject},{action},{:.4},{},{}", f.t_s, gt.grasped, gt.object.name());
+        let object = if gt.object_drawn { gt.object.name() } else { "none" };
+        let _ = write!(row, "{name},{trial},{subject},{action},{:.4},{},{object}", f.t_s, gt.grasped);
         for d in 0..5 {
             match gt.tips.get(d) {
                 Some(t) => {

@@ -83,7 +83,8 @@ pub struct TrialDescription {
 #[serde(deny_unknown_fields)]
 pub struct TruthDescription {
     pub grasped: bool,
-    /// `bottle`, `box` or `can`.
+    /// `bottle`, `box` or `can`; `none` when the object is left out
+    /// (`sim images --without-object`: no solid has its label).
     pub object: String,
     pub object_center: [f64; 3],
     /// Thumb, index, middle, ring, little: the ends of the distal phalanges.
@@ -233,7 +234,7 @@ impl TruthDescription {
     pub fn of(t: &Truth3d) -> Self {
         TruthDescription {
             grasped: t.grasped,
-            object: t.object.name().to_string(),
+            object: if t.object_drawn { t.object.name() } else { "none" }.to_string(),
             object_center: v3(&t.object_center),
             tips: t.tips.map(|tips| tips.map(|p| v3(&p))),
         }

@@ -944,7 +944,10 @@ impl Fingertip {
 #[derive(Clone, Debug, PartialEq)]
 pub struct GroundTruth {
     pub grasped: bool,
+    /// The trial's object kind (the hand is shaped round it).
     pub object: ObjectKind,
+    /// Whether the object is in the scene (`Renderer::without_object`).
+    pub object_drawn: bool,
     pub object_center: V3,
     /// Depth of the object's front and back planes (m).
     pub front_z: f64,
@@ -959,6 +962,7 @@ pub struct GroundTruth {
 pub struct Truth3d {
     pub grasped: bool,
     pub object: ObjectKind,
+    pub object_drawn: bool,
     pub object_center: V3,
     pub tips: Option<[V3; 5]>,
     /// Each distal phalanx's unoccluded pixels (0 without a hand).
@@ -977,6 +981,11 @@ pub struct Renderer {
     pub hands: HandLook,
     /// How the depth camera fails at occlusion borders.
     pub depth_sensor: DepthSensor,
+    /// Leave the object out: the same hands, poses, backdrops and light with
+    /// nothing in the gripper (frames that teach the detector that an
+    /// object box needs an object). `grasped` stays the trial's: the hand
+    /// closes round where the object would be.
+    pub without_object: bool,
 }
 
 const STREAM_TRIAL: u64 = 0x7A1A;
@@ -991,6 +1000,7 @@ impl Renderer {
             weight_n: object_mass_kg * crate::arm::GRAVITY_MPS2,
             hands: HandLook::Capsules,
             depth_sensor: DepthSensor::Dropouts,
+            without_object: false,
         }
     }
 
@@ -1009,7 +1019,7 @@ impl Renderer {
     pub fn scene(&self, trial: Option<&Trial>, t_s: f64, index: u64) -> (Scene, Truth3d) {
         let kind = self.object_kind(trial);
         let o = object_in_camera();
-        let mut prims = kind.prims(o);
+        let mut prims = if self.without_object { Vec::new() } else { kind.prims(o) };
         let mut tips = None;
         if let Some(tr) = trial {
             let mut r = SplitMix64::at(self.seed, STREAM_TRIAL, u64::from(tr.index));
@@ -1035,7 +1045,8 @@ impl Renderer {
         }
         let tip_silhouettes = tip_shapes.map(|s| super::silhouette_pixels(&self.camera.color, &s));
         let (backdrop, light, sensor) = self.look(index);
-        let truth = Truth3d { grasped, object: kind, object_center: o, tips, tip_silhouettes };
+        let object_drawn = !self.without_object;
+        let truth = Truth3d { grasped, object: kind, object_drawn, object_center: o, tips, tip_silhouettes };
         (Scene { prims, backdrop, light, sensor }, truth)
     }
 
@@ -1127,6 +1138,7 @@ pub fn ground_truth(frame: &Frame, truth: &Truth3d) -> GroundTruth {
     GroundTruth {
         grasped: truth.grasped,
         object: truth.object,
+        object_drawn: truth.object_drawn,
         object_center: truth.object_center,
         front_z: truth.object_center.z - half,
         back_z: truth.object_center.z + half,
@@ -1297,6 +1309,31 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn without_the_object_the_hand_and_look_stay_and_no_pixel_is_the_object() {
+        let s = session();
+        let tr = s.trials.iter().find(|t| t.action == ActionClass::Hold).unwrap();
+        let t = mid_action(tr);
+        let with = Renderer { hands: HandLook::Mesh, ..renderer(ObjectChoice::PerTrial) };
+        let without = Renderer { without_object: true, ..with.clone() };
+        let ((a, ta), (b, tb)) = (with.scene(Some(tr), t, 9), without.scene(Some(tr), t, 9));
+        assert!(a.prims.iter().any(|p| p.id == ID_OBJECT));
+        assert!(b.prims.iter().all(|p| p.id != ID_OBJECT), "no object solid");
+        // The hand is the same hand in the same grasp; backdrop and light too.
+        let hand = |sc: &Scene| sc.prims.iter().filter(|p| p.id != ID_OBJECT).cloned().collect::<Vec<_>>();
+        assert_eq!(hand(&a), hand(&b));
+        assert_eq!((a.backdrop, a.light), (b.backdrop, b.light));
+        assert_eq!((ta.tips, ta.grasped, ta.object), (tb.tips, tb.grasped, tb.object));
+        assert!(ta.object_drawn && !tb.object_drawn);
+        let (frame, gt) = without.frame(Some(tr), t, 9);
+        assert!(frame.ids.iter().all(|&id| id != ID_OBJECT));
+        assert!(gt.object_box.is_none() && !gt.object_drawn);
+        assert!(with.frame(Some(tr), t, 9).1.object_box.is_some());
+        // Tips the object hid are seen now: never fewer boxes than with it.
+        let boxes = |g: &GroundTruth| g.tips.iter().filter(|t| t.bbox.is_some()).count();
+        assert!(boxes(&gt) >= boxes(&with.frame(Some(tr), t, 9).1) && boxes(&gt) >= 3, "{gt:?}");
     }
 
     #[test]
