@@ -20,8 +20,7 @@ use crate::domain::{ActionClass, PixelBox};
 use crate::sim::images::{session_frames, Sheet};
 use crate::sim::receiver::Subject;
 use crate::sim::render::scene::{
-    ground_truth, label_regions, tip_digit, GroundTruth, HandLook, HandModel, ObjectChoice, Renderer,
-    ID_HAND,
+    ground_truth, label_regions, tip_digit, GroundTruth, HandLook, HandModel, ObjectChoice, Renderer, ID_HAND,
 };
 use crate::sim::render::{render, silhouette_pixels, Camera, Frame, Scene, Shape};
 use crate::sim::session::Session;

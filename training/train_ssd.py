@@ -1022,7 +1022,9 @@ def write_markdown(path, card):
     lines += ["", f"Golden fixture: `{card['golden']['file']}` (ONNX Runtime outputs of three evaluation images; "
               f"ONNX Runtime vs torch max |diff| {card['golden']['onnxruntime_vs_torch_max_abs_diff']:.1e}).", "",
               "Limits: trained on the simulator's renders (one eye-in-hand camera pose family, three object kinds, "
-              "synthetic hands: the renderer's capsule hand and its skinned WebXR mesh); a real camera needs "
+              "synthetic hands: the renderer's capsule hand and its skinned WebXR mesh"
+              + ("; the ray caster's and, fine-tuned, Blender Cycles' frames of the same scene descriptions"
+                 if "init" in t else "") + "); a real camera needs "
               "labelled images of its own (labelImg), trained the same way. "
               "Most missed fingertips are small: under 8 px on a side (far fingers seen side-on, about 10x6 px).", ""]
     with open(path, "w") as f:

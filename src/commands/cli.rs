@@ -616,7 +616,17 @@ pub fn dispatch(command: Command) -> Result<(), AppError> {
         }) => super::sim_images(
             config,
             subjects,
-            super::ImageArgs { repeats, every, seed, sample, force, hands, depth_sensor, scene, without_object },
+            super::ImageArgs {
+                repeats,
+                every,
+                seed,
+                sample,
+                force,
+                hands,
+                depth_sensor,
+                scene,
+                without_object,
+            },
             out,
         ),
         Command::Sim(SimCommand::Judge {
