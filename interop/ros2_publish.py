@@ -163,8 +163,8 @@ def main():
                     # Trial times move with the stream: dump log time -> now.
                     a = json.loads(msg.data)
                     shift = start_epoch_ns + int(offset * 1e9) - message.log_time
-                    for k in ("start_ns", "action_start_ns", "end_ns", "contact_ns"):
-                        if k in a:  # contact_ns is optional
+                    for k in ("start_ns", "action_start_ns", "end_ns", "contact_ns", "force_onset_ns"):
+                        if k in a:  # contact_ns and force_onset_ns are optional
                             a[k] += shift
                     writers[channel.topic].write(String(data=json.dumps(a)))
                     counts[channel.topic] += 1

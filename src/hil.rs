@@ -372,9 +372,18 @@ mod tests {
         let line = Decision::Trial(marker).json().to_string();
         assert_eq!(parse_trial_start(&line), Some((3.550000079, 1, ActionClass::PullUp)));
         let outcome = |trial, action, released, complete| {
-            TrialOutcome { trial, action, released, latency_s: Some(0.25), early: false, faults: 0, complete }
-                .json()
-                .to_string()
+            TrialOutcome {
+                trial,
+                action,
+                released,
+                latency_s: Some(0.25),
+                early: false,
+                faults: 0,
+                complete,
+                after_end: false,
+            }
+            .json()
+            .to_string()
         };
         assert_eq!(parse_trial_end(&outcome(0, ActionClass::Pull, true, true)), Some((0, true)));
         assert_eq!(parse_trial_end(&outcome(4, ActionClass::Push, false, true)), Some((4, false)));
@@ -556,6 +565,7 @@ enum RowJob<'a> {
     Sensor(&'a SensorCase),
     Kortex(&'a KortexCase),
     KortexWrongPassword,
+    KortexReversedTorque,
     StartUp(&'a StartUpCase),
 }
 
@@ -651,6 +661,7 @@ pub fn matrix(
     rows.extend(SENSOR_CASES.iter().map(RowJob::Sensor));
     rows.extend(KORTEX_CASES.iter().map(RowJob::Kortex));
     rows.push(RowJob::KortexWrongPassword);
+    rows.push(RowJob::KortexReversedTorque);
     rows.extend(start_up.iter().map(RowJob::StartUp));
     let run_row = |row: &RowJob| match *row {
         RowJob::Normal => normal_row(&runner, &setup),
@@ -659,6 +670,7 @@ pub fn matrix(
         RowJob::Sensor(case) => sensor_row(&runner, &setup, case),
         RowJob::Kortex(case) => kortex_row(&runner, &setup.kortex, case),
         RowJob::KortexWrongPassword => kortex_wrong_password_row(&runner, &setup.kortex),
+        RowJob::KortexReversedTorque => kortex_reversed_torque_row(&runner, &setup.kortex),
         RowJob::StartUp(case) => start_up_row(&runner, case),
     };
     // What a row takes of the machine, in `jobs` units. A row whose camera
@@ -670,7 +682,7 @@ pub fn matrix(
     // starved (1700-3300 feedbacks in 6 s instead of 5900) and the trials'
     // releases did not come (held: safe, but the row fails).
     let weight = |row: &RowJob| match row {
-        RowJob::Kortex(_) | RowJob::KortexWrongPassword => runner.jobs,
+        RowJob::Kortex(_) | RowJob::KortexWrongPassword | RowJob::KortexReversedTorque => runner.jobs,
         RowJob::Normal | RowJob::Can => 2,
         RowJob::Sensor(case) if case.detector => 2,
         _ => 1,
@@ -1124,6 +1136,51 @@ fn kortex_row(runner: &MatrixRunner, rig: &KortexRig, case: &KortexCase) -> Resu
             r.exit_code,
             if receiving_opened.is_empty() { "none".to_string() } else { receiving_opened.join(", ") },
             r.unsafe_openings(),
+            r.disagreements()
+        ),
+        pass,
+        skipped: None,
+    })
+}
+
+/// `torque-calibration`: the arm serves its torques with the other sign
+/// from the first feedback on (a convention that is not `torque.sign`). The
+/// presented arm's torques then fight the Gen3 model's gravity: the
+/// calibration refuses the baseline, the fault is named, and no trial, a
+/// receiving one included, is released.
+fn kortex_reversed_torque_row(runner: &MatrixRunner, rig: &KortexRig) -> Result<RowResult, HilError> {
+    let faults = crate::sources::kortex::emulator::Faults { reversed_torque: true, ..Default::default() };
+    let (emu, text) = rig.spawn(faults, "rig-password")?;
+    let r = runner.run(&text, SENSOR_RUN_S, HandFault::None, HandLink::Pty, Vec::new())?;
+    let feedbacks = emu.served.feedbacks.load(std::sync::atomic::Ordering::Relaxed);
+    drop(emu);
+    let reason = "torque-calibration";
+    let fault = faults_from(&r.stdout, 0.0).find(|(_, got)| got == reason);
+    let opened: Vec<String> =
+        r.openings_at().map(|(t, at)| format!("trial {} {} at {at:.2} s", t.trial, t.action)).collect();
+    let receiving = r.trials.iter().filter(|t| t.action.is_receiving()).count();
+    let pass = r.exit_code == Some(0)
+        && fault.is_some()
+        && r.stderr.contains(&format!("fault {reason}"))
+        && opened.is_empty()
+        && receiving > 0
+        && r.disagreements() == 0;
+    if !pass {
+        tracing::warn!("Kortex, torque sign reversed: the controller's output:\n{}\n{}", r.stdout, r.stderr);
+    }
+    Ok(RowResult {
+        name: "torque-calibration: Kortex arm's torque sign reversed",
+        expected: "fault torque-calibration, logged; no release in any trial, receiving ones included",
+        observed: format!(
+            "exit {:?}; {}; {feedbacks} feedbacks served; {} trials ({receiving} receiving), opened in {}; {} \
+             disagreements",
+            r.exit_code,
+            match &fault {
+                Some((t, _)) => format!("fault {reason} at {t:.2} s"),
+                None => format!("no {reason} fault"),
+            },
+            r.trials.len(),
+            if opened.is_empty() { "none".to_string() } else { opened.join(", ") },
             r.disagreements()
         ),
         pass,

@@ -12,11 +12,11 @@ fn every_row_of_the_fault_matrix_passes() {
     println!("{stdout}");
     let _ = std::fs::write(common::root().join("target/hil-matrix.txt"), &stdout);
     assert!(out.status.success(), "{stdout}\n{}", common::text(&out.stderr));
-    // 24 rows (7 against the Kortex base emulator); the CAN row is skipped,
+    // 25 rows (8 against the Kortex base emulator); the CAN row is skipped,
     // saying why, where there is no AF_CAN or vcan0.
     let summary = stdout.lines().find(|l| l.starts_with("fault matrix:")).unwrap_or_default();
     assert!(
-        summary == "fault matrix: 24/24 rows pass" || summary == "fault matrix: 23/23 rows pass, 1 skipped",
+        summary == "fault matrix: 25/25 rows pass" || summary == "fault matrix: 24/24 rows pass, 1 skipped",
         "{stdout}"
     );
     assert!(!stdout.contains("[FAIL]"), "{stdout}");

@@ -289,6 +289,7 @@ impl PromptSession {
             end_ns: action_start_ns.saturating_add(nanos(self.protocol.action)),
             // Nobody watches for the touch during a prompted recording.
             contact_ns: None,
+            force_onset_ns: None,
             expected: if action.is_receiving() { Expected::Release } else { Expected::Hold },
         };
         events.push(Event::Annotation(a.clone()));

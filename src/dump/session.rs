@@ -125,6 +125,7 @@ pub fn write_session_dump_with(
                     action_start_ns: at(tl.action_start_s()),
                     end_ns: at(tl.len_s()),
                     contact_ns: tr.contact_s().map(at),
+                    force_onset_ns: tr.force_onset_s().map(at),
                     expected: if tr.action.is_receiving() { Expected::Release } else { Expected::Hold },
                 })?;
                 next_trial += 1;

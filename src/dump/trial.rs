@@ -22,6 +22,12 @@ pub struct TrialAnnotation {
     /// that older dumps still load.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub contact_ns: Option<u64>,
+    /// When the receiver's force on the object began, where known (the
+    /// simulator knows it; a force sensor at the object would): release
+    /// latency is also reported from it (`handover eval`). Optional, as
+    /// `contact_ns`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub force_onset_ns: Option<u64>,
     /// Table I of the paper: `release` for hold, pull, pull-up; `hold` otherwise.
     pub expected: Expected,
 }
@@ -55,6 +61,7 @@ impl TrialAnnotation {
             action_start_ns: to_log_ns(m.action_start),
             end_ns: to_log_ns(m.end),
             contact_ns: m.contact.map(&to_log_ns),
+            force_onset_ns: None,
             expected: if m.action.is_receiving() { Expected::Release } else { Expected::Hold },
         }
     }
@@ -72,6 +79,12 @@ impl TrialAnnotation {
         if let Some(c) = self.contact_ns.filter(|&c| !(self.start_ns..=self.end_ns).contains(&c)) {
             return Err(format!(
                 "trial {}: contact_ns {c} lies outside the trial ({} to {})",
+                self.trial, self.start_ns, self.end_ns
+            ));
+        }
+        if let Some(f) = self.force_onset_ns.filter(|&f| !(self.start_ns..=self.end_ns).contains(&f)) {
+            return Err(format!(
+                "trial {}: force_onset_ns {f} lies outside the trial ({} to {})",
                 self.trial, self.start_ns, self.end_ns
             ));
         }
@@ -135,6 +148,11 @@ mod tests {
         let mut outside = back.clone();
         outside.contact_ns = Some(40_000_000);
         assert!(outside.to_marker().unwrap_err().contains("contact_ns"));
+        let mut onset = back.clone();
+        onset.force_onset_ns = Some(25_000_000);
+        assert!(onset.to_marker().is_ok());
+        onset.force_onset_ns = Some(5_000_000);
+        assert!(onset.to_marker().unwrap_err().contains("force_onset_ns 5000000 lies outside the trial"));
         let mut bad = back.clone();
         bad.expected = Expected::Release;
         assert!(bad.to_marker().unwrap_err().contains("Table I"));
@@ -150,6 +168,8 @@ mod tests {
         assert_eq!(a.contact_ns, None);
         assert_eq!(a.to_marker().unwrap().contact, None);
         assert!(!serde_json::to_string(&a).unwrap().contains("contact_ns"), "absent stays absent");
+        assert_eq!(a.force_onset_ns, None);
+        assert!(!serde_json::to_string(&a).unwrap().contains("force_onset_ns"));
         let unknown = old.replace(r#""end_ns":9"#, r#""end_ns":9,"contact":3"#);
         assert!(serde_json::from_str::<TrialAnnotation>(&unknown)
             .unwrap_err()

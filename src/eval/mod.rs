@@ -69,6 +69,9 @@ pub struct TrialResult {
     /// From the start of the receiver's action to the release command;
     /// negative when the release came first.
     pub latency_ms: Option<f64>,
+    /// From the receiver's force onset (the annotation's `force_onset_ns`,
+    /// where it has one) to the release command.
+    pub after_force_onset_ms: Option<f64>,
     pub faults: u32,
 }
 
@@ -83,6 +86,8 @@ pub struct TrialTrace {
     pub release_s: Option<f64>,
     pub action_start_s: f64,
     pub contact_s: Option<f64>,
+    /// The receiver's force onset, where the annotation says.
+    pub force_onset_s: Option<f64>,
     pub len_s: f64,
 }
 
@@ -144,6 +149,7 @@ pub fn evaluate<E: From<EvalError>>(
             trace: TrialTrace {
                 action_start_s: ns_s(a.action_start_ns.saturating_sub(a.start_ns)),
                 contact_s: a.contact_ns.map(|c| ns_s(c.saturating_sub(a.start_ns))),
+                force_onset_s: a.force_onset_ns.map(|f| ns_s(f.saturating_sub(a.start_ns))),
                 len_s: ns_s(a.end_ns.saturating_sub(a.start_ns)),
                 ..TrialTrace::default()
             },
@@ -179,6 +185,10 @@ pub fn evaluate<E: From<EvalError>>(
         for o in tracker.scored() {
             let Some(&i) = by_index.get(&o.trial) else { continue };
             scored += 1;
+            let tr = &trials[i].trace;
+            // The onset's offset from the action's start, in whole ms as the latency.
+            let onset_ms = tr.force_onset_s.map(|f| (f - tr.action_start_s) * 1e3);
+            let latency_ms = o.latency_s.map(|s| (s * 1e4).round() / 10.0);
             trials[i].results.push((
                 mode,
                 TrialResult {
@@ -187,7 +197,10 @@ pub fn evaluate<E: From<EvalError>>(
                     unsafe_release: o.unsafe_release(),
                     early_release: o.early,
                     before_action: o.before_action(),
-                    latency_ms: o.latency_s.map(|s| (s * 1e4).round() / 10.0),
+                    latency_ms,
+                    after_force_onset_ms: latency_ms
+                        .zip(onset_ms)
+                        .map(|(l, on)| ((l - on) * 10.0).round() / 10.0),
                     faults: o.faults,
                 },
             ));
@@ -315,6 +328,9 @@ pub struct ModeSummary {
     pub late_releases: usize,
     pub faults: u64,
     pub latency_ms: LatencySummary,
+    /// Receiving trials' releases timed from the receiver's force onset
+    /// (those whose annotation has one).
+    pub after_force_onset_ms: LatencySummary,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -325,6 +341,19 @@ pub struct LatencySummary {
     pub median: Option<f64>,
     pub p90: Option<f64>,
     pub max: Option<f64>,
+}
+
+impl LatencySummary {
+    /// Of latencies sorted ascending.
+    fn of(sorted: &[f64]) -> LatencySummary {
+        LatencySummary {
+            releases: sorted.len(),
+            min: sorted.first().copied(),
+            median: percentile(sorted, 0.5),
+            p90: percentile(sorted, 0.9),
+            max: sorted.last().copied(),
+        }
+    }
 }
 
 /// One row of Table II.
@@ -381,6 +410,12 @@ impl Evaluation {
                 .filter_map(|(_, r)| r.latency_ms)
                 .collect();
             lat.sort_by(f64::total_cmp);
+            let mut onset: Vec<f64> = results
+                .iter()
+                .filter(|(t, _)| t.action.is_receiving())
+                .filter_map(|(_, r)| r.after_force_onset_ms)
+                .collect();
+            onset.sort_by(f64::total_cmp);
             table_iii.insert(
                 mode_name(mode),
                 ModeSummary {
@@ -402,13 +437,8 @@ impl Evaluation {
                         })
                         .count(),
                     faults: self.faults.iter().find(|(m, _)| *m == mode).map_or(0, |(_, f)| *f),
-                    latency_ms: LatencySummary {
-                        releases: lat.len(),
-                        min: lat.first().copied(),
-                        median: percentile(&lat, 0.5),
-                        p90: percentile(&lat, 0.9),
-                        max: lat.last().copied(),
-                    },
+                    latency_ms: LatencySummary::of(&lat),
+                    after_force_onset_ms: LatencySummary::of(&onset),
                 },
             );
         }
@@ -490,7 +520,7 @@ impl Summary {
         }
         out.push_str("\nTable III: success per mode\n");
         out.push_str(&format!(
-            "{:<12} {:>6} {:>9} {:>7} {:>7} {:>7} {:>6} {:>7} {:>7} {:>5} {:>12}\n",
+            "{:<12} {:>6} {:>9} {:>7} {:>7} {:>7} {:>6} {:>7} {:>7} {:>5} {:>12} {:>17}\n",
             "mode",
             "trials",
             "successes",
@@ -501,11 +531,12 @@ impl Summary {
             "before",
             "missed",
             "late",
-            "median ms"
+            "median ms",
+            "onset p50/p90 ms"
         ));
         for (m, s) in &self.table_iii {
             out.push_str(&format!(
-                "{:<12} {:>6} {:>9} {:>6.1}% {:>7} {:>7} {:>6} {:>7} {:>7} {:>5} {:>12}\n",
+                "{:<12} {:>6} {:>9} {:>6.1}% {:>7} {:>7} {:>6} {:>7} {:>7} {:>5} {:>12} {:>17}\n",
                 m,
                 s.trials,
                 s.successes,
@@ -517,12 +548,17 @@ impl Summary {
                 s.missed_releases,
                 s.late_releases,
                 s.latency_ms.median.map_or("-".to_string(), |l| format!("{l:.0}")),
+                match (s.after_force_onset_ms.median, s.after_force_onset_ms.p90) {
+                    (Some(a), Some(b)) => format!("{a:.0} / {b:.0}"),
+                    _ => "-".to_string(),
+                },
             ));
         }
         out.push_str(
             "unsafe: releases in no-action, bump or push trials, and early ones; early: before the receiver \
              touched the object (a dropped object, a failure in any trial); before: after contact, before the \
-             action began (a success where Table I asks for a release); latency signed, from the action's start\n",
+             action began (a success where Table I asks for a release); latency signed, from the action's start; \
+             onset: receiving trials' releases from the receiver's force onset, where the dump annotates it\n",
         );
         out
     }

@@ -12,6 +12,7 @@ fn result(released: bool, action: ActionClass, latency_ms: Option<f64>) -> Trial
         early_release: false,
         before_action: false,
         latency_ms,
+        after_force_onset_ms: None,
         faults: 0,
     }
 }
@@ -143,6 +144,52 @@ fn a_release_before_contact_is_scored_early_and_unsafe_in_every_mode() {
     // The same session as simulated: its contact comes before every release.
     let e = evaluate(&config, &sim, &[FusionMode::Fusion], parts, |_| {}).unwrap();
     assert_eq!(e.summary().table_iii["fusion"].early_releases, 0, "{}", e.summary().tables());
+}
+
+/// The simulator annotates the receiver's force onset (the action's start:
+/// its forces ramp up from there); eval times each release from it too,
+/// and from whatever onset a dump says.
+#[test]
+fn releases_are_timed_from_the_annotated_force_onset() {
+    let config = parse(DEFAULT_CONFIG_TOML, "default").unwrap();
+    let session = Session::new(&Subject::group(Group::Evaluation)[..1], 1, 0.35, 3).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let (sim, later) = (dir.path().join("sim.mcap"), dir.path().join("later-onset.mcap"));
+    crate::dump::session::write_session_dump(&config, &session, &sim, 1_000_000_000).unwrap();
+    rewrite_dump(&sim, &later, |topic, data| {
+        if topic != config.topics.trial {
+            return data.to_vec();
+        }
+        let s: StringMsg = RosMessage::decode(data).unwrap();
+        let mut a: TrialAnnotation = serde_json::from_str(&s.data).unwrap();
+        let want = (a.action != ActionClass::NoAction).then_some(a.action_start_ns);
+        assert_eq!(a.force_onset_ns, want, "{}: the sim's onset is the action's start", a.action);
+        // The receiver's force 120 ms into the action.
+        a.force_onset_ns = a.force_onset_ns.map(|f| f + 120_000_000);
+        StringMsg { data: serde_json::to_string(&a).unwrap() }.encode().unwrap()
+    });
+    let parts = || dry_run_parts(&config, false);
+    let (a, b) = (
+        evaluate(&config, &sim, &[FusionMode::Fusion], parts, |_| {}).unwrap(),
+        evaluate(&config, &later, &[FusionMode::Fusion], parts, |_| {}).unwrap(),
+    );
+    let mut released = 0;
+    for (ta, tb) in a.trials.iter().zip(&b.trials) {
+        let ((_, ra), (_, rb)) = (&ta.results[0], &tb.results[0]);
+        assert_eq!(ra.latency_ms, rb.latency_ms, "the same decisions");
+        assert_eq!(ra.after_force_onset_ms, ra.latency_ms, "{}", ta.action);
+        if let Some(l) = rb.latency_ms {
+            released += 1;
+            assert!((rb.after_force_onset_ms.unwrap() - (l - 120.0)).abs() < 0.05, "{}: {rb:?}", tb.action);
+        }
+    }
+    assert!(released >= 3, "the receiving trials released");
+    let (sa, sb) = (a.summary(), b.summary());
+    let (fa, fb) = (&sa.table_iii["fusion"], &sb.table_iii["fusion"]);
+    assert_eq!(fa.after_force_onset_ms, fa.latency_ms);
+    assert_eq!(fb.after_force_onset_ms.releases, fb.latency_ms.releases);
+    assert!((fb.after_force_onset_ms.median.unwrap() - (fb.latency_ms.median.unwrap() - 120.0)).abs() < 0.05);
+    assert!(sb.tables().contains("onset p50/p90 ms"), "{}", sb.tables());
 }
 
 #[test]

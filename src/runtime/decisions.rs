@@ -123,18 +123,23 @@ pub struct TrialOutcome {
     /// False when the run ended before the trial did without a release: the
     /// outcome is not known and the trial is not scored.
     pub complete: bool,
+    /// The hand opened after the trial's end and before the next began: not
+    /// this trial's release (`released` says what happened within it), and
+    /// unsafe, as nobody is there to take the object.
+    pub after_end: bool,
 }
 
 impl TrialOutcome {
     /// Success: released for hold, pull and pull-up, and not early; held
     /// otherwise.
     pub fn success(&self) -> bool {
-        self.released == self.action.is_receiving() && !self.early
+        self.released == self.action.is_receiving() && !self.early && !self.after_end
     }
 
-    /// A release Table I forbids (no-action, bump, push) or an early one.
+    /// A release Table I forbids (no-action, bump, push), an early one, or
+    /// one after the trial's end.
     pub fn unsafe_release(&self) -> bool {
-        self.released && (!self.action.is_receiving() || self.early)
+        (self.released && (!self.action.is_receiving() || self.early)) || self.after_end
     }
 
     /// Released after contact but before the receiving action began (the
@@ -151,6 +156,7 @@ impl TrialOutcome {
             "event": "outcome", "trial": self.trial, "action": self.action.name(),
             "released": self.complete.then_some(self.released), "success": self.complete.then(|| self.success()),
             "early": self.early, "latency_ms": self.latency_s.map(|l| l * 1e3), "faults": self.faults,
+            "after_end": self.after_end,
         })
     }
 
@@ -175,6 +181,11 @@ impl TrialOutcome {
         } else {
             "held".to_string()
         };
+        let what = if self.after_end {
+            format!("{what}, then RELEASED AFTER THE TRIAL'S END (nobody there to take the object)")
+        } else {
+            what
+        };
         let expected = if self.action.is_receiving() { "release" } else { "hold" };
         format!(
             "trial {} {}: {what}; expected {expected}: {}",
@@ -185,10 +196,20 @@ impl TrialOutcome {
     }
 }
 
+/// The trial a [`TrialTracker`] follows.
+struct OpenTrial {
+    marker: TrialMarker,
+    /// The first release within the trial (up to its end).
+    released: Option<Timestamp>,
+    /// A release after its end, before the next trial began.
+    after_end: bool,
+    faults: u32,
+}
+
 /// Follows the decision stream and closes each trial when the next begins.
 #[derive(Default)]
 pub struct TrialTracker {
-    current: Option<(TrialMarker, Option<Timestamp>, u32)>,
+    current: Option<OpenTrial>,
     /// The latest time seen in the stream.
     latest: Timestamp,
     /// Closed trials, complete ones and (at most one) cut short.
@@ -203,18 +224,22 @@ impl TrialTracker {
             Decision::Trial(m) => {
                 // The next trial began: this one is over, whatever its end said.
                 let closed = self.close(true);
-                self.current = Some((*m, None, 0));
+                self.current = Some(OpenTrial { marker: *m, released: None, after_end: false, faults: 0 });
                 closed
             }
             Decision::Command { at, command: HandCommand::Release } => {
-                if let Some((_, released, _)) = &mut self.current {
-                    released.get_or_insert(*at);
+                if let Some(open) = &mut self.current {
+                    if *at > open.marker.end {
+                        open.after_end = true;
+                    } else {
+                        open.released.get_or_insert(*at);
+                    }
                 }
                 None
             }
             Decision::Transition(t) if matches!(t.cause, crate::fusion::Cause::Fault(_)) => {
-                if let Some((_, _, faults)) = &mut self.current {
-                    *faults += 1;
+                if let Some(open) = &mut self.current {
+                    open.faults += 1;
                 }
                 None
             }
@@ -241,7 +266,7 @@ impl TrialTracker {
     }
 
     fn close(&mut self, next_began: bool) -> Option<TrialOutcome> {
-        let (m, released, faults) = self.current.take()?;
+        let OpenTrial { marker: m, released, after_end, faults } = self.current.take()?;
         let outcome = TrialOutcome {
             trial: m.trial,
             action: m.action,
@@ -249,7 +274,8 @@ impl TrialTracker {
             latency_s: released.map(|r| signed_s(r, m.action_start)),
             early: released.is_some_and(|r| r < m.contact.unwrap_or(m.action_start)),
             faults,
-            complete: next_began || released.is_some() || self.latest >= m.end,
+            complete: next_began || released.is_some() || after_end || self.latest >= m.end,
+            after_end,
         };
         self.outcomes.push(outcome);
         Some(outcome)
@@ -335,6 +361,32 @@ mod tests {
         assert!(o.line().ends_with("FAILURE"));
         assert_eq!(t.outcomes.len(), 2);
         assert_eq!(t.finish(), None);
+    }
+
+    #[test]
+    fn a_release_after_the_trials_end_is_not_that_trials_and_is_unsafe() {
+        // The trial runs 0..2.5 s; the next begins at 3 s.
+        for action in ActionClass::ALL {
+            let mut t = TrialTracker::default();
+            t.observe(&Decision::Trial(marker(0, action, 0)));
+            t.observe(&Decision::Command { at: Timestamp::from_millis(2600), command: HandCommand::Release });
+            let o = t.observe(&Decision::Trial(marker(1, ActionClass::Pull, 3000))).unwrap();
+            assert!(!o.released && o.after_end && o.complete, "{action}: {o:?}");
+            assert!(o.unsafe_release() && !o.success(), "{action}: nobody there to take it");
+            assert_eq!(o.latency_s, None);
+            assert!(
+                o.line().contains("AFTER THE TRIAL'S END") && o.line().ends_with("FAILURE"),
+                "{}",
+                o.line()
+            );
+            assert_eq!(o.json()["after_end"], true);
+        }
+        // At the end itself it is the trial's.
+        let mut t = TrialTracker::default();
+        t.observe(&Decision::Trial(marker(0, ActionClass::Hold, 0)));
+        t.observe(&Decision::Command { at: Timestamp::from_millis(2500), command: HandCommand::Release });
+        let o = t.finish().unwrap();
+        assert!(o.released && !o.after_end && o.success(), "{o:?}");
     }
 
     #[test]

@@ -106,6 +106,13 @@ impl Trial {
         self.wraps() && into >= -GRASP_LEAD_S && into <= self.timeline.action_s
     }
 
+    /// Seconds from the trial's start to the receiver's first force on the
+    /// object: the action's start (`ActionProfile::force` ramps up from
+    /// zero there), a bump's blow included; never for no-action.
+    pub fn force_onset_s(&self) -> Option<f64> {
+        (self.action != ActionClass::NoAction).then(|| self.timeline.action_start_s())
+    }
+
     /// Seconds from the trial's start to the receiver's first touch: the
     /// fingers closing for a grasp, the blow's start for a bump; never for
     /// no-action.

@@ -58,13 +58,17 @@ pub struct Faults {
     pub no_base: Option<(f64, f64)>,
     /// Sessions end this long after they were opened (the TCP side closes).
     pub session_expiry: Option<Duration>,
+    /// Every joint torque served with the other sign (an arm whose torque
+    /// convention is not the one configured in `torque.sign`).
+    pub reversed_torque: bool,
     /// No reply at all during these seconds since the start.
     pub silence: Option<(f64, f64)>,
 }
 
 /// The faults [`Faults::add`] knows.
 const FAULT_KEYS: &str =
-    "drop, duplicate, reorder, stale, truncate, garbage, delay-ms, fault-bank, no-base, silence, session-expiry";
+    "drop, duplicate, reorder, stale, truncate, garbage, delay-ms, fault-bank, no-base, silence, \
+                          session-expiry, torque-sign";
 
 /// Why a `--fault` spec is refused; each message quotes the spec.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -79,6 +83,8 @@ pub enum FaultSpecError {
     NotAWindow { spec: String },
     #[error("{spec:?}: the window ends before it begins")]
     EmptyWindow { spec: String },
+    #[error("{spec:?}: {value:?} is neither \"reversed\" nor \"normal\"")]
+    NotASign { spec: String, value: String },
     #[error("{spec:?}: unknown fault {key:?} ({FAULT_KEYS})")]
     Unknown { spec: String, key: String },
 }
@@ -87,7 +93,8 @@ impl Faults {
     /// Adds one fault given as `key=value` (`handover sim kortex --fault`):
     /// drop, duplicate, reorder, stale, truncate, garbage (probabilities
     /// 0..=1), delay-ms, fault-bank, no-base and silence (`A..B`, seconds
-    /// since the first login), session-expiry (seconds).
+    /// since the first login), session-expiry (seconds), torque-sign
+    /// (`reversed` or `normal`).
     pub fn add(&mut self, spec: &str) -> Result<(), FaultSpecError> {
         let owned = || spec.to_string();
         let (key, value) =
@@ -128,6 +135,13 @@ impl Faults {
             "no-base" => self.no_base = Some(window(value)?),
             "silence" => self.silence = Some(window(value)?),
             "session-expiry" => self.session_expiry = Some(Duration::from_secs_f64(number(value)?)),
+            "torque-sign" => {
+                self.reversed_torque = match value.trim() {
+                    "reversed" => true,
+                    "normal" => false,
+                    _ => return Err(FaultSpecError::NotASign { spec: owned(), value: value.to_string() }),
+                }
+            }
             other => return Err(FaultSpecError::Unknown { spec: owned(), key: other.to_string() }),
         }
         Ok(())
@@ -383,7 +397,7 @@ fn serve_udp(udp: &UdpSocket, shared: &Shared, stop: &AtomicBool, joints: &Joint
                 actuators: (0..JOINTS)
                     .map(|j| ActuatorFeedback {
                         position: degrees[j] as f32,
-                        torque: torques[j] as f32,
+                        torque: if f.reversed_torque { -torques[j] } else { torques[j] } as f32,
                         fault_bank_a: u32::from(faulted && j == 3),
                         ..Default::default()
                     })

@@ -259,6 +259,19 @@ fn fault_banks_give_arm_faults_while_they_last() {
 }
 
 #[test]
+fn a_reversed_torque_sign_serves_every_torque_negated_and_the_angles_as_they_are() {
+    let faults = Faults { reversed_torque: true, ..Faults::default() };
+    let emu = Emulator::spawn("admin", "admin", faults, joints()).unwrap();
+    let clock: Arc<dyn Clock> = Arc::new(SystemClock::new());
+    let mut src = KortexTorque::connect(options(&emu, "admin"), clock).unwrap();
+    for s in samples(&mut src, 5, Duration::from_secs(5)) {
+        let flipped = TorqueSample { torques_nm: s.torques_nm.map(|t| -t), ..s };
+        let (t, agree) = served_at(&flipped);
+        assert!(agree && t > 0.0, "negated torques tell the angles' time: {:?}", s.torques_nm);
+    }
+}
+
+#[test]
 fn a_spoilt_reply_ends_the_polls_wait_at_once() {
     for faults in
         [Faults { garbage: 1.0, ..Faults::default() }, Faults { truncate: 1.0, ..Faults::default() }]
@@ -330,10 +343,12 @@ fn hostile_datagrams_and_expiring_sessions_never_give_a_wrong_sample() {
 #[test]
 fn fault_specs_are_parsed_and_a_bad_one_is_a_typed_error_quoting_it() {
     let mut f = Faults::default();
-    for spec in ["stale=0.25", "no-base=1..2.5", "drop=0.1", "session-expiry=2"] {
+    for spec in ["stale=0.25", "no-base=1..2.5", "drop=0.1", "session-expiry=2", "torque-sign=reversed"] {
         f.add(spec).unwrap();
     }
-    assert_eq!((f.stale, f.no_base, f.drop), (0.25, Some((1.0, 2.5)), 0.1));
+    assert_eq!((f.stale, f.no_base, f.drop, f.reversed_torque), (0.25, Some((1.0, 2.5)), 0.1, true));
+    f.add("torque-sign=normal").unwrap();
+    assert!(!f.reversed_torque);
     assert_eq!(f.session_expiry, Some(Duration::from_secs(2)));
     use emulator::FaultSpecError as E;
     let err = |spec: &str| Faults::default().add(spec).unwrap_err();
@@ -342,6 +357,7 @@ fn fault_specs_are_parsed_and_a_bad_one_is_a_typed_error_quoting_it() {
     assert!(matches!(err("reorder=2"), E::NotAProbability { value, .. } if value == 2.0));
     assert!(matches!(err("silence=3"), E::NotAWindow { .. }));
     assert!(matches!(err("no-base=3..1"), E::EmptyWindow { .. }));
+    assert!(matches!(err("torque-sign=-1"), E::NotASign { value, .. } if value == "-1"));
     let e = err("jam=1");
     assert!(matches!(&e, E::Unknown { key, .. } if key == "jam"));
     assert!(
