@@ -557,8 +557,8 @@ impl Summary {
         out.push_str(
             "unsafe: releases in no-action, bump or push trials, early ones and any after a trial's end; early: \
              before the receiver touched the object (a dropped object, a failure in any trial); before: after \
-             contact, before the \
-             action began (a success where Table I asks for a release); latency signed, from the action's start; \
+             contact, before the action began (a success where Table I asks for a release); latency signed, \
+             from the action's start; \
              onset: receiving trials' releases from the receiver's force onset, where the dump annotates it\n",
         );
         out

@@ -131,7 +131,7 @@ pub struct TrialOutcome {
 
 impl TrialOutcome {
     /// Success: released for hold, pull and pull-up, and not early; held
-    /// otherwise.
+    /// otherwise; and never opened after the trial's end.
     pub fn success(&self) -> bool {
         self.released == self.action.is_receiving() && !self.early && !self.after_end
     }
