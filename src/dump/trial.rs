@@ -76,17 +76,13 @@ impl TrialAnnotation {
                 self.trial, self.start_ns, self.action_start_ns, self.end_ns
             ));
         }
-        if let Some(c) = self.contact_ns.filter(|&c| !(self.start_ns..=self.end_ns).contains(&c)) {
-            return Err(format!(
-                "trial {}: contact_ns {c} lies outside the trial ({} to {})",
-                self.trial, self.start_ns, self.end_ns
-            ));
-        }
-        if let Some(f) = self.force_onset_ns.filter(|&f| !(self.start_ns..=self.end_ns).contains(&f)) {
-            return Err(format!(
-                "trial {}: force_onset_ns {f} lies outside the trial ({} to {})",
-                self.trial, self.start_ns, self.end_ns
-            ));
+        for (name, at) in [("contact_ns", self.contact_ns), ("force_onset_ns", self.force_onset_ns)] {
+            if let Some(t) = at.filter(|t| !(self.start_ns..=self.end_ns).contains(t)) {
+                return Err(format!(
+                    "trial {}: {name} {t} lies outside the trial ({} to {})",
+                    self.trial, self.start_ns, self.end_ns
+                ));
+            }
         }
         let expected = if self.action.is_receiving() { Expected::Release } else { Expected::Hold };
         if self.expected != expected {

@@ -404,18 +404,16 @@ impl Evaluation {
                 .filter_map(|t| t.results.iter().find(|(m, _)| *m == mode).map(|(_, r)| (t, r)))
                 .collect();
             let successes = results.iter().filter(|(_, r)| r.success).count();
-            let mut lat: Vec<f64> = results
-                .iter()
-                .filter(|(t, _)| t.action.is_receiving())
-                .filter_map(|(_, r)| r.latency_ms)
-                .collect();
-            lat.sort_by(f64::total_cmp);
-            let mut onset: Vec<f64> = results
-                .iter()
-                .filter(|(t, _)| t.action.is_receiving())
-                .filter_map(|(_, r)| r.after_force_onset_ms)
-                .collect();
-            onset.sort_by(f64::total_cmp);
+            // A latency of the receiving trials' releases.
+            let receiving = |of: fn(&TrialResult) -> Option<f64>| {
+                let mut ms: Vec<f64> = results
+                    .iter()
+                    .filter(|(t, _)| t.action.is_receiving())
+                    .filter_map(|(_, r)| of(r))
+                    .collect();
+                ms.sort_by(f64::total_cmp);
+                LatencySummary::of(&ms)
+            };
             table_iii.insert(
                 mode_name(mode),
                 ModeSummary {
@@ -437,8 +435,8 @@ impl Evaluation {
                         })
                         .count(),
                     faults: self.faults.iter().find(|(m, _)| *m == mode).map_or(0, |(_, f)| *f),
-                    latency_ms: LatencySummary::of(&lat),
-                    after_force_onset_ms: LatencySummary::of(&onset),
+                    latency_ms: receiving(|r| r.latency_ms),
+                    after_force_onset_ms: receiving(|r| r.after_force_onset_ms),
                 },
             );
         }

@@ -103,17 +103,9 @@ fn early_releases_are_unsafe_failures_and_latency_keeps_its_sign() {
 #[test]
 fn a_release_before_contact_is_scored_early_and_unsafe_in_every_mode() {
     let config = parse(DEFAULT_CONFIG_TOML, "default").unwrap();
-    let session = Session::new(&Subject::group(Group::Evaluation)[..1], 1, 0.35, 3).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let (sim, late) = (dir.path().join("sim.mcap"), dir.path().join("late-contact.mcap"));
-    crate::dump::session::write_session_dump(&config, &session, &sim, 1_000_000_000).unwrap();
     let mut pull_trial = None;
-    rewrite_dump(&sim, &late, |topic, data| {
-        if topic != config.topics.trial {
-            return data.to_vec();
-        }
-        let s: StringMsg = RosMessage::decode(data).unwrap();
-        let mut a: TrialAnnotation = serde_json::from_str(&s.data).unwrap();
+    let (sim, late) = sim_dump_and_edited(&config, dir.path(), |a| {
         if matches!(a.action, ActionClass::Pull | ActionClass::PullUp | ActionClass::Push | ActionClass::Hold)
         {
             assert!(
@@ -125,7 +117,6 @@ fn a_release_before_contact_is_scored_early_and_unsafe_in_every_mode() {
             a.contact_ns = Some(a.action_start_ns + 1_500_000_000);
             pull_trial = Some(a.trial);
         }
-        StringMsg { data: serde_json::to_string(&a).unwrap() }.encode().unwrap()
     });
     let pull_trial = pull_trial.expect("the session has a pull trial");
     let parts = || dry_run_parts(&config, false);
@@ -152,21 +143,12 @@ fn a_release_before_contact_is_scored_early_and_unsafe_in_every_mode() {
 #[test]
 fn releases_are_timed_from_the_annotated_force_onset() {
     let config = parse(DEFAULT_CONFIG_TOML, "default").unwrap();
-    let session = Session::new(&Subject::group(Group::Evaluation)[..1], 1, 0.35, 3).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let (sim, later) = (dir.path().join("sim.mcap"), dir.path().join("later-onset.mcap"));
-    crate::dump::session::write_session_dump(&config, &session, &sim, 1_000_000_000).unwrap();
-    rewrite_dump(&sim, &later, |topic, data| {
-        if topic != config.topics.trial {
-            return data.to_vec();
-        }
-        let s: StringMsg = RosMessage::decode(data).unwrap();
-        let mut a: TrialAnnotation = serde_json::from_str(&s.data).unwrap();
+    let (sim, later) = sim_dump_and_edited(&config, dir.path(), |a| {
         let want = (a.action != ActionClass::NoAction).then_some(a.action_start_ns);
         assert_eq!(a.force_onset_ns, want, "{}: the sim's onset is the action's start", a.action);
         // The receiver's force 120 ms into the action.
         a.force_onset_ns = a.force_onset_ns.map(|f| f + 120_000_000);
-        StringMsg { data: serde_json::to_string(&a).unwrap() }.encode().unwrap()
     });
     let parts = || dry_run_parts(&config, false);
     let (a, b) = (
@@ -365,6 +347,29 @@ fn dry_run_parts(config: &crate::config::Config, vision: bool) -> Result<EvalPar
 }
 
 /// Copies the dump `from` to `to`, every message's bytes through `edit(topic, bytes)`.
+/// The simulator's session of one evaluation subject (6 trials) as
+/// `dir/sim.mcap`, and a copy, `dir/edited.mcap`, with each trial
+/// annotation passed through `edit`.
+fn sim_dump_and_edited(
+    config: &crate::config::Config,
+    dir: &std::path::Path,
+    mut edit: impl FnMut(&mut TrialAnnotation),
+) -> (std::path::PathBuf, std::path::PathBuf) {
+    let session = Session::new(&Subject::group(Group::Evaluation)[..1], 1, 0.35, 3).unwrap();
+    let (sim, edited) = (dir.join("sim.mcap"), dir.join("edited.mcap"));
+    crate::dump::session::write_session_dump(config, &session, &sim, 1_000_000_000).unwrap();
+    rewrite_dump(&sim, &edited, |topic, data| {
+        if topic != config.topics.trial {
+            return data.to_vec();
+        }
+        let s: StringMsg = RosMessage::decode(data).unwrap();
+        let mut a: TrialAnnotation = serde_json::from_str(&s.data).unwrap();
+        edit(&mut a);
+        StringMsg { data: serde_json::to_string(&a).unwrap() }.encode().unwrap()
+    });
+    (sim, edited)
+}
+
 fn rewrite_dump(from: &std::path::Path, to: &std::path::Path, mut edit: impl FnMut(&str, &[u8]) -> Vec<u8>) {
     use crate::dump::file::{DumpReader, DumpWriter, Encoding};
     let mut w = DumpWriter::create(to, std::time::Duration::from_secs(1)).unwrap();
