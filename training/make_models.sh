@@ -1,10 +1,14 @@
 #!/usr/bin/env bash
 # Regenerates the training data and the shipped models from seeds:
 #   training/make_models.sh            (torque CNN with its leave-factor-out runs
-#                                       about 4 minutes on a 2-core machine, the SSD
-#                                       detector about 75 more; FINE_TUNE=1: the
-#                                       candidate on both renderers, about 66 more;
-#                                       plus torch's (and bpy's) installs the first time)
+#                                       about 4 minutes on a 2-core machine; the SSD
+#                                       detector about 75 more on the ray caster's
+#                                       frames, then about 75 more fine-tuned on both
+#                                       renderers, 60 of them Cycles; plus torch's and
+#                                       bpy's installs the first time)
+#   RAYCASTER_ONLY=1 training/make_models.sh   (no Blender: the ray caster's model
+#                                       alone, into target/models/raycaster-only/;
+#                                       models/ keeps its SSD)
 # Data goes to target/data/, models to models/ (with their cards), golden
 # fixtures to tests/fixtures/. The venv is target/train-venv (VENV= overrides).
 set -euo pipefail
@@ -81,29 +85,33 @@ $images_collection
 $images_collection_mesh
 $images_evaluation
 $images_evaluation_mesh
-# The ray caster's model, shipped: never a Blender frame (the
-# leave-renderer-out rows of README's vision table are this model's).
+# The ray caster's model: never a Blender frame (the leave-renderer-out
+# rows of README's vision table are this model's), and the start of the
+# shipped one below.
+raycaster=target/models/raycaster-only
+mkdir -p "$raycaster"
 "$venv/bin/python" training/train_ssd.py \
     --train target/data/images-collection-mesh,target/data/images-collection \
     --eval target/data/images-evaluation-mesh --extra-eval capsules=target/data/images-evaluation \
-    --out models/fingertip_ssd.onnx --golden tests/fixtures/fingertip_ssd_golden.json \
+    --out "$raycaster/fingertip_ssd.onnx" --golden "$raycaster/fingertip_ssd_golden.json" \
     --val-subjects collection-08,collection-09 --epochs "${SSD_EPOCHS:-18}" --seed 11 --threads "${SSD_THREADS:-2}" \
     --command "${images_collection#"$bin "} ; ${images_collection_mesh#"$bin "} ; ${images_evaluation#"$bin "} ; ${images_evaluation_mesh#"$bin "}"
 echo "make_models: SSD detector (ray caster) done in $(( $(date +%s) - t1 )) s"
 fi
 
-# FINE_TUNE=1 (about 66 minutes more, 60 of them Cycles): the candidate
-# trained on both renderers (issue 30; README, "A session re-rendered by
-# Cycles"), not shipped: into target/models/both-renderers/. Blender's Cycles
-# (training/blender, bpy) draws collection frames from their scene
-# description, plainly and with domain randomisation, and the shipped model is
-# fine-tuned on a mix of them and ray-cast frames, with frames of the same
-# hands and looks but no object in both renderers (--without-object: without
-# them the fine-tune reports an object in a blank frame). Scored on both
-# renderers: the ray caster's evaluation subjects, object-free evaluation
-# frames of each renderer, and the evaluation session that Cycles re-rendered
-# (BLENDER_SESSION names its folder, drawn first by the README's commands).
-if [ "${FINE_TUNE:-0}" = 1 ] && [ "$only" != torque ]; then
+# The shipped SSD (issue 30): the ray caster's model fine-tuned on both
+# renderers. Blender's Cycles (training/blender, bpy) draws collection frames
+# from their scene description, plainly and with its domain randomisation;
+# the ray caster adds frames with its own (--looks randomised: warm,
+# stone-like walls and skin-toned clutter, without which a fine-tune finds
+# fingertips on sunlit stone in a photograph); and about a quarter of the
+# frames hold the same hands and looks but no object, in both renderers
+# (--without-object: without them the fine-tune reports an object in a blank
+# frame). Scored on both renderers: the ray caster's evaluation subjects,
+# plain and randomised, object-free evaluation frames of each renderer, and
+# the evaluation session that Cycles re-rendered (BLENDER_SESSION names its
+# folder, drawn first by the README's commands).
+if [ "${RAYCASTER_ONLY:-0}" != 1 ] && [ "$only" != torque ]; then
 t2=$(date +%s)
 bvenv=target/bpy
 [ -x "$bvenv/bin/python" ] || { python3 -m venv "$bvenv" && "$bvenv/bin/pip" install -q -r training/blender/requirements.txt; }
@@ -117,11 +125,17 @@ neg_scene_plain="$bin sim images --subjects collection --repeats 1 --every 40 --
 neg_scene_dr="$bin sim images --subjects collection --repeats 1 --every 40 --seed 34 --hands mesh --without-object --scene --out target/data/neg-blender-34"
 neg_eval="$bin sim images --subjects evaluation --repeats 1 --every 30 --seed 4 --hands mesh --without-object --out target/data/neg-evaluation-mesh"
 neg_eval_scene="$bin sim images --subjects evaluation --repeats 1 --every 60 --seed 36 --hands mesh --without-object --scene --out target/data/neg-blender-eval-36"
+dr_mesh="$bin sim images --subjects collection --repeats 1 --every 10 --seed 51 --hands mesh --looks randomised --out target/data/dr-mesh"
+dr_capsules="$bin sim images --subjects collection --repeats 1 --every 20 --seed 52 --looks randomised --out target/data/dr-capsules"
+dr_neg_mesh="$bin sim images --subjects collection --repeats 1 --every 20 --seed 53 --hands mesh --looks randomised --without-object --out target/data/dr-neg-mesh"
+dr_neg_eval="$bin sim images --subjects evaluation --repeats 1 --every 30 --seed 54 --hands mesh --looks randomised --without-object --out target/data/dr-neg-evaluation-mesh"
+dr_eval="$bin sim images --subjects evaluation --repeats 1 --every 30 --seed 55 --hands mesh --looks randomised --out target/data/dr-evaluation-mesh"
 rm -rf target/data/ft-collection-mesh target/data/ft-collection target/data/blender-train-21 target/data/blender-train-22 \
     target/data/neg-mesh target/data/neg-capsules target/data/neg-blender-33 target/data/neg-blender-34 \
-    target/data/neg-evaluation-mesh target/data/neg-blender-eval-36
+    target/data/neg-evaluation-mesh target/data/neg-blender-eval-36 target/data/dr-mesh target/data/dr-capsules \
+    target/data/dr-neg-mesh target/data/dr-neg-evaluation-mesh target/data/dr-evaluation-mesh
 for c in "$ft_mesh" "$ft_capsules" "$scene_plain" "$scene_dr" "$neg_mesh" "$neg_capsules" "$neg_scene_plain" \
-    "$neg_scene_dr" "$neg_eval" "$neg_eval_scene"; do
+    "$neg_scene_dr" "$neg_eval" "$neg_eval_scene" "$dr_mesh" "$dr_capsules" "$dr_neg_mesh" "$dr_neg_eval" "$dr_eval"; do
     $c
 done
 cycles_plain="training/blender/render_scene.py target/data/blender-train-21/scene.jsonl --out target/data/cycles-train-21 --samples 16 --jobs 2"
@@ -141,15 +155,15 @@ if [ -d "$session" ]; then
 else
     echo "make_models: no Cycles session in $session: the card scores none (README, \"A session re-rendered by Cycles\", draws one)"
 fi
-mkdir -p target/models/both-renderers
-"$venv/bin/python" training/train_ssd.py --init models/fingertip_ssd.onnx \
-    --train target/data/ft-collection-mesh,target/data/ft-collection,target/data/cycles-train-21,target/data/cycles-train-22-dr,target/data/neg-mesh,target/data/neg-capsules,target/data/neg-cycles-33,target/data/neg-cycles-34-dr \
+"$venv/bin/python" training/train_ssd.py --init "$raycaster/fingertip_ssd.onnx" \
+    --train target/data/ft-collection-mesh,target/data/ft-collection,target/data/cycles-train-21,target/data/cycles-train-22-dr,target/data/neg-mesh,target/data/neg-capsules,target/data/neg-cycles-33,target/data/neg-cycles-34-dr,target/data/dr-mesh,target/data/dr-capsules,target/data/dr-neg-mesh \
     --eval target/data/images-evaluation-mesh --extra-eval capsules=target/data/images-evaluation \
     --extra-eval object_free=target/data/neg-evaluation-mesh --extra-eval object_free_cycles=target/data/neg-cycles-eval-36 \
+    --extra-eval randomised=target/data/dr-evaluation-mesh --extra-eval object_free_randomised=target/data/dr-neg-evaluation-mesh \
     "${session_eval[@]}" \
-    --out target/models/both-renderers/fingertip_ssd.onnx --golden target/models/both-renderers/fingertip_ssd_golden.json \
+    --out models/fingertip_ssd.onnx --golden tests/fixtures/fingertip_ssd_golden.json \
     --val-subjects collection-08,collection-09 --epochs "${SSD_FT_EPOCHS:-5}" --lr 1e-3 --val-every 1 --seed 11 --threads "${SSD_THREADS:-2}" \
-    --command "${ft_mesh#"$bin "} ; ${ft_capsules#"$bin "} ; ${scene_plain#"$bin "} ; ${scene_dr#"$bin "} ; ${neg_mesh#"$bin "} ; ${neg_capsules#"$bin "} ; ${neg_scene_plain#"$bin "} ; ${neg_scene_dr#"$bin "} ; $cycles_plain ; $cycles_dr ; $neg_cycles_plain ; $neg_cycles_dr ; ${images_evaluation#"$bin "} ; ${images_evaluation_mesh#"$bin "} ; ${neg_eval#"$bin "} ; ${neg_eval_scene#"$bin "} ; $neg_cycles_eval"
+    --command "${ft_mesh#"$bin "} ; ${ft_capsules#"$bin "} ; ${scene_plain#"$bin "} ; ${scene_dr#"$bin "} ; ${neg_mesh#"$bin "} ; ${neg_capsules#"$bin "} ; ${neg_scene_plain#"$bin "} ; ${neg_scene_dr#"$bin "} ; ${dr_mesh#"$bin "} ; ${dr_capsules#"$bin "} ; ${dr_neg_mesh#"$bin "} ; $cycles_plain ; $cycles_dr ; $neg_cycles_plain ; $neg_cycles_dr ; ${images_evaluation#"$bin "} ; ${images_evaluation_mesh#"$bin "} ; ${neg_eval#"$bin "} ; ${neg_eval_scene#"$bin "} ; ${dr_eval#"$bin "} ; ${dr_neg_eval#"$bin "} ; $neg_cycles_eval"
 echo "make_models: SSD detector (both renderers) done in $(( $(date +%s) - t2 )) s"
 fi
 

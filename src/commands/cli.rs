@@ -11,7 +11,7 @@ use super::output::OutputForm;
 use crate::app::AppError;
 use crate::config::{SimWorld, SubjectGroup};
 use crate::domain::{ActionClass, FusionMode};
-use crate::sim::render::scene::{DepthSensor, HandLook};
+use crate::sim::render::scene::{DepthSensor, HandLook, Looks};
 use crate::sim::world::Factor;
 
 /// Real-time robot-to-human object handover controller (Kinova Gen3 + Schunk SDH).
@@ -336,6 +336,9 @@ pub enum SimCommand {
         /// detector an object box needs an object).
         #[arg(long)]
         without_object: bool,
+        /// How much the world round the hand varies.
+        #[arg(long, value_enum, default_value = "standard")]
+        looks: Looks,
         /// Folder to write into.
         #[arg(long, short)]
         out: PathBuf,
@@ -611,6 +614,7 @@ pub fn dispatch(command: Command) -> Result<(), AppError> {
             depth_sensor,
             scene,
             without_object,
+            looks,
             out,
             config,
         }) => super::sim_images(
@@ -626,6 +630,7 @@ pub fn dispatch(command: Command) -> Result<(), AppError> {
                 depth_sensor,
                 scene,
                 without_object,
+                looks,
             },
             out,
         ),

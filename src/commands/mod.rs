@@ -399,6 +399,7 @@ pub struct ImageArgs {
     pub scene: bool,
     /// Leave the object out of every frame.
     pub without_object: bool,
+    pub looks: crate::sim::render::scene::Looks,
 }
 
 /// `handover sim images`: a rendered image training set.
@@ -424,6 +425,7 @@ pub fn sim_images(
         hands: a.hands,
         depth_sensor: a.depth_sensor,
         without_object: a.without_object,
+        looks: a.looks,
         ..Renderer::new(camera, a.seed, ObjectChoice::PerTrial, c.object.mass_kg)
     };
     let (frames, kinds) = if a.sample {

@@ -53,9 +53,11 @@ import bpy  # noqa: E402  (after argparse so --help works without a scene)
 import bmesh
 from mathutils import Vector
 
-SCHEMA, VERSION = "handover-scene", 1
+# Version 2 added the noise backdrop and the distractor label (9); a version
+# 1 file is a version 2 file without them.
+SCHEMA, VERSIONS = "handover-scene", (1, 2)
 MIN_TIP_PIXELS_320X180 = 10  # as src/sim/render/scene.rs
-THUMB, FINGERS, OBJECT = 2, (3, 4, 5, 6), 1
+THUMB, FINGERS, OBJECT, FOREARM, DISTRACTOR = 2, (3, 4, 5, 6), 1, 8, 9
 
 
 def read_header(path):
@@ -64,9 +66,9 @@ def read_header(path):
     if not first.strip():
         sys.exit(f"{path}: empty")
     header = json.loads(first)
-    if header.get("schema") != SCHEMA or header.get("version") != VERSION:
+    if header.get("schema") != SCHEMA or header.get("version") not in VERSIONS:
         sys.exit(f"{path}:1: schema {header.get('schema')!r} version {header.get('version')}, "
-                 f"not {SCHEMA!r} version {VERSION}")
+                 f"not {SCHEMA!r} version {VERSIONS[0]} to {VERSIONS[-1]}")
     return header
 
 
@@ -245,10 +247,14 @@ def solid(sc, s, mat):
     return obj
 
 
-def backdrop(sc, b, rng, randomise):
+def backdrop(sc, b, rng, randomise, warm):
     n = Vector(b["normal"]).normalized()
     plane = mesh_from("backdrop", [(-10, -10, 0), (10, -10, 0), (10, 10, 0), (-10, 10, 0)], [(0, 1, 2, 3)])
     base, second = b["base"], b["second"]
+    if randomise and warm is not None and warm.uniform() < 0.35:
+        # A wall in skin, sand or ochre tones: warm patches that are not hands.
+        shade = warm.uniform(0.5, 1.2)
+        base, second = ([min(1.0, c * shade) for c in skin_tone(warm)] for _ in range(2))
     pat = b["pattern"]
 
     def texture(tree, bsdf, _albedo):
@@ -297,6 +303,14 @@ def backdrop(sc, b, rng, randomise):
             links.new(coord.outputs["Object"], brick.inputs["Vector"])
             links.new(brick.outputs["Color"], bsdf.inputs["Base Color"])
             return
+        elif kind == "noise":
+            # Blender's own noise at the description's cell size (not the ray
+            # caster's lattice: the two renderers differ in texture too).
+            noise = nodes.new("ShaderNodeTexNoise")
+            noise.inputs["Scale"].default_value = 1.0 / pat["cell_m"]
+            noise.inputs["Detail"].default_value = 2.0
+            links.new(coord.outputs["Object"], noise.inputs["Vector"])
+            links.new(noise.outputs["Fac"], mix.inputs[0])
         else:
             mix.inputs[0].default_value = 0.0
         if randomise:
@@ -386,9 +400,12 @@ def object_texture(rng):
     return texture
 
 
-def build(sc, header, frame, rng, randomise):
+def build(sc, header, frame, rng, randomise, warm):
+    """`warm` (--warm-clutter) draws the skin-toned walls and clutter: a
+    stream of its own, so `rng`'s draws, and the sets randomised without it,
+    keep their values. None: no warm walls or clutter."""
     camera(sc, header["camera"]["color"])
-    backdrop(sc, frame["backdrop"], rng, randomise)
+    backdrop(sc, frame["backdrop"], rng, randomise, warm)
     lights(sc, frame["light"], rng, randomise)
     mats = {}
     skin = skin_tone(rng) if randomise else None
@@ -403,8 +420,12 @@ def build(sc, header, frame, rng, randomise):
                 mats[key] = material("object", albedo, roughness=rng.uniform(0.05, 0.8),
                                      specular=rng.uniform(0.2, 0.9),
                                      texture=object_texture(rng) if rng.uniform() < 0.6 else None)
-            elif label == 8:
+            elif label == FOREARM:
                 mats[key] = material("forearm", sleeve, roughness=rng.uniform(0.4, 1.0))
+            elif label == DISTRACTOR:
+                # The ray caster's clutter keeps its colour (half are skin-toned).
+                mats[key] = material("clutter", albedo, roughness=rng.uniform(0.2, 1.0),
+                                     subsurface=rng.uniform(0.0, 0.2))
             else:
                 # Skin (nails keep their own albedo's lightness over the tone).
                 tone = skin if sum(albedo) < 2.2 else tuple(min(1.0, c * 1.3) for c in skin)
@@ -417,7 +438,10 @@ def build(sc, header, frame, rng, randomise):
             c = (rng.uniform(-0.6, 0.6), rng.uniform(-0.4, 0.4), rng.uniform(0.5, 1.5))
             r = rng.uniform(0.02, 0.12)
             me = uv_sphere(r) if rng.uniform() < 0.5 else cylinder(r, rng.uniform(0.05, 0.3))
-            m = material(f"distractor{k}", tuple(float(x) for x in rng.uniform(0, 1, 3)), roughness=rng.uniform(0, 1))
+            colour = tuple(float(x) for x in rng.uniform(0, 1, 3))
+            if warm is not None and warm.uniform() < 0.5:
+                colour = skin_tone(warm)
+            m = material(f"distractor{k}", colour, roughness=rng.uniform(0, 1))
             obj = link(sc, f"distractor{k}", me, m, 0, True)
             obj.location = c
             obj.rotation_euler = tuple(rng.uniform(0, math.tau, 3))
@@ -589,7 +613,7 @@ def render_frame(a, header, f, dirs, abs_images, randomise):
     seed = (a.randomise if randomise else header["seed"]) * 1_000_003 + f["index"]
     rng = np.random.default_rng(seed)
     sc = reset(a.samples, a.threads)
-    build(sc, header, f, rng, randomise)
+    build(sc, header, f, rng, randomise, np.random.default_rng([seed, 2]) if a.warm_clutter else None)
     path = os.path.join(images, f["name"] + "_raw.png")
     sc.render.filepath = path
     bpy.ops.render.render(write_still=True)
@@ -625,6 +649,9 @@ def main():
     ap.add_argument("--samples", type=int, default=32, help="Cycles samples per pixel")
     ap.add_argument("--randomise", type=int, default=None, metavar="SEED",
                     help="domain randomisation, seeded (per frame: SEED and the frame index)")
+    ap.add_argument("--warm-clutter", action="store_true",
+                    help="with --randomise: a third of the walls in skin, sand and ochre tones and half the "
+                         "distractors skin-toned (off: the randomisation the shipped SSD's Cycles frames had)")
     ap.add_argument("--only", nargs="*", default=None, help="frame names to render (default: all)")
     ap.add_argument("--threads", type=int, default=2, help="Cycles threads per process")
     ap.add_argument("--jobs", type=int, default=1,
@@ -646,6 +673,7 @@ def main():
         import subprocess
         base = [sys.executable, os.path.abspath(__file__), a.scene, "--out", a.out, "--samples", str(a.samples),
                 "--threads", "1"] + (["--randomise", str(a.randomise)] if randomise else []) \
+            + (["--warm-clutter"] if a.warm_clutter else []) \
             + (["--only", *a.only] if a.only else []) + (["--resume"] if a.resume else [])
         workers = [subprocess.Popen(base + ["--shard", f"{k}/{a.jobs}"]) for k in range(a.jobs)]
         codes = [w.wait() for w in workers]
@@ -677,7 +705,7 @@ def main():
         c.write("\n".join(rows) + "\n")
     with open(os.path.join(a.out, "render.json"), "w") as r:
         json.dump({"renderer": f"Blender {bpy.app.version_string} Cycles (CPU)", "samples": a.samples,
-                   "randomise": a.randomise, "scene": os.path.basename(a.scene), "frames": len(rows) - 1}, r,
+                   "randomise": a.randomise, "warm_clutter": a.warm_clutter, "scene": os.path.basename(a.scene), "frames": len(rows) - 1}, r,
                   indent=1)
         r.write("\n")
     print(f"{len(rows) - 1} frames in {a.out} ({time.time() - t0:.0f} s)", flush=True)

@@ -19,16 +19,18 @@ use std::collections::HashMap;
 
 use serde::{Deserialize, Serialize};
 
-use super::scene::{Truth3d, ID_FINGER_TIP, ID_FOREARM, ID_HAND, ID_OBJECT, ID_THUMB_TIP};
+use super::scene::{Truth3d, ID_DISTRACTOR, ID_FINGER_TIP, ID_FOREARM, ID_HAND, ID_OBJECT, ID_THUMB_TIP};
 use super::{Backdrop, Camera, Intrinsics, Light, Pattern, Primitive, Scene, Sensor, Shape, V3};
 use nalgebra::Matrix3;
 
 /// The schema's name and the version this build writes and reads.
 pub const SCHEMA: &str = "handover-scene";
-pub const VERSION: u32 = 1;
+/// Version 2 added the `noise` backdrop and the `distractor` label; a
+/// version 1 file is a version 2 file without them, and is read as one.
+pub const VERSION: u32 = 2;
 
 /// The ID-buffer labels, by value: what each solid is.
-pub const LABELS: [(u16, &str); 9] = [
+pub const LABELS: [(u16, &str); 10] = [
     (0, "backdrop"),
     (ID_OBJECT, "object"),
     (ID_THUMB_TIP, "thumb_tip"),
@@ -38,6 +40,7 @@ pub const LABELS: [(u16, &str); 9] = [
     (ID_FINGER_TIP + 3, "little_tip"),
     (ID_HAND, "hand"),
     (ID_FOREARM, "forearm"),
+    (ID_DISTRACTOR, "distractor"),
 ];
 
 /// The first line of a description file.
@@ -121,6 +124,9 @@ pub struct BackdropDescription {
     pub second: [f64; 3],
 }
 
+/// The backdrop's pattern (`render::Pattern`). `noise` is value noise of two
+/// octaves (cells of `cell_m` and 3.1x finer), each lattice point's value
+/// hashed from `seed`; a second renderer may draw its own noise of that scale.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum PatternDescription {
@@ -128,6 +134,7 @@ pub enum PatternDescription {
     Stripes { period_m: f64, angle_rad: f64 },
     Gradient { span_m: f64, angle_rad: f64 },
     Tiles { w_m: f64, h_m: f64 },
+    Noise { cell_m: f64, seed: u32 },
 }
 
 /// One directional light and an ambient term (the ray caster's Lambert).
@@ -195,7 +202,7 @@ pub enum DescriptionError {
         #[source]
         source: serde_json::Error,
     },
-    #[error("line 1: schema {found:?} version {version}, not {SCHEMA:?} version {VERSION}")]
+    #[error("line 1: schema {found:?} version {version}, not {SCHEMA:?} version 1 to {VERSION}")]
     Schema { found: String, version: u32 },
     #[error("line {line}: {what}")]
     Invalid { line: usize, what: String },
@@ -271,6 +278,7 @@ impl FrameDescription {
             Pattern::Stripes { period_m, angle_rad } => PatternDescription::Stripes { period_m, angle_rad },
             Pattern::Gradient { span_m, angle_rad } => PatternDescription::Gradient { span_m, angle_rad },
             Pattern::Tiles { w_m, h_m } => PatternDescription::Tiles { w_m, h_m },
+            Pattern::Noise { cell_m, seed } => PatternDescription::Noise { cell_m, seed },
         };
         FrameDescription {
             name,
@@ -315,6 +323,7 @@ impl FrameDescription {
             PatternDescription::Stripes { period_m, angle_rad } => Pattern::Stripes { period_m, angle_rad },
             PatternDescription::Gradient { span_m, angle_rad } => Pattern::Gradient { span_m, angle_rad },
             PatternDescription::Tiles { w_m, h_m } => Pattern::Tiles { w_m, h_m },
+            PatternDescription::Noise { cell_m, seed } => Pattern::Noise { cell_m, seed },
         };
         let mut prims = Vec::with_capacity(self.solids.len());
         for (k, solid) in self.solids.iter().enumerate() {
@@ -475,7 +484,7 @@ pub fn read(text: &str) -> Result<(Header, Vec<FrameDescription>), DescriptionEr
     }
     let probe: Probe =
         serde_json::from_str(first).map_err(|source| DescriptionError::Json { line: 1, source })?;
-    if probe.schema != SCHEMA || probe.version != VERSION {
+    if probe.schema != SCHEMA || !(1..=VERSION).contains(&probe.version) {
         return Err(DescriptionError::Schema { found: probe.schema, version: probe.version });
     }
     let header: Header =
@@ -498,7 +507,7 @@ pub fn line<T: Serialize>(value: &T) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::super::scene::{HandLook, Renderer};
+    use super::super::scene::{HandLook, Looks, Renderer};
     use super::super::{render, Camera};
     use super::*;
     use crate::sim::receiver::{Group, Subject};
@@ -521,15 +530,30 @@ mod tests {
     /// scene, and the ray caster draws it bit for bit, for both hand looks.
     #[test]
     fn a_description_reads_back_as_the_scene_it_describes() {
-        for hands in [HandLook::Mesh, HandLook::Capsules] {
-            let (r, session) = renderer(hands);
+        for (hands, looks) in [
+            (HandLook::Mesh, Looks::Standard),
+            (HandLook::Capsules, Looks::Standard),
+            (HandLook::Mesh, Looks::Randomised),
+        ] {
+            let (mut r, session) = renderer(hands);
+            r.looks = looks;
             let tr = &session.trials[0];
             let t_s = tr.start_s + tr.timeline.action_start_s() + 0.5;
-            let (scene, truth) = r.scene(Some(tr), t_s, 42);
+            // Randomised: the first frame with a noise wall and clutter, so
+            // that version 2's additions are written and read back.
+            let index = (42..142)
+                .find(|&i| {
+                    let (scene, _) = r.scene(Some(tr), t_s, i);
+                    looks == Looks::Standard
+                        || (matches!(scene.backdrop.pattern, Pattern::Noise { .. })
+                            && scene.prims.iter().any(|p| p.id == ID_DISTRACTOR))
+                })
+                .expect("a randomised frame with a noise wall and distractors");
+            let (scene, truth) = r.scene(Some(tr), t_s, index);
             let d = FrameDescription::of(
                 &scene,
-                "frame_000042".into(),
-                42,
+                format!("frame_{index:06}"),
+                index,
                 t_s,
                 None,
                 TruthDescription::of(&truth),
@@ -544,12 +568,12 @@ mod tests {
             assert_eq!(h, header);
             assert_eq!(h.camera.camera(), r.camera);
             // (Not assert_eq: a mesh frame's Debug is a megabyte.)
-            assert!(frames == vec![d], "{hands:?}: the frame reads back as written");
+            assert!(frames == vec![d], "{hands:?} {looks:?}: the frame reads back as written");
             let back = frames[0].scene(2).unwrap();
-            assert!(back == scene, "{hands:?}: the same scene");
+            assert!(back == scene, "{hands:?} {looks:?}: the same scene");
             assert!(
-                render(&back, &r.camera, r.seed, 42) == render(&scene, &r.camera, r.seed, 42),
-                "{hands:?}: the same frame"
+                render(&back, &r.camera, r.seed, index) == render(&scene, &r.camera, r.seed, index),
+                "{hands:?} {looks:?}: the same frame"
             );
         }
     }
@@ -572,9 +596,13 @@ mod tests {
         assert!(err(&line(&bad_label)).starts_with("line 2: frame f: solid"), "{}", err(&line(&bad_label)));
         let broken = line(&d).replacen("\"t_s\":0.0", "\"t_s\":\"soon\"", 1);
         assert!(err(&broken).starts_with("line 2:"), "{}", err(&broken));
-        let v2 = header.replacen("\"version\":1", "\"version\":2", 1);
-        let e = read(&v2).unwrap_err().to_string();
-        assert!(e.contains("version 2") && e.contains("version 1"), "{e}");
+        // Version 1 (no noise walls, no distractors) is read; a version
+        // this build does not know is refused by name.
+        let v1 = header.replacen("\"version\":2", "\"version\":1", 1);
+        assert_eq!(read(&format!("{v1}\n{}\n", line(&d))).unwrap().0.version, 1);
+        let v3 = header.replacen("\"version\":2", "\"version\":3", 1);
+        let e = read(&v3).unwrap_err().to_string();
+        assert!(e.contains("version 3") && e.contains("version 1 to 2"), "{e}");
         assert!(matches!(read(""), Err(DescriptionError::Empty)));
     }
 }

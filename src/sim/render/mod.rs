@@ -250,6 +250,13 @@ pub enum Pattern {
         w_m: f64,
         h_m: f64,
     },
+    /// Stone, plaster or wood grain: value noise of cells `cell_m` wide
+    /// (two octaves) between `base` and `second`, its lattice drawn from
+    /// `seed` (domain randomisation, `--looks randomised`).
+    Noise {
+        cell_m: f64,
+        seed: u32,
+    },
 }
 
 impl Backdrop {
@@ -287,9 +294,30 @@ impl Backdrop {
                 let mortar = fx < 0.04 || fy < 0.06;
                 mix(f64::from(mortar))
             }
+            Pattern::Noise { cell_m, seed } => {
+                let n = value_noise(x / cell_m, y / cell_m, seed) * 0.65
+                    + value_noise(x / cell_m * 3.1, y / cell_m * 3.1, seed ^ 0x5bd1) * 0.35;
+                mix(n)
+            }
         };
         Some((t, rgb))
     }
+}
+
+/// Smooth noise in 0..1 at (x, y) in lattice units: each lattice point's
+/// value hashed from (seed, point), blended with smoothstep.
+fn value_noise(x: f64, y: f64, seed: u32) -> f64 {
+    let (fx, fy) = (x.floor(), y.floor());
+    let at = |i: f64, j: f64| {
+        // Lattice coordinates fit i32 for any wall in view (metres / cm).
+        let key = (u64::from((i as i32) as u32) << 32) | u64::from((j as i32) as u32);
+        crate::rng::SplitMix64::at(u64::from(seed), 0x0015_E000, key).uniform()
+    };
+    let s = |t: f64| t * t * (3.0 - 2.0 * t);
+    let (tx, ty) = (s(x - fx), s(y - fy));
+    let top = at(fx, fy) * (1.0 - tx) + at(fx + 1.0, fy) * tx;
+    let bottom = at(fx, fy + 1.0) * (1.0 - tx) + at(fx + 1.0, fy + 1.0) * tx;
+    top * (1.0 - ty) + bottom * ty
 }
 
 /// One directional light plus ambient.

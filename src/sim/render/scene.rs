@@ -47,6 +47,18 @@ pub const ID_THUMB_TIP: u16 = 2;
 pub const ID_FINGER_TIP: u16 = 3;
 pub const ID_HAND: u16 = 7;
 pub const ID_FOREARM: u16 = 8;
+/// Clutter behind the object (`--looks randomised`): never a box.
+pub const ID_DISTRACTOR: u16 = 9;
+
+/// The receivers' skin tones, light to dark (linear albedo).
+const SKIN_TONES: [[f64; 3]; 6] = [
+    [0.93, 0.76, 0.65],
+    [0.87, 0.67, 0.54],
+    [0.78, 0.57, 0.42],
+    [0.64, 0.45, 0.32],
+    [0.48, 0.32, 0.22],
+    [0.34, 0.23, 0.16],
+];
 
 /// The digit (thumb 0, index 1, .., little 4) whose fingertip label `id` is.
 pub fn tip_digit(id: u16) -> Option<usize> {
@@ -232,17 +244,9 @@ impl HandModel {
     pub fn of(subject: &Subject) -> HandModel {
         let mut r = SplitMix64::at(subject.seed, 0x4A4D, 0);
         // Skin tones from light to dark, then varied a little.
-        const TONES: [[f64; 3]; 6] = [
-            [0.93, 0.76, 0.65],
-            [0.87, 0.67, 0.54],
-            [0.78, 0.57, 0.42],
-            [0.64, 0.45, 0.32],
-            [0.48, 0.32, 0.22],
-            [0.34, 0.23, 0.16],
-        ];
-        let tone_index = (r.next_u64() % TONES.len() as u64) as usize;
+        let tone_index = (r.next_u64() % SKIN_TONES.len() as u64) as usize;
         let shade = r.range(0.92, 1.06);
-        let skin = TONES[tone_index].map(|c| (c * shade).min(1.0));
+        let skin = SKIN_TONES[tone_index].map(|c| (c * shade).min(1.0));
         let s = r.range(0.88, 1.12);
         let sleeve =
             (r.uniform() < 0.6).then(|| [r.range(0.05, 0.8), r.range(0.05, 0.8), r.range(0.05, 0.8)]);
@@ -436,6 +440,21 @@ pub enum HandLook {
     /// The WebXR generic hand, a skinned mesh (`render::mesh`), its
     /// digits closed on the object until they touch (`render::grasp`).
     Mesh,
+}
+
+/// How much of the world round the hand varies frame to frame.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum Looks {
+    /// Grey-ish walls (plain, stripes, gradient, tiles) and one light:
+    /// every set before issue 30's randomisation, and the shipped SSD's.
+    #[default]
+    Standard,
+    /// Domain randomisation (Tobin et al. 2017): half the walls in skin,
+    /// sand, ochre and wood tones, stone- and plaster-like noise among the
+    /// patterns, and up to six distractor solids behind the object, half of
+    /// them skin-toned (a detector that takes any warm patch for a
+    /// fingertip meets it here, with no box to find).
+    Randomised,
 }
 
 /// How the rendered depth camera fails at occlusion borders.
@@ -986,10 +1005,46 @@ pub struct Renderer {
     /// object box needs an object). `grasped` stays the trial's: the hand
     /// closes round where the object would be.
     pub without_object: bool,
+    /// How much of the world round the hand varies.
+    pub looks: Looks,
 }
 
 const STREAM_TRIAL: u64 = 0x7A1A;
 const STREAM_LOOK: u64 = 0x100C;
+const STREAM_WALL: u64 = 0x3A11;
+const STREAM_CLUTTER: u64 = 0xC1C7;
+
+/// A skin tone, or a sand, ochre or wood tone near one, at any brightness.
+fn warm_tone(r: &mut SplitMix64) -> [f64; 3] {
+    let tone = SKIN_TONES[(r.next_u64() % SKIN_TONES.len() as u64) as usize];
+    let (shade, warmth) = (r.range(0.5, 1.15), r.range(0.85, 1.15));
+    [tone[0] * warmth, tone[1], tone[2] / warmth].map(|c| (c * shade).clamp(0.0, 1.0))
+}
+
+/// Up to six solids behind the object (at least 0.25 m farther than its
+/// centre, so they never hide the hand or the object), half skin-toned.
+fn distractors(seed: u64, index: u64, object: V3) -> Vec<Primitive> {
+    let mut r = SplitMix64::at(seed, STREAM_CLUTTER, index);
+    let count = r.next_u64() % 7;
+    (0..count)
+        .map(|_| {
+            let z = object.z + r.range(0.25, 1.2);
+            // Anywhere in a view about 1.2 x 0.7 of the depth wide.
+            let c = V3::new(r.range(-0.6, 0.6) * z, r.range(-0.35, 0.35) * z, z);
+            let albedo =
+                if r.uniform() < 0.5 { warm_tone(&mut r) } else { [r.uniform(), r.uniform(), r.uniform()] };
+            let size = r.range(0.015, 0.12);
+            let dir = V3::new(r.range(-1.0, 1.0), r.range(-1.0, 1.0), r.range(-0.3, 0.3)).normalize();
+            let len = r.range(0.03, 0.3);
+            let shape = match r.next_u64() % 3 {
+                0 => Shape::Sphere { c, r: size },
+                1 => Shape::Capsule { a: c - dir * (0.5 * len), b: c + dir * (0.5 * len), r: size * 0.5 },
+                _ => Shape::Cylinder { a: c - dir * (0.5 * len), b: c + dir * (0.5 * len), r: size },
+            };
+            Primitive { shape, albedo, id: ID_DISTRACTOR }
+        })
+        .collect()
+}
 
 impl Renderer {
     pub fn new(camera: Camera, seed: u64, objects: ObjectChoice, object_mass_kg: f64) -> Renderer {
@@ -1001,6 +1056,7 @@ impl Renderer {
             hands: HandLook::Capsules,
             depth_sensor: DepthSensor::Dropouts,
             without_object: false,
+            looks: Looks::Standard,
         }
     }
 
@@ -1045,6 +1101,9 @@ impl Renderer {
         }
         let tip_silhouettes = tip_shapes.map(|s| super::silhouette_pixels(&self.camera.color, &s));
         let (backdrop, light, sensor) = self.look(index);
+        if self.looks == Looks::Randomised {
+            prims.extend(distractors(self.seed, index, o));
+        }
         let object_drawn = !self.without_object;
         let truth = Truth3d { grasped, object: kind, object_drawn, object_center: o, tips, tip_silhouettes };
         (Scene { prims, backdrop, light, sensor }, truth)
@@ -1060,14 +1119,25 @@ impl Renderer {
             let g = r.range(0.2, 0.9);
             [g * r.range(0.7, 1.1), g * r.range(0.7, 1.1), g * r.range(0.7, 1.1)].map(|c: f64| c.min(1.0))
         };
-        let (base, second) = (colour(&mut r), colour(&mut r));
+        let (mut base, mut second) = (colour(&mut r), colour(&mut r));
         let angle_rad = r.range(0.0, std::f64::consts::PI);
-        let pattern = match r.next_u64() % 4 {
+        let mut pattern = match r.next_u64() % 4 {
             0 => Pattern::Plain,
             1 => Pattern::Stripes { period_m: r.range(0.05, 0.4), angle_rad },
             2 => Pattern::Gradient { span_m: r.range(0.5, 2.5), angle_rad },
             _ => Pattern::Tiles { w_m: r.range(0.1, 0.4), h_m: r.range(0.05, 0.2) },
         };
+        if self.looks == Looks::Randomised {
+            // A stream of its own, so the standard draws above keep their values.
+            let mut d = SplitMix64::at(self.seed, STREAM_WALL, index);
+            if d.uniform() < 0.5 {
+                (base, second) = (warm_tone(&mut d), warm_tone(&mut d));
+            }
+            if d.uniform() < 0.5 {
+                let seed = (d.next_u64() >> 32) as u32;
+                pattern = Pattern::Noise { cell_m: d.range(0.01, 0.3), seed };
+            }
+        }
         let backdrop = Backdrop { normal, distance_m: r.range(1.0, 3.0), pattern, base, second };
         let to_light = V3::new(r.range(-0.7, 0.7), -r.range(0.2, 1.0), -r.range(0.3, 1.0)).normalize();
         let light = Light { to_light, intensity: r.range(0.5, 0.9), ambient: r.range(0.2, 0.4) };
@@ -1334,6 +1404,52 @@ mod tests {
         // Tips the object hid are seen now: never fewer boxes than with it.
         let boxes = |g: &GroundTruth| g.tips.iter().filter(|t| t.bbox.is_some()).count();
         assert!(boxes(&gt) >= boxes(&with.frame(Some(tr), t, 9).1) && boxes(&gt) >= 3, "{gt:?}");
+    }
+
+    /// Randomised looks change the world round the hand, never the hand,
+    /// the object or a box: the clutter stands behind the object.
+    #[test]
+    fn randomised_looks_add_warm_walls_and_clutter_but_keep_every_box() {
+        let s = session();
+        let standard = Renderer { hands: HandLook::Mesh, ..renderer(ObjectChoice::PerTrial) };
+        let randomised = Renderer { looks: Looks::Randomised, ..standard.clone() };
+        let tr = s.trials.iter().find(|t| t.action == ActionClass::Hold).unwrap();
+        let t = mid_action(tr);
+        let (mut clutter, mut noise, mut warm) = (0, 0, 0);
+        for index in 0..24 {
+            let (a, ta) = standard.scene(Some(tr), t, index);
+            let (b, tb) = randomised.scene(Some(tr), t, index);
+            let (ga, gb) = (standard.frame(Some(tr), t, index).1, randomised.frame(Some(tr), t, index).1);
+            assert_eq!((ta.tips, ta.grasped), (tb.tips, tb.grasped));
+            assert_eq!(ga, gb, "frame {index}: the same boxes and truth");
+            assert_eq!(a.light, b.light);
+            let own: Vec<_> = b.prims.iter().filter(|p| p.id != ID_DISTRACTOR).cloned().collect();
+            assert_eq!(a.prims, own, "frame {index}: the same hand and object");
+            let extra: Vec<_> = b.prims.iter().filter(|p| p.id == ID_DISTRACTOR).collect();
+            assert!(extra.len() <= 6);
+            for p in &extra {
+                let near_z = match p.shape {
+                    Shape::Sphere { c, r } => c.z - r,
+                    Shape::Capsule { a, b, r } | Shape::Cylinder { a, b, r } => a.z.min(b.z) - r,
+                    other => panic!("a distractor is a sphere, capsule or cylinder: {other:?}"),
+                };
+                assert!(
+                    near_z > tb.object_center.z + 0.05,
+                    "frame {index}: clutter in front at {near_z:.3} m"
+                );
+            }
+            clutter += usize::from(!extra.is_empty());
+            noise += usize::from(matches!(b.backdrop.pattern, Pattern::Noise { .. }));
+            // A wall redrawn in warm tones: more red than blue, as skin.
+            if b.backdrop.base != a.backdrop.base {
+                assert!(b.backdrop.base[0] > b.backdrop.base[2], "frame {index}: {:?}", b.backdrop.base);
+                warm += 1;
+            }
+        }
+        assert!(
+            clutter >= 12 && noise >= 6 && warm >= 6,
+            "clutter {clutter}, noise {noise}, warm {warm} of 24"
+        );
     }
 
     #[test]
