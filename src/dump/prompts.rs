@@ -78,7 +78,7 @@ impl Key {
 }
 
 /// Something to show, or to write.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub enum Event {
     /// The next trial, waiting for the operator (or starting by itself).
     Next {
@@ -290,6 +290,8 @@ impl PromptSession {
             // Nobody watches for the touch during a prompted recording.
             contact_ns: None,
             force_onset_ns: None,
+            peak_force_n: None,
+            object_mass_kg: None,
             expected: if action.is_receiving() { Expected::Release } else { Expected::Hold },
         };
         events.push(Event::Annotation(a.clone()));

@@ -126,6 +126,8 @@ pub fn write_session_dump_with(
                     end_ns: at(tl.len_s()),
                     contact_ns: tr.contact_s().map(at),
                     force_onset_ns: tr.force_onset_s().map(at),
+                    peak_force_n: session.peak_receiver_force_n(tr),
+                    object_mass_kg: Some(session.setups[tr.setup].object.mass_kg),
                     expected: if tr.action.is_receiving() { Expected::Release } else { Expected::Hold },
                 })?;
                 next_trial += 1;

@@ -8,7 +8,7 @@ use crate::domain::{ActionClass, VisionVerdict};
 use crate::time::Timestamp;
 
 /// One trial, as annotated in a dump. Times are log-time nanoseconds.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrialAnnotation {
     pub trial: u32,
@@ -28,6 +28,13 @@ pub struct TrialAnnotation {
     /// `contact_ns`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub force_onset_ns: Option<u64>,
+    /// The receiver's peak force on the object during the action (N), and
+    /// the object's mass (kg), where known (the simulator writes both):
+    /// `handover eval` bins its results by them (weak holds, hard bumps).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub peak_force_n: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub object_mass_kg: Option<f64>,
     /// Table I of the paper: `release` for hold, pull, pull-up; `hold` otherwise.
     pub expected: Expected,
 }
@@ -62,6 +69,8 @@ impl TrialAnnotation {
             end_ns: to_log_ns(m.end),
             contact_ns: m.contact.map(&to_log_ns),
             force_onset_ns: None,
+            peak_force_n: None,
+            object_mass_kg: None,
             expected: if m.action.is_receiving() { Expected::Release } else { Expected::Hold },
         }
     }

@@ -101,6 +101,9 @@ pub struct Trial {
     /// The torque CNN's majority class in the paper's window.
     pub torque_class: Option<ActionClass>,
     pub trace: TrialTrace,
+    /// The annotation's receiver peak force (N) and object mass (kg).
+    pub peak_force_n: Option<f64>,
+    pub object_mass_kg: Option<f64>,
 }
 
 /// Everything `eval` found.
@@ -146,6 +149,8 @@ pub fn evaluate<E: From<EvalError>>(
             action: a.action,
             results: Vec::new(),
             torque_class: None,
+            peak_force_n: a.peak_force_n,
+            object_mass_kg: a.object_mass_kg,
             trace: TrialTrace {
                 action_start_s: ns_s(a.action_start_ns.saturating_sub(a.start_ns)),
                 contact_s: a.contact_ns.map(|c| ns_s(c.saturating_sub(a.start_ns))),
@@ -356,6 +361,23 @@ impl LatencySummary {
     }
 }
 
+/// One row of Table IV: the trials of one group in one bin, successes per mode.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct BinRow {
+    pub group: &'static str,
+    pub bin: String,
+    pub trials: usize,
+    pub successes: BTreeMap<&'static str, usize>,
+}
+
+/// Table IV's groups: which trials, by what, and the bins' lower edges.
+const TABLE_IV: [(&str, fn(&Trial) -> bool, fn(&Trial) -> Option<f64>, &str, [f64; 3]); 4] = [
+    ("receiving, peak force", |t| t.action.is_receiving(), |t| t.peak_force_n, "N", [0.0, 2.0, 5.0]),
+    ("holds, peak force", |t| t.action == ActionClass::Hold, |t| t.peak_force_n, "N", [0.0, 2.0, 5.0]),
+    ("bumps, peak force", |t| t.action == ActionClass::Bump, |t| t.peak_force_n, "N", [0.0, 10.0, 20.0]),
+    ("receiving, object mass", |t| t.action.is_receiving(), |t| t.object_mass_kg, "kg", [0.0, 0.4, 0.7]),
+];
+
 /// One row of Table II.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct ActionRow {
@@ -373,6 +395,9 @@ pub struct Summary {
     pub late_release_after_ms: f64,
     pub table_ii: Vec<ActionRow>,
     pub table_iii: BTreeMap<&'static str, ModeSummary>,
+    /// Successes by the receiver's peak force and the object's mass, where
+    /// the dump annotates them (empty otherwise).
+    pub table_iv: Vec<BinRow>,
     pub torque_confusion: Confusion,
     pub per_trial: Vec<TrialSummary>,
 }
@@ -477,6 +502,7 @@ impl Evaluation {
             late_release_after_ms: LATE_RELEASE_S * 1e3,
             table_ii,
             table_iii,
+            table_iv: self.table_iv(),
             torque_confusion: Confusion {
                 classes: ActionClass::ALL.iter().map(|c| c.name()).collect(),
                 counts,
@@ -497,8 +523,39 @@ impl Evaluation {
     }
 }
 
+impl Evaluation {
+    fn table_iv(&self) -> Vec<BinRow> {
+        let mut rows = Vec::new();
+        for (group, member, value, unit, edges) in TABLE_IV {
+            for (k, &lo) in edges.iter().enumerate() {
+                let hi = edges.get(k + 1).copied().unwrap_or(f64::INFINITY);
+                let of: Vec<&Trial> = self
+                    .trials
+                    .iter()
+                    .filter(|t| member(t) && value(t).is_some_and(|v| v >= lo && v < hi))
+                    .collect();
+                if of.is_empty() {
+                    continue;
+                }
+                let bin =
+                    if hi.is_finite() { format!("{lo}-{hi} {unit}") } else { format!(">= {lo} {unit}") };
+                let successes = self
+                    .modes
+                    .iter()
+                    .map(|&m| {
+                        let ok = of.iter().filter(|t| t.results.iter().any(|(mm, r)| *mm == m && r.success));
+                        (mode_name(m), ok.count())
+                    })
+                    .collect();
+                rows.push(BinRow { group, bin, trials: of.len(), successes });
+            }
+        }
+        rows
+    }
+}
+
 impl Summary {
-    /// Tables II and III as text, the paper's figures beside ours.
+    /// Tables II, III and (where annotated) IV as text, the paper's figures beside ours.
     pub fn tables(&self) -> String {
         let modes: Vec<&str> = self.table_iii.keys().copied().collect();
         let mut out = String::new();
@@ -559,6 +616,26 @@ impl Summary {
              from the action's start; \
              onset: receiving trials' releases from the receiver's force onset, where the dump annotates it\n",
         );
+        if !self.table_iv.is_empty() {
+            out.push_str("\nTable IV: successes by the receiver's peak force and the object's mass\n");
+            out.push_str(&format!("{:<24} {:>10} {:>7}", "trials", "bin", "trials"));
+            for m in &modes {
+                out.push_str(&format!(" {m:>13}"));
+            }
+            out.push('\n');
+            for r in &self.table_iv {
+                out.push_str(&format!("{:<24} {:>10} {:>7}", r.group, r.bin, r.trials));
+                for m in &modes {
+                    let ok = r.successes.get(m).copied().unwrap_or(0);
+                    let pct = 100.0 * ok as f64 / r.trials as f64;
+                    out.push_str(&format!(" {:>13}", format!("{ok} ({pct:.0}%)")));
+                }
+                out.push('\n');
+            }
+            out.push_str(
+                "the peak force and mass as the dump's trial annotations give them; success as in Table II\n",
+            );
+        }
         out
     }
 }

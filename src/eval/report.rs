@@ -69,7 +69,29 @@ pub fn html(eval: &Evaluation, summary: &Summary) -> String {
         }
         s.push_str("</tr>");
     }
-    s.push_str("</table><div class=\"grid\">");
+    s.push_str("</table>");
+    if !summary.table_iv.is_empty() {
+        s.push_str("<h2>Table IV: successes by the receiver's peak force and the object's mass</h2><table><tr><th>trials</th><th>bin</th><th>trials</th>");
+        for m in &modes {
+            let _ = write!(s, "<th>{m}</th>");
+        }
+        s.push_str("</tr>");
+        for r in &summary.table_iv {
+            let _ = write!(s, "<tr><td>{}</td><td>{}</td><td>{}</td>", r.group, esc(&r.bin), r.trials);
+            for m in &modes {
+                let ok = r.successes.get(m).copied().unwrap_or(0);
+                let _ = write!(
+                    s,
+                    "<td class=\"{}\">{ok} / {}</td>",
+                    if ok < r.trials { "fail" } else { "" },
+                    r.trials
+                );
+            }
+            s.push_str("</tr>");
+        }
+        s.push_str("</table>");
+    }
+    s.push_str("<div class=\"grid\">");
     let c = &summary.torque_confusion;
     s.push_str(&heat_map(
         &format!(

@@ -25,6 +25,8 @@ fn trial(index: u32, action: ActionClass, fusion: TrialResult) -> Trial {
         results: vec![(FusionMode::Fusion, fusion)],
         torque_class: Some(action),
         trace: TrialTrace::default(),
+        peak_force_n: None,
+        object_mass_kg: None,
     }
 }
 
@@ -172,6 +174,53 @@ fn releases_are_timed_from_the_annotated_force_onset() {
     assert_eq!(fb.after_force_onset_ms.releases, fb.latency_ms.releases);
     assert!((fb.after_force_onset_ms.median.unwrap() - (fb.latency_ms.median.unwrap() - 120.0)).abs() < 0.05);
     assert!(sb.tables().contains("onset p50/p90 ms"), "{}", sb.tables());
+}
+
+/// The simulator annotates each trial's peak receiver force and the
+/// object's mass; Table IV bins the successes by them, and a dump without
+/// them (older, or recorded) has no Table IV.
+#[test]
+fn successes_are_binned_by_the_annotated_peak_force_and_mass() {
+    let config = parse(DEFAULT_CONFIG_TOML, "default").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let weight_n = 0.35 * crate::arm::GRAVITY_MPS2;
+    let (sim, bare) = sim_dump_and_edited(&config, dir.path(), |a| {
+        assert_eq!(a.object_mass_kg, Some(0.35), "trial {}", a.trial);
+        match a.action {
+            ActionClass::NoAction => assert_eq!(a.peak_force_n, None),
+            ActionClass::Hold => {
+                let p = a.peak_force_n.unwrap();
+                assert!(p > 0.1 && p < 1.2 * weight_n, "a hold carries at most the weight: {p} N");
+            }
+            _ => assert!(a.peak_force_n.unwrap() > 0.3, "{}: {:?}", a.action, a.peak_force_n),
+        }
+        (a.peak_force_n, a.object_mass_kg) = (None, None);
+    });
+    let parts = || dry_run_parts(&config, false);
+    let modes = [FusionMode::Fusion, FusionMode::TorqueOnly];
+    let e = evaluate(&config, &sim, &modes, parts, |_| {}).unwrap();
+    let s = e.summary();
+    let rows = |group: &str| s.table_iv.iter().filter(|r| r.group == group).collect::<Vec<_>>();
+    let total = |group: &str| rows(group).iter().map(|r| r.trials).sum::<usize>();
+    assert_eq!(total("receiving, peak force"), 3, "pull, pull-up, hold: {}", s.tables());
+    assert_eq!(total("holds, peak force"), 1);
+    assert_eq!(total("bumps, peak force"), 1);
+    let mass = rows("receiving, object mass");
+    assert_eq!((mass.len(), mass[0].bin.as_str(), mass[0].trials), (1, "0-0.4 kg", 3));
+    for m in modes {
+        let ok = e
+            .trials
+            .iter()
+            .filter(|t| t.action.is_receiving())
+            .filter(|t| t.results.iter().any(|(mm, r)| *mm == m && r.success))
+            .count();
+        assert_eq!(mass[0].successes[mode_name(m)], ok, "{}", s.tables());
+        let by_force: usize = rows("receiving, peak force").iter().map(|r| r.successes[mode_name(m)]).sum();
+        assert_eq!(by_force, ok);
+    }
+    assert!(s.tables().contains("Table IV") && s.tables().contains("holds, peak force"), "{}", s.tables());
+    let e = evaluate(&config, &bare, &[FusionMode::Fusion], parts, |_| {}).unwrap();
+    assert!(e.summary().table_iv.is_empty() && !e.summary().tables().contains("Table IV"));
 }
 
 #[test]

@@ -296,6 +296,20 @@ impl Session {
         }
     }
 
+    /// The largest force the receiver puts on the object in `tr` (N, sampled
+    /// every 5 ms of the action); none for no-action.
+    pub fn peak_receiver_force_n(&self, tr: &Trial) -> Option<f64> {
+        if tr.action == ActionClass::NoAction {
+            return None;
+        }
+        let weight_n = self.setups[tr.setup].object.mass_kg * crate::arm::GRAVITY_MPS2;
+        let steps = (tr.timeline.action_s / 0.005).ceil() as u32;
+        let peak = (0..=steps)
+            .map(|k| tr.profile.force(f64::from(k) * 0.005, &self.frames[tr.setup], weight_n).norm())
+            .fold(0.0, f64::max);
+        Some(peak)
+    }
+
     /// Noise-free joint torques as the sensors report them (N·m).
     pub fn true_torques(&self, t_s: f64) -> Result<[f64; JOINTS], ArmError> {
         let (q, payloads, trial) = self.state_at(t_s);
