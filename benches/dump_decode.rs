@@ -12,7 +12,7 @@ use std::time::Instant;
 use handover::config::{parse, DEFAULT_CONFIG_TOML};
 use handover::dump::file::DumpReader;
 use handover::dump::record::{write_scripted_dump, Frames};
-use handover::dump::ros2::{Image, JointState, RosMessage, StringMsg};
+use handover::msgs::ros2::{Image, JointState, RosMessage, StringMsg};
 
 fn main() {
     // `cargo test --benches` runs bench binaries with no arguments... and

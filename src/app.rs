@@ -202,7 +202,7 @@ pub fn calibration_samples(
     seconds: f64,
 ) -> Result<Vec<crate::domain::TorqueSample>, AppError> {
     use crate::domain::TorqueSample;
-    use crate::dump::ros2::{JointState, RosMessage};
+    use crate::msgs::ros2::{JointState, RosMessage};
     let c = &loaded.config;
     let max = (seconds * c.torque.rate_hz).ceil() as usize;
     let mut out = Vec::new();

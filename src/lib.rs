@@ -16,6 +16,7 @@ pub mod hil;
 pub mod image_score;
 pub mod latency;
 pub mod model_file;
+pub mod msgs;
 pub mod rng;
 pub mod runtime;
 pub mod sim;

@@ -440,8 +440,8 @@ fn record_prompted(
     (child.wait_with_output().unwrap(), out)
 }
 
-fn annotations(dump: &Path) -> Vec<handover::dump::trial::TrialAnnotation> {
-    use handover::dump::ros2::{RosMessage, StringMsg};
+fn annotations(dump: &Path) -> Vec<handover::msgs::trial::TrialAnnotation> {
+    use handover::msgs::ros2::{RosMessage, StringMsg};
     let reader = handover::dump::file::DumpReader::open(dump).unwrap();
     reader
         .messages()
@@ -502,7 +502,7 @@ fn record_by_hand_takes_enter_skip_and_quit() {
     let a = annotations(&dump);
     assert_eq!(a.len(), 1);
     assert_eq!((a[0].trial, a[0].action.name()), (1, "no-action"));
-    assert_eq!(a[0].expected, handover::dump::trial::Expected::Hold);
+    assert_eq!(a[0].expected, handover::msgs::trial::Expected::Hold);
 }
 
 #[test]
@@ -544,7 +544,7 @@ fn sim_kortex_serves_for_its_duration_and_names_a_bad_fault() {
 fn still_arm_dump(path: &Path, q_deg: [f64; 7], mass_kg: f64) {
     use handover::arm::{wrap_pi, Gen3, Payload};
     use handover::dump::file::{DumpWriter, Encoding};
-    use handover::dump::ros2::{Header, JointState, RosMessage, Time};
+    use handover::msgs::ros2::{Header, JointState, RosMessage, Time};
     let q = q_deg.map(f64::to_radians);
     let object = Payload { mass_kg, com_ee: nalgebra::Vector3::new(0.0, 0.0, 0.12) };
     let g = Gen3::urdf().gravity_torques(&q, &[Payload::SDH, object]).unwrap();

@@ -9,9 +9,9 @@ use std::time::Duration;
 
 use handover::config::{parse, Config, DEFAULT_CONFIG_TOML};
 use handover::dump::file::{DumpError, DumpMessage, DumpReader, DumpWriter, Encoding};
-use handover::dump::log_msgs::DecisionMsg;
 use handover::dump::record::{write_scripted_dump, Frames};
-use handover::dump::ros2::{Header, Image, JointState, RosMessage, StringMsg};
+use handover::msgs::log_msgs::DecisionMsg;
+use handover::msgs::ros2::{Header, Image, JointState, RosMessage, StringMsg};
 
 const START_NS: u64 = 1_700_000_000_000_000_000;
 
@@ -149,7 +149,7 @@ fn a_1_khz_recording_replays_at_the_models_rate_by_stamp() {
                 let ns = m.log_time_ns + k * 1_000_000;
                 let stamped = JointState {
                     header: Header {
-                        stamp: handover::dump::ros2::Time::from_nanos(ns as i64).unwrap(),
+                        stamp: handover::msgs::ros2::Time::from_nanos(ns as i64).unwrap(),
                         ..js.header.clone()
                     },
                     ..js.clone()
@@ -195,7 +195,7 @@ fn colour_and_depth_stamped_apart_pair_within_the_tolerance() {
             let ns = img.header.stamp.as_nanos() + (shift_ms * 1_000_000) as i64;
             let moved = Image {
                 header: Header {
-                    stamp: handover::dump::ros2::Time::from_nanos(ns).unwrap(),
+                    stamp: handover::msgs::ros2::Time::from_nanos(ns).unwrap(),
                     ..img.header.clone()
                 },
                 ..img

@@ -73,10 +73,7 @@ const TABLE: &[(&str, Layer)] = &[
     ("camera", Base),
     ("model_file", Base),
     ("voc", Base),
-    ("dump::cdr", Base),
-    ("dump::ros2", Base),
-    ("dump::log_msgs", Base),
-    ("dump::trial", Base),
+    ("msgs", Base),
     ("sim", Sim),
     ("torque", Models),
     ("vision", Models),
@@ -156,6 +153,13 @@ const INVARIANTS: &[Invariant] = &[
         from: &["vision", "sources::ros2"],
         only: &[],
         never: &["sim"],
+    },
+    Invariant {
+        promise:
+            "`sources/` never imports `dump/` (which builds on it): both read the messages from `msgs/`.",
+        from: &["sources"],
+        only: &[],
+        never: &["dump"],
     },
 ];
 
@@ -823,7 +827,7 @@ fn without_asides(s: &str) -> String {
 }
 
 /// The modules a table cell names in backticks (asides left out), groups
-/// spread: "`dump::{cdr, ros2}`" -> dump::cdr, dump::ros2.
+/// spread: "`msgs::{cdr, ros2}`" -> msgs::cdr, msgs::ros2.
 fn cell_modules(cell: &str) -> Vec<String> {
     let mut out = vec![];
     for (n, quoted) in without_asides(cell).split('`').enumerate() {
@@ -951,12 +955,12 @@ fn the_scanner_resolves_super_self_children_and_aliases() {
     assert_eq!(paths("vision", code), ["torque", "torque::calibration::fit"]);
     // Inline modules: `super` inside one is the file's module.
     assert_eq!(
-        paths("dump::ros2", "pub mod encodings {\n use self::x::Y;\n}"),
-        ["dump::ros2::encodings::x::Y"]
+        paths("msgs::ros2", "pub mod encodings {\n use self::x::Y;\n}"),
+        ["msgs::ros2::encodings::x::Y"]
     );
     assert_eq!(
-        paths("dump::ros2", "pub mod encodings {\n use super::Image;\n}\nuse super::cdr::X;"),
-        ["dump::cdr::X", "dump::ros2::Image"]
+        paths("msgs::ros2", "pub mod encodings {\n use super::Image;\n}\nuse super::cdr::X;"),
+        ["msgs::cdr::X", "msgs::ros2::Image"]
     );
 }
 
@@ -973,8 +977,8 @@ fn the_scanner_skips_what_is_not_an_import() {
     assert_eq!(paths("app", code), ["a", "e"]);
     // Macros that name `$crate::`.
     assert_eq!(
-        paths("dump::cdr", "macro_rules! m { () => { $crate::dump::trial::T }; }"),
-        ["dump::trial::T"]
+        paths("msgs::cdr", "macro_rules! m { () => { $crate::msgs::trial::T }; }"),
+        ["msgs::trial::T"]
     );
 }
 
@@ -989,6 +993,10 @@ fn the_rules_find_what_breaks_them() {
     assert_eq!(found("fusion", "use crate::{time::Timestamp,\n stats::mean};"), [("stats".to_string(), 2)]);
     assert_eq!(found("fusion", "use crate::torque::ring::TorqueRing;"), [("torque::ring".to_string(), 1)]);
     assert!(found("fusion", "use crate::{time::Timestamp, domain::HandCommand};").is_empty());
+    // Sources read the messages from msgs/, never from dump/ (same layer,
+    // but dump/ builds on sources/).
+    assert_eq!(found("sources::ros2", "use crate::dump::file::DumpReader;"), [("dump::file".to_string(), 1)]);
+    assert!(found("sources::ingest", "use crate::msgs::ros2::JointState;").is_empty());
     assert_eq!(
         found("torque::ring", "use super::classifier::Classifier;"),
         [("torque::classifier".to_string(), 1)]
@@ -1021,10 +1029,10 @@ fn the_rules_find_what_breaks_them() {
         found("sim::session", "use super::super::dump::record::SessionWriter;"),
         [("dump::record".to_string(), 1)]
     );
-    assert!(found("sim::session", "use crate::dump::trial::TrialAnnotation;").is_empty());
+    assert!(found("sim::session", "use crate::msgs::trial::TrialAnnotation;").is_empty());
     assert_eq!(layer_of("torque::ring"), Some(Core));
     assert_eq!(layer_of("torque::classifier"), Some(Models));
-    assert_eq!(layer_of("dump::ros2"), Some(Base));
+    assert_eq!(layer_of("msgs::ros2"), Some(Base));
     assert_eq!(layer_of("dumpling"), None);
     assert!(!may_use(Core, Base) && !may_use(Sim, Io) && may_use(Io, Sim) && !may_use(Models, Io));
 }
@@ -1032,8 +1040,8 @@ fn the_rules_find_what_breaks_them() {
 #[test]
 fn the_doc_readers_read_the_table() {
     assert_eq!(
-        cell_modules("`config`, `model_file` (the one loader and `ModelError`), `dump::{cdr, ros2}`"),
-        ["config", "model_file", "dump::cdr", "dump::ros2"]
+        cell_modules("`config`, `model_file` (the one loader and `ModelError`), `msgs::{cdr, ros2}`"),
+        ["config", "model_file", "msgs::cdr", "msgs::ros2"]
     );
     assert_eq!(cell_layers("core, base"), BTreeSet::from([Core, Base]));
     assert_eq!(cell_layers("nothing else (`fusion`: only `time`)"), BTreeSet::new());

@@ -3,8 +3,8 @@
 //! bytes (floats compared bit for bit through the encoding).
 #![no_main]
 
-use handover::dump::cdr::CdrDecode;
-use handover::dump::ros2::{
+use handover::msgs::cdr::CdrDecode;
+use handover::msgs::ros2::{
     CameraInfo, Header, Image, JointState, RegionOfInterest, RosMessage, StringMsg, Time,
 };
 use libfuzzer_sys::fuzz_target;

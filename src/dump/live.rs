@@ -16,8 +16,8 @@ use crossbeam_channel::Receiver;
 use crate::config::Config;
 use crate::dump::file::{DumpError, DumpWriter, Encoding};
 use crate::dump::prompts::{Event, Key, PromptSession};
-use crate::dump::ros2::{CameraInfo, Image, JointState, RosMessage, StringMsg};
-use crate::dump::trial::TrialAnnotation;
+use crate::msgs::ros2::{CameraInfo, Image, JointState, RosMessage, StringMsg};
+use crate::msgs::trial::TrialAnnotation;
 use crate::sources::ros2::{RawTopic, Ros2Taps};
 use crate::time::{Clock, Timestamp};
 

@@ -12,7 +12,7 @@
 use std::time::Duration;
 
 use crate::domain::ActionClass;
-use crate::dump::trial::{Expected, TrialAnnotation};
+use crate::msgs::trial::{Expected, TrialAnnotation};
 use crate::rng::SplitMix64;
 
 /// How a recording session runs.

@@ -14,8 +14,8 @@ use crossbeam_channel::{bounded, RecvTimeoutError};
 use crate::config::Config;
 use crate::domain::TorqueSample;
 use crate::dump::file::{DumpError, DumpWriter, Encoding};
-use crate::dump::ros2::{Header, JointState, RosMessage, StringMsg, Time};
-use crate::dump::trial::{TrialAnnotation, VisionRecord};
+use crate::msgs::ros2::{Header, JointState, RosMessage, StringMsg, Time};
+use crate::msgs::trial::{TrialAnnotation, VisionRecord};
 use crate::sources::{next_torque_data, next_verdict, TorqueItem, TorqueSource, VisionItem, VisionSource};
 use crate::time::{Clock, Timestamp};
 
@@ -51,7 +51,7 @@ pub(crate) struct SessionWriter {
 
 impl SessionWriter {
     pub(crate) fn create(config: &Config, out: &Path, images: bool) -> Result<Self, DumpError> {
-        use crate::dump::ros2::{CameraInfo, Image};
+        use crate::msgs::ros2::{CameraInfo, Image};
         let mut w = DumpWriter::create(out, Duration::from_secs(1))?;
         let t = &config.topics;
         let joint_states =
@@ -125,7 +125,7 @@ impl SessionWriter {
         rgb: (u32, u32, &[u8]),
         depth: (u32, u32, &[u8]),
     ) -> Result<(), DumpError> {
-        use crate::dump::ros2::Image;
+        use crate::msgs::ros2::Image;
         let Some((color, depth_ch, _)) = self.images else { return Ok(()) };
         for (ch, encoding, (width, height, data), bpp) in
             [(color, "rgb8", rgb, 3u32), (depth_ch, "16UC1", depth, 2u32)]
@@ -154,7 +154,7 @@ impl SessionWriter {
         height: u32,
         k: [f64; 9],
     ) -> Result<(), DumpError> {
-        use crate::dump::ros2::CameraInfo;
+        use crate::msgs::ros2::CameraInfo;
         let Some((_, _, info)) = self.images else { return Ok(()) };
         let msg = CameraInfo {
             header: Header { stamp: ros_time(ns), frame_id: "camera_color_frame".into() },

@@ -8,7 +8,7 @@ use crate::config::Config;
 use crate::domain::TorqueSample;
 use crate::dump::file::DumpError;
 use crate::dump::record::{RecordSummary, SessionWriter};
-use crate::dump::trial::{Expected, TrialAnnotation, VisionRecord};
+use crate::msgs::trial::{Expected, TrialAnnotation, VisionRecord};
 use crate::sim::images::{FrameRef, RenderedSet};
 use crate::sim::receiver::subject_name;
 use crate::sim::render::scene::Renderer;
@@ -188,8 +188,8 @@ mod tests {
             .map(|m| m.unwrap())
             .filter(|m| m.topic() == "/handover/trial")
             .map(|m| {
-                crate::dump::ros2::RosMessage::decode(&m.data)
-                    .map(|s: crate::dump::ros2::StringMsg| s.data)
+                crate::msgs::ros2::RosMessage::decode(&m.data)
+                    .map(|s: crate::msgs::ros2::StringMsg| s.data)
                     .unwrap()
             })
             .collect();
@@ -279,7 +279,7 @@ mod tests {
 
     #[test]
     fn a_session_dump_with_frames_has_images_and_camera_info_on_any_thread_count() {
-        use crate::dump::ros2::{CameraInfo, Image, RosMessage};
+        use crate::msgs::ros2::{CameraInfo, Image, RosMessage};
         let (config, session, _, renderer) = tiny_camera_session();
         let dir = tempfile::tempdir().unwrap();
         let (a, b) = (dir.path().join("a.mcap"), dir.path().join("b.mcap"));

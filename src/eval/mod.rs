@@ -24,9 +24,9 @@ use serde::Serialize;
 use crate::config::{Config, FusionMode};
 use crate::domain::{ActionClass, JOINTS};
 use crate::dump::file::{DumpError, DumpReader};
-use crate::dump::ros2::{JointState, RosMessage};
-use crate::dump::trial::TrialAnnotation;
 use crate::hand::Hand;
+use crate::msgs::ros2::{JointState, RosMessage};
+use crate::msgs::trial::TrialAnnotation;
 use crate::runtime::decisions::{Decision, TrialTracker};
 use crate::runtime::lockstep::Lockstep;
 use crate::runtime::replay::{replay, ReplaySummary};
@@ -370,12 +370,44 @@ pub struct BinRow {
     pub successes: BTreeMap<&'static str, usize>,
 }
 
-/// Table IV's groups: which trials, by what, and the bins' lower edges.
-const TABLE_IV: [(&str, fn(&Trial) -> bool, fn(&Trial) -> Option<f64>, &str, [f64; 3]); 4] = [
-    ("receiving, peak force", |t| t.action.is_receiving(), |t| t.peak_force_n, "N", [0.0, 2.0, 5.0]),
-    ("holds, peak force", |t| t.action == ActionClass::Hold, |t| t.peak_force_n, "N", [0.0, 2.0, 5.0]),
-    ("bumps, peak force", |t| t.action == ActionClass::Bump, |t| t.peak_force_n, "N", [0.0, 10.0, 20.0]),
-    ("receiving, object mass", |t| t.action.is_receiving(), |t| t.object_mass_kg, "kg", [0.0, 0.4, 0.7]),
+/// A group of Table IV: which trials, by what, and the bins' lower edges.
+struct BinGroup {
+    name: &'static str,
+    member: fn(&Trial) -> bool,
+    value: fn(&Trial) -> Option<f64>,
+    unit: &'static str,
+    edges: [f64; 3],
+}
+
+const TABLE_IV: [BinGroup; 4] = [
+    BinGroup {
+        name: "receiving, peak force",
+        member: |t| t.action.is_receiving(),
+        value: |t| t.peak_force_n,
+        unit: "N",
+        edges: [0.0, 2.0, 5.0],
+    },
+    BinGroup {
+        name: "holds, peak force",
+        member: |t| t.action == ActionClass::Hold,
+        value: |t| t.peak_force_n,
+        unit: "N",
+        edges: [0.0, 2.0, 5.0],
+    },
+    BinGroup {
+        name: "bumps, peak force",
+        member: |t| t.action == ActionClass::Bump,
+        value: |t| t.peak_force_n,
+        unit: "N",
+        edges: [0.0, 10.0, 20.0],
+    },
+    BinGroup {
+        name: "receiving, object mass",
+        member: |t| t.action.is_receiving(),
+        value: |t| t.object_mass_kg,
+        unit: "kg",
+        edges: [0.0, 0.4, 0.7],
+    },
 ];
 
 /// One row of Table II.
@@ -526,17 +558,18 @@ impl Evaluation {
 impl Evaluation {
     fn table_iv(&self) -> Vec<BinRow> {
         let mut rows = Vec::new();
-        for (group, member, value, unit, edges) in TABLE_IV {
-            for (k, &lo) in edges.iter().enumerate() {
-                let hi = edges.get(k + 1).copied().unwrap_or(f64::INFINITY);
+        for g in &TABLE_IV {
+            for (k, &lo) in g.edges.iter().enumerate() {
+                let hi = g.edges.get(k + 1).copied().unwrap_or(f64::INFINITY);
                 let of: Vec<&Trial> = self
                     .trials
                     .iter()
-                    .filter(|t| member(t) && value(t).is_some_and(|v| v >= lo && v < hi))
+                    .filter(|t| (g.member)(t) && (g.value)(t).is_some_and(|v| v >= lo && v < hi))
                     .collect();
                 if of.is_empty() {
                     continue;
                 }
+                let unit = g.unit;
                 let bin =
                     if hi.is_finite() { format!("{lo}-{hi} {unit}") } else { format!(">= {lo} {unit}") };
                 let successes = self
@@ -547,7 +580,7 @@ impl Evaluation {
                         (mode_name(m), ok.count())
                     })
                     .collect();
-                rows.push(BinRow { group, bin, trials: of.len(), successes });
+                rows.push(BinRow { group: g.name, bin, trials: of.len(), successes });
             }
         }
         rows

@@ -1,6 +1,6 @@
 use super::*;
 use crate::config::{parse, DEFAULT_CONFIG_TOML};
-use crate::dump::ros2::StringMsg;
+use crate::msgs::ros2::StringMsg;
 use crate::sim::receiver::{Group, Subject};
 use crate::sim::session::Session;
 
@@ -312,7 +312,7 @@ fn evaluate_world(
     session: &Session,
     edit: impl Fn(&mut JointState),
 ) -> Evaluation {
-    use crate::dump::ros2::JointState;
+    use crate::msgs::ros2::JointState;
     let dir = tempfile::tempdir().unwrap();
     let (sim, edited) = (dir.path().join("sim.mcap"), dir.path().join("edited.mcap"));
     crate::dump::session::write_session_dump(config, session, &sim, 1_000_000_000).unwrap();

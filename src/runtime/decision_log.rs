@@ -20,11 +20,11 @@ use std::time::Duration;
 
 use crate::domain::{ActionClass, FingertipClass, TorqueVerdict, VisionVerdict};
 use crate::dump::file::{DumpError, DumpWriter, Encoding};
-use crate::dump::log_msgs::{
+use crate::fusion::{Cause, State};
+use crate::msgs::log_msgs::{
     Color, DecisionMsg, FingertipMsg, ImageAnnotationsMsg, PolygonMsg, StateMsg, TorqueVerdictMsg,
 };
-use crate::dump::ros2::{RosMessage, Time};
-use crate::fusion::{Cause, State};
+use crate::msgs::ros2::{RosMessage, Time};
 use crate::runtime::decisions::{command_name, Decision};
 use crate::time::Timestamp;
 

@@ -6,13 +6,13 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use crate::config::Config;
-use crate::dump::cdr::CdrDecode;
 use crate::dump::file::{DumpError, DumpMessage, DumpReader};
-use crate::dump::ros2::{
+use crate::fusion::FaultReason;
+use crate::msgs::cdr::CdrDecode;
+use crate::msgs::ros2::{
     CameraInfo, Image, JointState, RosMessage, StringMsg, MESSAGE_ENCODING, SCHEMA_ENCODING,
 };
-use crate::dump::trial::{TrialAnnotation, VisionRecord};
-use crate::fusion::FaultReason;
+use crate::msgs::trial::{TrialAnnotation, VisionRecord};
 use crate::runtime::lockstep::Lockstep;
 use crate::runtime::RunReport;
 use crate::sources::ingest::{CameraIngest, JointIngest};

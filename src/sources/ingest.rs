@@ -18,7 +18,7 @@
 
 use crate::camera::Intrinsics;
 use crate::domain::{TorqueSample, VisionVerdict, JOINTS};
-use crate::dump::ros2::{CameraInfo, Image, JointReading, JointState};
+use crate::msgs::ros2::{CameraInfo, Image, JointReading, JointState};
 use crate::sources::pairing::{FramePairing, Half, Pairing};
 use crate::sources::stamps::{StampDecimator, StampDecision};
 use crate::time::Timestamp;
@@ -220,7 +220,7 @@ fn refill(buf: &mut Vec<u8>, bytes: &[u8]) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dump::ros2::{Header, Time};
+    use crate::msgs::ros2::{Header, Time};
 
     fn joint_state(stamp_ns: i64, names: &[String; JOINTS]) -> JointState {
         JointState {

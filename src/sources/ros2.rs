@@ -2,7 +2,7 @@
 //! ros2_kortex and its vision driver) read over DDS inside the process,
 //! with no ROS installation, through RustDDS (the `ros2-client` crate's
 //! participant). Samples arrive as raw CDR and are decoded by the same
-//! message definitions the dumps use (`dump::ros2`), so live data and a
+//! message definitions the dumps use (`msgs::ros2`), so live data and a
 //! recording of it can never disagree on a field.
 //!
 //! Every subscription is best-effort: it matches reliable and best-effort
@@ -26,8 +26,8 @@ use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Q
 
 use crate::config::{Config, Discovery};
 use crate::domain::{TorqueSample, JOINTS};
-use crate::dump::ros2::{CameraInfo, Image, JointState, RosMessage};
-use crate::dump::trial::TrialAnnotation;
+use crate::msgs::ros2::{CameraInfo, Image, JointState, RosMessage};
+use crate::msgs::trial::TrialAnnotation;
 use crate::sources::ingest::{CameraIngest, JointIngest};
 use crate::sources::pairing::Half;
 use crate::sources::stamps::EpochMap;

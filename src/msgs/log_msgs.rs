@@ -3,8 +3,8 @@
 //! `handover_msgs/msg/{Decision, State, TorqueVerdict}` and Foxglove's
 //! `foxglove_msgs/msg/ImageAnnotations` (drawn over an image panel).
 
-use crate::dump::cdr::{CdrDecode, CdrEncode, CdrEncodeError, CdrError, CdrReader, CdrWriter};
-use crate::dump::ros2::{RosMessage, Time};
+use crate::msgs::cdr::{CdrDecode, CdrEncode, CdrEncodeError, CdrError, CdrReader, CdrWriter};
+use crate::msgs::ros2::{RosMessage, Time};
 
 macro_rules! sep {
     ($name:literal) => {

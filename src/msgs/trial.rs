@@ -54,7 +54,7 @@ impl TrialAnnotation {
 
     /// Decodes a trial topic's message: a std_msgs/String (CDR) holding the JSON.
     pub fn from_cdr(bytes: &[u8]) -> Result<Self, String> {
-        use crate::dump::ros2::{RosMessage, StringMsg};
+        use crate::msgs::ros2::{RosMessage, StringMsg};
         let s = StringMsg::decode(bytes).map_err(|e| format!("undecodable String: {e}"))?;
         Self::from_json(&s.data)
     }

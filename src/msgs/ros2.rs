@@ -590,7 +590,7 @@ impl RosMessage for CameraInfo {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dump::cdr::{encode_into_with, Endianness};
+    use crate::msgs::cdr::{encode_into_with, Endianness};
     use proptest::prelude::*;
 
     fn joint_state() -> JointState {
