@@ -399,6 +399,7 @@ pub struct ImageArgs {
     pub scene: bool,
     /// Leave the object out of every frame.
     pub without_object: bool,
+    /// Standard or domain-randomised walls and clutter.
     pub looks: crate::sim::render::scene::Looks,
 }
 

@@ -49,7 +49,14 @@ pub enum Expected {
 impl TrialAnnotation {
     /// Parses an annotation's JSON (unknown fields are refused).
     pub fn from_json(text: &str) -> Result<Self, String> {
-        serde_json::from_str(text).map_err(|e| format!("trial JSON: {e}"))
+        let a: TrialAnnotation = serde_json::from_str(text).map_err(|e| format!("trial JSON: {e}"))?;
+        // The measured quantities, where present, are physical ones.
+        for (name, v) in [("peak_force_n", a.peak_force_n), ("object_mass_kg", a.object_mass_kg)] {
+            if let Some(v) = v.filter(|v| !(v.is_finite() && *v >= 0.0)) {
+                return Err(format!("trial {}: {name} {v} is not a finite, non-negative number", a.trial));
+            }
+        }
+        Ok(a)
     }
 
     /// Decodes a trial topic's message: a std_msgs/String (CDR) holding the JSON.
@@ -164,6 +171,18 @@ mod tests {
         let mut bad = back;
         bad.end_ns = 0;
         assert!(bad.to_marker().is_err());
+    }
+
+    #[test]
+    fn a_negative_mass_or_force_is_refused_by_name() {
+        let base = r#"{"trial":4,"subject":"s","action":"hold","start_ns":0,"action_start_ns":5,"end_ns":9,"expected":"release""#;
+        let a = TrialAnnotation::from_json(&format!(r#"{base},"peak_force_n":1.5,"object_mass_kg":0.2}}"#))
+            .unwrap();
+        assert_eq!((a.peak_force_n, a.object_mass_kg), (Some(1.5), Some(0.2)));
+        let e = TrialAnnotation::from_json(&format!(r#"{base},"object_mass_kg":-0.2}}"#)).unwrap_err();
+        assert!(e.contains("trial 4: object_mass_kg -0.2"), "{e}");
+        let e = TrialAnnotation::from_json(&format!(r#"{base},"peak_force_n":-1}}"#)).unwrap_err();
+        assert!(e.contains("peak_force_n"), "{e}");
     }
 
     #[test]

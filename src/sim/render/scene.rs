@@ -446,7 +446,7 @@ pub enum HandLook {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
 pub enum Looks {
     /// Grey-ish walls (plain, stripes, gradient, tiles) and one light:
-    /// every set before issue 30's randomisation, and the shipped SSD's.
+    /// every set before issue 30's randomisation, most of the shipped SSD's.
     #[default]
     Standard,
     /// Domain randomisation (Tobin et al. 2017): half the walls in skin,
@@ -1021,8 +1021,9 @@ fn warm_tone(r: &mut SplitMix64) -> [f64; 3] {
     [tone[0] * warmth, tone[1], tone[2] / warmth].map(|c| (c * shade).clamp(0.0, 1.0))
 }
 
-/// Up to six solids behind the object (at least 0.25 m farther than its
-/// centre, so they never hide the hand or the object), half skin-toned.
+/// Up to six solids behind the object (centred 0.25-1.2 m farther than
+/// its centre, so that none comes in front of a fingertip or the object:
+/// the boxes stay the standard look's), half skin-toned.
 fn distractors(seed: u64, index: u64, object: V3) -> Vec<Primitive> {
     let mut r = SplitMix64::at(seed, STREAM_CLUTTER, index);
     let count = r.next_u64() % 7;
