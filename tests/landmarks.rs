@@ -443,9 +443,10 @@ fn without_an_object_box_from_the_ssd_there_is_no_object() {
     assert!(v.object_seen && !v.grasped, "{v:?}");
 }
 
-/// The shipped SSD learned the renderer's hands only (both looks, no
-/// photograph); on the real hand it finds some fingertips, not all (README:
-/// one finger, no thumb, no object). What it does find lies on the hand.
+/// The shipped SSD learned rendered hands only (both looks, both
+/// renderers, no photograph); on the real hand it finds some fingertips,
+/// not all (README: two finger tips, no thumb, no object). What it does
+/// find lies on the hand.
 #[test]
 fn the_ssd_on_the_real_hand_photograph_finds_tips_on_skin_only() {
     use handover::vision::{DetClass, VisionPipeline};
