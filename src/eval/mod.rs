@@ -106,6 +106,13 @@ pub struct Trial {
     pub object_mass_kg: Option<f64>,
 }
 
+impl Trial {
+    /// Whether the trial went as Table I asks in `mode`.
+    pub fn succeeded(&self, mode: FusionMode) -> bool {
+        self.results.iter().any(|(m, r)| *m == mode && r.success)
+    }
+}
+
 /// Everything `eval` found.
 #[derive(Clone, Debug)]
 pub struct Evaluation {
@@ -505,10 +512,7 @@ impl Evaluation {
                     .modes
                     .iter()
                     .map(|&m| {
-                        let ok = of
-                            .iter()
-                            .filter(|t| t.results.iter().any(|(mm, r)| *mm == m && r.success))
-                            .count();
+                        let ok = of.iter().filter(|t| t.succeeded(m)).count();
                         (mode_name(m), (ok, of.len() - ok))
                     })
                     .collect();
@@ -575,10 +579,7 @@ impl Evaluation {
                 let successes = self
                     .modes
                     .iter()
-                    .map(|&m| {
-                        let ok = of.iter().filter(|t| t.results.iter().any(|(mm, r)| *mm == m && r.success));
-                        (mode_name(m), ok.count())
-                    })
+                    .map(|&m| (mode_name(m), of.iter().filter(|t| t.succeeded(m)).count()))
                     .collect();
                 rows.push(BinRow { group: g.name, bin, trials: of.len(), successes });
             }

@@ -284,16 +284,15 @@ impl Session {
     /// The receiver's force on the object at `t_s` (base frame, N).
     pub fn receiver_force(&self, t_s: f64) -> Vector3<f64> {
         match self.trial_at(t_s) {
-            Some(tr) => {
-                let weight_n = self.setups[tr.setup].object.mass_kg * crate::arm::GRAVITY_MPS2;
-                tr.profile.force(
-                    t_s - tr.start_s - tr.timeline.action_start_s(),
-                    &self.frames[tr.setup],
-                    weight_n,
-                )
-            }
+            Some(tr) => self.force_in(tr, t_s - tr.start_s - tr.timeline.action_start_s()),
             None => Vector3::zeros(),
         }
+    }
+
+    /// The receiver's force in `tr`, `tau` seconds into its action (base frame, N).
+    fn force_in(&self, tr: &Trial, tau: f64) -> Vector3<f64> {
+        let weight_n = self.setups[tr.setup].object.mass_kg * crate::arm::GRAVITY_MPS2;
+        tr.profile.force(tau, &self.frames[tr.setup], weight_n)
     }
 
     /// The largest force the receiver puts on the object in `tr` (N, sampled
@@ -302,11 +301,8 @@ impl Session {
         if tr.action == ActionClass::NoAction {
             return None;
         }
-        let weight_n = self.setups[tr.setup].object.mass_kg * crate::arm::GRAVITY_MPS2;
         let steps = (tr.timeline.action_s / 0.005).ceil() as u32;
-        let peak = (0..=steps)
-            .map(|k| tr.profile.force(f64::from(k) * 0.005, &self.frames[tr.setup], weight_n).norm())
-            .fold(0.0, f64::max);
+        let peak = (0..=steps).map(|k| self.force_in(tr, f64::from(k) * 0.005).norm()).fold(0.0, f64::max);
         Some(peak)
     }
 
