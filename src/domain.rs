@@ -129,6 +129,10 @@ pub struct TorqueBaseline {
     /// Standard deviation of a verdict's receiver force along `away` and
     /// `up` (N) on the still arm; infinite where it is unknown.
     pub force_sd_n: [f32; 2],
+    /// The held object's weight (N) by the baseline's payload fit: a hold
+    /// is the receiver carrying a share of it. 0 (or not finite) where it
+    /// is unknown, and then only the absolute force floor applies.
+    pub object_weight_n: f32,
 }
 
 /// The torque classifier's conclusion about one window.

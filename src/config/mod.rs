@@ -443,6 +443,8 @@ pub struct LandmarksConfig {
 pub struct FusionConfig {
     pub release_threshold: f32,
     pub confirm_windows: u32,
+    /// The log-odds (nats) a run of receiving verdicts must add up to.
+    pub release_evidence: f32,
     pub confirm_frames: u32,
     pub sync_tolerance_ms: u64,
     pub torque_stale_ms: u64,
@@ -456,6 +458,10 @@ pub struct FusionConfig {
     /// A receiving force must also be this many standard deviations of the
     /// still arm's force noise.
     pub force_noise_factor: f32,
+    /// A hold's force floor as a share of the object's weight.
+    pub min_hold_share: f32,
+    /// A receiving force's least share of the receiver's recent peak.
+    pub sustain_share: f32,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -752,6 +758,7 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     let thr = f64::from(f.release_threshold);
     v.check("fusion.release_threshold", thr > 0.5 && thr <= 1.0, &format!("{thr} must be in (0.5, 1]"));
     v.range_u64("fusion.confirm_windows", u64::from(f.confirm_windows), 1, 40);
+    v.range_f64("fusion.release_evidence", f64::from(f.release_evidence), 0.0, 100.0);
     v.range_u64("fusion.confirm_frames", u64::from(f.confirm_frames), 1, 60);
     v.range_u64("fusion.sync_tolerance_ms", f.sync_tolerance_ms, 1, 1000);
     v.range_u64("fusion.torque_stale_ms", f.torque_stale_ms, 10, 2000);
@@ -779,6 +786,10 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     v.range_f64("fusion.min_receiver_force_n", f64::from(c.fusion.min_receiver_force_n), 0.0, 20.0);
     v.range_f64("fusion.push_veto_n", f64::from(c.fusion.push_veto_n), 0.1, 20.0);
     v.range_f64("fusion.force_noise_factor", f64::from(c.fusion.force_noise_factor), 0.0, 10.0);
+    v.range_f64("fusion.min_hold_share", f64::from(c.fusion.min_hold_share), 0.0, 1.0);
+    // 1 would refuse every force that is not a new peak.
+    let sustain = f64::from(c.fusion.sustain_share);
+    v.check("fusion.sustain_share", (0.0..1.0).contains(&sustain), &format!("{sustain} must be in [0, 1)"));
 
     let h = &c.hand;
     // SDH axis ranges: 0 knuckle rotation 0..90, the finger joints -90..90.
@@ -933,6 +944,7 @@ impl crate::fusion::FsmConfig {
             torque_hop_ns: t.period_ns() * u64::from(t.stride),
             release_threshold: f.release_threshold,
             confirm_windows: f.confirm_windows.max(1),
+            release_evidence: f.release_evidence,
             confirm_frames: f.confirm_frames.max(1),
             sync_tolerance_ns: ms(f.sync_tolerance_ms),
             torque_stale_ns: ms(f.torque_stale_ms),
@@ -944,6 +956,8 @@ impl crate::fusion::FsmConfig {
             min_receiver_force_n: f.min_receiver_force_n,
             push_veto_n: f.push_veto_n,
             force_noise_factor: f.force_noise_factor,
+            min_hold_share: f.min_hold_share,
+            sustain_share: f.sustain_share,
         }
     }
 

@@ -8,11 +8,16 @@
 //! The rule (fusion mode, the paper's method): release only when a fresh
 //! torque verdict says pull, pull-up or hold with probability at least
 //! `release_threshold`, a fresh vision verdict says grasped, the two were
-//! taken within `sync_tolerance` of each other, and that held for
-//! `confirm_windows` consecutive torque verdicts. With a model on the
-//! torque features (`torque::features`) a verdict also needs its window to
-//! lie on the current still baseline ([`Event::TorqueEvidence`]) and the
-//! receiver's force to agree with its class and not push. No evidence after
+//! taken within `sync_tolerance` of each other, and that held for at least
+//! `confirm_windows` consecutive torque verdicts whose evidence adds up to
+//! `release_evidence` (a sequential test: each verdict adds its class's
+//! log-odds, so a confident pull releases in a few verdicts and a doubtful
+//! one waits for more). With a model on the torque features
+//! (`torque::features`) a verdict also needs its window to lie on the
+//! current still baseline ([`Event::TorqueEvidence`]) and the receiver's
+//! force to agree with its class (a hold: the receiver carrying a share of
+//! the object's weight), not push, and be sustained rather than the falling
+//! edge of a transient such as a bump. No evidence after
 //! the trial's end counts ([`Event::TrialEnds`]). Any doubt -- stale,
 //! missing or malformed input, a model or bus error, torques the arm model
 //! cannot explain -- is a fault, and a fault holds.
@@ -26,7 +31,12 @@ use std::time::Duration;
 pub struct FsmConfig {
     pub mode: FusionMode,
     pub release_threshold: f32,
+    /// The fewest consecutive counting torque verdicts that may release ...
     pub confirm_windows: u32,
+    /// ... and the log-odds (nats) they must add up to: each adds
+    /// `ln(p / (1 - p))` of its class, at most [`MAX_VERDICT_NATS`]. 0 makes
+    /// the count alone decide.
+    pub release_evidence: f32,
     pub confirm_frames: u32,
     pub sync_tolerance_ns: u64,
     pub torque_stale_ns: u64,
@@ -52,7 +62,26 @@ pub struct FsmConfig {
     /// ... and stands out of the baseline's force noise by this many of its
     /// standard deviations ([`TorqueBaseline::force_sd_n`]).
     pub force_noise_factor: f32,
+    /// A hold's floor is the smaller of `min_receiver_force_n` and this
+    /// share of the object's weight ([`TorqueBaseline::object_weight_n`]),
+    /// so a receiver carrying a light object releases it. 0: the absolute
+    /// floor only.
+    pub min_hold_share: f32,
+    /// A receiving force counts only while it is at least this share of the
+    /// receiver's recent peak force (a peak that decays by `e` every
+    /// [`PEAK_DECAY_NS`]): a bump's falling edge is no pull. 0: off.
+    pub sustain_share: f32,
 }
+
+/// The most one verdict adds to a run's evidence: `ln(99)`, a probability
+/// of 0.99. A model's 0.9999 is no surer in fact than its 0.99, and one
+/// overconfident window must not carry a release alone.
+pub const MAX_VERDICT_NATS: f32 = 4.59512;
+
+/// The receiver's peak force decays by a factor `e` over this (0.5 s): a
+/// bump (50-150 ms) is still remembered on its falling edge, and a hold
+/// that follows it a second later is judged on its own.
+pub const PEAK_DECAY_NS: u64 = 500_000_000;
 
 // `FsmConfig::new` (from a configuration) lives in config/: the FSM does not
 // depend on the configuration's types (tests/layers.rs).
@@ -257,6 +286,11 @@ pub struct Fsm {
     torque: Option<TorqueVerdict>,
     vision: Option<VisionVerdict>,
     confirmations: u32,
+    /// The current run's summed log-odds (nats).
+    evidence: f32,
+    /// The receiver's recent peak force (N, decaying) and the verdict time
+    /// it was last updated at.
+    peak_force: Option<(f32, Timestamp)>,
     fault: Option<FaultReason>,
     fault_at: Timestamp,
     latched: bool,
@@ -283,6 +317,8 @@ impl Fsm {
             torque: None,
             vision: None,
             confirmations: 0,
+            evidence: 0.0,
+            peak_force: None,
             fault: None,
             fault_at: now,
             latched: false,
@@ -291,7 +327,7 @@ impl Fsm {
             torque_baseline: if cfg.torque_baseline {
                 None
             } else {
-                Some(TorqueBaseline { since: Timestamp::ZERO, force_sd_n: [0.0; 2] })
+                Some(TorqueBaseline { since: Timestamp::ZERO, force_sd_n: [0.0; 2], object_weight_n: 0.0 })
             },
             armed_until: None,
             transition: None,
@@ -314,6 +350,11 @@ impl Fsm {
     /// Consecutive confirming verdicts so far.
     pub fn confirmations(&self) -> u32 {
         self.confirmations
+    }
+
+    /// The log-odds (nats) the current run of confirming verdicts adds up to.
+    pub fn evidence(&self) -> f32 {
+        self.evidence
     }
 
     /// The state change made by the last `step`, if any.
@@ -357,8 +398,10 @@ impl Fsm {
         }
         let was = self.torque_baseline.is_some();
         self.torque_baseline = from;
+        // Forces before the new baseline were measured against another.
+        self.peak_force = None;
         if from.is_none() {
-            self.confirmations = 0;
+            self.reset_run();
         }
         if was != from.is_some() {
             // Not a state change: the decision log still says why torque
@@ -384,15 +427,26 @@ impl Fsm {
         });
         self.torque = Some(v);
         if !contiguous {
-            self.confirmations = 0;
+            self.reset_run();
+        }
+        // The peak is the one before this verdict: a falling edge is judged
+        // against what came before it.
+        let peak = self.decayed_peak(v.window_end);
+        let force = v.receiver_force_n.map(|[away, up]| away.hypot(up)).filter(|f| f.is_finite());
+        if let Some(f) = force {
+            self.peak_force = Some((peak.max(f), v.window_end));
         }
         if self.cfg.mode.uses_torque() && self.holds_for_release() {
-            if self.torque_confirms(&v, now) {
+            let sustained = self.cfg.sustain_share <= 0.0
+                || v.receiver_force_n.is_none()
+                || force.is_some_and(|f| f >= self.cfg.sustain_share * peak);
+            if sustained && self.torque_confirms(&v, now) {
                 self.confirmations += 1;
+                self.evidence += verdict_nats(v.probability(v.class));
             } else {
-                self.confirmations = 0;
+                self.reset_run();
             }
-            if self.confirmations >= self.cfg.confirm_windows {
+            if self.confirmations >= self.cfg.confirm_windows && self.evidence >= self.cfg.release_evidence {
                 return self.release(now);
             }
         }
@@ -422,13 +476,27 @@ impl Fsm {
             if v.grasped && v.frame_time > self.armed_at && in_trial && self.fresh_vision(now).is_some() {
                 self.confirmations += 1;
             } else {
-                self.confirmations = 0;
+                self.reset_run();
             }
             if self.confirmations >= self.cfg.confirm_frames {
                 return self.release(now);
             }
         }
         self.on_tick(now)
+    }
+
+    /// Ends the current run of confirming torque verdicts (or frames).
+    fn reset_run(&mut self) {
+        self.confirmations = 0;
+        self.evidence = 0.0;
+    }
+
+    /// The receiver's recent peak force as of `at` (0 when none is known).
+    fn decayed_peak(&self, at: Timestamp) -> f32 {
+        self.peak_force.map_or(0.0, |(peak, since)| {
+            let dt = at.saturating_since(since).as_nanos() as f64 / PEAK_DECAY_NS as f64;
+            peak * (-dt).exp() as f32
+        })
     }
 
     /// States in which release evidence accumulates.
@@ -480,16 +548,25 @@ impl Fsm {
         // along that axis (a heavy object far out scatters more). A noise
         // that is not finite is unknown and nothing stands out of it, whatever
         // the factor: 0 x inf is NaN, which `max` would drop.
-        let stands_out = |force: f32, sd: f32| {
-            sd.is_finite()
-                && force >= self.cfg.min_receiver_force_n
-                && force >= self.cfg.force_noise_factor * sd
+        let floor = self.cfg.min_receiver_force_n;
+        let stands_out = |force: f32, sd: f32, floor: f32| {
+            sd.is_finite() && force >= floor && force >= self.cfg.force_noise_factor * sd
+        };
+        // A hold carries load: a share of a light object's weight is a hold
+        // even below the absolute floor (never a larger bar than that floor).
+        let weight = baseline.object_weight_n;
+        let hold_floor = if self.cfg.min_hold_share > 0.0 && weight.is_finite() && weight > 0.0 {
+            floor.min(self.cfg.min_hold_share * weight)
+        } else {
+            floor
         };
         let [sd_away, sd_up] = baseline.force_sd_n;
         match v.class {
-            crate::domain::ActionClass::Pull => stands_out(away, sd_away),
-            crate::domain::ActionClass::Hold => stands_out(up, sd_up),
-            crate::domain::ActionClass::PullUp => stands_out(away, sd_away) || stands_out(up, sd_up),
+            crate::domain::ActionClass::Pull => stands_out(away, sd_away, floor),
+            crate::domain::ActionClass::Hold => stands_out(up, sd_up, hold_floor),
+            crate::domain::ActionClass::PullUp => {
+                stands_out(away, sd_away, floor) || stands_out(up, sd_up, floor)
+            }
             _ => false,
         }
     }
@@ -568,7 +645,7 @@ impl Fsm {
                 if now.saturating_since(since) >= ns(self.cfg.fault_recovery_ns) {
                     self.fault = None;
                     self.healthy_since = None;
-                    self.confirmations = 0;
+                    self.reset_run();
                     self.go(State::Presenting, Cause::Recovered, now);
                 }
                 None
@@ -594,7 +671,7 @@ impl Fsm {
     }
 
     fn enter_fault(&mut self, reason: FaultReason, now: Timestamp) {
-        self.confirmations = 0;
+        self.reset_run();
         self.healthy_since = None;
         self.latched |= reason.latches();
         self.fault = Some(reason);
@@ -630,6 +707,7 @@ impl Fsm {
     fn on_rearm(&mut self, now: Timestamp) -> Option<HandCommand> {
         if self.state != State::Releasing {
             self.armed_until = None;
+            self.peak_force = None;
         }
         if self.cfg.torque_baseline && self.state != State::Releasing {
             // The new object's baseline is not taken yet.
@@ -641,7 +719,7 @@ impl Fsm {
             // Still waiting for data: only the evidence boundary moves.
             State::Waiting => {
                 self.armed_at = now;
-                self.confirmations = 0;
+                self.reset_run();
                 None
             }
             State::Fault => {
@@ -652,7 +730,7 @@ impl Fsm {
                 None
             }
             _ => {
-                self.confirmations = 0;
+                self.reset_run();
                 self.armed_at = now;
                 let to = if self.staleness(now).is_none() { State::Presenting } else { State::Waiting };
                 self.go(to, Cause::Rearmed, now);
@@ -662,7 +740,7 @@ impl Fsm {
     }
 
     fn release(&mut self, now: Timestamp) -> Option<HandCommand> {
-        self.confirmations = 0;
+        self.reset_run();
         self.go(State::Releasing, Cause::ReleaseConfirmed, now);
         Some(HandCommand::Release)
     }
@@ -672,6 +750,13 @@ impl Fsm {
         self.state = to;
         self.entered = now;
     }
+}
+
+/// One verdict's evidence for its class: the log-odds of `p`, from 0 (an
+/// even chance) to [`MAX_VERDICT_NATS`].
+fn verdict_nats(p: f32) -> f32 {
+    let p = p.clamp(0.5, 1.0);
+    ((p / (1.0 - p)).ln()).min(MAX_VERDICT_NATS)
 }
 
 fn ns(v: u64) -> Duration {

@@ -9,6 +9,7 @@ fn cfg(mode: FusionMode) -> FsmConfig {
         mode,
         release_threshold: 0.8,
         confirm_windows: 3,
+        release_evidence: 0.0,
         confirm_frames: 3,
         sync_tolerance_ns: 100 * MS,
         torque_stale_ns: 100 * MS,
@@ -24,6 +25,8 @@ fn cfg(mode: FusionMode) -> FsmConfig {
         min_receiver_force_n: 0.7,
         push_veto_n: 1.0,
         force_noise_factor: 3.0,
+        min_hold_share: 0.0,
+        sustain_share: 0.0,
     }
 }
 
@@ -622,6 +625,11 @@ fn gen_config() -> impl Strategy<Value = FsmConfig> {
         prop_oneof![Just(0.0f32), Just(0.7f32)],
         1u32..5,
         1u32..5,
+        (
+            prop_oneof![Just(0.0f32), Just(4.0f32)],
+            prop_oneof![Just(0.0f32), Just(0.3f32)],
+            prop_oneof![Just(0.0f32), Just(0.5f32)],
+        ),
     )
         .prop_map(
             |(
@@ -631,12 +639,16 @@ fn gen_config() -> impl Strategy<Value = FsmConfig> {
                 min_receiver_force_n,
                 confirm_windows,
                 confirm_frames,
+                (release_evidence, min_hold_share, sustain_share),
             )| {
                 FsmConfig {
                     torque_baseline,
                     force_noise_factor,
                     min_receiver_force_n,
                     confirm_windows,
+                    release_evidence,
+                    min_hold_share,
+                    sustain_share,
                     confirm_frames,
                     ..cfg_with_window(
                         [FusionMode::Fusion, FusionMode::TorqueOnly, FusionMode::VisionOnly][mode],
@@ -688,6 +700,8 @@ fn to_event(g: &Gen, now_ms: u64) -> (u64, Event) {
             let b = baseline.map(|(back_ms, kind)| TorqueBaseline {
                 since: t((now_ms + dt_ms).saturating_sub(back_ms)),
                 force_sd_n: noise_of(kind),
+                // Unknown, a light object (a hold share below the floor), a heavy one.
+                object_weight_n: [0.0, 1.5, 15.0][(back_ms % 3) as usize],
             });
             (dt_ms, Event::TorqueEvidence(b))
         }
@@ -701,13 +715,17 @@ struct Checker {
     now: u64,
     rearmed_at: u64,
     trial_end: Option<u64>,
-    /// The trusted baseline (with `torque_baseline`): since when, and its noise.
-    baseline: Option<(u64, [f32; 2])>,
+    /// The trusted baseline (with `torque_baseline`).
+    baseline: Option<TorqueBaseline>,
+    /// The receiver's decaying peak force and when it was last updated (ns),
+    /// and the newest torque verdict the FSM took (ns).
+    peak: Option<(f32, u64)>,
+    last_torque_ns: Option<u64>,
     /// The newest vision verdict the FSM may use (a good frame, in order).
     vision: Option<VisionVerdict>,
-    /// Torque verdicts and (usable) vision verdicts, each with whether it
-    /// may count toward a release when it arrived.
-    torque: Vec<(u64, bool)>,
+    /// Torque verdicts (with their log-odds) and (usable) vision verdicts,
+    /// each with whether it may count toward a release when it arrived.
+    torque: Vec<(u64, bool, f32)>,
     frames: Vec<bool>,
     latched: bool,
     released_since_rearm: bool,
@@ -721,7 +739,13 @@ impl Checker {
             now: 0,
             rearmed_at: 0,
             trial_end: None,
-            baseline: (!c.torque_baseline).then_some((0, [0.0; 2])),
+            baseline: (!c.torque_baseline).then_some(TorqueBaseline {
+                since: t(0),
+                force_sd_n: [0.0; 2],
+                object_weight_n: 0.0,
+            }),
+            peak: None,
+            last_torque_ns: None,
             vision: None,
             torque: vec![],
             frames: vec![],
@@ -737,8 +761,10 @@ impl Checker {
 
     /// A receiving class's force, by the rule's words: present (on a
     /// features model), finite, no push, and along the class's axis at
-    /// least the floor and `force_noise_factor` known standard deviations.
-    fn force_ok(&self, v: &TorqueVerdict, noise: [f32; 2]) -> bool {
+    /// least the floor (a hold: the smaller of the floor and its share of a
+    /// known weight) and `force_noise_factor` known standard deviations.
+    fn force_ok(&self, v: &TorqueVerdict, b: &TorqueBaseline) -> bool {
+        let noise = b.force_sd_n;
         let Some([away, up]) = v.receiver_force_n else { return !self.c.torque_baseline };
         if away.is_nan()
             || up.is_nan()
@@ -748,13 +774,16 @@ impl Checker {
         {
             return false;
         }
-        let out = |f: f32, sd: f32| {
-            sd.is_finite() && f >= self.c.min_receiver_force_n && f >= self.c.force_noise_factor * sd
-        };
+        let floor = self.c.min_receiver_force_n;
+        let out =
+            |f: f32, sd: f32, floor: f32| sd.is_finite() && f >= floor && f >= self.c.force_noise_factor * sd;
+        let w = b.object_weight_n;
+        let hold_floor =
+            if self.c.min_hold_share > 0.0 && w > 0.0 { floor.min(self.c.min_hold_share * w) } else { floor };
         match v.class {
-            ActionClass::Pull => out(away, noise[0]),
-            ActionClass::Hold => out(up, noise[1]),
-            ActionClass::PullUp => out(away, noise[0]) || out(up, noise[1]),
+            ActionClass::Pull => out(away, noise[0], floor),
+            ActionClass::Hold => out(up, noise[1], hold_floor),
+            ActionClass::PullUp => out(away, noise[0], floor) || out(up, noise[1], floor),
             _ => false,
         }
     }
@@ -785,12 +814,45 @@ impl Checker {
                 let fresh = end <= self.now && self.now - end <= Self::ms(c.torque_stale_ns);
                 let after_rearm = end >= self.rearmed_at + window;
                 let in_trial = self.trial_end.is_none_or(|e| end <= e);
-                let on_baseline = self.baseline.filter(|(since, _)| end.saturating_sub(window) >= *since);
-                let force = on_baseline.is_some_and(|(_, noise)| self.force_ok(&v, noise));
+                let on_baseline =
+                    self.baseline.filter(|b| end.saturating_sub(window) >= Self::ms(b.since.as_nanos()));
+                let force = on_baseline.is_some_and(|b| self.force_ok(&v, &b));
                 let paired = c.mode != FusionMode::Fusion || self.grasped_vision(Some(end));
-                let counts =
-                    receiving && fresh && after_rearm && in_trial && on_baseline.is_some() && force && paired;
-                self.torque.push((end, counts));
+                // Sustained: at least `sustain_share` of the peak before it,
+                // which every verdict the FSM takes (in time, well formed)
+                // updates and which decays by e every PEAK_DECAY_NS.
+                let end_ns = v.window_end.as_nanos();
+                let peak = self.peak.map_or(0.0, |(p, at)| {
+                    p * (-(end_ns.saturating_sub(at) as f64 / PEAK_DECAY_NS as f64)).exp() as f32
+                });
+                let magnitude = v.receiver_force_n.map(|[a, u]| a.hypot(u)).filter(|f| f.is_finite());
+                let sustained = c.sustain_share <= 0.0
+                    || v.receiver_force_n.is_none()
+                    || magnitude.is_some_and(|f| f >= c.sustain_share * peak);
+                let taken = end <= self.now
+                    && self.last_torque_ns.is_none_or(|last| end_ns > last)
+                    && v.is_well_formed();
+                if taken {
+                    self.last_torque_ns = Some(end_ns);
+                    if let Some(f) = magnitude {
+                        self.peak = Some((peak.max(f), end_ns));
+                    }
+                }
+                let counts = receiving
+                    && fresh
+                    && after_rearm
+                    && in_trial
+                    && on_baseline.is_some()
+                    && force
+                    && paired
+                    && sustained;
+                let nats = if v.is_well_formed() {
+                    let p = v.probability(v.class);
+                    (p / (1.0 - p)).ln().min(4.59512)
+                } else {
+                    0.0
+                };
+                self.torque.push((end, counts, nats));
             }
             Event::Vision(v) => {
                 let f = Self::ms(v.frame_time.as_nanos());
@@ -811,12 +873,16 @@ impl Checker {
                 if c.torque_baseline {
                     self.baseline = None;
                 }
+                self.peak = None;
                 self.latched = false;
                 self.released_since_rearm = false;
             }
             Event::TrialEnds(end) => self.trial_end = Some(Self::ms(end.as_nanos())),
             Event::TorqueEvidence(b) if c.torque_baseline => {
-                self.baseline = b.map(|b| (Self::ms(b.since.as_nanos()), b.force_sd_n));
+                if b != self.baseline {
+                    self.peak = None;
+                }
+                self.baseline = b;
             }
             _ => {}
         }
@@ -851,19 +917,38 @@ impl Checker {
             prop_assert!(run.iter().all(|&ok| ok), "vision-only release at {} ms on {run:?}", self.now);
             return Ok(true);
         }
-        // Fusion and torque-only: `confirm_windows` consecutive receiving
-        // verdicts on a trusted baseline whose force agrees (and, in fusion,
-        // each paired with a fresh grasped frame).
+        // Fusion and torque-only: at least `confirm_windows` consecutive
+        // receiving verdicts on a trusted baseline whose force agrees and is
+        // sustained (and, in fusion, each paired with a fresh grasped frame),
+        // whose log-odds add up to `release_evidence`.
         prop_assert!(matches!(event, Event::Torque(_)), "release on {event:?}");
         let n = c.confirm_windows as usize;
         prop_assert!(self.torque.len() >= n);
         let run = &self.torque[self.torque.len() - n..];
-        for (k, &(end, counts)) in run.iter().enumerate() {
+        for (k, &(end, counts, _)) in run.iter().enumerate() {
             prop_assert!(counts, "verdict {k} of the run ending at {} ms may not count", self.now);
             if k > 0 {
                 prop_assert!(end - run[k - 1].0 <= Self::ms(c.torque_hop_ns * 3 / 2), "run not consecutive");
             }
         }
+        // The FSM's run is at most the whole trailing run of counting,
+        // consecutive verdicts: its evidence is at most theirs.
+        let mut nats = 0.0f32;
+        let mut next_end: Option<u64> = None;
+        for &(end, counts, ell) in self.torque.iter().rev() {
+            let consecutive = next_end.is_none_or(|next| next - end <= Self::ms(c.torque_hop_ns * 3 / 2));
+            if !counts || !consecutive {
+                break;
+            }
+            nats += ell;
+            next_end = Some(end);
+        }
+        prop_assert!(
+            nats >= c.release_evidence - 1e-4,
+            "released at {} ms on {nats} nats of {}",
+            self.now,
+            c.release_evidence
+        );
         Ok(true)
     }
 }
@@ -1056,7 +1141,7 @@ fn a_calibration_fault_holds_until_the_next_trial() {
 
 /// A baseline from `ms` on, its force noise small.
 fn quiet(ms: u64) -> TorqueBaseline {
-    TorqueBaseline { since: t(ms), force_sd_n: [0.1, 0.1] }
+    TorqueBaseline { since: t(ms), force_sd_n: [0.1, 0.1], object_weight_n: 0.0 }
 }
 
 fn with_force(class: ActionClass, p: f32, at_ms: u64, away: f32, up: f32) -> Event {
@@ -1104,7 +1189,10 @@ fn a_receiving_force_must_stand_out_of_the_baselines_noise() {
             commands: vec![],
             force: None,
         };
-        run.at(0, Event::TorqueEvidence(Some(TorqueBaseline { since: t(0), force_sd_n: sd })));
+        run.at(
+            0,
+            Event::TorqueEvidence(Some(TorqueBaseline { since: t(0), force_sd_n: sd, object_weight_n: 0.0 })),
+        );
         for ms in (1000..1400).step_by(25) {
             run.at(ms, with_force(class, 0.99, ms, away, up));
         }
@@ -1154,7 +1242,10 @@ fn unknown_noise_stands_nothing_out_whatever_the_factor() {
         let c =
             FsmConfig { torque_baseline: true, force_noise_factor: factor, ..cfg(FusionMode::TorqueOnly) };
         let mut run = Run { fsm: Fsm::new(c, t(0)), commands: vec![], force: Some([15.0, 15.0]) };
-        run.at(0, Event::TorqueEvidence(Some(TorqueBaseline { since: t(0), force_sd_n: sd })));
+        run.at(
+            0,
+            Event::TorqueEvidence(Some(TorqueBaseline { since: t(0), force_sd_n: sd, object_weight_n: 0.0 })),
+        );
         run.stream(0, 1000, ActionClass::PullUp, 0.99, true);
         !run.commands.is_empty()
     };
@@ -1184,4 +1275,112 @@ fn a_frame_after_the_trials_end_is_no_evidence() {
     assert!(released(None), "the run releases in an open trial");
     assert!(released(Some(400)));
     assert!(!released(Some(290)), "its last frame was taken after the end");
+}
+
+/// The first release time (ms) of torque-only verdicts of `class` at `p`,
+/// every 25 ms from 0 with the force `[away, up]`, on `c`, with a quiet
+/// baseline of the object weight `weight_n` when `c` rests on one. (The
+/// first verdict, at 0 ms, finds the FSM still waiting: counting starts at
+/// 25 ms.)
+fn first_release(c: FsmConfig, class: ActionClass, p: f32, force: [f32; 2], weight_n: f32) -> Option<u64> {
+    let mut run = Run { fsm: Fsm::new(c, t(0)), commands: vec![], force: None };
+    if c.torque_baseline {
+        run.at(0, Event::TorqueEvidence(Some(TorqueBaseline { object_weight_n: weight_n, ..quiet(0) })));
+    }
+    for ms in (0..1000).step_by(25) {
+        run.at(ms, with_force(class, p, ms, force[0], force[1]));
+    }
+    run.commands.first().map(|&(ms, _)| ms)
+}
+
+/// The sequential test: with `release_evidence` the count is a floor, and
+/// the verdicts' log-odds decide how many more it takes. A confident pull
+/// (0.99: 4.6 nats a verdict) releases at the count; a doubtful one (0.85:
+/// 1.73 nats) waits until its evidence adds up; 0 nats is the count alone.
+#[test]
+fn confident_verdicts_release_at_the_count_and_doubtful_ones_wait() {
+    let c = FsmConfig { confirm_windows: 2, release_evidence: 6.0, ..cfg(FusionMode::TorqueOnly) };
+    let pull = [5.0, 0.0];
+    assert_eq!(first_release(c, ActionClass::Pull, 0.99, pull, 0.0), Some(50), "2 x 4.6 nats");
+    // 1.73 nats a verdict: 4 verdicts (6.9) are the first to reach 6.
+    assert_eq!(first_release(c, ActionClass::Pull, 0.85, pull, 0.0), Some(100));
+    // Overconfidence is capped: 0.999999 counts as 0.99, and one verdict
+    // never releases where the count asks for two.
+    let one = FsmConfig { release_evidence: 4.0, ..c };
+    assert_eq!(first_release(one, ActionClass::Pull, 0.999_999, pull, 0.0), Some(50));
+    let capped = FsmConfig { confirm_windows: 1, release_evidence: 5.0, ..c };
+    assert_eq!(
+        first_release(capped, ActionClass::Pull, 0.999_999, pull, 0.0),
+        Some(50),
+        "two verdicts of 4.6"
+    );
+    // The count alone.
+    let count = FsmConfig { confirm_windows: 3, release_evidence: 0.0, ..c };
+    assert_eq!(first_release(count, ActionClass::Pull, 0.85, pull, 0.0), Some(75));
+    // A verdict that does not count starts the run again, evidence and all.
+    let mut run = Run { fsm: Fsm::new(c, t(0)), commands: vec![], force: None };
+    for (ms, p) in [(0, 0.85), (25, 0.85), (50, 0.85), (75, 0.6), (100, 0.85), (125, 0.85), (150, 0.85)] {
+        run.at(ms, with_force(ActionClass::Pull, p, ms, 5.0, 0.0));
+    }
+    assert!(run.commands.is_empty(), "2 x 1.73 nats, a break, 3 x 1.73: {:?}", run.fsm.evidence());
+    run.at(175, with_force(ActionClass::Pull, 0.85, 175, 5.0, 0.0));
+    assert_eq!(run.commands.first().map(|c| c.0), Some(175));
+}
+
+/// A hold is the receiver carrying the load: 0.5 N under a 0.15 kg object
+/// (1.47 N) is a third of its weight, below the 0.7 N floor. With
+/// `min_hold_share` 0.3 it releases; without, or under a heavy object, or
+/// below the share, or inside the noise, it holds. Pulls keep the floor.
+#[test]
+fn a_light_object_carried_is_a_hold() {
+    let c = FsmConfig { torque_baseline: true, min_hold_share: 0.3, ..cfg(FusionMode::TorqueOnly) };
+    let light = 0.15 * 9.80665;
+    assert!(first_release(c, ActionClass::Hold, 0.99, [0.0, 0.5], light).is_some());
+    assert!(first_release(c, ActionClass::Hold, 0.99, [0.0, 0.4], light).is_none(), "0.4 N < 0.3 x 1.47 N");
+    let off = FsmConfig { min_hold_share: 0.0, ..c };
+    assert!(first_release(off, ActionClass::Hold, 0.99, [0.0, 0.5], light).is_none(), "the floor alone");
+    assert!(first_release(c, ActionClass::Hold, 0.99, [0.0, 0.5], 15.0).is_none(), "a heavy object's share");
+    assert!(first_release(c, ActionClass::Hold, 0.99, [0.0, 0.5], 0.0).is_none(), "an unknown weight");
+    assert!(first_release(c, ActionClass::Hold, 0.99, [0.0, 0.8], 15.0).is_some(), "never above the floor");
+    assert!(first_release(c, ActionClass::Pull, 0.99, [0.5, 0.0], light).is_none(), "a pull keeps the floor");
+    // The noise check still holds: 0.5 N inside 3 x 0.2 N is no force.
+    let mut run = Run { fsm: Fsm::new(c, t(0)), commands: vec![], force: Some([0.0, 0.5]) };
+    let noisy = TorqueBaseline { since: t(0), force_sd_n: [0.2, 0.2], object_weight_n: light };
+    run.at(0, Event::TorqueEvidence(Some(noisy)));
+    run.stream(0, 1000, ActionClass::Hold, 0.99, true);
+    assert!(run.commands.is_empty());
+}
+
+/// A bump is a transient: its force rises and falls within a fraction of a
+/// second. With `sustain_share` 0.5 a receiving verdict whose force has
+/// fallen below half the recent peak does not count, so a classifier that
+/// reads the falling edge as a pull does not release; a pull that holds
+/// its force does, and a pull a while after a bump is judged on its own.
+#[test]
+fn a_bumps_falling_edge_is_no_pull() {
+    let c = FsmConfig { sustain_share: 0.5, ..cfg(FusionMode::TorqueOnly) };
+    let bump = [2.0, 8.0, 20.0, 9.0, 6.0, 4.0, 3.0, 2.5, 2.0];
+    let run_with = |c: FsmConfig, forces: &[f32]| {
+        let mut run = Run { fsm: Fsm::new(c, t(0)), commands: vec![], force: None };
+        for (k, &f) in forces.iter().enumerate() {
+            let ms = 25 * k as u64;
+            // The rising edge is called a bump; the falling edge a pull.
+            let class = if k <= 2 { ActionClass::Bump } else { ActionClass::Pull };
+            run.at(ms, with_force(class, 0.99, ms, f, 0.0));
+        }
+        run.commands.first().map(|&(ms, _)| ms)
+    };
+    assert_eq!(run_with(c, &bump), None, "the falling edge never counts");
+    assert!(
+        run_with(FsmConfig { sustain_share: 0.0, ..c }, &bump).is_some(),
+        "off: the edge reads as a pull"
+    );
+    // A steady pull releases at the count, as without the rule.
+    assert_eq!(first_release(c, ActionClass::Pull, 0.99, [5.0, 0.0], 0.0), Some(75));
+    // 1.5 s after a 20 N bump the peak has decayed to 1 N: a 3 N pull counts.
+    let mut later = bump.to_vec();
+    later.extend(std::iter::repeat_n(0.0, 51));
+    later.extend([3.0; 4]);
+    let released = run_with(c, &later);
+    assert_eq!(released, Some(25 * (bump.len() as u64 + 51 + 2)), "{later:?}");
 }

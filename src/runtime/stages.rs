@@ -162,7 +162,14 @@ fn evidence_change(e: Evidence, at: Timestamp) -> (Option<Event>, Option<FaultRe
                     f32::INFINITY
                 }
             });
-            (Some(Event::TorqueEvidence(Some(TorqueBaseline { since, force_sd_n: sd }))), None)
+            // g as the arm model uses it (src/arm.rs); a negative fit (within
+            // the calibration's tolerance of nothing) is no object.
+            let weight = (fit.payload_kg.max(0.0) * crate::arm::GRAVITY_MPS2) as f32;
+            let object_weight_n = if weight.is_finite() { weight } else { 0.0 };
+            (
+                Some(Event::TorqueEvidence(Some(TorqueBaseline { since, force_sd_n: sd, object_weight_n }))),
+                None,
+            )
         }
         Evidence::Settling => {
             tracing::debug!("torque baseline: settling on a still arm from {at}");
