@@ -277,6 +277,12 @@ pub enum SimCommand {
         /// Short for --world shifted: an evaluation outside every training range.
         #[arg(long, conflicts_with = "world")]
         shifted: bool,
+        /// The torque sensor model: standard (the assumed Gen3 sensor every
+        /// model was trained on) or filtered (a second model for evaluations
+        /// under shift: gain errors, a 40 ms filter read 15 ms late, 0.05 N·m
+        /// resolution; src/sim/world.rs).
+        #[arg(long, value_enum, default_value = "standard")]
+        torque_sensor: crate::sim::world::TorqueSensor,
         /// The receivers' hands in the rendered frames (with --frames).
         #[arg(long, value_enum, default_value = "capsules")]
         hands: HandLook,
@@ -594,6 +600,7 @@ pub fn dispatch(command: Command) -> Result<(), AppError> {
             trials,
             world,
             shifted,
+            torque_sensor,
             hands,
             depth_sensor,
             scene,
@@ -601,7 +608,7 @@ pub fn dispatch(command: Command) -> Result<(), AppError> {
         }) => {
             let world = if shifted { SimWorld::Shifted } else { world };
             let camera = super::SessionCamera { frames, hands, depth_sensor, scene, frames_from };
-            super::sim_session(config, subjects, repeats, seed, out, trials, world, camera)
+            super::sim_session(config, subjects, repeats, seed, out, trials, (world, torque_sensor), camera)
         }
         Command::Sim(SimCommand::Images {
             subjects,

@@ -274,7 +274,7 @@ pub fn sim_session(
     seed: u64,
     out: PathBuf,
     trials: Option<u32>,
-    world_name: config::SimWorld,
+    (world_name, torque_sensor): (config::SimWorld, crate::sim::world::TorqueSensor),
     cam: SessionCamera,
 ) -> Result<(), AppError> {
     let SessionCamera { hands, depth_sensor, .. } = cam;
@@ -290,7 +290,8 @@ pub fn sim_session(
         crate::sim::world::World::configured(world_name, None, c.object.mass_kg),
         seed,
     )
-    .map_err(crate::sim::SimError::from)?;
+    .map_err(crate::sim::SimError::from)?
+    .with_torque_sensor(torque_sensor);
     if let Some(n) = trials {
         session.trials.truncate(n as usize);
     }

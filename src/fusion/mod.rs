@@ -62,10 +62,11 @@ pub struct FsmConfig {
     /// ... and stands out of the baseline's force noise by this many of its
     /// standard deviations ([`TorqueBaseline::force_sd_n`]).
     pub force_noise_factor: f32,
-    /// A hold's floor is the smaller of `min_receiver_force_n` and this
-    /// share of the object's weight ([`TorqueBaseline::object_weight_n`]),
-    /// so a receiver carrying a light object releases it. 0: the absolute
-    /// floor only.
+    /// A hold's floor is this share of the object's weight
+    /// ([`TorqueBaseline::object_weight_n`]) where that is known, in place
+    /// of `min_receiver_force_n`: a receiver carrying a light object
+    /// releases it, and a heavy object's force noise is no hold. 0: the
+    /// absolute floor only.
     pub min_hold_share: f32,
     /// A receiving force counts only while it is at least this share of the
     /// receiver's recent peak force (a peak that decays by `e` every
@@ -552,11 +553,12 @@ impl Fsm {
         let stands_out = |force: f32, sd: f32, floor: f32| {
             sd.is_finite() && force >= floor && force >= self.cfg.force_noise_factor * sd
         };
-        // A hold carries load: a share of a light object's weight is a hold
-        // even below the absolute floor (never a larger bar than that floor).
+        // A hold carries load: its bar is a share of the object's weight
+        // where that is known, so that a light object carried is released
+        // and a heavy one's noise is no hold; the absolute floor otherwise.
         let weight = baseline.object_weight_n;
         let hold_floor = if self.cfg.min_hold_share > 0.0 && weight.is_finite() && weight > 0.0 {
-            floor.min(self.cfg.min_hold_share * weight)
+            self.cfg.min_hold_share * weight
         } else {
             floor
         };

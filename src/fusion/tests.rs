@@ -779,7 +779,7 @@ impl Checker {
             |f: f32, sd: f32, floor: f32| sd.is_finite() && f >= floor && f >= self.c.force_noise_factor * sd;
         let w = b.object_weight_n;
         let hold_floor =
-            if self.c.min_hold_share > 0.0 && w > 0.0 { floor.min(self.c.min_hold_share * w) } else { floor };
+            if self.c.min_hold_share > 0.0 && w > 0.0 { self.c.min_hold_share * w } else { floor };
         match v.class {
             ActionClass::Pull => out(away, noise[0], floor),
             ActionClass::Hold => out(up, noise[1], hold_floor),
@@ -1329,8 +1329,9 @@ fn confident_verdicts_release_at_the_count_and_doubtful_ones_wait() {
 
 /// A hold is the receiver carrying the load: 0.5 N under a 0.15 kg object
 /// (1.47 N) is a third of its weight, below the 0.7 N floor. With
-/// `min_hold_share` 0.3 it releases; without, or under a heavy object, or
-/// below the share, or inside the noise, it holds. Pulls keep the floor.
+/// `min_hold_share` 0.3 it releases; without, or below the share, or
+/// inside the noise, it holds. Under a heavy object the share is the higher
+/// bar: 0.8 N under 15 N is no hold. Pulls keep the floor.
 #[test]
 fn a_light_object_carried_is_a_hold() {
     let c = FsmConfig { torque_baseline: true, min_hold_share: 0.3, ..cfg(FusionMode::TorqueOnly) };
@@ -1339,9 +1340,10 @@ fn a_light_object_carried_is_a_hold() {
     assert!(first_release(c, ActionClass::Hold, 0.99, [0.0, 0.4], light).is_none(), "0.4 N < 0.3 x 1.47 N");
     let off = FsmConfig { min_hold_share: 0.0, ..c };
     assert!(first_release(off, ActionClass::Hold, 0.99, [0.0, 0.5], light).is_none(), "the floor alone");
-    assert!(first_release(c, ActionClass::Hold, 0.99, [0.0, 0.5], 15.0).is_none(), "a heavy object's share");
     assert!(first_release(c, ActionClass::Hold, 0.99, [0.0, 0.5], 0.0).is_none(), "an unknown weight");
-    assert!(first_release(c, ActionClass::Hold, 0.99, [0.0, 0.8], 15.0).is_some(), "never above the floor");
+    assert!(first_release(c, ActionClass::Hold, 0.99, [0.0, 0.8], 0.0).is_some(), "... has the floor");
+    assert!(first_release(c, ActionClass::Hold, 0.99, [0.0, 0.8], 15.0).is_none(), "0.8 N of 15 N");
+    assert!(first_release(c, ActionClass::Hold, 0.99, [0.0, 4.6], 15.0).is_some(), "4.6 N of 15 N");
     assert!(first_release(c, ActionClass::Pull, 0.99, [0.5, 0.0], light).is_none(), "a pull keeps the floor");
     // The noise check still holds: 0.5 N inside 3 x 0.2 N is no force.
     let mut run = Run { fsm: Fsm::new(c, t(0)), commands: vec![], force: Some([0.0, 0.5]) };

@@ -26,7 +26,7 @@ use crate::arm::{ArmError, Gen3, Payload};
 use crate::domain::{ActionClass, JOINTS};
 use crate::rng::SplitMix64;
 use crate::sim::receiver::{ActionProfile, Subject, TaskFrame};
-use crate::sim::world::{Setup, World};
+use crate::sim::world::{Setup, TorqueSensor, World};
 
 pub use crate::sim::world::HOME_DEG;
 
@@ -51,8 +51,8 @@ pub const CHANGEOVER: Changeover =
 pub const MEASURED_SIGN: f64 = -1.0;
 
 // The sensor model and the object's place are the world's (sim/world.rs).
+pub use super::world::RESOLUTION_NM;
 pub use crate::sim::world::{BIAS_MAX_NM, NOISE_NM, OBJECT_IN_EE};
-pub const RESOLUTION_NM: f64 = 0.01;
 
 /// Phase lengths of a trial (s).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -125,6 +125,9 @@ impl Trial {
         }
     }
 }
+
+/// Instants the filtered sensor averages ([`TorqueSensor::Filtered`]).
+const FILTER_TAPS: usize = 8;
 
 /// A session: the arm, the set-ups, the trials.
 pub struct Session {
@@ -316,13 +319,37 @@ impl Session {
         Ok(std::array::from_fn(|j| MEASURED_SIGN * (gravity[j] + wrench[j])))
     }
 
+    /// Every set-up's sensor reports through `model` (the second model for
+    /// evaluations under shift; [`TorqueSensor::Standard`] changes nothing).
+    pub fn with_torque_sensor(mut self, model: TorqueSensor) -> Self {
+        for (k, setup) in self.setups.iter_mut().enumerate() {
+            setup.sensor = model.apply(setup.sensor, self.seed, k as u64);
+        }
+        self
+    }
+
     /// Sample `index` of the torque stream at `t_s`: the set-up's sensor
-    /// model (bias, noise, heavy tails, drift, an aliased structural mode),
-    /// then the resolution.
+    /// model (its gain and filter, bias, noise, heavy tails, drift, an
+    /// aliased structural mode), then the resolution.
     pub fn measured_torques(&self, t_s: f64, index: u64) -> Result<[f64; JOINTS], ArmError> {
         let sensor = &self.setup_at(t_s).sensor;
         let t_s = t_s + sensor.phase_s;
-        let clean = self.true_torques(t_s)?;
+        let clean: [f64; JOINTS] = if sensor.average_s > 0.0 {
+            // The mean of FILTER_TAPS instants over `average_s`, the newest
+            // `delay_s` before the sample.
+            let mut sum = [0.0; JOINTS];
+            for k in 0..FILTER_TAPS {
+                let at = t_s - sensor.delay_s - sensor.average_s * k as f64 / FILTER_TAPS as f64;
+                let tk = self.true_torques(at.max(0.0))?;
+                for j in 0..JOINTS {
+                    sum[j] += tk[j] / FILTER_TAPS as f64;
+                }
+            }
+            std::array::from_fn(|j| sensor.gain[j] * sum[j])
+        } else {
+            let clean = self.true_torques(t_s)?;
+            std::array::from_fn(|j| sensor.gain[j] * clean[j])
+        };
         let mut r = SplitMix64::at(self.seed, 0x7042, index);
         // A stream of its own, so the default sensor's draws stay as they were.
         let mut extra = SplitMix64::at(self.seed, 0x7A11, index);
@@ -335,7 +362,7 @@ impl Session {
             }
             v += sensor.drift_nm[j] * (tau * t_s / sensor.drift_period_s + j as f64).sin();
             v += sensor.resonance_nm[j] * (tau * sensor.resonance_hz * t_s + 0.7 * j as f64).sin();
-            (v / RESOLUTION_NM).round() * RESOLUTION_NM
+            (v / sensor.resolution_nm).round() * sensor.resolution_nm
         }))
     }
 }
@@ -400,6 +427,45 @@ mod tests {
         for v in a {
             assert!(((v / RESOLUTION_NM) - (v / RESOLUTION_NM).round()).abs() < 1e-6);
         }
+    }
+
+    /// The second torque sensor: its readings lag a pull's onset (filtered
+    /// and late), sit on its coarser grid, and differ from the standard
+    /// sensor's by its gains; the standard model changes nothing.
+    #[test]
+    fn the_filtered_sensor_lags_is_coarser_and_has_its_own_gains() {
+        let standard = session();
+        let same = session().with_torque_sensor(TorqueSensor::Standard);
+        assert_eq!(standard.measured_torques(1.9, 3).unwrap(), same.measured_torques(1.9, 3).unwrap());
+        let filtered = session().with_torque_sensor(TorqueSensor::Filtered);
+        for setup in &filtered.setups {
+            assert!(setup.sensor.gain.iter().all(|g| (0.96..=1.04).contains(g)), "{:?}", setup.sensor.gain);
+            assert!(setup.sensor.gain.iter().any(|&g| g != 1.0));
+        }
+        for v in filtered.measured_torques(0.7, 5).unwrap() {
+            assert!(((v / 0.05) - (v / 0.05).round()).abs() < 1e-6, "{v} on the 0.05 N·m grid");
+        }
+        // A pull's trial, on sensors without noise or bias: 60 ms into the
+        // action the standard sensor's reading has moved, the filtered one's
+        // (15 ms late, 40 ms averaged) far less.
+        let quiet = |s: Session| {
+            let mut s = s;
+            for setup in &mut s.setups {
+                setup.sensor.noise_nm = [0.0; JOINTS];
+                setup.sensor.bias_nm = [0.0; JOINTS];
+            }
+            s
+        };
+        let (standard, filtered) = (quiet(standard), quiet(filtered));
+        let tr = standard.trials.iter().find(|t| t.action == ActionClass::Pull).unwrap();
+        let start = tr.start_s + tr.timeline.action_start_s();
+        let moved = |s: &Session| {
+            let (a, b) =
+                (s.measured_torques(start - 0.1, 1).unwrap(), s.measured_torques(start + 0.06, 2).unwrap());
+            (0..JOINTS).map(|j| (b[j] - a[j]).abs()).fold(0.0, f64::max)
+        };
+        let (f, t) = (moved(&filtered), moved(&standard));
+        assert!(t > 0.3 && f < 0.6 * t, "filtered {f} vs standard {t} N·m");
     }
 
     #[test]

@@ -21,6 +21,7 @@ use crate::domain::JOINTS;
 use crate::rng::SplitMix64;
 
 /// Assumed sensor model (not published by Kinova).
+pub const RESOLUTION_NM: f64 = 0.01;
 pub const NOISE_NM: [f64; JOINTS] = [0.06, 0.06, 0.06, 0.06, 0.03, 0.03, 0.03];
 pub const BIAS_MAX_NM: f64 = 0.2;
 
@@ -53,6 +54,48 @@ pub struct SensorModel {
     pub phase_s: f64,
     /// Joint-angle noise (rad).
     pub position_noise_rad: f64,
+    /// The signal chain's own shape ([`TorqueSensor`]): a per-joint gain
+    /// error, an averaging filter and its delay (s), the resolution (N·m).
+    pub gain: [f64; JOINTS],
+    pub average_s: f64,
+    pub delay_s: f64,
+    pub resolution_nm: f64,
+}
+
+/// Which torque sensor model a session's set-ups report through.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum TorqueSensor {
+    /// The assumed Gen3 sensor of every world: the torque at the sample's
+    /// instant, 0.01 N·m resolution, with the world's noise, bias, drift and
+    /// mode. Every model was trained on it.
+    #[default]
+    Standard,
+    /// A second model, for evaluations under shift, unlike the first in
+    /// its chain: each joint's gain off by up to 4 % (a strain gauge's
+    /// calibration), the torque averaged over 40 ms and read 15 ms late (a
+    /// filtering drive), 0.05 N·m resolution; the world's noise, bias,
+    /// drift and mode on top.
+    Filtered,
+}
+
+impl TorqueSensor {
+    /// `sensor` as this model reports; `key` seeds the gains (one draw per
+    /// set-up).
+    pub fn apply(self, sensor: SensorModel, seed: u64, key: u64) -> SensorModel {
+        match self {
+            TorqueSensor::Standard => sensor,
+            TorqueSensor::Filtered => {
+                let mut r = SplitMix64::at(seed, 0x6A17, key);
+                SensorModel {
+                    gain: std::array::from_fn(|_| r.range(0.96, 1.04)),
+                    average_s: 0.040,
+                    delay_s: 0.015,
+                    resolution_nm: 0.05,
+                    ..sensor
+                }
+            }
+        }
+    }
 }
 
 impl SensorModel {
@@ -70,6 +113,10 @@ impl SensorModel {
             resonance_nm: [0.0; JOINTS],
             phase_s: 0.0,
             position_noise_rad: 2e-5,
+            gain: [1.0; JOINTS],
+            average_s: 0.0,
+            delay_s: 0.0,
+            resolution_nm: RESOLUTION_NM,
         }
     }
 }
@@ -244,6 +291,10 @@ impl World {
             resonance_nm: std::array::from_fn(|_| r.range(g.resonance_nm.0, g.resonance_nm.1)),
             phase_s: r.range(0.0, 0.025),
             position_noise_rad: 2e-5,
+            gain: [1.0; JOINTS],
+            average_s: 0.0,
+            delay_s: 0.0,
+            resolution_nm: RESOLUTION_NM,
         };
         let force_scale = r.range(g.force_scale.0, g.force_scale.1);
         // Poses: draw object placements until one is reachable within the

@@ -342,6 +342,9 @@ struct Baseline {
 pub struct StillRun {
     q0: [f64; DOF],
     n: u32,
+    /// The first `skip` samples count toward the run's length and its
+    /// stillness but not its torques (see [`StillRun::settling`]).
+    skip: u32,
     sum_tau: [f64; DOF],
     sum_tau2: [f64; DOF],
     /// Offsets from `q0`, each wrapped.
@@ -362,7 +365,15 @@ pub struct StillMean {
 impl StillRun {
     /// A run that starts at pose `q0` (no samples yet).
     pub fn new(q0: [f64; DOF]) -> Self {
-        StillRun { q0, n: 0, sum_tau: [0.0; DOF], sum_tau2: [0.0; DOF], sum_q: [0.0; DOF] }
+        StillRun::settling(q0, 0)
+    }
+
+    /// A run whose first `skip` samples give the torques time to settle: a
+    /// sensor that filters lags its encoder, so an object loaded as the arm
+    /// comes still (or as it is presented) is still arriving in the first
+    /// torques of a still pose.
+    pub fn settling(q0: [f64; DOF], skip: u32) -> Self {
+        StillRun { q0, n: 0, skip, sum_tau: [0.0; DOF], sum_tau2: [0.0; DOF], sum_q: [0.0; DOF] }
     }
 
     /// Whether pose `q` is still within `tol` of the run's first pose.
@@ -372,6 +383,9 @@ impl StillRun {
 
     pub fn add(&mut self, q: &[f64; DOF], torques_nm: &[f64; DOF]) {
         self.n += 1;
+        if self.n <= self.skip {
+            return;
+        }
         for j in 0..DOF {
             let t = torques_nm[j];
             self.sum_tau[j] += t;
@@ -388,8 +402,9 @@ impl StillRun {
         self.n == 0
     }
 
+    /// The mean of the samples after the skipped ones.
     pub fn mean(&self) -> StillMean {
-        let n = f64::from(self.n.max(1));
+        let n = f64::from(self.n.saturating_sub(self.skip).max(1));
         let tau = self.sum_tau.map(|v| v / n);
         StillMean {
             q: std::array::from_fn(|j| wrap_pi(self.q0[j] + self.sum_q[j] / n)),
@@ -398,6 +413,13 @@ impl StillRun {
         }
     }
 }
+
+/// A baseline's first quarter (100 ms of the default 0.4 s) is the torques'
+/// settling: stillness only, no torque statistics. The second torque sensor
+/// model (`sim session --torque-sensor filtered`, reading 15-55 ms late)
+/// put an object's loading into the first samples of a still pose, biasing
+/// the baseline's forces and inflating their noise tenfold.
+const SETTLE_DIVISOR: u32 = 4;
 
 /// The per-sample feature computation and its trust state.
 #[derive(Clone, Debug)]
@@ -487,13 +509,13 @@ impl FeatureStage {
             Some(_) => {
                 // Still moving: start the still run again from here.
                 changed = self.set(Evidence::Moving);
-                self.settle.insert(StillRun::new(q))
+                self.settle.insert(StillRun::settling(q, self.cfg.baseline_samples / SETTLE_DIVISOR))
             }
             None => {
                 if !matches!(self.evidence, Evidence::Moving) {
                     changed = self.set(Evidence::Settling);
                 }
-                self.settle.insert(StillRun::new(q))
+                self.settle.insert(StillRun::settling(q, self.cfg.baseline_samples / SETTLE_DIVISOR))
             }
         };
         settle.add(&q, &sample.torques_nm);
