@@ -356,6 +356,20 @@ fn parse_trial_end(line: &str) -> Option<(u32, bool)> {
 mod tests {
     use super::*;
 
+    /// The invalid-configuration row's edit lands whatever the shipped value.
+    #[test]
+    fn with_value_sets_the_first_line_of_the_key() {
+        let text = "a = 1\nrelease_threshold = 0.55\nrelease_threshold = 0.9\n";
+        assert_eq!(
+            with_value(text, "release_threshold", "0.3"),
+            "a = 1\nrelease_threshold = 0.3\nrelease_threshold = 0.9\n"
+        );
+        let shipped = with_value(crate::config::DEFAULT_CONFIG_TOML, "release_threshold", "0.3");
+        assert!(
+            crate::config::parse(&shipped, "x.toml").is_err_and(|e| e.key() == "fusion.release_threshold")
+        );
+    }
+
     #[test]
     fn trial_events_parse() {
         use crate::domain::TrialMarker;
@@ -640,7 +654,9 @@ pub fn matrix(
         },
         StartUpCase {
             name: "invalid configuration (release_threshold = 0.3)",
-            text: base.replacen("release_threshold = 0.8", "release_threshold = 0.3", 1),
+            // Whatever the shipped value: a row that replaced nothing would
+            // run a valid configuration.
+            text: with_value(&base, "release_threshold", "0.3"),
             code: 3,
             needle: "fusion.release_threshold",
         },
@@ -1141,6 +1157,22 @@ fn kortex_row(runner: &MatrixRunner, rig: &KortexRig, case: &KortexCase) -> Resu
         pass,
         skipped: None,
     })
+}
+
+/// `text` with the first `key = ...` line's value set to `value`.
+fn with_value(text: &str, key: &str, value: &str) -> String {
+    let prefix = format!("{key} = ");
+    let mut done = false;
+    let mut out: Vec<String> = Vec::new();
+    for line in text.lines() {
+        if !done && line.starts_with(&prefix) {
+            out.push(format!("{prefix}{value}"));
+            done = true;
+        } else {
+            out.push(line.to_string());
+        }
+    }
+    out.join("\n") + "\n"
 }
 
 /// `torque-calibration`: the arm serves its torques with the other sign

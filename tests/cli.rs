@@ -48,7 +48,7 @@ fn check_config_accepts_the_default_and_prints_it() {
     assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
     let stdout = text(&out.stdout);
     assert!(stdout.contains("config.toml: valid"), "{stdout}");
-    assert!(stdout.contains("release_threshold = 0.8"), "{stdout}");
+    assert!(stdout.contains("release_threshold = 0.55"), "{stdout}");
     let out = handover(&["check-config"]);
     assert_eq!(out.status.code(), Some(0));
 }
@@ -365,6 +365,49 @@ fn sim_windows_writes_labelled_training_windows() {
     assert_eq!(labels.lines().filter(|l| l.contains(",paper,")).count(), 60, "one per trial");
     let npy = std::fs::metadata(dir.path().join("windows.npy")).unwrap().len();
     assert!(npy > (windows * 7 * 40 * 4) as u64, "{npy} bytes");
+}
+
+/// The second torque sensor model (gain errors, a lagging filter, a coarser
+/// grid) makes another dump of the same session, and the controller still
+/// releases no trial that asks for a hold and misses at most a few that ask
+/// for a release (ground-truth grasp verdicts: the torque branch decides).
+#[test]
+fn the_second_torque_sensor_changes_the_torques_and_the_rule_holds_on_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = |name: &str, extra: &[&str]| {
+        let dump = dir.path().join(name);
+        let mut args = vec!["sim", "session", "--subjects", "collection", "--out", dump.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        let out = handover(&args);
+        assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+        dump
+    };
+    let standard = session("standard.mcap", &[]);
+    let filtered = session("filtered.mcap", &["--torque-sensor", "filtered"]);
+    assert_ne!(std::fs::read(&standard).unwrap(), std::fs::read(&filtered).unwrap());
+    let truth = variant(&dir, "verdicts = \"detector\"", "verdicts = \"ground-truth\"");
+    let text_of = |p: &Path| std::fs::read_to_string(p).unwrap();
+    // Model paths resolve against the configuration's folder: point them home.
+    let config = text_of(&truth).replace("\"models/", &format!("\"{}/models/", root().display()));
+    std::fs::write(&truth, config).unwrap();
+    let out_dir = dir.path().join("eval");
+    let out = handover(&[
+        "eval",
+        filtered.to_str().unwrap(),
+        "--config",
+        truth.to_str().unwrap(),
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let summary: serde_json::Value = serde_json::from_str(&text_of(&out_dir.join("summary.json"))).unwrap();
+    for mode in ["fusion", "torque-only"] {
+        let trials = summary["per_trial"].as_array().unwrap();
+        let unsafe_n = trials.iter().filter(|t| t["modes"][mode]["unsafe_release"] == true).count();
+        let ok = trials.iter().filter(|t| t["modes"][mode]["success"] == true).count();
+        assert_eq!(unsafe_n, 0, "{mode}");
+        assert!(ok >= 57, "{mode}: {ok} of {}", trials.len());
+    }
 }
 
 #[test]

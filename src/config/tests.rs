@@ -24,7 +24,7 @@ fn embedded_default_is_valid() {
 
 #[test]
 fn misspelt_key_names_file_key_and_line() {
-    let text = replace_once(DEFAULT_CONFIG_TOML, "confirm_windows = 3", "confirm_window = 3");
+    let text = replace_once(DEFAULT_CONFIG_TOML, "confirm_windows = 2", "confirm_window = 2");
     let err = invalid(&text);
     let ConfigError::Invalid { file, key, line, message, .. } = &err else {
         panic!("unexpected {err:?}");
@@ -32,14 +32,14 @@ fn misspelt_key_names_file_key_and_line() {
     assert_eq!(file, "test.toml");
     assert_eq!(key, "fusion.confirm_window");
     assert!(message.contains("confirm_window"), "{message}");
-    assert_eq!(*line, line_of(&text, "confirm_window = 3"));
+    assert_eq!(*line, line_of(&text, "confirm_window = 2"));
     let shown = err.to_string();
     assert!(shown.starts_with(&format!("test.toml:{line}:")), "{shown}");
 }
 
 #[test]
 fn out_of_range_value_names_key_and_line_column() {
-    let text = replace_once(DEFAULT_CONFIG_TOML, "release_threshold = 0.8", "release_threshold = 1.7");
+    let text = replace_once(DEFAULT_CONFIG_TOML, "release_threshold = 0.55", "release_threshold = 1.7");
     let err = invalid(&text);
     let ConfigError::Invalid { key, line, column, message, .. } = &err else {
         panic!("unexpected {err:?}");
@@ -48,8 +48,24 @@ fn out_of_range_value_names_key_and_line_column() {
     assert_eq!(*line, line_of(&text, "release_threshold = 1.7"));
     assert_eq!(*column, "release_threshold = ".len() + 1);
     assert!(message.contains("1.7") && message.contains("(0.5, 1]"), "{message}");
-    let text = replace_once(DEFAULT_CONFIG_TOML, "release_threshold = 0.8", "release_threshold = 0.5");
+    let text = replace_once(DEFAULT_CONFIG_TOML, "release_threshold = 0.55", "release_threshold = 0.5");
     assert_eq!(invalid(&text).key(), "fusion.release_threshold", "a tie must not pass");
+}
+
+/// The release rule's evidence settings are range-checked by name: a
+/// sustain share of 1 would refuse every force that is not a new peak.
+#[test]
+fn evidence_settings_out_of_range_are_named() {
+    for (from, to, key) in [
+        ("release_evidence = 4.2", "release_evidence = -1.0", "fusion.release_evidence"),
+        ("min_hold_share = 0.2", "min_hold_share = 1.5", "fusion.min_hold_share"),
+        ("sustain_share = 0.5", "sustain_share = 1.0", "fusion.sustain_share"),
+    ] {
+        let text = replace_once(DEFAULT_CONFIG_TOML, from, to);
+        let err = invalid(&text);
+        assert_eq!(err.key(), key, "{err}");
+        assert!(err.to_string().contains(&format!("test.toml:{}:", line_of(&text, to))), "{err}");
+    }
 }
 
 #[test]
