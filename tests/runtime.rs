@@ -264,6 +264,21 @@ fn scripted_trials_release_for_receiving_actions_only() {
     assert!(faults(&o).is_empty(), "{:?}", faults(&o));
 }
 
+/// The same trials with the classifier on a thread of its own
+/// (`runtime.classify_on_intake = false`): the same decisions.
+#[test]
+fn a_classifier_thread_of_its_own_decides_the_same() {
+    let mut cfg = config(&["push", "pull"], 1.2, 1.4, 0.2);
+    cfg.runtime.classify_on_intake = false;
+    let o = run_for(&cfg, 6.0, untouched, f64::INFINITY, false);
+    let releases: Vec<f64> =
+        o.hand.iter().filter(|(_, c)| *c == HandCommand::Release).map(|(t, _)| *t).collect();
+    assert_eq!(releases.len(), 1, "{:?}", o.hand);
+    assert!((4.0..5.6).contains(&releases[0]), "pull released at {}", releases[0]);
+    assert!(faults(&o).is_empty(), "{:?}", faults(&o));
+    assert!(o.report.torque_verdicts > 100, "the classifier thread classified: {:?}", o.report);
+}
+
 /// A torque source whose reads block (a hung driver) after `until_s`.
 struct HangingTorque {
     inner: ScriptedTorque,

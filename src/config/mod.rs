@@ -92,6 +92,9 @@ pub struct RuntimeConfig {
     pub heartbeat_timeout_ms: u64,
     pub print_verdicts: bool,
     pub decision_log: PathBuf,
+    /// Classify each torque window on the intake thread (one hand-off fewer
+    /// on the release path) rather than on a classifier thread of its own.
+    pub classify_on_intake: bool,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]

@@ -438,6 +438,8 @@ impl Fsm {
             self.peak_force = Some((peak.max(f), v.window_end));
         }
         if self.cfg.mode.uses_torque() && self.holds_for_release() {
+            // A raw-torque model's verdicts carry no force: judged by class
+            // alone, as `force_agrees` judges them.
             let sustained = self.cfg.sustain_share <= 0.0
                 || v.receiver_force_n.is_none()
                 || force.is_some_and(|f| f >= self.cfg.sustain_share * peak);

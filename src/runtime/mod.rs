@@ -13,8 +13,10 @@
 //!
 //! Channels are bounded and producers use `try_send`: a slow consumer never
 //! blocks a producer (a dropped verdict turns into staleness, which the FSM
-//! treats as a fault). The torque window is a lock-free ring, the
-//! classifier is woken by a one-slot channel, and camera verdicts reach the
+//! treats as a fault). The torque window is a lock-free ring; the
+//! classifier runs on the intake thread once a window is complete
+//! (`runtime.classify_on_intake`, one hand-off fewer) or on a thread of its
+//! own woken by a one-slot channel, as drawn; camera verdicts reach the
 //! FSM through a newest-wins slot ([`latest`]). Logging goes
 //! through a non-blocking writer set up at the edge; printing decisions
 //! happens on its own thread. Shutdown (stop flag, e.g. from SIGINT or
@@ -161,6 +163,7 @@ pub fn run(config: &Config, parts: Assembly, stop: Arc<AtomicBool>) -> Result<Ru
     // A release decided on evidence that has since gone stale is refused.
     let max_order_age = Duration::from_millis(config.fusion.torque_stale_ms);
     let timeouts = StallTimeouts::new(config);
+    let classify_on_intake = config.runtime.classify_on_intake;
 
     let rt = &config.realtime;
     // One warning for the whole run when real-time settings are refused.
@@ -207,12 +210,20 @@ pub fn run(config: &Config, parts: Assembly, stop: Arc<AtomicBool>) -> Result<Ru
         spawn(Worker::Fsm, Box::new(move || fsm_loop(c, fsm, inputs, hand_tx, d, tick)))?;
         let c = ctx.clone();
         spawn(Worker::Camera, Box::new(move || camera_loop(c, vision, vision_tx)))?;
-        let c = ctx.clone();
         let stage = Classify::new(classifier, reader, stride);
-        spawn(Worker::Classifier, Box::new(move || classifier_loop(c, stage, wake_rx)))?;
+        let wake = if classify_on_intake {
+            // One hand-off fewer on the release path: the window is
+            // classified on the thread that has just stored its last sample.
+            drop(wake_rx);
+            Wake::Inline(Box::new(stage))
+        } else {
+            let c = ctx.clone();
+            spawn(Worker::Classifier, Box::new(move || classifier_loop(c, stage, wake_rx)))?;
+            Wake::Thread(wake_tx)
+        };
         let c = ctx.clone();
         let intake = Intake::new(writer, &intake_config, features);
-        spawn(Worker::TorqueIntake, Box::new(move || intake_loop(c, torque, intake, wake_tx)))?;
+        spawn(Worker::TorqueIntake, Box::new(move || intake_loop(c, torque, intake, wake)))?;
         Ok(())
     })();
     if started.is_err() {
@@ -362,11 +373,24 @@ fn supervise(
     }
 }
 
-/// Torque intake: validates each sample, pushes it into the ring, wakes the
-/// classifier and reports bad data to the FSM.
-fn intake_loop(ctx: Ctx, mut source: Box<dyn TorqueSource>, mut intake: Intake, wake: Sender<()>) {
+/// How the torque intake hands a stored sample's window to the classifier.
+enum Wake {
+    /// Wake the classifier thread (`runtime.classify_on_intake = false`).
+    Thread(Sender<()>),
+    /// Classify on the intake thread itself, which then also beats for the
+    /// classifier (`runtime.classify_on_intake = true`).
+    Inline(Box<Classify>),
+}
+
+/// Torque intake: validates each sample, pushes it into the ring, has its
+/// window classified (waking the classifier, or inline) and reports bad
+/// data to the FSM.
+fn intake_loop(ctx: Ctx, mut source: Box<dyn TorqueSource>, mut intake: Intake, mut wake: Wake) {
     while !ctx.stopping() {
         ctx.beat(Worker::TorqueIntake);
+        if matches!(wake, Wake::Inline(_)) {
+            ctx.beat(Worker::Classifier);
+        }
         let Some(item) = source.next(&ctx.stop) else { break };
         let sample = match item {
             TorqueItem::Trial(m) => {
@@ -392,9 +416,14 @@ fn intake_loop(ctx: Ctx, mut source: Box<dyn TorqueSource>, mut intake: Intake, 
             ctx.to_fsm.critical(Input::Event(Event::Fault(reason)));
         }
         if accepted.stored {
-            // Newest wins: if a wake-up is already pending, the classifier
-            // will read this sample's window anyway.
-            let _ = wake.try_send(());
+            match &mut wake {
+                // Newest wins: if a wake-up is already pending, the
+                // classifier will read this sample's window anyway.
+                Wake::Thread(tx) => {
+                    let _ = tx.try_send(());
+                }
+                Wake::Inline(stage) => forward_verdict(&ctx, stage),
+            }
         }
     }
     tracing::debug!("torque intake ends");
@@ -410,11 +439,17 @@ fn classifier_loop(ctx: Ctx, mut stage: Classify, wake: Receiver<()>) {
             Err(RecvTimeoutError::Timeout) => continue,
             Err(RecvTimeoutError::Disconnected) => break,
         }
-        match stage.poll(&ctx.counters) {
-            Some(e @ Event::Torque(_)) => ctx.to_fsm.data(Input::Event(e)),
-            Some(e) => ctx.to_fsm.critical(Input::Event(e)),
-            None => {}
-        }
+        forward_verdict(&ctx, &mut stage);
+    }
+}
+
+/// Classifies the newest window if one is due and sends the verdict (or the
+/// model's fault) to the FSM.
+fn forward_verdict(ctx: &Ctx, stage: &mut Classify) {
+    match stage.poll(&ctx.counters) {
+        Some(e @ Event::Torque(_)) => ctx.to_fsm.data(Input::Event(e)),
+        Some(e) => ctx.to_fsm.critical(Input::Event(e)),
+        None => {}
     }
 }
 
