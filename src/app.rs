@@ -63,6 +63,13 @@ pub enum AppError {
     /// Options that contradict each other or the configuration.
     #[error("{0}")]
     Usage(String),
+    /// An output file (a man page) could not be written.
+    #[error("{path}: cannot write: {source}")]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
 }
 
 /// Documented exit codes of the `handover` binary.
@@ -118,6 +125,7 @@ impl AppError {
             AppError::Calibration(_) => exit::DUMP,
             AppError::Score(crate::image_score::ScoreError::Vision(_)) => exit::MODEL,
             AppError::Score(_) => exit::DUMP,
+            AppError::Write { .. } => exit::DUMP,
         }
     }
 }

@@ -125,6 +125,61 @@ fn a_fault_injection_the_sources_cannot_apply_is_a_usage_error() {
     assert!(!log.exists(), "refused before anything was written");
 }
 
+/// `--version` names the shipped models by the sha256 their cards give
+/// (baked in by build.rs); `-V` is the short form.
+#[test]
+fn version_names_the_shipped_models_hashes() {
+    let out = handover(&["--version"]);
+    assert_eq!(out.status.code(), Some(0));
+    let long = text(&out.stdout);
+    assert!(long.starts_with(&format!("handover {}", env!("CARGO_PKG_VERSION"))), "{long}");
+    for card in ["torque_cnn", "fingertip_ssd", "torque_fixture"] {
+        let path = root().join(format!("models/{card}.json"));
+        let parsed: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let sha = parsed["sha256"].as_str().unwrap();
+        assert!(long.contains(&format!("{card}.onnx sha256 {sha}")), "{card}: {long}");
+    }
+    let short = text(&handover(&["-V"]).stdout);
+    assert_eq!(short.trim(), format!("handover {}", env!("CARGO_PKG_VERSION")));
+}
+
+/// Completion scripts and the man page come from the same clap definitions
+/// as the parser: every subcommand appears in them.
+#[test]
+fn completions_and_man_page_list_every_subcommand() {
+    let bash = handover(&["completions", "bash"]);
+    assert_eq!(bash.status.code(), Some(0), "{}", text(&bash.stderr));
+    let man = handover(&["man"]);
+    assert_eq!(man.status.code(), Some(0), "{}", text(&man.stderr));
+    // roff escapes every hyphen.
+    let (bash, man) = (text(&bash.stdout), text(&man.stdout).replace("\\-", "-"));
+    assert!(bash.contains("_handover()") && bash.contains("complete -F _handover"), "{bash}");
+    assert!(man.contains(".TH handover 1"), "{}", &man[..man.len().min(400)]);
+    for sub in ["run", "replay", "eval", "record", "check-config", "sim", "hil", "bench", "completions"] {
+        assert!(bash.contains(sub), "bash completion lacks {sub}");
+        assert!(man.contains(sub), "man page lacks {sub}");
+    }
+    let zsh = handover(&["completions", "zsh"]);
+    assert!(text(&zsh.stdout).starts_with("#compdef handover"), "{}", text(&zsh.stdout));
+    assert_eq!(
+        handover(&["completions", "tcsh"]).status.code(),
+        Some(2),
+        "an unknown shell is a usage error"
+    );
+    // --out writes a page per subcommand, the ones the top page refers to.
+    let dir = tempfile::tempdir().unwrap();
+    let out = handover(&["man", "--out", dir.path().to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    for page in ["handover.1", "handover-run.1", "handover-sim-session.1", "handover-check-config.1"] {
+        let text = std::fs::read_to_string(dir.path().join(page)).unwrap_or_else(|e| panic!("{page}: {e}"));
+        assert!(text.contains(".TH "), "{page}");
+    }
+    let out = handover(&["man", "--out", "/nonexistent/dir"]);
+    assert_eq!(out.status.code(), Some(6));
+    assert!(text(&out.stderr).contains("/nonexistent/dir: cannot write"), "{}", text(&out.stderr));
+}
+
 #[test]
 fn bad_duration_is_a_usage_error() {
     let out = handover(&["run", "--duration", "-3"]);
@@ -141,6 +196,8 @@ fn every_subcommand_has_help() {
         vec!["check-config", "--help"],
         vec!["sim", "session", "--help"],
         vec!["sim", "judge", "--help"],
+        vec!["completions", "--help"],
+        vec!["man", "--help"],
     ] {
         let out = handover(&args);
         assert_eq!(out.status.code(), Some(0), "{args:?}");

@@ -14,13 +14,21 @@ use crate::domain::{ActionClass, FusionMode};
 use crate::sim::render::scene::{DepthSensor, HandLook, Looks};
 use crate::sim::world::Factor;
 
+/// `handover --version`: the crate's version and the models shipped with
+/// this build, each by the sha256 its card gives (build.rs).
+pub const LONG_VERSION: &str = concat!(
+    env!("CARGO_PKG_VERSION"),
+    "\nmodels shipped with this build:\n",
+    include_str!(concat!(env!("OUT_DIR"), "/model_hashes.txt"))
+);
+
 /// Real-time robot-to-human object handover controller (Kinova Gen3 + Schunk SDH).
 ///
 /// Exit codes: 0 ok; 1 runtime failure; 2 bad command line; 3 invalid
 /// configuration; 4 model missing, malformed or mismatched; 5 hand error;
 /// 6 dump or log unreadable, malformed or unwritable.
 #[derive(Parser)]
-#[command(name = "handover", version, about, long_about)]
+#[command(name = "handover", version, long_version = LONG_VERSION, about, long_about)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
@@ -203,6 +211,19 @@ pub enum Command {
         /// under one core; 1 runs them one after another).
         #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u16).range(1..=16))]
         jobs: u16,
+    },
+    /// Print a shell completion script for this command line, e.g.
+    /// `handover completions bash > /etc/bash_completion.d/handover`.
+    Completions {
+        #[arg(value_enum)]
+        shell: clap_complete::Shell,
+    },
+    /// Print the man page (roff) made from this command line, e.g.
+    /// `handover man > handover.1; man ./handover.1`; with --out, write it
+    /// and one page per subcommand (handover-run.1, ...) into DIR.
+    Man {
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
     },
     /// Validate a configuration file and print the effective configuration.
     ///
@@ -559,6 +580,27 @@ impl Rotation {
 pub fn dispatch(command: Command) -> Result<(), AppError> {
     match command {
         Command::CheckConfig { path } => super::check_config(path),
+        Command::Completions { shell } => {
+            let mut cmd = <Cli as clap::CommandFactory>::command();
+            let mut script = Vec::new();
+            clap_complete::generate(shell, &mut cmd, "handover", &mut script);
+            print!("{}", String::from_utf8_lossy(&script));
+            Ok(())
+        }
+        Command::Man { out: None } => {
+            let mut page = Vec::new();
+            // Writing into memory cannot fail.
+            let _ = clap_mangen::Man::new(<Cli as clap::CommandFactory>::command()).render(&mut page);
+            print!("{}", String::from_utf8_lossy(&page));
+            Ok(())
+        }
+        Command::Man { out: Some(dir) } => {
+            let cmd = <Cli as clap::CommandFactory>::command();
+            clap_mangen::generate_to(cmd, &dir)
+                .map_err(|source| AppError::Write { path: dir.clone(), source })?;
+            println!("handover: man pages written to {}", dir.display());
+            Ok(())
+        }
         Command::Run { config, duration, log, inject, output } => {
             super::run(config, duration, log, &inject, output.into())
         }
