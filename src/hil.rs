@@ -358,13 +358,15 @@ mod tests {
 
     /// The invalid-configuration row's edit lands whatever the shipped value.
     #[test]
-    fn with_value_sets_the_first_line_of_the_key() {
-        let text = "a = 1\nrelease_threshold = 0.55\nrelease_threshold = 0.9\n";
+    fn with_value_sets_the_key_in_its_table() {
+        let text = "[a]\nrelease_threshold = 0.9\n[fusion]\nrelease_threshold = 0.55\n";
         assert_eq!(
-            with_value(text, "release_threshold", "0.3"),
-            "a = 1\nrelease_threshold = 0.3\nrelease_threshold = 0.9\n"
+            with_value(text, "fusion", "release_threshold", 0.3).unwrap(),
+            "[a]\nrelease_threshold = 0.9\n[fusion]\nrelease_threshold = 0.3\n"
         );
-        let shipped = with_value(crate::config::DEFAULT_CONFIG_TOML, "release_threshold", "0.3");
+        assert!(with_value(text, "hand", "transport", 0.3).is_err(), "no such table");
+        let shipped =
+            with_value(crate::config::DEFAULT_CONFIG_TOML, "fusion", "release_threshold", 0.3).unwrap();
         assert!(
             crate::config::parse(&shipped, "x.toml").is_err_and(|e| e.key() == "fusion.release_threshold")
         );
@@ -656,7 +658,7 @@ pub fn matrix(
             name: "invalid configuration (release_threshold = 0.3)",
             // Whatever the shipped value: a row that replaced nothing would
             // run a valid configuration.
-            text: with_value(&base, "release_threshold", "0.3"),
+            text: with_value(&base, "fusion", "release_threshold", 0.3)?,
             code: 3,
             needle: "fusion.release_threshold",
         },
@@ -1159,20 +1161,18 @@ fn kortex_row(runner: &MatrixRunner, rig: &KortexRig, case: &KortexCase) -> Resu
     })
 }
 
-/// `text` with the first `key = ...` line's value set to `value`.
-fn with_value(text: &str, key: &str, value: &str) -> String {
-    let prefix = format!("{key} = ");
-    let mut done = false;
-    let mut out: Vec<String> = Vec::new();
-    for line in text.lines() {
-        if !done && line.starts_with(&prefix) {
-            out.push(format!("{prefix}{value}"));
-            done = true;
-        } else {
-            out.push(line.to_string());
+/// `text` with `[table] key` set to `value`, through toml_edit as the rig's
+/// other configurations are made: whatever the shipped value was.
+fn with_value(text: &str, table: &str, key: &str, value: f64) -> Result<String, HilError> {
+    let mut doc: toml_edit::DocumentMut =
+        text.parse().map_err(|e: toml_edit::TomlError| HilError::Config(e.to_string()))?;
+    match doc.get_mut(table).and_then(|t| t.as_table_like_mut()) {
+        Some(t) => {
+            t.insert(key, toml_edit::value(value));
+            Ok(doc.to_string())
         }
+        None => Err(HilError::Config(format!("no [{table}] table"))),
     }
-    out.join("\n") + "\n"
 }
 
 /// `torque-calibration`: the arm serves its torques with the other sign

@@ -848,7 +848,7 @@ impl Checker {
                     && sustained;
                 let nats = if v.is_well_formed() {
                     let p = v.probability(v.class);
-                    (p / (1.0 - p)).ln().min(4.59512)
+                    (p / (1.0 - p)).ln().min(MAX_VERDICT_NATS)
                 } else {
                     0.0
                 };

@@ -345,17 +345,16 @@ impl Session {
                     sum[j] += tk[j] / FILTER_TAPS as f64;
                 }
             }
-            std::array::from_fn(|j| sensor.gain[j] * sum[j])
+            sum
         } else {
-            let clean = self.true_torques(t_s)?;
-            std::array::from_fn(|j| sensor.gain[j] * clean[j])
+            self.true_torques(t_s)?
         };
         let mut r = SplitMix64::at(self.seed, 0x7042, index);
         // A stream of its own, so the default sensor's draws stay as they were.
         let mut extra = SplitMix64::at(self.seed, 0x7A11, index);
         let tau = std::f64::consts::TAU;
         Ok(std::array::from_fn(|j| {
-            let mut v = clean[j] + sensor.bias_nm[j] + sensor.noise_nm[j] * r.gaussian();
+            let mut v = sensor.gain[j] * clean[j] + sensor.bias_nm[j] + sensor.noise_nm[j] * r.gaussian();
             if sensor.tail_share > 0.0 && extra.uniform() < sensor.tail_share {
                 v += sensor.tail_scale * sensor.noise_nm[j] * extra.gaussian()
                     / extra.uniform().max(0.05).sqrt();
