@@ -5,7 +5,11 @@
 #   1. Python mcap + mcap-ros2-support write a dump; `handover replay` reads it
 #      and must release in its pull trial and hold in its push trial.
 #   2. `handover record` writes a dump, `handover replay` a decision log;
-#      rosbags and mcap read both back and check the values.
+#      rosbags and mcap read both back and check the values; Foxglove's own
+#      TypeScript libraries (interop/foxglove, pinned in its package-lock)
+#      decode and re-encode every message of those and of a simulated
+#      session with camera frames and its log, and hold the annotations and
+#      docs/foxglove-layout.json to Foxglove's definitions.
 #   3. `handover sim windows` writes training windows numpy loads.
 #   4. ONNX Runtime gives the golden probabilities of each shipped model.
 #   5. tract (the controller's engine) and ONNX Runtime time the same models
@@ -18,7 +22,8 @@
 #      ros2 source decides on it (joint states at 40 Hz, then 1 kHz), then
 #      survives its publisher being killed (ros2_live.py; the tested
 #      binary: CI builds one optimised profile, see Cargo.toml).
-# Needs: python3 (with venv) and the handover binary ($HANDOVER or target/debug).
+# Needs: python3 (with venv), Node.js with npm, and the handover binary
+# ($HANDOVER or target/debug).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 root="$(dirname "$here")"
@@ -60,6 +65,15 @@ echo "-- our dump and decision log read back with rosbags and mcap"
 "$bin" record --config "$scripted" --out "$work/ours.mcap" --duration 4 > /dev/null
 "$bin" replay "$work/ours.mcap" --config "$scripted" --log "$work/ours.log.mcap" > "$work/ours.out"
 "$py" "$here/check.py" "$work/ours.mcap" "$work/ours.log.mcap"
+echo "-- Foxglove's own libraries (npm: @mcap/core, @foxglove/rosmsg2-serialization) read our dumps and logs"
+# A simulated session with camera frames and its decision log (the
+# ImageAnnotations come from the detector on those frames), beside the
+# recorded dump and log above; the layout in docs/ must name their topics.
+"$bin" sim session --config "$root/config.toml" --frames --trials 2 --out "$work/frames.mcap" > /dev/null
+"$bin" replay "$work/frames.mcap" --config "$root/config.toml" --log "$work/frames.log.mcap" > /dev/null
+(cd "$here/foxglove" && npm ci --no-audit --no-fund --loglevel=error > /dev/null)
+node "$here/foxglove/check.mjs" --layout "$root/docs/foxglove-layout.json" \
+  "$work/ours.mcap" "$work/ours.log.mcap" "$work/frames.mcap" "$work/frames.log.mcap"
 echo "-- simulated training windows load in numpy"
 "$bin" sim windows --config "$root/config.toml" --repeats 2 --out "$work/windows" > /dev/null
 "$py" - "$work/windows" <<'PY'

@@ -424,6 +424,47 @@ fn sim_windows_writes_labelled_training_windows() {
     assert!(npy > (windows * 7 * 40 * 4) as u64, "{npy} bytes");
 }
 
+/// `sim session --only` draws the training world's trials from one side of a
+/// factor (the leave-factor-out sessions, docs/torque.md): every object of
+/// `--only heavy` weighs 0.9 kg or more, as the trial annotations say; the
+/// restriction asks for the training world and says so otherwise.
+#[test]
+fn sim_session_only_draws_one_side_of_a_factor() {
+    let dir = tempfile::tempdir().unwrap();
+    let dump = dir.path().join("heavy.mcap");
+    let d = dump.to_str().unwrap();
+    let out = handover(&["sim", "session", "--subjects", "collection", "--only", "heavy", "--out", d]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out.stdout));
+    assert!(text(&out.stderr).contains("--world training"), "{}", text(&out.stderr));
+    assert!(!dump.exists(), "nothing written on a refused command line");
+    let out = handover(&[
+        "sim",
+        "session",
+        "--subjects",
+        "collection",
+        "--world",
+        "training",
+        "--only",
+        "heavy",
+        "--out",
+        d,
+    ]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let eval = dir.path().join("eval");
+    let out = handover(&["eval", d, "--modes", "torque", "--out", eval.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(eval.join("summary.json")).unwrap()).unwrap();
+    let mass_bins: Vec<(String, u64)> = summary["table_iv"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|b| b["group"].as_str().unwrap().contains("object mass"))
+        .map(|b| (b["bin"].as_str().unwrap().to_string(), b["trials"].as_u64().unwrap()))
+        .collect();
+    assert_eq!(mass_bins, vec![(">= 0.7 kg".to_string(), 30)], "every receiving trial's object is heavy");
+}
+
 /// The second torque sensor model (gain errors, a lagging filter, a coarser
 /// grid) makes another dump of the same session, and the controller still
 /// releases no trial that asks for a hold and misses at most a few that ask

@@ -212,7 +212,7 @@ fn run_with_the_landmarks_backend_decides_on_the_simulators_session() {
     // fresh-clone runs). Timing belongs to `cargo bench --bench vision_latency`.
     // Never a wrong release: the bump and the push trials of these 15 s
     // held. (Behind the object, MediaPipe's model seldom sees the rendered
-    // hands as a hand: README's judge table. Most receiving trials hold too.)
+    // hands as a hand: docs/simulator.md's judge table. Most receiving trials hold too.)
     let holds: Vec<_> = stdout.lines().filter(|l| l.contains("expected hold")).collect();
     assert!(!holds.is_empty() && holds.iter().all(|l| l.ends_with("expected hold: ok")), "{stdout}");
     assert!(std::fs::metadata(&log).unwrap().len() > 0);
@@ -242,7 +242,7 @@ fn mediapipe_judges_the_rendered_hands_against_the_ground_truth() {
         let (w, h, rgb) = handover::hand_judge::contact_sheet(&r.sheet, 3).unwrap();
         assert_eq!((w, h, rgb.len()), (3 * (640 + 6) + 6, 2 * (360 + 6) + 6, (w * h * 3) as usize));
         assert!(r.tips_clear.frames >= 50, "{hands:?}: {} frames with tips clear", r.tips_clear.frames);
-        // The judge sees some hands, not every one (README: the figures).
+        // The judge sees some hands, not every one (docs/simulator.md: the figures).
         let share = r.in_view.presence_share();
         assert!(share > 0.0 && share < 1.0, "{hands:?}: presence share {share}");
         // Every frame is in one fifth of "how much of the hand shows", and
@@ -261,7 +261,7 @@ fn mediapipe_judges_the_rendered_hands_against_the_ground_truth() {
         // Both receiving hands are judged on the mesh look. Its digits
         // close round the object, which hides the palm: the judge sees
         // fewer hands that hold it than hands in view. (On the capsule
-        // hand it sees more: README's judge table.)
+        // hand it sees more: docs/simulator.md's judge table.)
         if hands == HandLook::Mesh {
             let holding = r.holding.presence_share();
             assert!(holding < share, "{hands:?}: holding {holding}, in view {share}");
@@ -295,7 +295,7 @@ fn with_nothing_in_front_mediapipe_sees_the_mesh_hands_to_the_issues_targets() {
     // The same poses, backdrops and light with the object left out: nothing
     // hides the hand, and MediaPipe's model (trained on photographs) takes
     // it for a hand (issue 20's targets: presence in 90 % of unoccluded
-    // frames, median tip error 4 px at 320x180; README has the full run).
+    // frames, median tip error 4 px at 320x180; docs/simulator.md has the full run).
     assert!(r.unoccluded.frames >= 200, "{} unoccluded frames", r.unoccluded.frames);
     let share = r.unoccluded.presence_share();
     assert!(share >= 0.9, "presence share {share}");
@@ -445,7 +445,7 @@ fn without_an_object_box_from_the_ssd_there_is_no_object() {
 
 /// The shipped SSD learned rendered hands only (both looks, both
 /// renderers, no photograph); on the real hand it finds some fingertips,
-/// not all (README: two finger tips, no thumb, no object). What it does
+/// not all (docs/vision.md: two finger tips, no thumb, no object). What it does
 /// find lies on the hand.
 #[test]
 fn the_ssd_on_the_real_hand_photograph_finds_tips_on_skin_only() {

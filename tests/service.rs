@@ -59,17 +59,29 @@ fn run_notifies_ready_pings_the_watchdog_and_says_stopping() {
 #[test]
 fn the_unit_file_verifies() {
     let Ok(v) = Command::new("systemd-analyze").arg("--version").output() else {
-        println!("skipped: systemd-analyze is not installed");
+        common::skip("systemd-analyze is not installed");
         return;
     };
     assert!(v.status.success());
     // verify checks that ExecStart's binary exists: point it at the one built here.
     let dir = tempfile::tempdir().unwrap();
-    let unit = std::fs::read_to_string(common::root().join("deploy/handover.service")).unwrap();
-    let unit = unit.replace("/usr/local/bin/handover", env!("CARGO_BIN_EXE_handover"));
+    let shipped = std::fs::read_to_string(common::root().join("deploy/handover.service")).unwrap();
+    let unit = shipped.replace("/usr/bin/handover", env!("CARGO_BIN_EXE_handover"));
+    assert_ne!(unit, shipped, "the unit no longer runs /usr/bin/handover, the .deb's binary");
     let path = dir.path().join("handover.service");
     std::fs::write(&path, unit).unwrap();
-    let out = Command::new("systemd-analyze").arg("verify").arg(&path).output().unwrap();
+    // Documentation=man:handover(1): verify runs `man` on it, so the page
+    // the .deb ships is generated where MANPATH points.
+    let man1 = dir.path().join("man/man1");
+    std::fs::create_dir_all(&man1).unwrap();
+    let made = common::handover(&["man", "--out", man1.to_str().unwrap()]);
+    assert!(made.status.success(), "{}", common::text(&made.stderr));
+    let out = Command::new("systemd-analyze")
+        .arg("verify")
+        .arg(&path)
+        .env("MANPATH", dir.path().join("man"))
+        .output()
+        .unwrap();
     let stderr = common::text(&out.stderr);
     assert!(out.status.success(), "systemd-analyze verify: {stderr}");
     // verify passes some mistakes with a warning only.

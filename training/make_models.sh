@@ -86,7 +86,7 @@ $images_collection_mesh
 $images_evaluation
 $images_evaluation_mesh
 # The ray caster's model: never a Blender frame (the leave-renderer-out
-# rows of README's vision table are this model's), and the start of the
+# rows of docs/simulator.md's vision table are this model's), and the start of the
 # shipped one below.
 raycaster=target/models/raycaster-only
 mkdir -p "$raycaster"
@@ -110,7 +110,7 @@ fi
 # frame). Scored on both renderers: the ray caster's evaluation subjects,
 # plain and randomised, object-free evaluation frames of each renderer, and
 # the evaluation session that Cycles re-rendered (BLENDER_SESSION names its
-# folder, drawn first by the README's commands).
+# folder, drawn first by docs/simulator.md's commands).
 if [ "${RAYCASTER_ONLY:-0}" != 1 ] && [ "$only" != torque ]; then
 t2=$(date +%s)
 bvenv=target/bpy
@@ -153,7 +153,7 @@ session_eval=()
 if [ -d "$session" ]; then
     session_eval=(--extra-eval cycles_session="$session")
 else
-    echo "make_models: no Cycles session in $session: the card scores none (README, \"A session re-rendered by Cycles\", draws one)"
+    echo "make_models: no Cycles session in $session: the card scores none (docs/simulator.md, \"A session re-rendered by Cycles\", draws one)"
 fi
 "$venv/bin/python" training/train_ssd.py --init "$raycaster/fingertip_ssd.onnx" \
     --train target/data/ft-collection-mesh,target/data/ft-collection,target/data/cycles-train-21,target/data/cycles-train-22-dr,target/data/neg-mesh,target/data/neg-capsules,target/data/neg-cycles-33,target/data/neg-cycles-34-dr,target/data/dr-mesh,target/data/dr-capsules,target/data/dr-neg-mesh \

@@ -372,7 +372,7 @@ def write_markdown(path, card):
             lines.append(f"| {r['factor']} | {r['trained_on']} | {r['scored_on']} | {e['accuracy']:.4f} | "
                          f"{e['non_receiving_windows_confident_release']} |")
     lines += ["", "Trial-level figures (the controller's Tables II and III on the simulator's default and shifted "
-              "sessions, with early and unsafe releases): README.md, \"Evaluation\"."]
+              "sessions, with early and unsafe releases): docs/torque.md, \"Figures\"."]
     lines += ["", "Limits: trained on simulated torques only (the simulator's Gen3 statics, its receivers and "
               "sensor models); a real arm's sensor needs a check with its own data (`handover calibrate`, "
               "`handover record`).", ""]

@@ -298,6 +298,10 @@ pub enum SimCommand {
         /// Short for --world shifted: an evaluation outside every training range.
         #[arg(long, conflicts_with = "world")]
         shifted: bool,
+        /// Restrict the training world to one side of a factor (with --world
+        /// training): a session of the side a leave-factor-out model never saw.
+        #[arg(long, value_enum)]
+        only: Option<Factor>,
         /// The torque sensor model: standard (the assumed Gen3 sensor every
         /// model was trained on) or filtered (a second model for evaluations
         /// under shift: gain errors, a 40 ms filter read 15 ms late, 0.05 N·m
@@ -642,6 +646,7 @@ pub fn dispatch(command: Command) -> Result<(), AppError> {
             trials,
             world,
             shifted,
+            only,
             torque_sensor,
             hands,
             depth_sensor,
@@ -650,7 +655,16 @@ pub fn dispatch(command: Command) -> Result<(), AppError> {
         }) => {
             let world = if shifted { SimWorld::Shifted } else { world };
             let camera = super::SessionCamera { frames, hands, depth_sensor, scene, frames_from };
-            super::sim_session(config, subjects, repeats, seed, out, trials, (world, torque_sensor), camera)
+            super::sim_session(
+                config,
+                subjects,
+                repeats,
+                seed,
+                out,
+                trials,
+                (world, only, torque_sensor),
+                camera,
+            )
         }
         Command::Sim(SimCommand::Images {
             subjects,

@@ -274,9 +274,19 @@ pub fn sim_session(
     seed: u64,
     out: PathBuf,
     trials: Option<u32>,
-    (world_name, torque_sensor): (config::SimWorld, crate::sim::world::TorqueSensor),
+    (world_name, only, torque_sensor): (
+        config::SimWorld,
+        Option<crate::sim::world::Factor>,
+        crate::sim::world::TorqueSensor,
+    ),
     cam: SessionCamera,
 ) -> Result<(), AppError> {
+    if only.is_some() && world_name != config::SimWorld::Training {
+        return Err(AppError::Usage(format!(
+            "sim session --only restricts the training world; this session's world is {}: add --world training",
+            world_name.name()
+        )));
+    }
     let SessionCamera { hands, depth_sensor, .. } = cam;
     use crate::sim::receiver::Subject;
     use crate::sim::render::scene::{ObjectChoice, Renderer};
@@ -287,7 +297,7 @@ pub fn sim_session(
     let mut session = crate::sim::session::Session::in_world(
         &subjects,
         repeats,
-        crate::sim::world::World::configured(world_name, None, c.object.mass_kg),
+        crate::sim::world::World::configured(world_name, only, c.object.mass_kg),
         seed,
     )
     .map_err(crate::sim::SimError::from)?

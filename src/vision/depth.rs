@@ -13,7 +13,7 @@
 //! background than finger (a 6 px box is 3 depth pixels wide at half
 //! size), where a median reads the wall behind. On the training subjects'
 //! SSD boxes (mesh hands) the median was off by over 10 cm for 3.0 % of the
-//! tips, the cluster for 0.1 % (README, "Fingertip depth").
+//! tips, the cluster for 0.1 % (docs/vision.md, "Fingertip depth").
 
 use nalgebra::Vector3;
 

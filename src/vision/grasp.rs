@@ -17,7 +17,7 @@
 //! of its class there; the slowest over the frames of that window). Closing
 //! fingers lie between the planes for a frame or two before they touch, and
 //! the plane test alone released vision-only before the receiver held the
-//! object (README, "Grasped means touching"); fingers stop when they touch
+//! object (docs/vision.md, "Grasped means touching"); fingers stop when they touch
 //! (or when they stop closing on it). The object's depth beside a tip does
 //! not tell touching from closing: on the box the pads rest on its side near
 //! the back, 5 cm behind the front face the camera sees. A tip without
