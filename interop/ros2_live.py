@@ -20,6 +20,10 @@ this script brings `lo` up, then
    same stream into MCAP. Checks: every published message written (none
    lost or rejected), and `handover replay` of the recording decides every
    trial as expected.
+4. sign reversed: the same stream with every joint torque's sign flipped
+   (a driver with the other convention; the torque issue's
+   torque-calibration row on the ROS 2 path). Checks: the fault
+   torque-calibration named, and no release in any trial.
 
     python ros2_live.py --handover BIN --config CFG --dump DUMP --out DIR
 """
@@ -166,6 +170,30 @@ def killed(args):
     return problems
 
 
+def reversed_sign(args):
+    ctl, _ = controller(args, "reversed", args.seconds)
+    time.sleep(0.5)
+    joints = publisher(args, "joints", "--reverse-effort")
+    images = publisher(args, "images")
+    rc, out, err = finish(ctl)
+    finish(joints)
+    finish(images)
+    problems = []
+    faults = re.findall(r"fault ([a-z-]+): holding", err)
+    releases = [line for line in out.splitlines() if line.endswith("command RELEASE")]
+    summary = next((line for line in out.splitlines() if line.startswith("handover: ") and "scored" in line), "")
+    print(f"  reversed torque sign: faults {sorted(set(faults))}, {len(releases)} releases; {summary}")
+    if "torque-calibration" not in faults:
+        problems.append(f"no torque-calibration fault with the torque sign reversed: {sorted(set(faults))}")
+    if releases:
+        problems.append(f"released with the torque sign reversed: {releases}")
+    if not re.search(r"(\d+) trials scored", summary) or " 0 trials scored" in summary:
+        problems.append(f"no trial ran: {summary!r}")
+    if rc != 0:
+        problems.append(f"handover exited {rc}:\n{err[-2000:]}")
+    return problems
+
+
 def recorded(args):
     dump = os.path.join(args.out, "recorded.mcap")
     cmd = [args.handover, "record", "--config", args.config, "--out", dump, "--duration", str(args.seconds)]
@@ -213,24 +241,27 @@ def main():
     ap.add_argument("--seconds", type=float, default=15.0)
     ap.add_argument("--kill-after", type=float, default=4.0, help="seconds into the dump")
     ap.add_argument("--stale-ms", type=float, default=100.0, help="fusion.torque_stale_ms of --config")
-    ap.add_argument("--phases", default="1,2,3,4", help="which of the four to run (comma-separated)")
+    ap.add_argument("--phases", default="1,2,3,4,5", help="which of the five to run (comma-separated)")
     args = ap.parse_args()
     subprocess.run(["ip", "link", "set", "lo", "up"], check=True)
     os.makedirs(args.out, exist_ok=True)
     phases = {int(p) for p in args.phases.split(",")}
     problems = []
     if 1 in phases:
-        print("ros2 live 1/4: Cyclone DDS -> handover run (sources.kind = \"ros2\")")
+        print("ros2 live 1/5: Cyclone DDS -> handover run (sources.kind = \"ros2\")")
         problems += stream(args)[0]
     if 2 in phases:
-        print("ros2 live 2/4: joint states at 1 kHz (ros2_control's rate), reduced to 40 Hz by stamp")
+        print("ros2 live 2/5: joint states at 1 kHz (ros2_control's rate), reduced to 40 Hz by stamp")
         problems += stream(args, joint_rate=1000.0)[0]
     if 3 in phases:
-        print("ros2 live 3/4: the joint-state publisher killed mid-stream, then back")
+        print("ros2 live 3/5: the joint-state publisher killed mid-stream, then back")
         problems += killed(args)
     if 4 in phases:
-        print("ros2 live 4/4: handover record of the live topics; the recording replays")
+        print("ros2 live 4/5: handover record of the live topics; the recording replays")
         problems += recorded(args)
+    if 5 in phases:
+        print("ros2 live 5/5: the arm's torque sign reversed on the wire: the fault named, no release")
+        problems += reversed_sign(args)
     for p in problems:
         print("FAIL: " + p)
     print("ros2 live: " + ("ok" if not problems else f"{len(problems)} problem(s)"))

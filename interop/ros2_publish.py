@@ -99,7 +99,11 @@ def main():
                     help="publish joint states at this rate (Hz), interpolating between the dump's, "
                          "as ros2_control does at up to 1 kHz (0: the dump's own rate)")
     ap.add_argument("--only", choices=["joints", "images"], help="publish one kind of stream")
+    ap.add_argument("--reverse-effort", action="store_true",
+                    help="publish every joint torque with the other sign (a driver reporting the "
+                         "opposite convention, the torque-calibration fault)")
     args = ap.parse_args()
+    sign = -1.0 if args.reverse_effort else 1.0
 
     dp = DomainParticipant(args.domain)
     ros = lambda name: "rt" + name  # noqa: E731  ROS 2's DDS topic prefix
@@ -145,7 +149,7 @@ def main():
                     for k in range(1, n):
                         t_k = p_off + k / args.joint_rate
                         w = (t_k - p_off) / (offset - p_off)
-                        effort = [a + (b - a) * w for a, b in zip(p_msg.effort, msg.effort)]
+                        effort = [sign * (a + (b - a) * w) for a, b in zip(p_msg.effort, msg.effort)]
                         delay = start_wall + t_k - time.monotonic()
                         if delay > 0:
                             time.sleep(delay)
@@ -174,7 +178,7 @@ def main():
                 header = header_at(start_epoch_ns + int(offset * 1e9), msg.header.frame_id)
                 if channel.topic == args.joints:
                     out = JointState(header=header, name=list(msg.name), position=list(msg.position),
-                                     velocity=list(msg.velocity), effort=list(msg.effort))
+                                     velocity=list(msg.velocity), effort=[sign * e for e in msg.effort])
                 else:
                     out = Image(header=header, height=msg.height, width=msg.width, encoding=msg.encoding,
                                 is_bigendian=msg.is_bigendian, step=msg.step, data=bytes(msg.data))

@@ -19,9 +19,11 @@
 #      training/voc.py (the SSD training's reader) loads every XML.
 #   7. Eclipse Cyclone DDS publishes a simulated session as ROS 2 topics in a
 #      private network namespace (loopback only); `handover run` with the
-#      ros2 source decides on it (joint states at 40 Hz, then 1 kHz), then
-#      survives its publisher being killed (ros2_live.py; the tested
-#      binary: CI builds one optimised profile, see Cargo.toml).
+#      ros2 source decides on it (joint states at 40 Hz, then 1 kHz),
+#      survives its publisher being killed, records it, and with the torque
+#      sign reversed on the wire names the torque-calibration fault and
+#      releases nothing (ros2_live.py; the tested binary: CI builds one
+#      optimised profile, see Cargo.toml).
 # Needs: python3 (with venv), Node.js with npm, and the handover binary
 # ($HANDOVER or target/debug).
 set -euo pipefail
