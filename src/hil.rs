@@ -356,6 +356,17 @@ fn parse_trial_end(line: &str) -> Option<(u32, bool)> {
 mod tests {
     use super::*;
 
+    /// The corrupt-calibration row's offsets land in [torque] and parse.
+    #[test]
+    fn with_array_sets_the_offsets() {
+        let text =
+            with_array(crate::config::DEFAULT_CONFIG_TOML, "torque", "offsets_nm", &CORRUPT_OFFSETS_NM)
+                .unwrap();
+        let cfg = crate::config::parse(&text, "x.toml").unwrap();
+        assert_eq!(cfg.torque.offsets_nm, CORRUPT_OFFSETS_NM);
+        assert!(with_array(&text, "no-table", "offsets_nm", &[0.0]).is_err());
+    }
+
     /// The invalid-configuration row's edit lands whatever the shipped value.
     #[test]
     fn with_value_sets_the_key_in_its_table() {
@@ -582,6 +593,7 @@ enum RowJob<'a> {
     Kortex(&'a KortexCase),
     KortexWrongPassword,
     KortexReversedTorque,
+    CorruptCalibration,
     StartUp(&'a StartUpCase),
 }
 
@@ -680,6 +692,7 @@ pub fn matrix(
     rows.extend(KORTEX_CASES.iter().map(RowJob::Kortex));
     rows.push(RowJob::KortexWrongPassword);
     rows.push(RowJob::KortexReversedTorque);
+    rows.push(RowJob::CorruptCalibration);
     rows.extend(start_up.iter().map(RowJob::StartUp));
     let run_row = |row: &RowJob| match *row {
         RowJob::Normal => normal_row(&runner, &setup),
@@ -689,6 +702,7 @@ pub fn matrix(
         RowJob::Kortex(case) => kortex_row(&runner, &setup.kortex, case),
         RowJob::KortexWrongPassword => kortex_wrong_password_row(&runner, &setup.kortex),
         RowJob::KortexReversedTorque => kortex_reversed_torque_row(&runner, &setup.kortex),
+        RowJob::CorruptCalibration => corrupt_calibration_row(&runner, &setup),
         RowJob::StartUp(case) => start_up_row(&runner, case),
     };
     // What a row takes of the machine, in `jobs` units. A row whose camera
@@ -1186,6 +1200,48 @@ fn kortex_reversed_torque_row(runner: &MatrixRunner, rig: &KortexRig) -> Result<
     let r = runner.run(&text, SENSOR_RUN_S, HandFault::None, HandLink::Pty, Vec::new())?;
     let feedbacks = emu.served.feedbacks.load(std::sync::atomic::Ordering::Relaxed);
     drop(emu);
+    Ok(calibration_fault_row(
+        "torque-calibration: Kortex arm's torque sign reversed",
+        &r,
+        &format!("{feedbacks} feedbacks served"),
+    ))
+}
+
+/// The torque offsets the calibration applies, corrupt: each presented
+/// still arm then misses the Gen3 model by N·m, the calibration refuses
+/// its baseline and names the fault, and nothing is released.
+const CORRUPT_OFFSETS_NM: [f64; 7] = [0.0, 4.0, 0.0, -3.0, 0.0, 2.0, 0.0];
+
+/// `torque-calibration` from the configuration's side: `torque.offsets_nm`
+/// corrupt (a calibration file gone wrong) on the simulated arm.
+fn corrupt_calibration_row(runner: &MatrixRunner, setup: &MatrixSetup) -> Result<RowResult, HilError> {
+    let text = with_array(&setup.truth, "torque", "offsets_nm", &CORRUPT_OFFSETS_NM)?;
+    let r = runner.run(&text, SENSOR_RUN_S, HandFault::None, HandLink::Pty, Vec::new())?;
+    Ok(calibration_fault_row(
+        "torque-calibration: corrupt torque offsets in the configuration",
+        &r,
+        &format!("offsets {CORRUPT_OFFSETS_NM:?} N·m"),
+    ))
+}
+
+/// `text` with `[table] key` set to the array `values` (toml_edit, as
+/// `with_value`).
+fn with_array(text: &str, table: &str, key: &str, values: &[f64]) -> Result<String, HilError> {
+    let mut doc: toml_edit::DocumentMut =
+        text.parse().map_err(|e: toml_edit::TomlError| HilError::Config(e.to_string()))?;
+    match doc.get_mut(table).and_then(|t| t.as_table_like_mut()) {
+        Some(t) => {
+            t.insert(key, toml_edit::value(values.iter().copied().collect::<toml_edit::Array>()));
+            Ok(doc.to_string())
+        }
+        None => Err(HilError::Config(format!("no [{table}] table"))),
+    }
+}
+
+/// Judges a run that must fault on the calibration: the fault
+/// `torque-calibration` named on stdout and in the log, no trial released
+/// (receiving ones among them), the rig and the controller agreeing.
+fn calibration_fault_row(name: &'static str, r: &RigReport, detail: &str) -> RowResult {
     let reason = "torque-calibration";
     let fault = faults_from(&r.stdout, 0.0).find(|(_, got)| got == reason);
     let opened: Vec<String> =
@@ -1198,14 +1254,13 @@ fn kortex_reversed_torque_row(runner: &MatrixRunner, rig: &KortexRig) -> Result<
         && receiving > 0
         && r.disagreements() == 0;
     if !pass {
-        tracing::warn!("Kortex, torque sign reversed: the controller's output:\n{}\n{}", r.stdout, r.stderr);
+        tracing::warn!("{name}: the controller's output:\n{}\n{}", r.stdout, r.stderr);
     }
-    Ok(RowResult {
-        name: "torque-calibration: Kortex arm's torque sign reversed",
+    RowResult {
+        name,
         expected: "fault torque-calibration, logged; no release in any trial, receiving ones included",
         observed: format!(
-            "exit {:?}; {}; {feedbacks} feedbacks served; {} trials ({receiving} receiving), opened in {}; {} \
-             disagreements",
+            "exit {:?}; {}; {detail}; {} trials ({receiving} receiving), opened in {}; {} disagreements",
             r.exit_code,
             match &fault {
                 Some((t, _)) => format!("fault {reason} at {t:.2} s"),
@@ -1217,7 +1272,7 @@ fn kortex_reversed_torque_row(runner: &MatrixRunner, rig: &KortexRig) -> Result<
         ),
         pass,
         skipped: None,
-    })
+    }
 }
 
 /// A wrong password: refused before the hand is opened.
