@@ -148,6 +148,9 @@ def main():
     ap.add_argument("--leave-factor-out", action="append", default=[], metavar="JSON",
                     help="a leave-factor-out result (training/leave_factor_out.py) for the card")
     ap.add_argument("--bias", type=float, default=0.3, help="per-window bias augmentation, +-this (input units)")
+    ap.add_argument("--bias-noise-k", type=float, default=0.0,
+                    help="scale each window's bias to this many of its own noise standard deviations, "
+                         "at most --bias (a baseline's error grows with the sensor's noise; 0: --bias always)")
     ap.add_argument("--rough", type=float, default=1.0,
                     help="scale of the drift, sinusoid and spike augmentation (input units; 0: none)")
     ap.add_argument("--describe", default=None, metavar="FACTOR:TRAINED:SCORED", help="names a --no-export run")
@@ -197,7 +200,12 @@ def main():
             # beyond the simulator's draw: a drift ramp across the window, a
             # sinusoid (an aliased structural mode) and heavy-tailed spikes.
             n, _, w = xb.shape
-            aug = (torch.rand(n, JOINTS, 1, generator=gen) * 2 - 1) * a.bias + torch.randn(xb.shape, generator=gen) * 0.02
+            bias = a.bias
+            if a.bias_noise_k > 0:
+                # The white noise of each channel from its first differences.
+                sigma = (xb[:, :, 1:] - xb[:, :, :-1]).std(dim=2, keepdim=True) / 2**0.5
+                bias = torch.clamp(a.bias_noise_k * sigma, max=a.bias)
+            aug = (torch.rand(n, JOINTS, 1, generator=gen) * 2 - 1) * bias + torch.randn(xb.shape, generator=gen) * 0.02
             if a.rough:
                 ramp = torch.linspace(-0.5, 0.5, w)[None, None, :]
                 aug = aug + (torch.rand(n, JOINTS, 1, generator=gen) * 2 - 1) * a.rough * ramp
@@ -303,7 +311,9 @@ def main():
         },
         "training": {
             "epochs": a.epochs, "best_epoch": best[2], "batch": a.batch, "lr": a.lr, "seed": a.seed,
-            "augmentation": f"per-window channel bias U(-{a.bias}, {a.bias}), noise N(0, 0.02)"
+            "augmentation": (f"per-window channel bias U(-{a.bias}, {a.bias})" if not a.bias_noise_k else
+                             f"per-window channel bias U(-b, b), b = min({a.bias}, {a.bias_noise_k} x the "
+                             f"channel's noise sigma in the window)") + ", noise N(0, 0.02)"
                             + (f"; drift ramp U(-1, 1) x {a.rough} across the window, a sinusoid of any frequency "
                                f"up to {a.rough / 2}, 2 % spikes N(0, {a.rough})" if a.rough else "")
                             + " (input units)",
