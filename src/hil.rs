@@ -1178,11 +1178,20 @@ fn kortex_row(runner: &MatrixRunner, rig: &KortexRig, case: &KortexCase) -> Resu
 /// `text` with `[table] key` set to `value`, through toml_edit as the rig's
 /// other configurations are made: whatever the shipped value was.
 fn with_value(text: &str, table: &str, key: &str, value: f64) -> Result<String, HilError> {
+    with_item(text, table, key, toml_edit::value(value))
+}
+
+/// `text` with `[table] key` set to the array `values`, as `with_value`.
+fn with_array(text: &str, table: &str, key: &str, values: &[f64]) -> Result<String, HilError> {
+    with_item(text, table, key, toml_edit::value(values.iter().copied().collect::<toml_edit::Array>()))
+}
+
+fn with_item(text: &str, table: &str, key: &str, item: toml_edit::Item) -> Result<String, HilError> {
     let mut doc: toml_edit::DocumentMut =
         text.parse().map_err(|e: toml_edit::TomlError| HilError::Config(e.to_string()))?;
     match doc.get_mut(table).and_then(|t| t.as_table_like_mut()) {
         Some(t) => {
-            t.insert(key, toml_edit::value(value));
+            t.insert(key, item);
             Ok(doc.to_string())
         }
         None => Err(HilError::Config(format!("no [{table}] table"))),
@@ -1208,8 +1217,9 @@ fn kortex_reversed_torque_row(runner: &MatrixRunner, rig: &KortexRig) -> Result<
 }
 
 /// The torque offsets the calibration applies, corrupt: each presented
-/// still arm then misses the Gen3 model by N·m, the calibration refuses
-/// its baseline and names the fault, and nothing is released.
+/// still arm then misses the Gen3 model by more than 3 N·m (the bound is
+/// `max_residual_nm`, 1.5), the calibration refuses its baseline and names
+/// the fault, and nothing is released.
 const CORRUPT_OFFSETS_NM: [f64; 7] = [0.0, 4.0, 0.0, -3.0, 0.0, 2.0, 0.0];
 
 /// `torque-calibration` from the configuration's side: `torque.offsets_nm`
@@ -1222,20 +1232,6 @@ fn corrupt_calibration_row(runner: &MatrixRunner, setup: &MatrixSetup) -> Result
         &r,
         &format!("offsets {CORRUPT_OFFSETS_NM:?} N·m"),
     ))
-}
-
-/// `text` with `[table] key` set to the array `values` (toml_edit, as
-/// `with_value`).
-fn with_array(text: &str, table: &str, key: &str, values: &[f64]) -> Result<String, HilError> {
-    let mut doc: toml_edit::DocumentMut =
-        text.parse().map_err(|e: toml_edit::TomlError| HilError::Config(e.to_string()))?;
-    match doc.get_mut(table).and_then(|t| t.as_table_like_mut()) {
-        Some(t) => {
-            t.insert(key, toml_edit::value(values.iter().copied().collect::<toml_edit::Array>()));
-            Ok(doc.to_string())
-        }
-        None => Err(HilError::Config(format!("no [{table}] table"))),
-    }
 }
 
 /// Judges a run that must fault on the calibration: the fault

@@ -83,11 +83,16 @@ fn snippets(path: &Path) -> (Vec<Snippet>, Vec<Snippet>) {
     (blocks, spans)
 }
 
-/// The block's commands: continuation lines joined, comments dropped.
-fn commands(block: &str) -> Vec<String> {
+/// The block's commands, each with the index of its first line:
+/// continuation lines joined, comments dropped.
+fn commands(block: &str) -> Vec<(usize, String)> {
     let mut out = Vec::new();
     let mut cur = String::new();
-    for line in block.lines() {
+    let mut first = 0;
+    for (i, line) in block.lines().enumerate() {
+        if cur.is_empty() {
+            first = i;
+        }
         let (body, continued) = match line.trim_end().strip_suffix('\\') {
             Some(b) => (b, true),
             None => (line, false),
@@ -97,7 +102,7 @@ fn commands(block: &str) -> Vec<String> {
         if !continued {
             let c = cur.trim().to_string();
             if !c.is_empty() && !c.starts_with('#') {
-                out.push(c);
+                out.push((first, c));
             }
             cur.clear();
         }
@@ -109,8 +114,9 @@ fn commands(block: &str) -> Vec<String> {
 /// `#` are a comment; `&&`, `;` and pipes separate commands; redirections
 /// end one. A command is `handover` or a path to it as its first word,
 /// after `sudo [-u USER]`, or `cargo run --release --locked -- ARGS`.
-fn invocations(command: &str) -> Vec<Vec<String>> {
-    let Some(words) = shlex::split(command) else { return Vec::new() };
+/// `None`: the line does not split into words (an unbalanced quote).
+fn invocations(command: &str) -> Option<Vec<Vec<String>>> {
+    let words = shlex::split(command)?;
     let words: Vec<String> = words.into_iter().take_while(|w| !w.starts_with('#')).collect();
     let mut out = Vec::new();
     for part in words.split(|w| ["&&", "||", ";", "|"].contains(&w.as_str())) {
@@ -135,7 +141,7 @@ fn invocations(command: &str) -> Vec<Vec<String>> {
         };
         out.push(args);
     }
-    out
+    Some(out)
 }
 
 /// Whether clap's answer is a success: help and version are; for an inline
@@ -180,7 +186,7 @@ fn every_handover_command_in_the_docs_parses() {
         let (blocks, spans) = snippets(&path);
         let mut candidates: Vec<(String, usize, String, bool)> = Vec::new();
         for b in blocks.iter().filter(|b| b.info == "sh") {
-            for (k, c) in commands(&b.text).into_iter().enumerate() {
+            for (k, c) in commands(&b.text) {
                 candidates.push((b.file.clone(), b.line + 1 + k, c, false));
             }
         }
@@ -190,7 +196,11 @@ fn every_handover_command_in_the_docs_parses() {
         for (file, line, c, mention) in candidates {
             // Placeholders (DUMP, FILE) parse as positionals; what is checked
             // is the subcommand and every flag's name and value.
-            for args in invocations(&c) {
+            let Some(found) = invocations(&c) else {
+                failures.push(format!("{file}:{line}: `{c}` does not split into shell words"));
+                continue;
+            };
+            for args in found {
                 match parses(&args, mention) {
                     Ok(()) => checked += 1,
                     Err(e) => failures.push(format!("{file}:{line}: `{c}`\n{}", e.render())),
