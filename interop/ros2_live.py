@@ -66,6 +66,11 @@ def finish(proc, timeout=60):
     return proc.returncode, out or "", err or ""
 
 
+def scored(out):
+    """The run's closing "handover: N trials scored, ..." line, or ""."""
+    return next((line for line in out.splitlines() if line.startswith("handover: ") and "scored" in line), "")
+
+
 def figures(err):
     return [line.split("INFO ", 1)[-1] for line in err.splitlines() if "INFO ROS 2 /" in line]
 
@@ -79,7 +84,7 @@ def stream(args, joint_rate=0.0):
     pub = [finish(p)[1].strip().splitlines()[-1] for p in (joints, images)]
     print("\n".join("  cyclone: " + p for p in pub))
     print("\n".join("  handover: " + f for f in figures(err)))
-    summary = next((line for line in out.splitlines() if line.startswith("handover: ") and "scored" in line), "")
+    summary = scored(out)
     print("  " + summary)
     problems = []
     if rc != 0:
@@ -181,7 +186,7 @@ def reversed_sign(args):
     problems = []
     faults = re.findall(r"fault ([a-z-]+): holding", err)
     releases = [line for line in out.splitlines() if line.endswith("command RELEASE")]
-    summary = next((line for line in out.splitlines() if line.startswith("handover: ") and "scored" in line), "")
+    summary = scored(out)
     print(f"  reversed torque sign: faults {sorted(set(faults))}, {len(releases)} releases; {summary}")
     if "torque-calibration" not in faults:
         problems.append(f"no torque-calibration fault with the torque sign reversed: {sorted(set(faults))}")
@@ -222,7 +227,7 @@ def recorded(args):
     log = os.path.join(args.out, "recorded.decisions.mcap")
     replay = subprocess.run([args.handover, "replay", dump, "--config", args.config, "--log", log],
                             capture_output=True, text=True, env=env)
-    summary = next((line for line in replay.stdout.splitlines() if "scored" in line), "")
+    summary = scored(replay.stdout)
     print("  replayed: " + summary)
     m = re.search(r"(\d+) trials scored, (\d+) as expected", summary)
     if replay.returncode != 0 or not m or m.group(1) != m.group(2) or int(m.group(1)) < 2:

@@ -140,23 +140,12 @@ pub enum HilError {
 
 /// `config_text` for the rig: the hand on `hand`, model paths absolute.
 pub fn rig_config(config_text: &str, base_dir: &Path, hand: &HandEndpoint) -> Result<String, HilError> {
-    let mut doc: toml_edit::DocumentMut =
-        config_text.parse().map_err(|e: toml_edit::TomlError| HilError::Config(e.to_string()))?;
-    let set = |doc: &mut toml_edit::DocumentMut, table: &str, key: &str, v: toml_edit::Item| match doc
-        .get_mut(table)
-        .and_then(|t| t.as_table_like_mut())
-    {
-        Some(t) => {
-            t.insert(key, v);
-            Ok(())
-        }
-        None => Err(HilError::Config(format!("no [{table}] table"))),
-    };
+    let mut doc = parse_document(config_text)?;
     let (transport, key, value) = match hand {
         HandEndpoint::Serial(device) => ("serial", "device", device),
         HandEndpoint::Can(interface) => ("can", "interface", interface),
     };
-    set(&mut doc, "hand", "transport", toml_edit::value(transport))?;
+    set_in(&mut doc, "hand", "transport", toml_edit::value(transport))?;
     match doc.get_mut("hand").and_then(|h| h.get_mut(transport)).and_then(|s| s.as_table_like_mut()) {
         Some(s) => {
             s.insert(key, toml_edit::value(*value));
@@ -167,10 +156,31 @@ pub fn rig_config(config_text: &str, base_dir: &Path, hand: &HandEndpoint) -> Re
         let path = doc.get(table).and_then(|t| t.get(key)).and_then(|v| v.as_str()).map(PathBuf::from);
         if let Some(p) = path.filter(|p| p.is_relative()) {
             let abs = base_dir.join(p).to_string_lossy().into_owned();
-            set(&mut doc, table, key, toml_edit::value(abs))?;
+            set_in(&mut doc, table, key, toml_edit::value(abs))?;
         }
     }
     Ok(doc.to_string())
+}
+
+/// A configuration's text as an editable document.
+fn parse_document(text: &str) -> Result<toml_edit::DocumentMut, HilError> {
+    text.parse().map_err(|e: toml_edit::TomlError| HilError::Config(e.to_string()))
+}
+
+/// Sets `[table] key` in `doc`; a missing table is an error, not a new one.
+fn set_in(
+    doc: &mut toml_edit::DocumentMut,
+    table: &str,
+    key: &str,
+    item: toml_edit::Item,
+) -> Result<(), HilError> {
+    match doc.get_mut(table).and_then(|t| t.as_table_like_mut()) {
+        Some(t) => {
+            t.insert(key, item);
+            Ok(())
+        }
+        None => Err(HilError::Config(format!("no [{table}] table"))),
+    }
 }
 
 /// Runs the binary against the simulated hand for `duration_s` and reports.
@@ -1034,8 +1044,7 @@ fn kortex_config(
     emu: &crate::sources::kortex::emulator::Emulator,
     password_file: &Path,
 ) -> Result<String, HilError> {
-    let mut doc: toml_edit::DocumentMut =
-        base.parse().map_err(|e: toml_edit::TomlError| HilError::Config(e.to_string()))?;
+    let mut doc = parse_document(base)?;
     doc["sources"]["kind"] = toml_edit::value("kortex");
     let k = &mut doc["sources"]["kortex"];
     k["address"] = toml_edit::value("127.0.0.1");
@@ -1187,15 +1196,9 @@ fn with_array(text: &str, table: &str, key: &str, values: &[f64]) -> Result<Stri
 }
 
 fn with_item(text: &str, table: &str, key: &str, item: toml_edit::Item) -> Result<String, HilError> {
-    let mut doc: toml_edit::DocumentMut =
-        text.parse().map_err(|e: toml_edit::TomlError| HilError::Config(e.to_string()))?;
-    match doc.get_mut(table).and_then(|t| t.as_table_like_mut()) {
-        Some(t) => {
-            t.insert(key, item);
-            Ok(doc.to_string())
-        }
-        None => Err(HilError::Config(format!("no [{table}] table"))),
-    }
+    let mut doc = parse_document(text)?;
+    set_in(&mut doc, table, key, item)?;
+    Ok(doc.to_string())
 }
 
 /// `torque-calibration`: the arm serves its torques with the other sign
