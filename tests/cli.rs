@@ -459,7 +459,7 @@ fn sim_session_only_draws_one_side_of_a_factor() {
         .as_array()
         .unwrap()
         .iter()
-        .filter(|b| b["group"].as_str().unwrap().contains("object mass"))
+        .filter(|b| b["group"].as_str().unwrap() == "receiving, object mass")
         .map(|b| (b["bin"].as_str().unwrap().to_string(), b["trials"].as_u64().unwrap()))
         .collect();
     assert_eq!(mass_bins, vec![(">= 0.7 kg".to_string(), 30)], "every receiving trial's object is heavy");

@@ -465,6 +465,9 @@ pub struct FusionConfig {
     pub min_hold_share: f32,
     /// A receiving force's least share of the receiver's recent peak.
     pub sustain_share: f32,
+    /// The nats a verdict adds when the receiver carries a hold's load
+    /// though the CNN reads no action (0: off).
+    pub carried_load_nats: f32,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -793,6 +796,9 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     // 1 would refuse every force that is not a new peak.
     let sustain = f64::from(c.fusion.sustain_share);
     v.check("fusion.sustain_share", (0.0..1.0).contains(&sustain), &format!("{sustain} must be in [0, 1)"));
+    // No more than one confident verdict adds (MAX_VERDICT_NATS).
+    let max_nats = f64::from(crate::fusion::MAX_VERDICT_NATS);
+    v.range_f64("fusion.carried_load_nats", f64::from(c.fusion.carried_load_nats), 0.0, max_nats);
 
     let h = &c.hand;
     // SDH axis ranges: 0 knuckle rotation 0..90, the finger joints -90..90.
@@ -961,6 +967,7 @@ impl crate::fusion::FsmConfig {
             force_noise_factor: f.force_noise_factor,
             min_hold_share: f.min_hold_share,
             sustain_share: f.sustain_share,
+            carried_load_nats: f.carried_load_nats,
         }
     }
 

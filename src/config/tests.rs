@@ -60,6 +60,7 @@ fn evidence_settings_out_of_range_are_named() {
         ("release_evidence = 4.2", "release_evidence = -1.0", "fusion.release_evidence"),
         ("min_hold_share = 0.2", "min_hold_share = 1.5", "fusion.min_hold_share"),
         ("sustain_share = 0.5", "sustain_share = 1.0", "fusion.sustain_share"),
+        ("carried_load_nats = 0.5", "carried_load_nats = 5.0", "fusion.carried_load_nats"),
     ] {
         let text = replace_once(DEFAULT_CONFIG_TOML, from, to);
         let err = invalid(&text);

@@ -386,7 +386,7 @@ struct BinGroup {
     edges: [f64; 3],
 }
 
-const TABLE_IV: [BinGroup; 4] = [
+const TABLE_IV: [BinGroup; 5] = [
     BinGroup {
         name: "receiving, peak force",
         member: |t| t.action.is_receiving(),
@@ -411,6 +411,15 @@ const TABLE_IV: [BinGroup; 4] = [
     BinGroup {
         name: "receiving, object mass",
         member: |t| t.action.is_receiving(),
+        value: |t| t.object_mass_kg,
+        unit: "kg",
+        edges: [0.0, 0.4, 0.7],
+    },
+    // A heavy object's bump swings its torques more, and a heavy object's
+    // noise is what read as a hold before the share of the weight.
+    BinGroup {
+        name: "bumps, object mass",
+        member: |t| t.action == ActionClass::Bump,
         value: |t| t.object_mass_kg,
         unit: "kg",
         edges: [0.0, 0.4, 0.7],

@@ -207,6 +207,8 @@ fn successes_are_binned_by_the_annotated_peak_force_and_mass() {
     assert_eq!(total("bumps, peak force"), 1);
     let mass = rows("receiving, object mass");
     assert_eq!((mass.len(), mass[0].bin.as_str(), mass[0].trials), (1, "0-0.4 kg", 3));
+    let bumps = rows("bumps, object mass");
+    assert_eq!((bumps.len(), bumps[0].bin.as_str(), bumps[0].trials), (1, "0-0.4 kg", 1));
     for m in modes {
         let ok = e
             .trials

@@ -17,12 +17,16 @@
 //! current still baseline ([`Event::TorqueEvidence`]) and the receiver's
 //! force to agree with its class (a hold: the receiver carrying a share of
 //! the object's weight), not push, and be sustained rather than the falling
-//! edge of a transient such as a bump. No evidence after
+//! edge of a transient such as a bump; a verdict the CNN calls no action
+//! whose force is a hold's adds a fixed, small evidence of its own (a carried
+//! load the torques' shape does not show). No evidence after
 //! the trial's end counts ([`Event::TrialEnds`]). Any doubt -- stale,
 //! missing or malformed input, a model or bus error, torques the arm model
 //! cannot explain -- is a fault, and a fault holds.
 
-use crate::domain::{CameraFault, FusionMode, HandCommand, TorqueBaseline, TorqueVerdict, VisionVerdict};
+use crate::domain::{
+    ActionClass, CameraFault, FusionMode, HandCommand, TorqueBaseline, TorqueVerdict, VisionVerdict,
+};
 use crate::time::Timestamp;
 use std::time::Duration;
 
@@ -72,6 +76,12 @@ pub struct FsmConfig {
     /// receiver's recent peak force (a peak that decays by `e` every
     /// [`PEAK_DECAY_NS`]): a bump's falling edge is no pull. 0: off.
     pub sustain_share: f32,
+    /// A carried load is evidence of a hold: a verdict the CNN reads as no
+    /// action (or a hold below `release_threshold`) whose upward force
+    /// passes a hold's check against the object's weight and the noise
+    /// adds this many nats, so a light object carried for long enough is
+    /// released though the CNN never names the hold. 0: off.
+    pub carried_load_nats: f32,
 }
 
 /// The most one verdict adds to a run's evidence: `ln(99)`, a probability
@@ -443,11 +453,12 @@ impl Fsm {
             let sustained = self.cfg.sustain_share <= 0.0
                 || v.receiver_force_n.is_none()
                 || force.is_some_and(|f| f >= self.cfg.sustain_share * peak);
-            if sustained && self.torque_confirms(&v, now) {
-                self.confirmations += 1;
-                self.evidence += verdict_nats(v.probability(v.class));
-            } else {
-                self.reset_run();
+            match self.torque_evidence(&v, now).filter(|_| sustained) {
+                Some(nats) => {
+                    self.confirmations += 1;
+                    self.evidence += nats;
+                }
+                None => self.reset_run(),
             }
             if self.confirmations >= self.cfg.confirm_windows && self.evidence >= self.cfg.release_evidence {
                 return self.release(now);
@@ -507,9 +518,27 @@ impl Fsm {
         matches!(self.state, State::Presenting | State::Contact)
     }
 
-    /// Whether a (fresh, well-formed) torque verdict counts toward release.
-    fn torque_confirms(&self, v: &TorqueVerdict, now: Timestamp) -> bool {
-        let receiving = v.class.is_receiving() && v.probability(v.class) >= self.cfg.release_threshold;
+    /// What a (fresh, well-formed) torque verdict adds to the release
+    /// evidence (nats), if it counts at all: by its class (a receiving one,
+    /// the force agreeing), or by the load the receiver carries.
+    fn torque_evidence(&self, v: &TorqueVerdict, now: Timestamp) -> Option<f32> {
+        let by_class = (v.class.is_receiving()
+            && v.probability(v.class) >= self.cfg.release_threshold
+            && self.force_agrees(v.class, v))
+        .then(|| verdict_nats(v.probability(v.class)));
+        // The CNN names no action that is not a hold (a push, bump or
+        // pull it would have named), and the force is a hold's.
+        let by_load = (self.cfg.carried_load_nats > 0.0
+            && matches!(v.class, ActionClass::Hold | ActionClass::NoAction)
+            && self
+                .torque_baseline
+                .is_some_and(|b| b.object_weight_n.is_finite() && b.object_weight_n > 0.0)
+            && self.force_agrees(ActionClass::Hold, v))
+        .then_some(self.cfg.carried_load_nats);
+        let nats = match (by_class, by_load) {
+            (Some(a), Some(b)) => a.max(b),
+            (a, b) => a.or(b)?,
+        };
         let fresh = now.saturating_since(v.window_end) <= ns(self.cfg.torque_stale_ns);
         // The whole window must come after the last rearm (or the FSM's
         // start), and after the first sample of the features' baseline.
@@ -518,10 +547,10 @@ impl Fsm {
         let after_rearm = v.window_end >= self.armed_at.saturating_add(ns(self.cfg.torque_window_ns));
         let on_baseline = self.torque_baseline.is_some_and(|b| window_start >= b.since);
         let in_trial = self.armed_until.is_none_or(|end| v.window_end <= end);
-        if !receiving || !fresh || !after_rearm || !on_baseline || !in_trial || !self.force_agrees(v) {
-            return false;
+        if !fresh || !after_rearm || !on_baseline || !in_trial {
+            return None;
         }
-        match self.cfg.mode {
+        let counts = match self.cfg.mode {
             FusionMode::TorqueOnly => true,
             FusionMode::Fusion => match self.fresh_vision(now) {
                 Some(vis) => {
@@ -533,15 +562,17 @@ impl Fsm {
                 None => false,
             },
             FusionMode::VisionOnly => false,
-        }
+        };
+        counts.then_some(nats)
     }
 
-    /// The physical check of a receiving class: the receiver's force points
-    /// the way the class says, stands out of the still arm's noise, and is
-    /// no push. A verdict on the torque features always carries the force:
-    /// one without it is missing data and never agrees. (Only a raw-torque
-    /// model's verdicts, `torque_baseline` off, are judged by class alone.)
-    fn force_agrees(&self, v: &TorqueVerdict) -> bool {
+    /// The physical check of a receiving class: the verdict's receiver
+    /// force points the way `class` says, stands out of the still arm's
+    /// noise, and is no push. A verdict on the torque features always
+    /// carries the force: one without it is missing data and never agrees.
+    /// (Only a raw-torque model's verdicts, `torque_baseline` off, are
+    /// judged by class alone.)
+    fn force_agrees(&self, class: ActionClass, v: &TorqueVerdict) -> bool {
         let Some([away, up]) = v.receiver_force_n else { return !self.cfg.torque_baseline };
         if !(away.is_finite() && up.is_finite()) || away < -self.cfg.push_veto_n {
             return false;
@@ -565,12 +596,10 @@ impl Fsm {
             floor
         };
         let [sd_away, sd_up] = baseline.force_sd_n;
-        match v.class {
-            crate::domain::ActionClass::Pull => stands_out(away, sd_away, floor),
-            crate::domain::ActionClass::Hold => stands_out(up, sd_up, hold_floor),
-            crate::domain::ActionClass::PullUp => {
-                stands_out(away, sd_away, floor) || stands_out(up, sd_up, floor)
-            }
+        match class {
+            ActionClass::Pull => stands_out(away, sd_away, floor),
+            ActionClass::Hold => stands_out(up, sd_up, hold_floor),
+            ActionClass::PullUp => stands_out(away, sd_away, floor) || stands_out(up, sd_up, floor),
             _ => false,
         }
     }
@@ -606,7 +635,7 @@ impl Fsm {
     /// Whether the receiver touches the object, by the inputs in use.
     fn contact(&self, now: Timestamp) -> bool {
         let torque = self.cfg.mode.uses_torque()
-            && self.fresh_torque(now).is_some_and(|v| v.class != crate::domain::ActionClass::NoAction);
+            && self.fresh_torque(now).is_some_and(|v| v.class != ActionClass::NoAction);
         let vision = self.cfg.mode.uses_vision() && self.fresh_vision(now).is_some_and(|v| v.grasped);
         torque || vision
     }

@@ -27,6 +27,7 @@ fn cfg(mode: FusionMode) -> FsmConfig {
         force_noise_factor: 3.0,
         min_hold_share: 0.0,
         sustain_share: 0.0,
+        carried_load_nats: 0.0,
     }
 }
 
@@ -629,6 +630,7 @@ fn gen_config() -> impl Strategy<Value = FsmConfig> {
             prop_oneof![Just(0.0f32), Just(4.0f32)],
             prop_oneof![Just(0.0f32), Just(0.3f32)],
             prop_oneof![Just(0.0f32), Just(0.5f32)],
+            prop_oneof![Just(0.0f32), Just(0.5f32)],
         ),
     )
         .prop_map(
@@ -639,7 +641,7 @@ fn gen_config() -> impl Strategy<Value = FsmConfig> {
                 min_receiver_force_n,
                 confirm_windows,
                 confirm_frames,
-                (release_evidence, min_hold_share, sustain_share),
+                (release_evidence, min_hold_share, sustain_share, carried_load_nats),
             )| {
                 FsmConfig {
                     torque_baseline,
@@ -649,6 +651,7 @@ fn gen_config() -> impl Strategy<Value = FsmConfig> {
                     release_evidence,
                     min_hold_share,
                     sustain_share,
+                    carried_load_nats,
                     confirm_frames,
                     ..cfg_with_window(
                         [FusionMode::Fusion, FusionMode::TorqueOnly, FusionMode::VisionOnly][mode],
@@ -761,9 +764,9 @@ impl Checker {
 
     /// A receiving class's force, by the rule's words: present (on a
     /// features model), finite, no push, and along the class's axis at
-    /// least the floor (a hold: the smaller of the floor and its share of a
-    /// known weight) and `force_noise_factor` known standard deviations.
-    fn force_ok(&self, v: &TorqueVerdict, b: &TorqueBaseline) -> bool {
+    /// least the floor (a hold: its share of a known weight in place of
+    /// the floor) and `force_noise_factor` known standard deviations.
+    fn force_ok(&self, class: ActionClass, v: &TorqueVerdict, b: &TorqueBaseline) -> bool {
         let noise = b.force_sd_n;
         let Some([away, up]) = v.receiver_force_n else { return !self.c.torque_baseline };
         if away.is_nan()
@@ -780,7 +783,7 @@ impl Checker {
         let w = b.object_weight_n;
         let hold_floor =
             if self.c.min_hold_share > 0.0 && w > 0.0 { self.c.min_hold_share * w } else { floor };
-        match v.class {
+        match class {
             ActionClass::Pull => out(away, noise[0], floor),
             ActionClass::Hold => out(up, noise[1], hold_floor),
             ActionClass::PullUp => out(away, noise[0], floor) || out(up, noise[1], floor),
@@ -816,7 +819,17 @@ impl Checker {
                 let in_trial = self.trial_end.is_none_or(|e| end <= e);
                 let on_baseline =
                     self.baseline.filter(|b| end.saturating_sub(window) >= Self::ms(b.since.as_nanos()));
-                let force = on_baseline.is_some_and(|b| self.force_ok(&v, &b));
+                let force = on_baseline.is_some_and(|b| self.force_ok(v.class, &v, &b));
+                // A carried load: the CNN says no action (or a weak hold),
+                // the object's weight is known and the force is a hold's.
+                let load = c.carried_load_nats > 0.0
+                    && v.is_well_formed()
+                    && matches!(v.class, ActionClass::Hold | ActionClass::NoAction)
+                    && on_baseline.is_some_and(|b| {
+                        b.object_weight_n.is_finite()
+                            && b.object_weight_n > 0.0
+                            && self.force_ok(ActionClass::Hold, &v, &b)
+                    });
                 let paired = c.mode != FusionMode::Fusion || self.grasped_vision(Some(end));
                 // Sustained: at least `sustain_share` of the peak before it,
                 // which every verdict the FSM takes (in time, well formed)
@@ -838,20 +851,21 @@ impl Checker {
                         self.peak = Some((peak.max(f), end_ns));
                     }
                 }
-                let counts = receiving
+                let by_class = receiving && force;
+                let counts = (by_class || load)
                     && fresh
                     && after_rearm
                     && in_trial
                     && on_baseline.is_some()
-                    && force
                     && paired
                     && sustained;
-                let nats = if v.is_well_formed() {
+                let class_nats = if by_class {
                     let p = v.probability(v.class);
                     (p / (1.0 - p)).ln().min(MAX_VERDICT_NATS)
                 } else {
                     0.0
                 };
+                let nats = if load { class_nats.max(c.carried_load_nats) } else { class_nats };
                 self.torque.push((end, counts, nats));
             }
             Event::Vision(v) => {
@@ -1351,6 +1365,52 @@ fn a_light_object_carried_is_a_hold() {
     run.at(0, Event::TorqueEvidence(Some(noisy)));
     run.stream(0, 1000, ActionClass::Hold, 0.99, true);
     assert!(run.commands.is_empty());
+}
+
+/// A carried load is evidence of a hold: the CNN reads a receiver carrying
+/// a third of a 0.15 kg object as no action, but the force passes a hold's
+/// check, so each verdict adds `carried_load_nats` and twelve of them (0.35
+/// each, 300 ms) release where 4.0 nats are asked. Off, under another
+/// action the CNN names, with a push, below the share, inside the noise or
+/// with an unknown weight, it holds.
+#[test]
+fn a_carried_load_the_cnn_calls_no_action_is_a_hold() {
+    let c = FsmConfig {
+        torque_baseline: true,
+        min_hold_share: 0.3,
+        carried_load_nats: 0.35,
+        release_evidence: 4.0,
+        ..cfg(FusionMode::TorqueOnly)
+    };
+    let light = 0.15 * 9.80665;
+    let carried = [0.0, 0.5];
+    // Counting starts at 25 ms: the 12th verdict is at 300 ms.
+    assert_eq!(first_release(c, ActionClass::NoAction, 0.9, carried, light), Some(300));
+    let off = FsmConfig { carried_load_nats: 0.0, ..c };
+    assert_eq!(first_release(off, ActionClass::NoAction, 0.9, carried, light), None, "off");
+    // A hold below the threshold counts by its load alone; above it, by the
+    // larger of its own nats and the load's.
+    assert_eq!(first_release(c, ActionClass::Hold, 0.52, carried, light), Some(300));
+    assert_eq!(first_release(c, ActionClass::Hold, 0.99, carried, light), Some(75), "at the count");
+    for class in [ActionClass::Bump, ActionClass::Push, ActionClass::Pull] {
+        assert_eq!(first_release(c, class, 0.9, carried, light), None, "the CNN names {class}");
+    }
+    assert_eq!(first_release(c, ActionClass::NoAction, 0.9, [-2.0, 0.5], light), None, "a push");
+    assert_eq!(first_release(c, ActionClass::NoAction, 0.9, [0.0, 0.4], light), None, "0.4 N < 0.3 x 1.47 N");
+    assert_eq!(first_release(c, ActionClass::NoAction, 0.9, [0.0, 0.8], 0.0), None, "an unknown weight");
+    let mut run = Run { fsm: Fsm::new(c, t(0)), commands: vec![], force: Some(carried) };
+    let noisy = TorqueBaseline { since: t(0), force_sd_n: [0.2, 0.2], object_weight_n: light };
+    run.at(0, Event::TorqueEvidence(Some(noisy)));
+    run.stream(0, 1000, ActionClass::NoAction, 0.9, true);
+    assert!(run.commands.is_empty(), "0.5 N inside 3 x 0.2 N");
+    // One verdict without the load starts the run again.
+    let mut run = Run { fsm: Fsm::new(c, t(0)), commands: vec![], force: None };
+    run.at(0, Event::TorqueEvidence(Some(TorqueBaseline { object_weight_n: light, ..quiet(0) })));
+    for ms in (0..1000).step_by(25) {
+        let up = if ms == 200 { 0.1 } else { 0.5 };
+        run.at(ms, with_force(ActionClass::NoAction, 0.9, ms, 0.0, up));
+    }
+    assert_eq!(run.commands.first().map(|c| c.0), Some(200 + 12 * 25));
 }
 
 /// A bump is a transient: its force rises and falls within a fraction of a
