@@ -18,7 +18,7 @@ trap 'rm -rf "$work"' EXIT
 echo "-- the file list"
 dpkg-deb --contents "$deb" | awk '{print $6}' | sed 's|^\./|/|' > "$work/files"
 for f in /usr/bin/handover /etc/handover/config.toml \
-    /usr/lib/systemd/system/handover.service \
+    /usr/lib/systemd/system/handover.service /usr/lib/udev/rules.d/60-handover-cpu-latency.rules \
     /usr/share/handover/models/torque_cnn.onnx /usr/share/handover/models/torque_cnn.json \
     /usr/share/handover/models/torque_cnn.md \
     /usr/share/handover/models/fingertip_ssd.onnx /usr/share/handover/models/fingertip_ssd.json \

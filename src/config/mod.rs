@@ -54,6 +54,10 @@ pub struct RealtimeConfig {
     /// Stack each thread touches at start so its pages are mapped (KiB).
     #[serde(default)]
     pub prefault_stack_kib: u32,
+    /// A PM QoS request on the CPUs' wake-up latency (us) held for the run
+    /// (`/dev/cpu_dma_latency`); absent: none.
+    #[serde(default)]
+    pub cpu_wakeup_latency_us: Option<u32>,
     #[serde(default)]
     pub torque_intake: ThreadScheduling,
     #[serde(default)]
@@ -852,6 +856,9 @@ pub fn validate(c: &Config) -> Vec<(String, String)> {
     );
 
     v.range_u64("realtime.prefault_stack_kib", u64::from(c.realtime.prefault_stack_kib), 0, 1024);
+    if let Some(us) = c.realtime.cpu_wakeup_latency_us {
+        v.range_u64("realtime.cpu_wakeup_latency_us", u64::from(us), 0, 1_000_000);
+    }
     for (key, t) in c.realtime.threads() {
         v.range_u64(&format!("realtime.{key}.priority"), u64::from(t.priority), 0, 99);
         let too_big = t.cpus.iter().find(|&&cpu| cpu >= 1024);

@@ -211,6 +211,7 @@ fn vision_detector_keys_are_checked_and_located() {
 fn realtime_section_is_optional_checked_and_located() {
     let c = parse(DEFAULT_CONFIG_TOML, DEFAULT_CONFIG_NAME).unwrap();
     assert_eq!((c.realtime.fsm.priority, c.realtime.camera.priority, c.realtime.lock_memory), (85, 0, false));
+    assert_eq!(c.realtime.cpu_wakeup_latency_us, Some(0), "idle CPUs poll while the controller runs");
     // A file without the section runs every thread on the normal scheduler.
     let cut = &DEFAULT_CONFIG_TOML[..DEFAULT_CONFIG_TOML.find("\n[realtime]").unwrap()];
     let c = parse(cut, "cut.toml").unwrap();
@@ -232,6 +233,7 @@ fn realtime_section_is_optional_checked_and_located() {
             "realtime.camera.cpus",
         ),
         ("prefault_stack_kib = 256", "prefault_stack_kib = 4096", "realtime.prefault_stack_kib"),
+        ("cpu_wakeup_latency_us = 0", "cpu_wakeup_latency_us = 2000000", "realtime.cpu_wakeup_latency_us"),
     ] {
         let text = replace_once(DEFAULT_CONFIG_TOML, from, to);
         let err = invalid(&text);

@@ -177,6 +177,17 @@ pub fn run(config: &Config, parts: Assembly, stop: Arc<AtomicBool>) -> Result<Ru
             }
         }
     }
+    // Held until the run returns: the kernel drops the request with its file.
+    let _cpu_latency = rt.cpu_wakeup_latency_us.and_then(|us| match realtime::hold_cpu_latency(us) {
+        Ok(request) => {
+            tracing::info!("CPU wake-up latency held at {us} us (PM QoS) for the run");
+            Some(request)
+        }
+        Err(e) => {
+            tracing::warn!("real-time: {e}; going on with the CPUs' idle states as they are");
+            None
+        }
+    });
     let mut threads: Vec<(&'static str, JoinHandle<()>)> = Vec::new();
     let mut spawn = |w: Worker, f: Box<dyn FnOnce() + Send>| -> Result<(), RuntimeError> {
         let sched = rt.threads()[w as usize].1.clone();

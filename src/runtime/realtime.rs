@@ -27,6 +27,59 @@ pub enum RealtimeError {
         #[source]
         source: io::Error,
     },
+    #[error("CPU wake-up latency {us} us ({CPU_LATENCY_DEVICE}): {source}{hint}", hint = latency_hint(source))]
+    CpuLatency {
+        us: u32,
+        #[source]
+        source: io::Error,
+    },
+}
+
+fn latency_hint(e: &io::Error) -> &'static str {
+    match e.kind() {
+        io::ErrorKind::PermissionDenied => {
+            " (not permitted: the device is root's; the package's udev rule, 60-handover-cpu-latency.rules, \
+             gives the handover group write access)"
+        }
+        _ => "",
+    }
+}
+
+/// The kernel's PM QoS interface for the CPUs' wake-up latency.
+pub const CPU_LATENCY_DEVICE: &str = "/dev/cpu_dma_latency";
+
+/// A PM QoS request on the CPUs' wake-up latency, held for as long as this
+/// value lives (the kernel drops the request when its file is closed).
+/// With 0 an idle CPU polls instead of halting, so a thread woken on it
+/// runs at once rather than after the CPU (or, in a VM, the hypervisor)
+/// brings it back from an idle state: the hand-offs on the release path
+/// are such wake-ups. The cost is an idle CPU that spins.
+#[derive(Debug)]
+pub struct CpuLatencyRequest {
+    _file: std::fs::File,
+    pub us: u32,
+}
+
+/// Asks that no CPU take longer than `us` microseconds to wake (cyclictest
+/// holds 0 the same way), for as long as the returned request lives.
+pub fn hold_cpu_latency(us: u32) -> Result<CpuLatencyRequest, RealtimeError> {
+    use std::io::Write;
+    let err = |source| RealtimeError::CpuLatency { us, source };
+    // The interface takes the value as a native 32-bit integer.
+    let value = i32::try_from(us).map_err(|_| err(io::Error::from_raw_os_error(libc::EINVAL)))?;
+    let mut file = std::fs::OpenOptions::new().write(true).open(CPU_LATENCY_DEVICE).map_err(err)?;
+    file.write_all(&value.to_ne_bytes()).map_err(err)?;
+    Ok(CpuLatencyRequest { _file: file, us })
+}
+
+/// The CPUs' wake-up latency the kernel now allows (us): the smallest held
+/// request, or its default (2000 s) when none is held. `None` where the
+/// device cannot be read.
+pub fn current_cpu_latency() -> Option<i32> {
+    use std::io::Read;
+    let mut buf = [0u8; 4];
+    std::fs::File::open(CPU_LATENCY_DEVICE).ok()?.read_exact(&mut buf).ok()?;
+    Some(i32::from_ne_bytes(buf))
 }
 
 fn hint(e: &io::Error) -> &'static str {
@@ -191,6 +244,29 @@ mod tests {
         assert!(e.to_string().contains("LimitRTPRIO"), "{e}");
         let e = RealtimeError::LockMemory { source: io::Error::from_raw_os_error(libc::ENOMEM) };
         assert!(e.to_string().contains("LimitMEMLOCK"), "{e}");
+    }
+
+    /// Either the request is held (as root: the effective latency reads 0
+    /// while it lives) or its refusal names the device; a value beyond the
+    /// interface's integer is refused before the device is touched.
+    #[test]
+    fn a_cpu_latency_request_holds_while_it_lives() {
+        match hold_cpu_latency(0) {
+            Ok(request) => {
+                assert_eq!(current_cpu_latency(), Some(0), "held: {request:?}");
+                drop(request);
+            }
+            Err(e) => {
+                let text = e.to_string();
+                assert!(text.contains(CPU_LATENCY_DEVICE), "{text}");
+                println!(
+                    "skipped: the PM QoS request is not permitted here, its refusal checked instead: {text}"
+                );
+            }
+        }
+        assert!(matches!(hold_cpu_latency(u32::MAX), Err(RealtimeError::CpuLatency { us: u32::MAX, .. })));
+        let e = RealtimeError::CpuLatency { us: 0, source: io::Error::from(io::ErrorKind::PermissionDenied) };
+        assert!(e.to_string().contains("udev rule"), "{e}");
     }
 
     #[test]
