@@ -6,7 +6,8 @@
 # long figures: BENCH_LONG=1 BENCH_PROFILE=release benches/ci.sh.
 #   criterion: core (ring, window, torque CNNs, FSM, SDH encoding) and vision
 #     (pre-processing, inference, decoding, depth/grasp, whole path), 1 s each;
-#   vision_latency: the whole per-frame path over 500 rendered frames;
+#   vision_latency: the whole per-frame path over 500 rendered frames (the
+#     landmarks backend's, printed only, over 100);
 #   handover bench latency: torque sample -> release bytes on a pty, 10 000
 #     cycles at 20x, then 400 at the real 40 Hz (the cycle's jitter);
 #   kortex_poll: the Kortex base emulator polled at 1 kHz, 10 s (60 long),
@@ -23,10 +24,11 @@ cd "$(dirname "$0")/.."
 out=target/bench-ci
 if [ "${BENCH_LONG:-0}" = 1 ]; then
     short=(--warm-up-time 2 --measurement-time 5)
-    frames=5000 cycles=50000 rt_cycles=4000 kortex_s=60
+    frames=5000 landmark_frames=5000 cycles=50000 rt_cycles=4000 kortex_s=60
 else
     short=(--warm-up-time 0.3 --measurement-time 1 --sample-size 20)
-    frames=500 cycles=10000 rt_cycles=400 kortex_s=10
+    # The landmarks path is printed, not budgeted: 100 of its ~40 ms frames.
+    frames=500 landmark_frames=100 cycles=10000 rt_cycles=400 kortex_s=10
 fi
 export RUST_LOG=warn
 profile=(--profile "${BENCH_PROFILE:-dev}")
@@ -39,7 +41,7 @@ suite() {
     export CRITERION_HOME="$dir/criterion"
     cargo bench --locked --quiet "${profile[@]}" --bench core -- "${short[@]}" 2>&1 | grep -E "^[a-z_0-9]+ |time:" || true
     cargo bench --locked --quiet "${profile[@]}" --bench vision -- "${short[@]}" 2>&1 | grep -E "^[a-z_0-9]+ |time:|skipped" || true
-    VISION_LATENCY_FRAMES=$frames cargo bench --locked --quiet "${profile[@]}" --bench vision_latency > "$dir/vision_latency.txt"
+    VISION_LATENCY_FRAMES=$frames VISION_LATENCY_LANDMARK_FRAMES=$landmark_frames cargo bench --locked --quiet "${profile[@]}" --bench vision_latency > "$dir/vision_latency.txt"
     cat "$dir/vision_latency.txt"
     # The SSD path has the budget; the landmarks path (when its model is there) is printed.
     grep '^{"backend":"ssd"' "$dir/vision_latency.txt" > "$dir/vision_latency.json"

@@ -3,7 +3,10 @@
 //! rendered frames of every action: p50, p99, max and frames per second.
 //! Run: `cargo bench --bench vision_latency` (needs models/fingertip_ssd.onnx);
 //! each stage's p50/p99 are printed too.
-//! `VISION_LATENCY_FRAMES` sets the count (default 2000).
+//! `VISION_LATENCY_FRAMES` sets the count (default 2000), and
+//! `VISION_LATENCY_LANDMARK_FRAMES` the landmarks backend's (default the
+//! same; CI's short mode times it on fewer: it is printed, not budgeted,
+//! and takes five times the SSD's time a frame).
 
 use std::path::Path;
 use std::time::Instant;
@@ -23,19 +26,21 @@ fn main() {
         println!("skipped: {} not trained yet", config.vision.detector_model.display());
         return;
     }
-    measure(&config, root, "SSD");
+    let frames =
+        |var: &str, default: usize| std::env::var(var).ok().and_then(|v| v.parse().ok()).unwrap_or(default);
+    let n = frames("VISION_LATENCY_FRAMES", 2000);
+    measure(&config, root, "SSD", n);
     // The landmarks backend on the same frames (its weights come from a setup script).
     let mut lm = config.clone();
     lm.vision.detector = handover::config::FingertipBackend::Landmarks;
     if root.join(&lm.vision.landmarks.model).is_file() {
-        measure(&lm, root, "hand landmarks");
+        measure(&lm, root, "hand landmarks", frames("VISION_LATENCY_LANDMARK_FRAMES", n));
     } else {
         println!("skipped: {} absent (training/landmarks/setup.sh)", lm.vision.landmarks.model.display());
     }
 }
 
-fn measure(config: &handover::config::Config, root: &Path, backend: &str) {
-    let n: usize = std::env::var("VISION_LATENCY_FRAMES").ok().and_then(|v| v.parse().ok()).unwrap_or(2000);
+fn measure(config: &handover::config::Config, root: &Path, backend: &str, n: usize) {
     let mut pipeline = VisionPipeline::load(config, root).expect("pipeline loads");
     // 24 frames spread over one subject's six trials: approach, grasp, action.
     let session = Session::new(&Subject::group(Group::Evaluation)[..1], 1, 0.35, 5).expect("session");
