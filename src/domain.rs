@@ -135,6 +135,13 @@ pub struct TorqueBaseline {
     pub object_weight_n: f32,
 }
 
+impl TorqueBaseline {
+    /// The object's weight (N) where the payload fit found one.
+    pub fn known_weight_n(&self) -> Option<f32> {
+        Some(self.object_weight_n).filter(|w| w.is_finite() && *w > 0.0)
+    }
+}
+
 /// The torque classifier's conclusion about one window.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TorqueVerdict {

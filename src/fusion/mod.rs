@@ -530,9 +530,7 @@ impl Fsm {
         // pull it would have named), and the force is a hold's.
         let by_load = (self.cfg.carried_load_nats > 0.0
             && matches!(v.class, ActionClass::Hold | ActionClass::NoAction)
-            && self
-                .torque_baseline
-                .is_some_and(|b| b.object_weight_n.is_finite() && b.object_weight_n > 0.0)
+            && self.torque_baseline.is_some_and(|b| b.known_weight_n().is_some())
             && self.force_agrees(ActionClass::Hold, v))
         .then_some(self.cfg.carried_load_nats);
         let nats = match (by_class, by_load) {
@@ -589,11 +587,9 @@ impl Fsm {
         // A hold carries load: its bar is a share of the object's weight
         // where that is known, so that a light object carried is released
         // and a heavy one's noise is no hold; the absolute floor otherwise.
-        let weight = baseline.object_weight_n;
-        let hold_floor = if self.cfg.min_hold_share > 0.0 && weight.is_finite() && weight > 0.0 {
-            self.cfg.min_hold_share * weight
-        } else {
-            floor
+        let hold_floor = match baseline.known_weight_n() {
+            Some(weight) if self.cfg.min_hold_share > 0.0 => self.cfg.min_hold_share * weight,
+            _ => floor,
         };
         let [sd_away, sd_up] = baseline.force_sd_n;
         match class {

@@ -57,7 +57,6 @@ pub const CPU_LATENCY_DEVICE: &str = "/dev/cpu_dma_latency";
 #[derive(Debug)]
 pub struct CpuLatencyRequest {
     _file: std::fs::File,
-    pub us: u32,
 }
 
 /// Asks that no CPU take longer than `us` microseconds to wake (cyclictest
@@ -69,17 +68,7 @@ pub fn hold_cpu_latency(us: u32) -> Result<CpuLatencyRequest, RealtimeError> {
     let value = i32::try_from(us).map_err(|_| err(io::Error::from_raw_os_error(libc::EINVAL)))?;
     let mut file = std::fs::OpenOptions::new().write(true).open(CPU_LATENCY_DEVICE).map_err(err)?;
     file.write_all(&value.to_ne_bytes()).map_err(err)?;
-    Ok(CpuLatencyRequest { _file: file, us })
-}
-
-/// The CPUs' wake-up latency the kernel now allows (us): the smallest held
-/// request, or its default (2000 s) when none is held. `None` where the
-/// device cannot be read.
-pub fn current_cpu_latency() -> Option<i32> {
-    use std::io::Read;
-    let mut buf = [0u8; 4];
-    std::fs::File::open(CPU_LATENCY_DEVICE).ok()?.read_exact(&mut buf).ok()?;
-    Some(i32::from_ne_bytes(buf))
+    Ok(CpuLatencyRequest { _file: file })
 }
 
 fn hint(e: &io::Error) -> &'static str {
@@ -244,6 +233,15 @@ mod tests {
         assert!(e.to_string().contains("LimitRTPRIO"), "{e}");
         let e = RealtimeError::LockMemory { source: io::Error::from_raw_os_error(libc::ENOMEM) };
         assert!(e.to_string().contains("LimitMEMLOCK"), "{e}");
+    }
+
+    /// The CPUs' wake-up latency the kernel now allows (us): the smallest
+    /// held request, or its default (2000 s) when none is held.
+    fn current_cpu_latency() -> Option<i32> {
+        use std::io::Read;
+        let mut buf = [0u8; 4];
+        std::fs::File::open(CPU_LATENCY_DEVICE).ok()?.read_exact(&mut buf).ok()?;
+        Some(i32::from_ne_bytes(buf))
     }
 
     /// Either the request is held (as root: the effective latency reads 0
