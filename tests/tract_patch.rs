@@ -1,0 +1,326 @@
+//! The vendored tract-core patch (vendor/tract-core/PATCH.md): its AVX-512 depthwise 3x3 and
+//! pointwise convolutions and the ReLU they fold in, checked against a plain convolution
+//! written here, on ONNX graphs built in memory. Shapes cover what the kernels special-case:
+//! row tails and 16-lane chunks, stride 2's even-column loads, padding on each side, channel
+//! tiles of 8, 4 and 1, a ReLU that must not fold (max with 0.5; a second reader).
+
+use tract_onnx::pb::{
+    attribute_proto::AttributeType, tensor_proto::DataType, tensor_shape_proto::dimension,
+    tensor_shape_proto::Dimension, type_proto, AttributeProto, GraphProto, ModelProto, NodeProto,
+    OperatorSetIdProto, TensorProto, TensorShapeProto, TypeProto, ValueInfoProto,
+};
+use tract_onnx::prelude::*;
+
+/// Deterministic values in [-1, 1).
+fn values(n: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    (0..n)
+        .map(|_| {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        })
+        .collect()
+}
+
+fn ints(name: &str, v: &[i64]) -> AttributeProto {
+    AttributeProto {
+        name: name.into(),
+        r#type: AttributeType::Ints as i32,
+        ints: v.to_vec(),
+        ..Default::default()
+    }
+}
+
+fn int(name: &str, v: i64) -> AttributeProto {
+    AttributeProto { name: name.into(), r#type: AttributeType::Int as i32, i: v, ..Default::default() }
+}
+
+/// A float graph input of a fixed shape.
+fn input(name: &str, dims: &[usize]) -> ValueInfoProto {
+    let dim = dims
+        .iter()
+        .map(|&d| Dimension { value: Some(dimension::Value::DimValue(d as i64)), ..Default::default() })
+        .collect();
+    let tensor =
+        type_proto::Tensor { elem_type: DataType::Float as i32, shape: Some(TensorShapeProto { dim }) };
+    ValueInfoProto {
+        name: name.into(),
+        r#type: Some(TypeProto { value: Some(type_proto::Value::TensorType(tensor)), ..Default::default() }),
+        ..Default::default()
+    }
+}
+
+fn tensor(name: &str, dims: &[usize], data: Vec<f32>) -> TensorProto {
+    TensorProto {
+        name: name.into(),
+        dims: dims.iter().map(|&d| d as i64).collect(),
+        data_type: DataType::Float as i32,
+        float_data: data,
+        ..Default::default()
+    }
+}
+
+/// One convolution case: NCHW input `[1, c_in, h, w]`, `c_out` filters of `k x k` in `group`
+/// groups, then optionally `max(y, floor)` (a ReLU at 0), and optionally a second output
+/// reading the convolution itself.
+#[derive(Clone, Copy, Debug)]
+struct Case {
+    c_in: usize,
+    c_out: usize,
+    group: usize,
+    h: usize,
+    w: usize,
+    k: usize,
+    stride: usize,
+    /// top, left, bottom, right
+    pads: [usize; 4],
+    bias: bool,
+    floor: Option<f32>,
+    second_reader: bool,
+}
+
+impl Case {
+    fn dw(c: usize, h: usize, w: usize, stride: usize, pads: [usize; 4]) -> Case {
+        Case {
+            c_in: c,
+            c_out: c,
+            group: c,
+            h,
+            w,
+            k: 3,
+            stride,
+            pads,
+            bias: true,
+            floor: Some(0.0),
+            second_reader: false,
+        }
+    }
+
+    fn pw(c_in: usize, c_out: usize, h: usize, w: usize) -> Case {
+        Case {
+            c_in,
+            c_out,
+            group: 1,
+            h,
+            w,
+            k: 1,
+            stride: 1,
+            pads: [0; 4],
+            bias: true,
+            floor: Some(0.0),
+            second_reader: false,
+        }
+    }
+
+    fn out_hw(&self) -> (usize, usize) {
+        let [t, l, b, r] = self.pads;
+        ((self.h + t + b - self.k) / self.stride + 1, (self.w + l + r - self.k) / self.stride + 1)
+    }
+
+    fn model(&self, weights: &[f32], bias: &[f32]) -> ModelProto {
+        let mut conv_inputs = vec!["x".to_string(), "w".to_string()];
+        let mut initializer =
+            vec![tensor("w", &[self.c_out, self.c_in / self.group, self.k, self.k], weights.to_vec())];
+        if self.bias {
+            conv_inputs.push("b".into());
+            initializer.push(tensor("b", &[self.c_out], bias.to_vec()));
+        }
+        let [t, l, b, r] = self.pads;
+        let mut nodes = vec![NodeProto {
+            input: conv_inputs,
+            output: vec!["y".into()],
+            name: "conv".into(),
+            op_type: "Conv".into(),
+            attribute: vec![
+                ints("kernel_shape", &[self.k as i64, self.k as i64]),
+                ints("strides", &[self.stride as i64, self.stride as i64]),
+                ints("pads", &[t as i64, l as i64, b as i64, r as i64]),
+                int("group", self.group as i64),
+            ],
+            ..Default::default()
+        }];
+        let mut outputs = vec![];
+        if let Some(floor) = self.floor {
+            initializer.push(tensor("floor", &[], vec![floor]));
+            nodes.push(NodeProto {
+                input: vec!["y".into(), "floor".into()],
+                output: vec!["z".into()],
+                name: "max".into(),
+                op_type: "Max".into(),
+                ..Default::default()
+            });
+            outputs.push("z");
+        } else {
+            outputs.push("y");
+        }
+        if self.second_reader && self.floor.is_some() {
+            outputs.push("y");
+        }
+        ModelProto {
+            ir_version: 8,
+            opset_import: vec![OperatorSetIdProto { domain: String::new(), version: 17 }],
+            graph: Some(GraphProto {
+                node: nodes,
+                name: "case".into(),
+                initializer,
+                input: vec![input("x", &[1, self.c_in, self.h, self.w])],
+                output: outputs
+                    .iter()
+                    .map(|o| ValueInfoProto { name: o.to_string(), ..Default::default() })
+                    .collect(),
+                ..Default::default()
+            }),
+            ..Default::default()
+        }
+    }
+
+    /// The convolution by its definition (zero padding), then the max.
+    fn reference(&self, x: &[f32], wt: &[f32], bias: &[f32]) -> (Vec<f32>, Vec<f32>) {
+        let (oh, ow) = self.out_hw();
+        let (ipg, opg) = (self.c_in / self.group, self.c_out / self.group);
+        let mut y = vec![0f32; self.c_out * oh * ow];
+        for o in 0..self.c_out {
+            let g = o / opg;
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    let mut sum = if self.bias { bias[o] as f64 } else { 0.0 };
+                    for i in 0..ipg {
+                        let ci = g * ipg + i;
+                        for ky in 0..self.k {
+                            for kx in 0..self.k {
+                                let iy = (oy * self.stride + ky) as isize - self.pads[0] as isize;
+                                let ix = (ox * self.stride + kx) as isize - self.pads[1] as isize;
+                                if iy < 0 || ix < 0 || iy >= self.h as isize || ix >= self.w as isize {
+                                    continue;
+                                }
+                                let xv = x[(ci * self.h + iy as usize) * self.w + ix as usize] as f64;
+                                let wv = wt[((o * ipg + i) * self.k + ky) * self.k + kx] as f64;
+                                sum += xv * wv;
+                            }
+                        }
+                    }
+                    y[(o * oh + oy) * ow + ox] = sum as f32;
+                }
+            }
+        }
+        let z = match self.floor {
+            Some(f) => y.iter().map(|v| v.max(f)).collect(),
+            None => y.clone(),
+        };
+        (z, y)
+    }
+}
+
+/// Runs `case` through tract's optimised plan; returns the op names of the plan and whether
+/// every output matched the reference.
+fn check(case: Case, seed: u64) -> Vec<String> {
+    let x = values(case.c_in * case.h * case.w, seed);
+    let wt = values(case.c_out * case.c_in / case.group * case.k * case.k, seed + 1);
+    let bias = values(case.c_out, seed + 2);
+    let plan = tract_onnx::onnx()
+        .model_for_proto_model(&case.model(&wt, &bias))
+        .and_then(|m| m.into_optimized())
+        .unwrap_or_else(|e| panic!("{case:?}: {e:?}"));
+    let ops: Vec<String> = plan.nodes().iter().map(|n| n.op.name().to_string()).collect();
+    let runnable = plan.into_runnable().unwrap();
+    let input = Tensor::from_shape(&[1, case.c_in, case.h, case.w], &x).unwrap();
+    let outputs = runnable.run(tvec!(input.into())).unwrap_or_else(|e| panic!("{case:?}: {e:?}"));
+    let (z, y) = case.reference(&x, &wt, &bias);
+    let wants: Vec<&Vec<f32>> =
+        if case.second_reader && case.floor.is_some() { vec![&z, &y] } else { vec![&z] };
+    assert_eq!(outputs.len(), wants.len(), "{case:?}");
+    let (oh, ow) = case.out_hw();
+    for (got, want) in outputs.iter().zip(wants) {
+        assert_eq!(got.shape(), &[1, case.c_out, oh, ow], "{case:?}");
+        let got: Vec<f32> = got.to_plain_array_view::<f32>().unwrap().iter().copied().collect();
+        for (ix, (g, w)) in got.iter().zip(want).enumerate() {
+            assert!(
+                (g - w).abs() <= 1e-4 * (1.0 + w.abs()),
+                "{case:?} at {ix}: tract {g}, reference {w} (plan {ops:?})"
+            );
+        }
+    }
+    ops
+}
+
+fn has_avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+#[test]
+fn depthwise_3x3_matches_the_definition_on_every_shape_class() {
+    let mut cases = vec![];
+    for &(h, w) in
+        &[(1, 1), (2, 3), (7, 5), (6, 10), (12, 20), (23, 40), (45, 80), (5, 17), (4, 33), (3, 64), (3, 65)]
+    {
+        for stride in [1, 2] {
+            cases.push(Case::dw(3, h, w, stride, [1, 1, 1, 1]));
+        }
+    }
+    // Padding on one side, none, two: SSD exports pad (1,1,1,1), other exporters differ.
+    cases.push(Case::dw(5, 9, 18, 2, [0, 0, 1, 1]));
+    cases.push(Case::dw(5, 9, 18, 1, [0, 0, 0, 0]));
+    cases.push(Case::dw(2, 8, 19, 1, [2, 2, 2, 2]));
+    cases.push(Case::dw(2, 8, 19, 2, [2, 1, 0, 2]));
+    // Wider than the kernel's 256-point rows: the generic walk, the ReLU still applied.
+    cases.push(Case::dw(2, 3, 300, 1, [1, 1, 1, 1]));
+    cases.push(Case { floor: None, ..Case::dw(4, 11, 37, 1, [1, 1, 1, 1]) });
+    cases.push(Case { bias: false, ..Case::dw(4, 11, 37, 2, [1, 1, 1, 1]) });
+    for (ix, case) in cases.into_iter().enumerate() {
+        let ops = check(case, 100 + ix as u64);
+        assert!(ops.iter().any(|o| o == "DepthWiseConv"), "{case:?}: {ops:?}");
+        if has_avx512() && case.floor.is_some() {
+            assert!(
+                !ops.iter().any(|o| o.starts_with("OptMax")),
+                "{case:?}: the ReLU was not folded in: {ops:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn pointwise_matches_the_definition_on_every_tile_shape() {
+    let mut cases = vec![];
+    // Channel tiles of 8, 4 and 1 and their mixes; pixel tails of 1..47 and full 48s.
+    for &(c_in, c_out) in &[(1, 1), (3, 5), (8, 8), (13, 20), (64, 24), (32, 48), (7, 13)] {
+        for &(h, w) in &[(1, 1), (1, 15), (4, 4), (1, 17), (1, 47), (6, 8), (7, 7), (23, 40)] {
+            cases.push(Case::pw(c_in, c_out, h, w));
+        }
+    }
+    cases.push(Case { floor: None, ..Case::pw(16, 12, 5, 9) });
+    cases.push(Case { bias: false, ..Case::pw(16, 12, 5, 9) });
+    for (ix, case) in cases.into_iter().enumerate() {
+        let ops = check(case, 500 + ix as u64);
+        if has_avx512() {
+            assert!(ops.iter().any(|o| o == "PointwiseConv"), "{case:?}: {ops:?}");
+            if case.floor.is_some() {
+                assert!(
+                    !ops.iter().any(|o| o.starts_with("OptMax")),
+                    "{case:?}: the ReLU was not folded in: {ops:?}"
+                );
+            }
+        } else {
+            assert!(!ops.iter().any(|o| o == "PointwiseConv"), "{case:?}: no AVX-512F here, yet {ops:?}");
+        }
+    }
+}
+
+#[test]
+fn a_max_that_is_not_a_relu_alone_is_not_folded_in() {
+    for case in [
+        Case { floor: Some(0.5), ..Case::pw(8, 8, 6, 8) },
+        Case { floor: Some(0.5), ..Case::dw(4, 6, 8, 1, [1, 1, 1, 1]) },
+        Case { second_reader: true, ..Case::pw(8, 8, 6, 8) },
+        Case { second_reader: true, ..Case::dw(4, 6, 8, 1, [1, 1, 1, 1]) },
+    ] {
+        let ops = check(case, 900);
+        assert!(ops.iter().any(|o| o.starts_with("OptMax")), "{case:?}: the max is gone: {ops:?}");
+    }
+}
