@@ -1,8 +1,10 @@
-//! The vendored tract-core patch (vendor/tract-core/PATCH.md): its AVX-512 depthwise 3x3 and
-//! pointwise convolutions and the ReLU they fold in, checked against a plain convolution
-//! written here, on ONNX graphs built in memory. Shapes cover what the kernels special-case:
-//! row tails and 16-lane chunks, stride 2's even-column loads, padding on each side, channel
-//! tiles of 8, 4 and 1, a ReLU that must not fold (max with 0.5; a second reader).
+//! The vendored tract-core patch (vendor/tract-core/PATCH.md): its AVX-512 depthwise 3x3,
+//! pointwise and 1D convolutions and the ReLU they fold in, checked against a plain
+//! convolution written here, on ONNX graphs built in memory. Shapes cover what the kernels
+//! special-case: row tails and 16-lane chunks, stride 2's even-column loads, padding on each
+//! side, channel tiles of 8, 4 and 1, taps reaching past the row, a max that must not fold
+//! (max with 0.5; a second reader). On a machine without AVX-512F the same graphs check
+//! upstream's paths, and the plan must not hold the patch's ops.
 
 use tract_onnx::pb::{
     attribute_proto::AttributeType, tensor_proto::DataType, tensor_shape_proto::dimension,
@@ -77,6 +79,9 @@ struct Case {
     bias: bool,
     floor: Option<f32>,
     second_reader: bool,
+    /// A Conv1d: input `[1, c_in, w]`, kernel `[k]`, pads `[left, right]` (`h` is 1, the
+    /// top and bottom pads 0).
+    one_d: bool,
 }
 
 impl Case {
@@ -93,6 +98,37 @@ impl Case {
             bias: true,
             floor: Some(0.0),
             second_reader: false,
+            one_d: false,
+        }
+    }
+
+    /// A Conv1d of `k` taps, `pad` zeros on each side (as the torque CNN's).
+    fn conv1d(c_in: usize, c_out: usize, w: usize, k: usize, pads: [usize; 2]) -> Case {
+        Case { k, pads: [0, pads[0], 0, pads[1]], one_d: true, ..Case::pw(c_in, c_out, 1, w) }
+    }
+
+    fn kernel_hw(&self) -> (usize, usize) {
+        if self.one_d {
+            (1, self.k)
+        } else {
+            (self.k, self.k)
+        }
+    }
+
+    fn input_dims(&self) -> Vec<usize> {
+        if self.one_d {
+            vec![1, self.c_in, self.w]
+        } else {
+            vec![1, self.c_in, self.h, self.w]
+        }
+    }
+
+    fn output_dims(&self) -> Vec<usize> {
+        let (oh, ow) = self.out_hw();
+        if self.one_d {
+            vec![1, self.c_out, ow]
+        } else {
+            vec![1, self.c_out, oh, ow]
         }
     }
 
@@ -109,34 +145,50 @@ impl Case {
             bias: true,
             floor: Some(0.0),
             second_reader: false,
+            one_d: false,
         }
     }
 
     fn out_hw(&self) -> (usize, usize) {
         let [t, l, b, r] = self.pads;
-        ((self.h + t + b - self.k) / self.stride + 1, (self.w + l + r - self.k) / self.stride + 1)
+        let (kh, kw) = self.kernel_hw();
+        ((self.h + t + b - kh) / self.stride + 1, (self.w + l + r - kw) / self.stride + 1)
     }
 
     fn model(&self, weights: &[f32], bias: &[f32]) -> ModelProto {
         let mut conv_inputs = vec!["x".to_string(), "w".to_string()];
-        let mut initializer =
-            vec![tensor("w", &[self.c_out, self.c_in / self.group, self.k, self.k], weights.to_vec())];
+        let mut w_dims = vec![self.c_out, self.c_in / self.group, self.k, self.k];
+        if self.one_d {
+            w_dims.pop();
+        }
+        let mut initializer = vec![tensor("w", &w_dims, weights.to_vec())];
         if self.bias {
             conv_inputs.push("b".into());
             initializer.push(tensor("b", &[self.c_out], bias.to_vec()));
         }
-        let [t, l, b, r] = self.pads;
+        let [t, l, b, r] = self.pads.map(|p| p as i64);
+        let (k, s) = (self.k as i64, self.stride as i64);
+        let attribute = if self.one_d {
+            vec![
+                ints("kernel_shape", &[k]),
+                ints("strides", &[s]),
+                ints("pads", &[l, r]),
+                int("group", self.group as i64),
+            ]
+        } else {
+            vec![
+                ints("kernel_shape", &[k, k]),
+                ints("strides", &[s, s]),
+                ints("pads", &[t, l, b, r]),
+                int("group", self.group as i64),
+            ]
+        };
         let mut nodes = vec![NodeProto {
             input: conv_inputs,
             output: vec!["y".into()],
             name: "conv".into(),
             op_type: "Conv".into(),
-            attribute: vec![
-                ints("kernel_shape", &[self.k as i64, self.k as i64]),
-                ints("strides", &[self.stride as i64, self.stride as i64]),
-                ints("pads", &[t as i64, l as i64, b as i64, r as i64]),
-                int("group", self.group as i64),
-            ],
+            attribute,
             ..Default::default()
         }];
         let mut outputs = vec![];
@@ -163,7 +215,7 @@ impl Case {
                 node: nodes,
                 name: "case".into(),
                 initializer,
-                input: vec![input("x", &[1, self.c_in, self.h, self.w])],
+                input: vec![input("x", &self.input_dims())],
                 output: outputs
                     .iter()
                     .map(|o| ValueInfoProto { name: o.to_string(), ..Default::default() })
@@ -177,6 +229,7 @@ impl Case {
     /// The convolution by its definition (zero padding), then the max.
     fn reference(&self, x: &[f32], wt: &[f32], bias: &[f32]) -> (Vec<f32>, Vec<f32>) {
         let (oh, ow) = self.out_hw();
+        let (kh, kw) = self.kernel_hw();
         let (ipg, opg) = (self.c_in / self.group, self.c_out / self.group);
         let mut y = vec![0f32; self.c_out * oh * ow];
         for o in 0..self.c_out {
@@ -186,15 +239,15 @@ impl Case {
                     let mut sum = if self.bias { bias[o] as f64 } else { 0.0 };
                     for i in 0..ipg {
                         let ci = g * ipg + i;
-                        for ky in 0..self.k {
-                            for kx in 0..self.k {
+                        for ky in 0..kh {
+                            for kx in 0..kw {
                                 let iy = (oy * self.stride + ky) as isize - self.pads[0] as isize;
                                 let ix = (ox * self.stride + kx) as isize - self.pads[1] as isize;
                                 if iy < 0 || ix < 0 || iy >= self.h as isize || ix >= self.w as isize {
                                     continue;
                                 }
                                 let xv = x[(ci * self.h + iy as usize) * self.w + ix as usize] as f64;
-                                let wv = wt[((o * ipg + i) * self.k + ky) * self.k + kx] as f64;
+                                let wv = wt[((o * ipg + i) * kh + ky) * kw + kx] as f64;
                                 sum += xv * wv;
                             }
                         }
@@ -215,7 +268,8 @@ impl Case {
 /// every output matched the reference.
 fn check(case: Case, seed: u64) -> Vec<String> {
     let x = values(case.c_in * case.h * case.w, seed);
-    let wt = values(case.c_out * case.c_in / case.group * case.k * case.k, seed + 1);
+    let (kh, kw) = case.kernel_hw();
+    let wt = values(case.c_out * case.c_in / case.group * kh * kw, seed + 1);
     let bias = values(case.c_out, seed + 2);
     let plan = tract_onnx::onnx()
         .model_for_proto_model(&case.model(&wt, &bias))
@@ -223,15 +277,14 @@ fn check(case: Case, seed: u64) -> Vec<String> {
         .unwrap_or_else(|e| panic!("{case:?}: {e:?}"));
     let ops: Vec<String> = plan.nodes().iter().map(|n| n.op.name().to_string()).collect();
     let runnable = plan.into_runnable().unwrap();
-    let input = Tensor::from_shape(&[1, case.c_in, case.h, case.w], &x).unwrap();
+    let input = Tensor::from_shape(&case.input_dims(), &x).unwrap();
     let outputs = runnable.run(tvec!(input.into())).unwrap_or_else(|e| panic!("{case:?}: {e:?}"));
     let (z, y) = case.reference(&x, &wt, &bias);
     let wants: Vec<&Vec<f32>> =
         if case.second_reader && case.floor.is_some() { vec![&z, &y] } else { vec![&z] };
     assert_eq!(outputs.len(), wants.len(), "{case:?}");
-    let (oh, ow) = case.out_hw();
     for (got, want) in outputs.iter().zip(wants) {
-        assert_eq!(got.shape(), &[1, case.c_out, oh, ow], "{case:?}");
+        assert_eq!(got.shape(), case.output_dims().as_slice(), "{case:?}");
         let got: Vec<f32> = got.to_plain_array_view::<f32>().unwrap().iter().copied().collect();
         for (ix, (g, w)) in got.iter().zip(want).enumerate() {
             assert!(
@@ -299,7 +352,7 @@ fn pointwise_matches_the_definition_on_every_tile_shape() {
     for (ix, case) in cases.into_iter().enumerate() {
         let ops = check(case, 500 + ix as u64);
         if has_avx512() {
-            assert!(ops.iter().any(|o| o == "PointwiseConv"), "{case:?}: {ops:?}");
+            assert!(ops.iter().any(|o| o == "RowConv"), "{case:?}: {ops:?}");
             if case.floor.is_some() {
                 assert!(
                     !ops.iter().any(|o| o.starts_with("OptMax")),
@@ -307,8 +360,33 @@ fn pointwise_matches_the_definition_on_every_tile_shape() {
                 );
             }
         } else {
-            assert!(!ops.iter().any(|o| o == "PointwiseConv"), "{case:?}: no AVX-512F here, yet {ops:?}");
+            assert!(!ops.iter().any(|o| o == "RowConv"), "{case:?}: no AVX-512F here, yet {ops:?}");
         }
+    }
+}
+
+#[test]
+fn conv1d_matches_the_definition_with_taps_and_padding() {
+    let mut cases = vec![];
+    // The torque CNN's shapes (7 -> 64 -> 64 -> 64, 40 steps, kernel 3, pad 1) and around them:
+    // other tap counts, one-sided and no padding, rows shorter than a vector and than the taps.
+    for &(c_in, c_out) in &[(7, 64), (64, 64), (5, 3), (9, 12)] {
+        for &(w, k, pads) in &[
+            (40, 3, [1, 1]),
+            (33, 5, [2, 2]),
+            (17, 3, [0, 0]),
+            (48, 2, [1, 0]),
+            (3, 7, [3, 3]),
+            (50, 8, [0, 7]),
+        ] {
+            cases.push(Case::conv1d(c_in, c_out, w, k, pads));
+        }
+    }
+    cases.push(Case { floor: None, ..Case::conv1d(8, 8, 40, 3, [1, 1]) });
+    cases.push(Case { bias: false, ..Case::conv1d(8, 8, 40, 3, [1, 1]) });
+    for (ix, case) in cases.into_iter().enumerate() {
+        let ops = check(case, 700 + ix as u64);
+        assert_eq!(ops.iter().any(|o| o == "RowConv"), has_avx512(), "{case:?}: {ops:?}");
     }
 }
 
