@@ -1,8 +1,9 @@
 //! The vendored tract-core patch (vendor/tract-core/PATCH.md): its AVX-512 depthwise 3x3,
-//! pointwise and 1D convolutions and the ReLU they fold in, checked against a plain
+//! pointwise, 1D and patchify convolutions and the ReLU they fold in, checked against a plain
 //! convolution written here, on ONNX graphs built in memory. Shapes cover what the kernels
 //! special-case: row tails and 16-lane chunks, stride 2's even-column loads, padding on each
-//! side, channel tiles of 8, 4 and 1, taps reaching past the row, a max that must not fold
+//! side, channel tiles of 8, 4 and 1, taps reaching past the row, patchify rows that leave a
+//! remainder, a max that must not fold
 //! (max with 0.5; a second reader). On a machine without AVX-512F the same graphs check
 //! upstream's paths, and the plan must not hold the patch's ops.
 
@@ -387,6 +388,31 @@ fn conv1d_matches_the_definition_with_taps_and_padding() {
     for (ix, case) in cases.into_iter().enumerate() {
         let ops = check(case, 700 + ix as u64);
         assert_eq!(ops.iter().any(|o| o == "RowConv"), has_avx512(), "{case:?}: {ops:?}");
+    }
+}
+
+#[test]
+fn patchify_matches_the_definition() {
+    let mut cases = vec![];
+    // The SSD's stem (4x4 at stride 4, 3 -> 24) and around it: rows that leave a remainder
+    // (floored away), rows shorter than a tile, other kernels, channel tiles of 8, 4 and 1.
+    for &(c_in, c_out, k) in &[(3, 24, 4), (3, 5, 2), (4, 13, 4), (1, 8, 3), (16, 4, 2)] {
+        for &(h, w) in &[(180, 320), (9, 10), (4, 4), (13, 203), (8, 17)] {
+            if h >= k && w >= k {
+                cases.push(Case { k, stride: k, ..Case::pw(c_in, c_out, h, w) });
+            }
+        }
+    }
+    cases.push(Case { k: 4, stride: 4, floor: None, ..Case::pw(3, 8, 16, 64) });
+    for (ix, case) in cases.into_iter().enumerate() {
+        let ops = check(case, 800 + ix as u64);
+        assert_eq!(ops.iter().any(|o| o == "PatchifyConv"), has_avx512(), "{case:?}: {ops:?}");
+        if has_avx512() && case.floor.is_some() {
+            assert!(
+                !ops.iter().any(|o| o.starts_with("OptMax")),
+                "{case:?}: the ReLU was not folded in: {ops:?}"
+            );
+        }
     }
 }
 
