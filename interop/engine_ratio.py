@@ -8,7 +8,11 @@ intra- and one inter-op thread on the same files and the same input (x[i] =
 per engine and the ratio tract / ONNX Runtime per model. Two rounds, tract
 then ONNX Runtime each time, so drift on a shared machine shows as a spread.
 
-Usage: engine_ratio.py [--json OUT] [--runs N] [--engines-bin PATH] [MODEL.onnx ...]
+--max-ratio R fails the run when a model's tract / ONNX Runtime passes R
+(CI: 3.6, the target 1.2 x the benchmarks' factor 3, on a CPU with AVX-512F:
+the vendored tract-core kernels; without them the SSD is at 4.4-4.7).
+
+Usage: engine_ratio.py [--json OUT] [--runs N] [--engines-bin PATH] [--max-ratio R] [MODEL.onnx ...]
 """
 
 import argparse
@@ -60,6 +64,7 @@ def main():
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--json", help="write the figures here")
     ap.add_argument("--engines-bin", help="a built engines bench binary instead of cargo bench")
+    ap.add_argument("--max-ratio", type=float, help="fail when a model's tract / ONNX Runtime is above this")
     a = ap.parse_args()
     models = [os.path.realpath(os.path.join(ROOT, m) if not os.path.isabs(m) else m) for m in (a.models or DEFAULT_MODELS)]
     results = {m: {"tract": [], "onnxruntime": []} for m in models}
@@ -88,6 +93,12 @@ def main():
         with open(a.json, "w") as f:
             json.dump(rows, f, indent=1)
             f.write("\n")
+    if a.max_ratio is not None:
+        over = [f"{r['model']} {r['ratio_tract_over_onnxruntime']:.2f}" for r in rows
+                if r["ratio_tract_over_onnxruntime"] > a.max_ratio]
+        if over:
+            sys.exit(f"engine_ratio: tract / ONNX Runtime past {a.max_ratio}: {', '.join(over)}")
+        print(f"engine_ratio: every model within tract / ONNX Runtime <= {a.max_ratio}")
 
 
 if __name__ == "__main__":

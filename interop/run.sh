@@ -95,7 +95,16 @@ PY
 echo "-- ONNX Runtime agrees with the golden fixtures of the shipped models"
 "$py" "$here/check_models.py" "$root"
 echo "-- tract vs ONNX Runtime, one thread, same models and inputs, same run"
-"$py" "$here/engine_ratio.py" --runs 200 --rounds 2
+# The ratio's budget is the target (1.2) x the benchmarks' factor 3, for the
+# vendored tract-core's AVX-512 kernels (vendor/tract-core/PATCH.md): without
+# them the SSD is at 4.4-4.7 and fails it. A CPU without AVX-512F runs
+# upstream's paths, so there the ratios are printed against no budget.
+if grep -qw avx512f /proc/cpuinfo; then
+  "$py" "$here/engine_ratio.py" --runs 200 --rounds 2 --max-ratio 3.6
+else
+  echo "engine_ratio: no budget: this CPU has no AVX-512F, so tract runs upstream's kernels (figures only)"
+  "$py" "$here/engine_ratio.py" --runs 200 --rounds 2
+fi
 echo "-- handover label writes VOC pre-labels that the training pipeline's reader loads"
 if [ -f "$root/models/hand_landmark_lite.onnx" ]; then
   "$bin" sim images --every 90 --out "$work/render" > /dev/null
