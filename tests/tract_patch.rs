@@ -308,6 +308,17 @@ fn has_avx512() -> bool {
     }
 }
 
+/// On a CPU with AVX-512F, a case that ends in a ReLU has it folded into the patch's op: no
+/// max is left in the plan.
+fn assert_relu_folded(case: Case, ops: &[String]) {
+    if has_avx512() && case.floor.is_some() {
+        assert!(
+            !ops.iter().any(|o| o.starts_with("OptMax")),
+            "{case:?}: the ReLU was not folded in: {ops:?}"
+        );
+    }
+}
+
 #[test]
 fn depthwise_3x3_matches_the_definition_on_every_shape_class() {
     let mut cases = vec![];
@@ -330,12 +341,7 @@ fn depthwise_3x3_matches_the_definition_on_every_shape_class() {
     for (ix, case) in cases.into_iter().enumerate() {
         let ops = check(case, 100 + ix as u64);
         assert!(ops.iter().any(|o| o == "DepthWiseConv"), "{case:?}: {ops:?}");
-        if has_avx512() && case.floor.is_some() {
-            assert!(
-                !ops.iter().any(|o| o.starts_with("OptMax")),
-                "{case:?}: the ReLU was not folded in: {ops:?}"
-            );
-        }
+        assert_relu_folded(case, &ops);
     }
 }
 
@@ -352,17 +358,8 @@ fn pointwise_matches_the_definition_on_every_tile_shape() {
     cases.push(Case { bias: false, ..Case::pw(16, 12, 5, 9) });
     for (ix, case) in cases.into_iter().enumerate() {
         let ops = check(case, 500 + ix as u64);
-        if has_avx512() {
-            assert!(ops.iter().any(|o| o == "RowConv"), "{case:?}: {ops:?}");
-            if case.floor.is_some() {
-                assert!(
-                    !ops.iter().any(|o| o.starts_with("OptMax")),
-                    "{case:?}: the ReLU was not folded in: {ops:?}"
-                );
-            }
-        } else {
-            assert!(!ops.iter().any(|o| o == "RowConv"), "{case:?}: no AVX-512F here, yet {ops:?}");
-        }
+        assert_eq!(ops.iter().any(|o| o == "RowConv"), has_avx512(), "{case:?}: {ops:?}");
+        assert_relu_folded(case, &ops);
     }
 }
 
@@ -407,12 +404,7 @@ fn patchify_matches_the_definition() {
     for (ix, case) in cases.into_iter().enumerate() {
         let ops = check(case, 800 + ix as u64);
         assert_eq!(ops.iter().any(|o| o == "PatchifyConv"), has_avx512(), "{case:?}: {ops:?}");
-        if has_avx512() && case.floor.is_some() {
-            assert!(
-                !ops.iter().any(|o| o.starts_with("OptMax")),
-                "{case:?}: the ReLU was not folded in: {ops:?}"
-            );
-        }
+        assert_relu_folded(case, &ops);
     }
 }
 
